@@ -1,0 +1,184 @@
+//! The CPU reference against the direct f64 loops, and every backward pass
+//! against central finite differences in f64.
+//!
+//! Finite differences: for L(θ) = Σ y(θ)·dy with the direct f64 forward,
+//! ∂L/∂θᵢ ≈ (L(θ + h·eᵢ) − L(θ − h·eᵢ)) / 2h. Both the CPU backend's f32 gradients
+//! and the direct f64 gradients must match it: max|err| ≤ 1e-5 + 1e-4·max|fd|
+//! (f32 results) or 1e-7·max|fd| + 1e-9 (f64 results).
+
+mod common;
+
+use common::{assert_rows, check_cases};
+use loopgan::audit::cases::{conv, convt, make_inputs, Inputs, OpCase};
+use loopgan::audit::{compare, compare::widen, eval, Tol};
+use loopgan::cpu::direct;
+use loopgan::shape::{BnGeom, ConvGeom, Mode};
+use loopgan::Backend;
+
+#[test]
+fn cpu_matches_direct_loops_at_model_and_awkward_shapes() {
+    assert_rows(&check_cases(&loopgan::audit::kernel_cases(1), Backend::Cpu));
+}
+
+/// The forward loss Σ y·dy through the direct f64 loops, for one perturbable parameter.
+#[derive(Clone, Copy, Debug)]
+enum Param {
+    X,
+    Weight,
+    Bias,
+}
+
+fn loss(case: &OpCase, inp: &Inputs64) -> f64 {
+    let y = match case {
+        OpCase::Conv2d { x, weight, p, .. } => {
+            let g = ConvGeom::conv2d(x, weight, None, p).unwrap();
+            direct::conv_forward(&g, &inp.x, &inp.weight, inp.bias.as_deref())
+        }
+        OpCase::ConvTranspose2d { x, weight, p, .. } => {
+            let g = ConvGeom::conv_transpose2d(x, weight, None, p).unwrap();
+            direct::conv_backward_data(&g, &inp.x, &inp.weight, inp.bias.as_deref())
+        }
+        OpCase::BatchNorm2d { x, eps, momentum, mode, .. } => {
+            let g = BnGeom::new(x, &[], *mode).unwrap();
+            let beta = inp.bias.clone().unwrap();
+            direct::batch_norm(&g, &inp.x, &inp.weight, &beta, &inp.rm, &inp.rv, *eps as f64, *momentum as f64, *mode).y
+        }
+        OpCase::LeakyRelu { slope, .. } => direct::leaky_relu(&inp.x, *slope as f64),
+    };
+    y.iter().zip(&inp.dy).map(|(a, b)| a * b).sum()
+}
+
+#[derive(Clone)]
+struct Inputs64 {
+    x: Vec<f64>,
+    weight: Vec<f64>,
+    bias: Option<Vec<f64>>,
+    rm: Vec<f64>,
+    rv: Vec<f64>,
+    dy: Vec<f64>,
+}
+
+fn widen_inputs(i: &Inputs) -> Inputs64 {
+    Inputs64 {
+        x: widen(&i.x),
+        weight: widen(&i.weight),
+        bias: i.bias.as_deref().map(widen),
+        rm: widen(&i.running_mean),
+        rv: widen(&i.running_var),
+        dy: widen(&i.grad_y),
+    }
+}
+
+fn finite_difference(case: &OpCase, base: &Inputs64, which: Param, h: f64) -> Vec<f64> {
+    let len = match which {
+        Param::X => base.x.len(),
+        Param::Weight => base.weight.len(),
+        Param::Bias => base.bias.as_ref().map_or(0, |b| b.len()),
+    };
+    (0..len)
+        .map(|i| {
+            let at = |d: f64| {
+                let mut p = base.clone();
+                match which {
+                    Param::X => p.x[i] += d,
+                    Param::Weight => p.weight[i] += d,
+                    Param::Bias => p.bias.as_mut().unwrap()[i] += d,
+                }
+                loss(case, &p)
+            };
+            (at(h) - at(-h)) / (2.0 * h)
+        })
+        .collect()
+}
+
+/// Checks the CPU backend's and the direct loops' gradients of `case` against finite differences.
+fn check_gradients(case: OpCase, h: f64) {
+    let inputs = make_inputs(&case, 42).unwrap();
+    let base = widen_inputs(&inputs);
+    let cpu = eval::on_backend(&case, &inputs, Backend::Cpu).unwrap();
+    let exact = eval::direct(&case, &inputs).unwrap();
+    let mut params = vec![(Param::X, "grad_x")];
+    if !matches!(case, OpCase::LeakyRelu { .. }) {
+        params.push((Param::Weight, "grad_weight"));
+    }
+    if base.bias.is_some() {
+        params.push((Param::Bias, "grad_bias"));
+    }
+    for (which, name) in params {
+        let fd = finite_difference(&case, &base, which, h);
+        let got = &cpu.iter().find(|(n, _)| *n == name).unwrap().1;
+        let c = compare(&widen(got), &fd, Tol::new(1e-5, 1e-4));
+        assert!(c.pass, "{} {name}: CPU backend vs finite differences: {c}", case.describe());
+        let want = &exact.iter().find(|(n, _)| *n == name).unwrap().1;
+        let c = compare(want, &fd, Tol::new(1e-9, 1e-7));
+        assert!(c.pass, "{} {name}: direct loops vs finite differences: {c}", case.describe());
+        assert!(c.max_abs_expected > 1e-3, "{} {name}: gradient is trivially small", case.describe());
+    }
+}
+
+#[test]
+fn conv2d_gradients_match_finite_differences() {
+    check_gradients(conv([2, 3, 5, 6], 4, 3, 2, 1, true), 1e-4);
+    check_gradients(conv([1, 2, 7, 7], 3, 4, 2, 1, false), 1e-4);
+    check_gradients(conv([2, 2, 5, 5], 3, 3, 2, 0, true), 1e-4);
+    check_gradients(conv([3, 4, 1, 1], 2, 1, 1, 0, true), 1e-4);
+}
+
+#[test]
+fn conv_transpose2d_gradients_match_finite_differences() {
+    check_gradients(convt([2, 3, 3, 4], 2, 4, 2, 1, 0, true), 1e-4);
+    check_gradients(convt([1, 2, 3, 3], 3, 3, 2, 0, 1, false), 1e-4);
+    check_gradients(convt([2, 3, 2, 3], 2, 3, 1, 1, 0, true), 1e-4);
+}
+
+#[test]
+fn batch_norm2d_gradients_match_finite_differences() {
+    let bn = |x: Vec<usize>, mode, offset| OpCase::BatchNorm2d { x, eps: 1e-5, momentum: 0.1, mode, offset };
+    check_gradients(bn(vec![3, 2, 3, 4], Mode::Train, 0.0), 1e-5);
+    check_gradients(bn(vec![1, 3, 2, 5], Mode::Train, 0.0), 1e-5);
+    check_gradients(bn(vec![2, 3, 3, 3], Mode::Eval, 0.0), 1e-5);
+    // a large mean: the variance must survive it
+    check_gradients(bn(vec![2, 2, 3, 3], Mode::Train, 1000.0), 1e-4);
+}
+
+#[test]
+fn leaky_relu_gradients_match_finite_differences_away_from_zero() {
+    for slope in [0.2f32, 0.0] {
+        let case = OpCase::LeakyRelu { x: vec![2, 3, 4, 5], slope };
+        let mut inputs = make_inputs(&case, 3).unwrap();
+        // keep every point ≥ 1e-3 from the kink so h = 1e-4 never straddles it
+        inputs.x.iter_mut().for_each(|v| *v = if v.abs() < 1e-3 { 0.5 } else { *v });
+        let base = widen_inputs(&inputs);
+        let fd = finite_difference(&case, &base, Param::X, 1e-4);
+        let got = &eval::on_backend(&case, &inputs, Backend::Cpu).unwrap()[1].1;
+        let c = compare(&widen(got), &fd, Tol::new(1e-6, 1e-5));
+        assert!(c.pass, "slope {slope}: {c}");
+    }
+}
+
+#[test]
+fn leaky_relu_derivative_at_zero_is_the_slope() {
+    let x = loopgan::Tensor::from_vec(&[3], vec![0.0, -0.0, 1.0]).unwrap();
+    let dy = loopgan::Tensor::from_vec(&[3], vec![2.0, 2.0, 2.0]).unwrap();
+    let dx = loopgan::ops::leaky_relu_backward(&x, &dy, 0.25).unwrap().to_vec().unwrap();
+    assert_eq!(dx, vec![0.5, 0.5, 2.0]);
+}
+
+/// Batch norm with a mean of 1000: E[x²] − E[x]² would lose the variance; two passes keep it.
+#[test]
+fn batch_norm2d_large_mean_keeps_variance() {
+    let n = 4 * 2 * 8 * 8;
+    let xs: Vec<f32> = (0..n).map(|i| 1000.0 + ((i * 37) % 11) as f32 / 10.0 - 0.5).collect();
+    let exact = direct::channel_stats(&BnGeom { n: 4, c: 2, hw: 64 }, &widen(&xs));
+    let x = loopgan::Tensor::from_vec(&[4, 2, 8, 8], xs).unwrap();
+    let ones = || loopgan::Tensor::from_vec(&[2], vec![1.0; 2]).unwrap();
+    let (mut rm, mut rv) = (loopgan::Tensor::from_vec(&[2], vec![0.0; 2]).unwrap(), ones());
+    let beta = loopgan::Tensor::from_vec(&[2], vec![0.0; 2]).unwrap();
+    let p = loopgan::shape::BatchNorm2d { eps: 1e-5, momentum: 1.0 };
+    loopgan::ops::batch_norm2d(&x, &ones(), &beta, &mut rm, &mut rv, &p, Mode::Train).unwrap();
+    let rv = rv.to_vec().unwrap();
+    for c in 0..2 {
+        let unbiased = exact[c].1 * 256.0 / 255.0;
+        assert!((rv[c] as f64 - unbiased).abs() < 1e-4 * unbiased, "channel {c}: var {} vs {unbiased}", rv[c]);
+    }
+}

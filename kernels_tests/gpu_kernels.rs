@@ -1,0 +1,94 @@
+//! Every WGSL kernel against the CPU reference, forward and backward, at the
+//! model's shapes (a batch slice of 2) and at awkward ones. Tolerance per tensor:
+//! max|gpu − cpu| ≤ 1e-5 + 1e-4·max|cpu| (batch-norm gradients: rtol 1e-3).
+
+mod common;
+
+use common::{assert_rows, cases_of, check_cases, gpu_available};
+use loopgan::audit::cases::OpCase;
+use loopgan::shape::{Conv2d, Mode};
+use loopgan::{ops, Backend, Tensor};
+
+const BATCH: usize = 2;
+
+#[test]
+fn conv2d_matches_cpu() {
+    if gpu_available() {
+        let cases = cases_of("conv2d", BATCH);
+        assert!(cases.len() >= 12, "model and awkward conv cases");
+        assert_rows(&check_cases(&cases, Backend::Gpu));
+    }
+}
+
+#[test]
+fn conv_transpose2d_matches_cpu() {
+    if gpu_available() {
+        assert_rows(&check_cases(&cases_of("conv_transpose2d", BATCH), Backend::Gpu));
+    }
+}
+
+#[test]
+fn batch_norm2d_matches_cpu() {
+    if gpu_available() {
+        assert_rows(&check_cases(&cases_of("batch_norm2d", BATCH), Backend::Gpu));
+    }
+}
+
+#[test]
+fn leaky_relu_matches_cpu() {
+    if gpu_available() {
+        assert_rows(&check_cases(&cases_of("leaky_relu", BATCH), Backend::Gpu));
+    }
+}
+
+/// The layer the note's GFLOP/s figures are for, at the full batch of 64 (forward and
+/// both gradients), and the first layer's weight gradient at batch 16, whose long
+/// reduction (16·32·32) exercises the split-K path.
+#[test]
+fn conv2d_full_batch_layers_match_cpu() {
+    if gpu_available() {
+        let conv = |n, ci, h, co| OpCase::Conv2d {
+            x: vec![n, ci, h, h],
+            weight: vec![co, ci, 4, 4],
+            bias: false,
+            p: Conv2d::new(2, 1),
+        };
+        let cases = vec![
+            ("enc3 batch 64".to_string(), conv(64, 128, 16, 256)),
+            ("enc1 batch 16".to_string(), conv(16, 3, 64, 64)),
+        ];
+        assert_rows(&check_cases(&cases, Backend::Gpu));
+    }
+}
+
+fn bits(t: &Tensor) -> Vec<u32> {
+    t.to_vec().unwrap().iter().map(|v| v.to_bits()).collect()
+}
+
+/// Reductions use no float atomics: the same inputs give the same bits every time.
+#[test]
+fn reductions_are_deterministic() {
+    if !gpu_available() {
+        return;
+    }
+    let n = 8 * 3 * 32 * 32;
+    let xs: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1013) as f32 / 101.0 - 5.0).collect();
+    let x = Tensor::new(&[8, 3, 32, 32], xs, Backend::Gpu).unwrap();
+    let w =
+        Tensor::new(&[16, 3, 4, 4], (0..768).map(|i| (i % 17) as f32 / 17.0 - 0.5).collect(), Backend::Gpu).unwrap();
+    let p = Conv2d::new(2, 1);
+    let y = ops::conv2d(&x, &w, None, &p).unwrap();
+    let dy = Tensor::new(y.shape(), vec![0.25; y.numel()], Backend::Gpu).unwrap();
+    let run = || {
+        let g = ops::conv2d_backward(&x, &w, &dy, true, &p).unwrap();
+        let (gamma, beta) =
+            (Tensor::new(&[3], vec![1.0; 3], Backend::Gpu).unwrap(), Tensor::zeros(&[3], Backend::Gpu).unwrap());
+        let (mut rm, mut rv) =
+            (Tensor::zeros(&[3], Backend::Gpu).unwrap(), Tensor::new(&[3], vec![1.0; 3], Backend::Gpu).unwrap());
+        let (yb, saved) =
+            ops::batch_norm2d(&x, &gamma, &beta, &mut rm, &mut rv, &Default::default(), Mode::Train).unwrap();
+        let gb = ops::batch_norm2d_backward(&x, &x, &gamma, &saved, Mode::Train).unwrap();
+        [bits(&g.weight), bits(g.bias.as_ref().unwrap()), bits(&yb), bits(&gb.weight), bits(&gb.x), bits(&rv)]
+    };
+    assert_eq!(run(), run());
+}

@@ -1,0 +1,236 @@
+//! `loopgan audit`: every kernel checked against a reference (DESIGN.md §9).
+//!
+//! Without golden files, each case runs forward and backward on the tested
+//! backend and on its reference: the GPU against the CPU backend, the CPU
+//! backend against the direct f64 loops. With `--golden DIR`, each case file
+//! made by another framework is run on each chosen backend against its
+//! expected tensors.
+
+pub mod cases;
+pub mod compare;
+pub mod eval;
+pub mod golden;
+
+use crate::tensor::Backend;
+use crate::Result;
+pub use compare::{compare, Comparison, Tol};
+use serde_json::json;
+
+/// Tolerance for the kernel table: as for golden cases (DESIGN.md §9).
+pub fn kernel_tolerance(op: &cases::OpCase, tensor: &str) -> Tol {
+    golden::tolerance(op, tensor)
+}
+
+/// One tensor of one case on one backend.
+#[derive(Clone, Debug)]
+pub struct Row {
+    /// Case name (golden: the file name without `.safetensors`).
+    pub case: String,
+    pub op: &'static str,
+    /// Shapes and parameters, for the table.
+    pub shape: String,
+    /// `y`, `grad_x`, … or `error` when the op refused to run.
+    pub tensor: &'static str,
+    /// The backend under test.
+    pub backend: Backend,
+    /// What it was compared with: `cpu`, `direct-f64` or `golden`.
+    pub reference: &'static str,
+    pub tol: Tol,
+    pub cmp: Option<Comparison>,
+    /// The error message when the op failed.
+    pub error: Option<String>,
+}
+
+impl Row {
+    pub fn pass(&self) -> bool {
+        self.cmp.as_ref().is_some_and(|c| c.pass)
+    }
+}
+
+fn error_row(
+    case: &str,
+    op: &'static str,
+    shape: String,
+    backend: Backend,
+    reference: &'static str,
+    e: crate::Error,
+) -> Row {
+    Row {
+        case: case.into(),
+        op,
+        shape,
+        tensor: "error",
+        backend,
+        reference,
+        tol: Tol::new(0.0, 0.0),
+        cmp: None,
+        error: Some(e.to_string()),
+    }
+}
+
+/// Runs one generated case on `backend` against its reference.
+pub fn check_case(name: &str, case: &cases::OpCase, seed: u64, backend: Backend) -> Vec<Row> {
+    let reference = if backend == Backend::Gpu { "cpu" } else { "direct-f64" };
+    let run = || -> Result<Vec<Row>> {
+        let inputs = cases::make_inputs(case, seed)?;
+        let got = eval::on_backend(case, &inputs, backend)?;
+        let want: eval::Outputs<f64> = match backend {
+            Backend::Gpu => eval::on_backend(case, &inputs, Backend::Cpu)?
+                .into_iter()
+                .map(|(n, v)| (n, compare::widen(&v)))
+                .collect(),
+            Backend::Cpu => eval::direct(case, &inputs)?,
+        };
+        Ok(got
+            .iter()
+            .zip(&want)
+            .map(|((tensor, g), (_, w))| {
+                let tol = kernel_tolerance(case, tensor);
+                Row {
+                    case: name.into(),
+                    op: case.op_name(),
+                    shape: case.describe(),
+                    tensor,
+                    backend,
+                    reference,
+                    tol,
+                    cmp: Some(compare(&compare::widen(g), w, tol)),
+                    error: None,
+                }
+            })
+            .collect())
+    };
+    run().unwrap_or_else(|e| vec![error_row(name, case.op_name(), case.describe(), backend, reference, e)])
+}
+
+/// The kernel table's cases: the model's layers at batch `batch`, then the awkward shapes.
+pub fn kernel_cases(batch: usize) -> Vec<(String, cases::OpCase)> {
+    let mut v = cases::model_cases(batch);
+    v.extend(cases::awkward_cases());
+    v
+}
+
+/// Runs one golden case on `backend` against its expected tensors.
+pub fn check_golden(case: &golden::GoldenCase, backend: Backend) -> Vec<Row> {
+    let shape = case.op.describe();
+    match eval::on_backend(&case.op, &case.inputs, backend) {
+        Err(e) => vec![error_row(&case.name, case.op.op_name(), shape, backend, "golden", e)],
+        Ok(got) => case
+            .expected
+            .iter()
+            .map(|(tensor, want)| {
+                let tol = golden::tolerance(&case.op, tensor);
+                let cmp = match got.iter().find(|(n, _)| n == tensor) {
+                    Some((_, g)) => compare(&compare::widen(g), &compare::widen(want), tol),
+                    None => compare(&[], &compare::widen(want), tol),
+                };
+                Row {
+                    case: case.name.clone(),
+                    op: case.op.op_name(),
+                    shape: shape.clone(),
+                    tensor,
+                    backend,
+                    reference: "golden",
+                    tol,
+                    cmp: Some(cmp),
+                    error: None,
+                }
+            })
+            .collect(),
+    }
+}
+
+/// Everything one `loopgan audit` run checked.
+#[derive(Default)]
+pub struct Report {
+    /// The GPU adapter, when the GPU was audited.
+    pub adapter: Option<String>,
+    pub kernels: Vec<Row>,
+    pub golden: Vec<Row>,
+}
+
+impl Report {
+    /// Whether every row passed (and something was checked).
+    pub fn pass(&self) -> bool {
+        let all = self.kernels.iter().chain(&self.golden);
+        all.clone().count() > 0 && all.into_iter().all(Row::pass)
+    }
+
+    /// The table as text, one line per row.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        for (title, rows) in [("kernels", &self.kernels), ("golden cases", &self.golden)] {
+            if rows.is_empty() {
+                continue;
+            }
+            s += &format!(
+                "{title}\n{:<28} {:<17} {:<16} {:<3} {:<10} {:>10} {:>10} {:>10}  result\n",
+                "case", "op", "tensor", "on", "vs", "max|err|", "bound", "max|ref|"
+            );
+            for r in rows {
+                match (&r.cmp, &r.error) {
+                    (Some(c), _) => {
+                        s += &format!(
+                            "{:<28} {:<17} {:<16} {:<3} {:<10} {:>10.3e} {:>10.3e} {:>10.3e}  {}\n",
+                            r.case,
+                            r.op,
+                            r.tensor,
+                            r.backend,
+                            r.reference,
+                            c.max_abs_err,
+                            c.bound,
+                            c.max_abs_expected,
+                            if c.pass { "ok".to_string() } else { format!("FAIL {}", c) }
+                        );
+                    }
+                    (None, e) => {
+                        s += &format!(
+                            "{:<28} {:<17} {:<16} {:<3} {:<10} FAIL {}\n",
+                            r.case,
+                            r.op,
+                            r.tensor,
+                            r.backend,
+                            r.reference,
+                            e.as_deref().unwrap_or("")
+                        );
+                    }
+                }
+            }
+            s += "\n";
+        }
+        let (n, f) =
+            self.kernels.iter().chain(&self.golden).fold((0, 0), |(n, f), r| (n + 1, f + (!r.pass()) as usize));
+        s +=
+            &format!("{} of {n} checks passed{}\n", n - f, if f > 0 { format!(", {f} FAILED") } else { String::new() });
+        s
+    }
+
+    /// The documented JSON (see README: "Audit JSON").
+    pub fn to_json(&self) -> serde_json::Value {
+        let row = |r: &Row, golden: bool| {
+            let c = r.cmp.as_ref();
+            let mut v = json!({
+                "case": r.case, "op": r.op, "backend": r.backend.to_string(), "tensor": r.tensor,
+                "max_abs_err": c.map(|c| c.max_abs_err).filter(|e| e.is_finite()),
+                "max_abs_expected": c.map(|c| c.max_abs_expected),
+                "pass": r.pass(),
+            });
+            if !golden {
+                v["shape"] = json!(r.shape);
+                v["reference"] = json!(r.reference);
+                v["atol"] = json!(r.tol.atol);
+                v["rtol"] = json!(r.tol.rtol);
+            }
+            if let Some(e) = &r.error {
+                v["error"] = json!(e);
+            }
+            v
+        };
+        json!({
+            "adapter": self.adapter,
+            "kernels": self.kernels.iter().map(|r| row(r, false)).collect::<Vec<_>>(),
+            "golden": self.golden.iter().map(|r| row(r, true)).collect::<Vec<_>>(),
+            "pass": self.pass(),
+        })
+    }
+}

@@ -1,0 +1,10 @@
+//! The wgpu backend: one context per process (adapter choice, pipeline cache,
+//! buffer pool, the open command encoder) and one launcher per shader family.
+
+pub mod batch_norm;
+pub mod context;
+pub mod conv;
+pub mod leaky_relu;
+pub mod reduce;
+
+pub use context::{adapters, context, GpuBuffer, GpuContext, Kernel};

@@ -1,0 +1,18 @@
+//! loopgan: place recognition across seasons with coupled GANs, on hand-written
+//! WGSL compute kernels verified against a rayon CPU reference.
+//!
+//! Layers: [`shape`] (parameters and shape arithmetic), [`cpu`] (the reference),
+//! [`gpu`] (wgpu context and kernel launchers), [`tensor`] and [`ops`] (the
+//! dispatch layer), [`audit`] (kernel verification against the reference and
+//! against golden files from other frameworks).
+
+pub mod audit;
+pub mod cpu;
+pub mod error;
+pub mod gpu;
+pub mod ops;
+pub mod shape;
+pub mod tensor;
+
+pub use error::{Error, Result};
+pub use tensor::{Backend, Tensor};

@@ -1,0 +1,114 @@
+//! The `loopgan` command line: parses, calls the library, prints.
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand, ValueEnum};
+use loopgan::audit::{self, golden, Report};
+use loopgan::{gpu, Backend};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "loopgan",
+    version,
+    about = "Place recognition across seasons with coupled GANs on hand-written WGSL kernels"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum AuditBackend {
+    Gpu,
+    Cpu,
+    All,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// List the GPU adapters wgpu sees, in the order loopgan prefers them.
+    Adapters,
+    /// Check every kernel, forward and backward, against a reference.
+    Audit {
+        /// gpu: the WGSL kernels against the CPU backend; cpu: the CPU backend against direct f64 loops.
+        #[arg(long, value_enum, default_value = "gpu")]
+        backend: AuditBackend,
+        /// Also check every *.safetensors golden case in this folder (DESIGN.md §9).
+        #[arg(long)]
+        golden: Option<PathBuf>,
+        /// Write the results as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Batch size of the model-shape cases (the model trains at 64).
+        #[arg(long, default_value_t = 4)]
+        batch: usize,
+        /// Skip the generated kernel table (only with --golden).
+        #[arg(long)]
+        golden_only: bool,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().cmd {
+        Cmd::Adapters => {
+            let list = gpu::adapters();
+            if list.is_empty() {
+                println!("no adapters: install a Vulkan driver (`apt-get install mesa-vulkan-drivers` gives lavapipe) or use --backend cpu");
+            }
+            for (i, a) in list.iter().enumerate() {
+                println!(
+                    "{i}: {} ({:?}, {:?}, driver {} {})",
+                    a.name, a.backend, a.device_type, a.driver, a.driver_info
+                );
+            }
+            if let Ok(ctx) = gpu::context() {
+                println!("chosen: {} (set LOOPGAN_ADAPTER=<part of a name> to force another)", ctx.adapter_name());
+            }
+            Ok(())
+        }
+        Cmd::Audit { backend, golden, json, batch, golden_only } => {
+            if golden_only && golden.is_none() {
+                bail!("--golden-only needs --golden DIR");
+            }
+            if batch == 0 {
+                bail!("--batch must be at least 1");
+            }
+            let backends: Vec<Backend> = match backend {
+                AuditBackend::Gpu => vec![Backend::Gpu],
+                AuditBackend::Cpu => vec![Backend::Cpu],
+                AuditBackend::All => vec![Backend::Gpu, Backend::Cpu],
+            };
+            let mut report = Report::default();
+            if backends.contains(&Backend::Gpu) {
+                let ctx = gpu::context()
+                    .context("auditing the GPU backend (use --backend cpu to audit only the CPU reference)")?;
+                report.adapter = Some(ctx.adapter_name());
+                eprintln!("adapter: {}", ctx.adapter_name());
+            }
+            let cases = if golden_only { Vec::new() } else { audit::kernel_cases(batch) };
+            for &b in &backends {
+                for (i, (name, case)) in cases.iter().enumerate() {
+                    report.kernels.extend(audit::check_case(name, case, 1000 + i as u64, b));
+                }
+            }
+            if let Some(dir) = &golden {
+                let loaded = golden::list(dir)?.iter().map(|p| golden::load(p)).collect::<Result<Vec<_>, _>>()?;
+                for &b in &backends {
+                    for case in &loaded {
+                        report.golden.extend(audit::check_golden(case, b));
+                    }
+                }
+            }
+            print!("{}", report.table());
+            if let Some(path) = json {
+                let text = serde_json::to_string_pretty(&report.to_json())?;
+                std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("wrote {}", path.display());
+            }
+            if !report.pass() {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,170 @@
+//! Tensors: a shape and f32 storage that lives on one backend.
+//!
+//! Moving between backends is always explicit ([`Tensor::to_backend`]); an op
+//! given tensors from two backends is an error, never a silent copy.
+
+use crate::error::{shape_err, Error, Result};
+use crate::gpu::{self, GpuBuffer};
+
+/// Where a tensor's values live.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Backend {
+    /// Host memory; ops run on the rayon reference.
+    Cpu,
+    /// A wgpu buffer; ops run as WGSL kernels.
+    Gpu,
+}
+
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
+        })
+    }
+}
+
+/// The values of a tensor, row-major.
+pub enum Storage {
+    Cpu(Vec<f32>),
+    Gpu(GpuBuffer),
+}
+
+/// An f32 tensor, row-major (NCHW for images).
+pub struct Tensor {
+    shape: Vec<usize>,
+    storage: Storage,
+}
+
+impl Clone for Tensor {
+    /// A deep copy on the same backend.
+    fn clone(&self) -> Self {
+        let storage = match &self.storage {
+            Storage::Cpu(v) => Storage::Cpu(v.clone()),
+            Storage::Gpu(b) => Storage::Gpu(gpu::context().expect("a GPU tensor implies a context").copy(b)),
+        };
+        Tensor { shape: self.shape.clone(), storage }
+    }
+}
+
+impl std::fmt::Debug for Tensor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Tensor({:?}, {})", self.shape, self.backend())
+    }
+}
+
+impl Tensor {
+    /// A CPU tensor from values; `data.len()` must equal the product of `shape`.
+    pub fn from_vec(shape: &[usize], data: Vec<f32>) -> Result<Self> {
+        let n: usize = shape.iter().product();
+        if n != data.len() {
+            return shape_err("tensor", format!("shape {shape:?} needs {n} values, got {}", data.len()));
+        }
+        Ok(Tensor { shape: shape.to_vec(), storage: Storage::Cpu(data) })
+    }
+
+    /// Values on `backend`.
+    pub fn new(shape: &[usize], data: Vec<f32>, backend: Backend) -> Result<Self> {
+        Tensor::from_vec(shape, data)?.to_backend(backend)
+    }
+
+    /// Zeros on `backend`.
+    pub fn zeros(shape: &[usize], backend: Backend) -> Result<Self> {
+        let n = shape.iter().product();
+        let storage = match backend {
+            Backend::Cpu => Storage::Cpu(vec![0.0; n]),
+            Backend::Gpu => Storage::Gpu(gpu::context()?.zeros(n)),
+        };
+        Ok(Tensor { shape: shape.to_vec(), storage })
+    }
+
+    pub(crate) fn from_gpu(shape: Vec<usize>, buf: GpuBuffer) -> Self {
+        debug_assert_eq!(shape.iter().product::<usize>(), buf.len());
+        Tensor { shape, storage: Storage::Gpu(buf) }
+    }
+
+    pub(crate) fn from_cpu(shape: Vec<usize>, data: Vec<f32>) -> Self {
+        debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+        Tensor { shape, storage: Storage::Cpu(data) }
+    }
+
+    /// The shape, outermost dimension first.
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    /// Number of values.
+    pub fn numel(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// Where the values live.
+    pub fn backend(&self) -> Backend {
+        match self.storage {
+            Storage::Cpu(_) => Backend::Cpu,
+            Storage::Gpu(_) => Backend::Gpu,
+        }
+    }
+
+    /// The storage.
+    pub fn storage(&self) -> &Storage {
+        &self.storage
+    }
+
+    pub(crate) fn storage_mut(&mut self) -> &mut Storage {
+        &mut self.storage
+    }
+
+    /// The values if on the CPU.
+    pub fn cpu_data(&self) -> Option<&[f32]> {
+        match &self.storage {
+            Storage::Cpu(v) => Some(v),
+            Storage::Gpu(_) => None,
+        }
+    }
+
+    /// The buffer if on the GPU.
+    pub fn gpu_buffer(&self) -> Option<&GpuBuffer> {
+        match &self.storage {
+            Storage::Gpu(b) => Some(b),
+            Storage::Cpu(_) => None,
+        }
+    }
+
+    /// Copies the values to the host (downloading from the GPU: submits pending work).
+    pub fn to_vec(&self) -> Result<Vec<f32>> {
+        match &self.storage {
+            Storage::Cpu(v) => Ok(v.clone()),
+            Storage::Gpu(b) => gpu::context()?.download(b),
+        }
+    }
+
+    /// This tensor on `backend` (a copy; the same values).
+    pub fn to_backend(&self, backend: Backend) -> Result<Tensor> {
+        let storage = match (&self.storage, backend) {
+            (Storage::Cpu(v), Backend::Cpu) => Storage::Cpu(v.clone()),
+            (Storage::Cpu(v), Backend::Gpu) => Storage::Gpu(gpu::context()?.upload(v)),
+            (Storage::Gpu(_), Backend::Cpu) => Storage::Cpu(self.to_vec()?),
+            (Storage::Gpu(b), Backend::Gpu) => Storage::Gpu(gpu::context()?.copy(b)),
+        };
+        Ok(Tensor { shape: self.shape.clone(), storage })
+    }
+
+    /// The same values under another shape with as many elements.
+    pub fn reshape(self, shape: &[usize]) -> Result<Tensor> {
+        if shape.iter().product::<usize>() != self.numel() {
+            return shape_err("reshape", format!("cannot view {:?} as {shape:?}", self.shape));
+        }
+        Ok(Tensor { shape: shape.to_vec(), storage: self.storage })
+    }
+}
+
+/// The one backend all `tensors` share, or [`Error::BackendMismatch`] naming them.
+pub fn common_backend(op: &'static str, tensors: &[(&str, &Tensor)]) -> Result<Backend> {
+    let first = tensors.first().map_or(Backend::Cpu, |t| t.1.backend());
+    if tensors.iter().all(|t| t.1.backend() == first) {
+        return Ok(first);
+    }
+    let detail = tensors.iter().map(|(n, t)| format!("{n} on {}", t.backend())).collect::<Vec<_>>().join(", ");
+    Err(Error::BackendMismatch { op, detail })
+}
