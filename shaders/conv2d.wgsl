@@ -21,6 +21,7 @@ struct Params {
 @group(0) @binding(6) var<storage, read_write> partial: array<f32>;
 
 // out = conv(image, weight) + bias. GEMM M = n·ho·wo (x), N = c_out (y), K = c_in·kh·kw.
+// Per-pixel state lives in vec4 lanes (not arrays) so it stays in registers.
 @compute @workgroup_size(16, 4, 1)
 fn forward(@builtin(global_invocation_id) gid: vec3<u32>) {
     let tile = gid.x + gid.z * P.groups_x * 16u;
@@ -33,39 +34,53 @@ fn forward(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let kk = P.kh * P.kw;
     let k_total = P.c_in * kk;
-    var n_of: array<u32, 4>;
-    var r_of: array<u32, 4>;
-    var iy0: array<i32, 4>;
-    var ix0: array<i32, 4>;
-    for (var j = 0u; j < 4u; j++) {
-        let m = min(m0 + j, m_total - 1u);
-        n_of[j] = m / plane;
-        r_of[j] = m % plane;
-        iy0[j] = i32((r_of[j] / P.wo) * P.stride) - i32(P.pad);
-        ix0[j] = i32((r_of[j] % P.wo) * P.stride) - i32(P.pad);
-    }
-    var wrow: array<u32, 4>;
-    for (var i = 0u; i < 4u; i++) {
-        wrow[i] = min(co0 + i, P.c_out - 1u) * k_total;
-    }
-    var acc: array<vec4<f32>, 4>;
+    let hw = P.h * P.w;
+    let m = min(vec4<u32>(m0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(m_total - 1u));
+    let n_of = m / plane;
+    let r_of = m % plane;
+    let iy0 = vec4<i32>((r_of / P.wo) * P.stride) - i32(P.pad);
+    let ix0 = vec4<i32>((r_of % P.wo) * P.stride) - i32(P.pad);
+    let base = n_of * (P.c_in * hw);
+    let wrow = min(vec4<u32>(co0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(P.c_out - 1u)) * k_total;
+    let hi = vec4<i32>(i32(P.h));
+    let wi = vec4<i32>(i32(P.w));
+    var a0 = vec4<f32>(0.0);
+    var a1 = vec4<f32>(0.0);
+    var a2 = vec4<f32>(0.0);
+    var a3 = vec4<f32>(0.0);
     for (var ci = 0u; ci < P.c_in; ci++) {
+        let cbase = base + ci * hw;
         for (var ky = 0u; ky < P.kh; ky++) {
+            let iy = iy0 + i32(ky);
+            let row_ok = iy >= vec4<i32>(0) & iy < hi;
+            let rbase = cbase + vec4<u32>(max(iy, vec4<i32>(0))) * P.w;
             for (var kx = 0u; kx < P.kw; kx++) {
                 let kidx = ci * kk + ky * P.kw + kx;
-                let wv = vec4<f32>(weight[wrow[0] + kidx], weight[wrow[1] + kidx],
-                                   weight[wrow[2] + kidx], weight[wrow[3] + kidx]);
-                for (var j = 0u; j < 4u; j++) {
-                    let iy = iy0[j] + i32(ky);
-                    let ix = ix0[j] + i32(kx);
-                    let inside = iy >= 0 && iy < i32(P.h) && ix >= 0 && ix < i32(P.w);
-                    let idx = ((n_of[j] * P.c_in + ci) * P.h + u32(max(iy, 0))) * P.w + u32(max(ix, 0));
-                    let v = select(0.0, image[select(0u, idx, inside)], inside);
-                    acc[j] += v * wv;
-                }
+                let wv = vec4<f32>(weight[wrow.x + kidx], weight[wrow.y + kidx],
+                                   weight[wrow.z + kidx], weight[wrow.w + kidx]);
+                let ix = ix0 + i32(kx);
+                let ok = row_ok & ix >= vec4<i32>(0) & ix < wi;
+                let idx = select(vec4<u32>(0u), rbase + vec4<u32>(max(ix, vec4<i32>(0))), ok);
+                let v = select(vec4<f32>(0.0), vec4<f32>(image[idx.x], image[idx.y], image[idx.z], image[idx.w]), ok);
+                a0 += v.x * wv;
+                a1 += v.y * wv;
+                a2 += v.z * wv;
+                a3 += v.w * wv;
             }
         }
     }
+    var b = vec4<f32>(0.0);
+    if (P.has_bias != 0u) {
+        let c = min(vec4<u32>(co0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(P.c_out - 1u));
+        b = vec4<f32>(bias[c.x], bias[c.y], bias[c.z], bias[c.w]);
+    }
+    store_tile(m0, m_total, co0, n_of, r_of, plane, a0 + b, a1 + b, a2 + b, a3 + b);
+}
+
+// Writes acc_j (4 channels from co0) for the valid pixels j of a tile.
+fn store_tile(m0: u32, m_total: u32, co0: u32, n_of: vec4<u32>, r_of: vec4<u32>, plane: u32,
+              a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>) {
+    let accs = array<vec4<f32>, 4>(a0, a1, a2, a3);
     for (var j = 0u; j < 4u; j++) {
         if (m0 + j >= m_total) {
             break;
@@ -73,11 +88,7 @@ fn forward(@builtin(global_invocation_id) gid: vec3<u32>) {
         for (var i = 0u; i < 4u; i++) {
             let co = co0 + i;
             if (co < P.c_out) {
-                var v = acc[j][i];
-                if (P.has_bias != 0u) {
-                    v += bias[co];
-                }
-                out[(n_of[j] * P.c_out + co) * plane + r_of[j]] = v;
+                out[(n_of[j] * P.c_out + co) * plane + r_of[j]] = accs[j][i];
             }
         }
     }

@@ -15,8 +15,6 @@ than hand-derived formulas, so they are independent of whatever derivation the
 Rust code uses.
 """
 
-import json
-import struct
 import zlib
 from pathlib import Path
 
@@ -28,7 +26,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from safetensors import safe_open  # noqa: E402
-from safetensors.numpy import load_file  # noqa: E402
+from safetensors.numpy import load_file, save_file  # noqa: E402
 
 OUT_DIR = Path(__file__).resolve().parent
 BASE_SEED = 20240611
@@ -180,33 +178,10 @@ def assert_close(got, want, what, tol=1e-10):
 # ---------------------------------------------------------------------------
 
 
-def save_safetensors(path, tensors, metadata):
-    # Hand-written instead of safetensors.numpy.save_file: the library stores
-    # metadata in a Rust HashMap, so its header key order changes from run to
-    # run.  Sorting everything here makes the files byte-for-byte reproducible.
-    # Layout (the standard one): u64 LE header length, JSON header padded with
-    # spaces to a multiple of 8, then the raw little-endian tensor bytes.
-    header = {"__metadata__": dict(sorted(metadata.items()))}
-    chunks, offset = [], 0
-    for name in sorted(tensors):
-        data = np.ascontiguousarray(tensors[name], dtype="<f4").tobytes()
-        header[name] = {"dtype": "F32", "shape": list(tensors[name].shape),
-                        "data_offsets": [offset, offset + len(data)]}
-        chunks.append(data)
-        offset += len(data)
-    hbytes = json.dumps(header, separators=(",", ":")).encode()
-    hbytes += b" " * (-len(hbytes) % 8)
-    with open(path, "wb") as f:
-        f.write(struct.pack("<Q", len(hbytes)))
-        f.write(hbytes)
-        for c in chunks:
-            f.write(c)
-
-
 def write_case(name, meta, inputs, expected):
     tensors = {k: f32(v) for k, v in {**inputs, **expected}.items()}
     meta = {k: str(v) for k, v in meta.items()}
-    save_safetensors(OUT_DIR / f"{name}.safetensors", tensors, meta)
+    save_file(tensors, str(OUT_DIR / f"{name}.safetensors"), metadata=meta)
 
 
 def conv2d_case(name, n, cin, h, w, cout, k, stride, padding, bias):

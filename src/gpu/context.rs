@@ -77,8 +77,11 @@ const MAX_RECORDED: usize = 4096;
 /// wgpu's per-dimension workgroup-count limit.
 pub const MAX_GROUPS: u32 = 65535;
 
-fn instance() -> wgpu::Instance {
-    wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env())
+/// An instance for `backends`, unless `WGPU_BACKEND` in the environment says otherwise.
+fn instance(backends: wgpu::Backends) -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends;
+    wgpu::Instance::new(desc.with_env())
 }
 
 fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
@@ -98,11 +101,11 @@ fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
 
 /// Adapters of the primary backends (Vulkan, Metal, DX12), or of the others
 /// (OpenGL) when there are none: lavapipe shows up under both Vulkan and GL,
-/// and probing GL prints warnings on headless machines.
-fn enumerate(inst: &wgpu::Instance) -> Vec<wgpu::Adapter> {
-    let mut all = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::PRIMARY));
+/// and even creating a GL instance prints warnings on headless machines.
+fn enumerate() -> Vec<wgpu::Adapter> {
+    let mut all = pollster::block_on(instance(wgpu::Backends::PRIMARY).enumerate_adapters(wgpu::Backends::all()));
     if all.is_empty() {
-        all = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::SECONDARY));
+        all = pollster::block_on(instance(wgpu::Backends::SECONDARY).enumerate_adapters(wgpu::Backends::all()));
     }
     all.sort_by_key(|a| rank(&a.get_info()));
     all
@@ -110,12 +113,11 @@ fn enumerate(inst: &wgpu::Instance) -> Vec<wgpu::Adapter> {
 
 /// The adapters loopgan can use, in the order it prefers them.
 pub fn adapters() -> Vec<wgpu::AdapterInfo> {
-    enumerate(&instance()).iter().map(|a| a.get_info()).collect()
+    enumerate().iter().map(|a| a.get_info()).collect()
 }
 
 fn build() -> Result<GpuContext> {
-    let inst = instance();
-    let all = enumerate(&inst);
+    let all = enumerate();
     let adapter = match std::env::var("LOOPGAN_ADAPTER") {
         Ok(want) if !want.is_empty() => {
             let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
