@@ -10,8 +10,10 @@ pub mod audit;
 pub mod cpu;
 pub mod error;
 pub mod gpu;
+pub mod nn;
 pub mod ops;
 pub mod shape;
+pub mod tape;
 pub mod tensor;
 
 pub use error::{Error, Result};

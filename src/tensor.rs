@@ -150,6 +150,14 @@ impl Tensor {
         Ok(Tensor { shape: self.shape.clone(), storage })
     }
 
+    /// The single value of a one-element tensor (e.g. a loss `[]`); downloads from the GPU.
+    pub fn item(&self) -> Result<f32> {
+        if self.numel() != 1 {
+            return shape_err("item", format!("tensor of shape {:?} has {} values, not one", self.shape, self.numel()));
+        }
+        Ok(self.to_vec()?[0])
+    }
+
     /// The same values under another shape with as many elements.
     pub fn reshape(self, shape: &[usize]) -> Result<Tensor> {
         if shape.iter().product::<usize>() != self.numel() {

@@ -2,10 +2,14 @@
 //!
 //! These functions define what every op means; the GPU kernels are tested
 //! against them, and they are in turn tested against the direct f64 loops of
-//! [`direct`].
+//! [`direct`] and finite differences.
 
 pub mod batch_norm;
 pub mod conv;
 pub mod direct;
+pub mod elementwise;
 pub mod gemm;
 pub mod leaky_relu;
+pub mod linear;
+pub mod loss;
+pub mod optim;

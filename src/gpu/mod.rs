@@ -4,7 +4,11 @@
 pub mod batch_norm;
 pub mod context;
 pub mod conv;
+pub mod elementwise;
 pub mod leaky_relu;
+pub mod linear;
+pub mod loss;
+pub mod optim;
 pub mod reduce;
 
 pub use context::{adapters, context, GpuBuffer, GpuContext, Kernel};

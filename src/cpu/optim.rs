@@ -1,0 +1,35 @@
+//! Optimizer updates on the CPU, in place.
+
+use rayon::prelude::*;
+
+/// Adam hyper-parameters and the step's bias corrections.
+#[derive(Clone, Copy, Debug)]
+pub struct AdamStep {
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    /// L2 penalty added to the gradient (PyTorch `Adam(weight_decay=…)`).
+    pub weight_decay: f32,
+    /// `1 − β1^t` and `1 − β2^t` for the step number t ≥ 1.
+    pub bias1: f32,
+    pub bias2: f32,
+}
+
+/// One Adam step: `g' = g + wd·w; m = β1·m + (1−β1)·g'; v = β2·v + (1−β2)·g'²;
+/// w −= lr·(m/bias1) / (√(v/bias2) + ε)`.
+pub fn adam(w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: &AdamStep) {
+    w.par_iter_mut().zip(g).zip(m.par_iter_mut().zip(v.par_iter_mut())).for_each(|((w, &g), (m, v))| {
+        let g = g + s.weight_decay * *w;
+        *m = s.beta1 * *m + (1.0 - s.beta1) * g;
+        *v = s.beta2 * *v + (1.0 - s.beta2) * g * g;
+        let mh = *m / s.bias1;
+        let vh = *v / s.bias2;
+        *w -= s.lr * mh / (vh.sqrt() + s.eps);
+    });
+}
+
+/// Plain SGD: `w −= lr·(g + wd·w)`.
+pub fn sgd(w: &mut [f32], g: &[f32], lr: f32, weight_decay: f32) {
+    w.par_iter_mut().zip(g).for_each(|(w, &g)| *w -= lr * (g + weight_decay * *w));
+}

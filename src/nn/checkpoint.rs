@@ -1,0 +1,160 @@
+//! Checkpoints: one safetensors file of named f32 tensors with metadata `config`
+//! (JSON), `step` and a CRC-32 of the tensor data, written atomically (a temp file
+//! in the same folder, synced, then renamed over the old one), so a crash never
+//! leaves a broken checkpoint. Loading checks names, shapes, the checksum and
+//! finiteness, and every error names the file and the tensor.
+
+use crate::error::{Error, Result};
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// A loaded checkpoint.
+#[derive(Clone, Debug)]
+pub struct Checkpoint {
+    pub path: PathBuf,
+    /// The `config` metadata (at least the model's sizes).
+    pub config: serde_json::Value,
+    /// The `step` metadata.
+    pub step: u64,
+    /// Other metadata, as stored.
+    pub metadata: HashMap<String, String>,
+    /// Tensors by name: (shape, values).
+    pub tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+}
+
+fn ferr(path: &Path, msg: impl Into<String>) -> Error {
+    Error::File { path: path.display().to_string(), msg: msg.into() }
+}
+
+fn crc_of<'a>(tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    for (name, bytes) in tensors {
+        h.update(name.as_bytes());
+        h.update(bytes);
+    }
+    h.finalize()
+}
+
+/// Writes `tensors` (name, shape, values) with `config`, `step` and `extra` metadata to
+/// `path` atomically. A non-finite value is refused, so a diverged run cannot
+/// overwrite a good checkpoint.
+pub fn save(
+    path: &Path,
+    tensors: &[(String, Vec<usize>, Vec<f32>)],
+    config: &serde_json::Value,
+    step: u64,
+    extra: &[(String, String)],
+) -> Result<()> {
+    let mut sorted: Vec<&(String, Vec<usize>, Vec<f32>)> = tensors.iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(&b.0));
+    for (name, shape, v) in &sorted {
+        if v.len() != shape.iter().product::<usize>() {
+            return Err(ferr(path, format!("tensor `{name}`: {} values for shape {shape:?}", v.len())));
+        }
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(ferr(path, format!("refusing to save: tensor `{name}` holds {} at index {i}", v[i])));
+        }
+    }
+    let bytes: Vec<Vec<u8>> = sorted.iter().map(|t| bytemuck::cast_slice::<f32, u8>(&t.2).to_vec()).collect();
+    let crc = crc_of(sorted.iter().zip(&bytes).map(|(t, b)| (t.0.as_str(), b.as_slice())));
+    let mut meta: HashMap<String, String> = extra.iter().cloned().collect();
+    meta.insert("config".into(), config.to_string());
+    meta.insert("step".into(), step.to_string());
+    meta.insert("crc32".into(), format!("{crc:08x}"));
+    let views: Vec<(String, TensorView)> = sorted
+        .iter()
+        .zip(&bytes)
+        .map(|(t, b)| {
+            TensorView::new(Dtype::F32, t.1.clone(), b).map(|v| (t.0.clone(), v)).map_err(|e| ferr(path, e.to_string()))
+        })
+        .collect::<Result<_>>()?;
+    let data = safetensors::serialize(views, &Some(meta)).map_err(|e| ferr(path, format!("serialising: {e}")))?;
+    write_atomic(path, &data)
+}
+
+/// Writes `data` to a temp file beside `path`, syncs it, and renames it over `path`.
+pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().ok_or_else(|| ferr(path, "not a file path"))?.to_string_lossy();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let io = |what: &str, e: std::io::Error| ferr(path, format!("{what}: {e}"));
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(|e| io("creating a temp file beside it", e))?;
+        f.write_all(data).map_err(|e| io("writing", e))?;
+        f.sync_all().map_err(|e| io("syncing", e))?;
+    }
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io("renaming the temp file into place", e)
+    })?;
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// Reads and verifies a checkpoint.
+pub fn load(path: &Path) -> Result<Checkpoint> {
+    let bytes = std::fs::read(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => ferr(path, "no such checkpoint file"),
+        _ => ferr(path, format!("cannot read: {e}")),
+    })?;
+    let st = SafeTensors::deserialize(&bytes)
+        .map_err(|e| ferr(path, format!("not a valid safetensors file (truncated or corrupted?): {e}")))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| ferr(path, format!("bad header: {e}")))?;
+    let metadata: HashMap<String, String> = header.metadata().clone().unwrap_or_default();
+    let mut names: Vec<String> = st.names().into_iter().cloned().collect();
+    names.sort();
+    let mut tensors = BTreeMap::new();
+    let mut hasher_input = Vec::new();
+    for name in &names {
+        let view = st.tensor(name).map_err(|e| ferr(path, format!("tensor `{name}`: {e}")))?;
+        if view.dtype() != Dtype::F32 {
+            return Err(ferr(path, format!("tensor `{name}` has dtype {:?}, expected F32", view.dtype())));
+        }
+        hasher_input.push((name.as_str(), view.data()));
+        let v: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        tensors.insert(name.clone(), (view.shape().to_vec(), v));
+    }
+    if let Some(want) = metadata.get("crc32") {
+        let got = format!("{:08x}", crc_of(hasher_input.into_iter()));
+        if &got != want {
+            return Err(ferr(path, format!("corrupted: tensor data checksum {got} does not match the stored {want}")));
+        }
+    }
+    for (name, (_, v)) in &tensors {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(ferr(path, format!("tensor `{name}` holds {} at index {i}", v[i])));
+        }
+    }
+    let config = match metadata.get("config") {
+        Some(c) => serde_json::from_str(c).map_err(|e| ferr(path, format!("metadata `config` is not JSON: {e}")))?,
+        None => serde_json::Value::Null,
+    };
+    let step = match metadata.get("step") {
+        Some(s) => s.parse().map_err(|_| ferr(path, format!("metadata `step` = {s:?} is not a number")))?,
+        None => 0,
+    };
+    Ok(Checkpoint { path: path.to_path_buf(), config, step, metadata, tensors })
+}
+
+impl Checkpoint {
+    /// The values of tensor `name`, which must have `shape`.
+    pub fn get(&self, name: &str, shape: &[usize]) -> Result<&[f32]> {
+        match self.tensors.get(name) {
+            None => Err(ferr(&self.path, format!("missing tensor `{name}` (shape {shape:?})"))),
+            Some((s, _)) if s != shape => {
+                Err(ferr(&self.path, format!("tensor `{name}` has shape {s:?}, the model expects {shape:?}")))
+            }
+            Some((_, v)) => Ok(v),
+        }
+    }
+
+    /// Whether tensor `name` is present.
+    pub fn has(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+}

@@ -1,0 +1,87 @@
+//! Optimizers: Adam (bias-corrected, optional L2 weight decay, PyTorch semantics)
+//! and plain SGD, on whichever backend the parameters live.
+
+use super::param::Param;
+use crate::cpu::optim::AdamStep;
+use crate::error::{Error, Result};
+use crate::ops;
+use crate::tensor::Tensor;
+
+/// Which update rule, with its hyper-parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum OptimizerKind {
+    Adam { lr: f32, beta1: f32, beta2: f32, eps: f32, weight_decay: f32 },
+    Sgd { lr: f32, weight_decay: f32 },
+}
+
+impl OptimizerKind {
+    /// DESIGN.md §5's default: Adam with lr 2e-4, β 0.5/0.999, ε 1e-8.
+    pub fn adam(lr: f32) -> Self {
+        OptimizerKind::Adam { lr, beta1: 0.5, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
+    }
+
+    /// Plain `w ← w − lr·g`.
+    pub fn sgd(lr: f32) -> Self {
+        OptimizerKind::Sgd { lr, weight_decay: 0.0 }
+    }
+}
+
+/// An optimizer over a fixed set of parameters; their state (Adam's `m`, `v`) lives in
+/// the parameters themselves, the step count here.
+pub struct Optimizer {
+    pub kind: OptimizerKind,
+    /// Steps taken so far (Adam's bias correction uses step + 1 for the next one).
+    pub steps: u64,
+    params: Vec<Param>,
+}
+
+impl Optimizer {
+    pub fn new(kind: OptimizerKind, params: Vec<Param>) -> Self {
+        Optimizer { kind, steps: 0, params }
+    }
+
+    /// The parameters it updates.
+    pub fn params(&self) -> &[Param] {
+        &self.params
+    }
+
+    /// Drops every parameter's gradient.
+    pub fn zero_grad(&self) {
+        self.params.iter().for_each(Param::zero_grad);
+    }
+
+    /// One update of every parameter that has a gradient; the gradients are left in place.
+    pub fn step(&mut self) -> Result<()> {
+        self.steps += 1;
+        let t = self.steps as i32;
+        for p in &self.params {
+            let mut d = p.borrow_mut();
+            let d = &mut *d;
+            let Some(g) = d.grad.as_ref() else { continue };
+            match self.kind {
+                OptimizerKind::Sgd { lr, weight_decay } => ops::sgd_step(&mut d.value, g, lr, weight_decay)?,
+                OptimizerKind::Adam { lr, beta1, beta2, eps, weight_decay } => {
+                    for name in ["m", "v"] {
+                        if !d.state.iter().any(|(n, _)| *n == name) {
+                            d.state.push((name, Tensor::zeros(d.value.shape(), d.value.backend())?));
+                        }
+                    }
+                    let s = AdamStep {
+                        lr,
+                        beta1,
+                        beta2,
+                        eps,
+                        weight_decay,
+                        bias1: 1.0 - beta1.powi(t),
+                        bias2: 1.0 - beta2.powi(t),
+                    };
+                    let [(_, m), (_, v)] = &mut d.state[..] else {
+                        return Err(Error::Invalid(format!("parameter {} has unexpected optimizer state", d.name)));
+                    };
+                    ops::adam_step(&mut d.value, g, m, v, &s)?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
