@@ -9,7 +9,7 @@
 mod common;
 
 use common::{assert_rows, check_cases};
-use loopgan::audit::cases::{conv, convt, make_inputs, Inputs, OpCase};
+use loopgan::audit::cases::{conv, convt, make_inputs, Inputs, OpCase, ReduceKind, Unary};
 use loopgan::audit::{compare, compare::widen, eval, Tol};
 use loopgan::cpu::direct;
 use loopgan::shape::{BnGeom, ConvGeom, Mode};
@@ -44,6 +44,18 @@ fn loss(case: &OpCase, inp: &Inputs64) -> f64 {
             direct::batch_norm(&g, &inp.x, &inp.weight, &beta, &inp.rm, &inp.rv, *eps as f64, *momentum as f64, *mode).y
         }
         OpCase::LeakyRelu { slope, .. } => direct::leaky_relu(&inp.x, *slope as f64),
+        OpCase::Linear { x, weight, .. } => {
+            direct::linear(&inp.x, &inp.weight, inp.bias.as_deref(), x[0], x[1], weight[0])
+        }
+        OpCase::Unary { f: Unary::Tanh, .. } => inp.x.iter().map(|v| v.tanh()).collect(),
+        OpCase::Unary { f: Unary::Sigmoid, .. } => inp.x.iter().map(|v| 1.0 / (1.0 + (-v).exp())).collect(),
+        OpCase::Reduce { f, .. } => vec![match f {
+            ReduceKind::Sum => inp.x.iter().sum(),
+            ReduceKind::Mean => inp.x.iter().sum::<f64>() / inp.x.len() as f64,
+            ReduceKind::Mse => direct::mse(&inp.x, &inp.target, 1.0).0,
+            ReduceKind::BceWithLogits => direct::bce_with_logits(&inp.x, &inp.target, 1.0).0,
+        }],
+        OpCase::Optimizer { .. } => unreachable!("optimizers have no gradient"),
     };
     y.iter().zip(&inp.dy).map(|(a, b)| a * b).sum()
 }
@@ -56,6 +68,7 @@ struct Inputs64 {
     rm: Vec<f64>,
     rv: Vec<f64>,
     dy: Vec<f64>,
+    target: Vec<f64>,
 }
 
 fn widen_inputs(i: &Inputs) -> Inputs64 {
@@ -66,6 +79,7 @@ fn widen_inputs(i: &Inputs) -> Inputs64 {
         rm: widen(&i.running_mean),
         rv: widen(&i.running_var),
         dy: widen(&i.grad_y),
+        target: widen(&i.target),
     }
 }
 
@@ -98,7 +112,7 @@ fn check_gradients(case: OpCase, h: f64) {
     let cpu = eval::on_backend(&case, &inputs, Backend::Cpu).unwrap();
     let exact = eval::direct(&case, &inputs).unwrap();
     let mut params = vec![(Param::X, "grad_x")];
-    if !matches!(case, OpCase::LeakyRelu { .. }) {
+    if !base.weight.is_empty() {
         params.push((Param::Weight, "grad_weight"));
     }
     if base.bias.is_some() {
@@ -139,6 +153,22 @@ fn batch_norm2d_gradients_match_finite_differences() {
     check_gradients(bn(vec![2, 3, 3, 3], Mode::Eval, 0.0), 1e-5);
     // a large mean: the variance must survive it
     check_gradients(bn(vec![2, 2, 3, 3], Mode::Train, 1000.0), 1e-4);
+}
+
+#[test]
+fn linear_gradients_match_finite_differences() {
+    check_gradients(OpCase::Linear { x: vec![3, 7], weight: vec![4, 7], bias: true }, 1e-4);
+    check_gradients(OpCase::Linear { x: vec![1, 5], weight: vec![2, 5], bias: false }, 1e-4);
+}
+
+#[test]
+fn elementwise_and_loss_gradients_match_finite_differences() {
+    for f in [Unary::Tanh, Unary::Sigmoid] {
+        check_gradients(OpCase::Unary { x: vec![2, 3, 5], f }, 1e-5);
+    }
+    for f in [ReduceKind::Sum, ReduceKind::Mean, ReduceKind::Mse, ReduceKind::BceWithLogits] {
+        check_gradients(OpCase::Reduce { x: vec![3, 11], f }, 1e-5);
+    }
 }
 
 #[test]

@@ -20,7 +20,7 @@ fn load_all() -> Vec<golden::GoldenCase> {
 #[test]
 fn every_op_has_golden_cases() {
     let cases = load_all();
-    for op in ["conv2d", "conv_transpose2d", "batch_norm2d", "leaky_relu"] {
+    for op in ["conv2d", "conv_transpose2d", "batch_norm2d", "leaky_relu", "linear"] {
         assert!(cases.iter().filter(|c| c.op.op_name() == op).count() >= 2, "fewer than 2 golden cases for {op}");
     }
 }

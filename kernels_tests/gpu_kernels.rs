@@ -1,6 +1,7 @@
 //! Every WGSL kernel against the CPU reference, forward and backward, at the
 //! model's shapes (a batch slice of 2) and at awkward ones. Tolerance per tensor:
-//! max|gpu − cpu| ≤ 1e-5 + 1e-4·max|cpu| (batch-norm gradients: rtol 1e-3).
+//! max|gpu − cpu| ≤ 1e-5 + 1e-4·max|cpu| (batch-norm gradients: rtol 1e-3), the
+//! worst element reported on failure.
 
 mod common;
 
@@ -38,6 +39,37 @@ fn batch_norm2d_matches_cpu() {
 fn leaky_relu_matches_cpu() {
     if gpu_available() {
         assert_rows(&check_cases(&cases_of("leaky_relu", BATCH), Backend::Gpu));
+    }
+}
+
+#[test]
+fn linear_matches_cpu() {
+    if gpu_available() {
+        let cases = cases_of("linear", BATCH);
+        assert!(cases.len() >= 4, "fc1, fc2 and awkward linear cases");
+        assert_rows(&check_cases(&cases, Backend::Gpu));
+    }
+}
+
+#[test]
+fn elementwise_losses_and_reductions_match_cpu() {
+    if gpu_available() {
+        let mut cases = Vec::new();
+        for op in ["tanh", "sigmoid", "sum", "mean", "mse", "bce_with_logits"] {
+            let c = cases_of(op, BATCH);
+            assert!(!c.is_empty(), "no {op} case");
+            cases.extend(c);
+        }
+        assert_rows(&check_cases(&cases, Backend::Gpu));
+    }
+}
+
+#[test]
+fn optimizers_match_cpu() {
+    if gpu_available() {
+        let cases: Vec<_> = cases_of("adam", BATCH).into_iter().chain(cases_of("sgd", BATCH)).collect();
+        assert_eq!(cases.len(), 2);
+        assert_rows(&check_cases(&cases, Backend::Gpu));
     }
 }
 

@@ -297,6 +297,31 @@ def leaky_relu_case(name, shape, slope):
                {"x": x, "grad_y": gy}, {"y": y, "grad_x": gx})
 
 
+def linear_case(name, n, fin, fout, bias):
+    # PyTorch Linear: y = x·Wᵀ + b, weight [out, in].
+    rng = rng_for(name)
+    x = randn(rng, (n, fin))
+    w = randn(rng, (fout, fin), scale=0.3)
+    b = randn(rng, (fout,), scale=0.3) if bias else None
+    gy = randn(rng, (n, fout))
+
+    def f(x_, w_, *b_):
+        y = x_ @ w_.T
+        return y + b_[0] if b_ else y
+
+    args = (f64(x), f64(w)) + ((f64(b),) if bias else ())
+    y, pb = jax.vjp(f, *args)
+    grads = pb(f64(gy))
+    assert_close(grads[1], np.float64(gy).T @ np.float64(x), f"{name} grad_weight vs closed form")
+
+    inputs = {"x": x, "weight": w, "grad_y": gy}
+    expected = {"y": y, "grad_x": grads[0], "grad_weight": grads[1]}
+    if bias:
+        inputs["bias"] = b
+        expected["grad_bias"] = grads[2]
+    write_case(name, {"op": "linear"}, inputs, expected)
+
+
 # ---------------------------------------------------------------------------
 
 
@@ -318,6 +343,9 @@ def main():
 
     leaky_relu_case("leaky_relu_slope0p2", (2, 3, 4, 5), 0.2)
     leaky_relu_case("leaky_relu_slope0_relu", (2, 3, 4, 5), 0.0)
+
+    linear_case("linear_bias", n=3, fin=7, fout=5, bias=True)
+    linear_case("linear_nobias_batch1", n=1, fin=12, fout=4, bias=False)
 
     # Read everything back as the Rust side will see it.
     total = 0

@@ -19,7 +19,35 @@ pub enum OpCase {
     BatchNorm2d { x: Vec<usize>, eps: f32, momentum: f32, mode: Mode, offset: f32 },
     /// Any shape.
     LeakyRelu { x: Vec<usize>, slope: f32 },
+    /// x `[N, in]`, weight `[out, in]`.
+    Linear { x: Vec<usize>, weight: Vec<usize>, bias: bool },
+    /// tanh or sigmoid over any shape (gradients from the output).
+    Unary { x: Vec<usize>, f: Unary },
+    /// A loss or reduction to a scalar over any shape.
+    Reduce { x: Vec<usize>, f: ReduceKind },
+    /// `steps` optimizer steps on a parameter of `len` values with a fixed gradient.
+    Optimizer { len: usize, adam: bool, steps: i32 },
 }
+
+/// Elementwise functions audited through [`OpCase::Unary`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Unary {
+    Tanh,
+    Sigmoid,
+}
+
+/// Reductions audited through [`OpCase::Reduce`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReduceKind {
+    Sum,
+    Mean,
+    Mse,
+    BceWithLogits,
+}
+
+/// Hyper-parameters of the audited optimizer steps.
+pub const OPT_LR: f32 = 0.01;
+pub const OPT_WEIGHT_DECAY: f32 = 0.1;
 
 impl OpCase {
     /// The op's name as in golden files: `conv2d`, `conv_transpose2d`, `batch_norm2d`, `leaky_relu`.
@@ -29,6 +57,15 @@ impl OpCase {
             OpCase::ConvTranspose2d { .. } => "conv_transpose2d",
             OpCase::BatchNorm2d { .. } => "batch_norm2d",
             OpCase::LeakyRelu { .. } => "leaky_relu",
+            OpCase::Linear { .. } => "linear",
+            OpCase::Unary { f: Unary::Tanh, .. } => "tanh",
+            OpCase::Unary { f: Unary::Sigmoid, .. } => "sigmoid",
+            OpCase::Reduce { f: ReduceKind::Sum, .. } => "sum",
+            OpCase::Reduce { f: ReduceKind::Mean, .. } => "mean",
+            OpCase::Reduce { f: ReduceKind::Mse, .. } => "mse",
+            OpCase::Reduce { f: ReduceKind::BceWithLogits, .. } => "bce_with_logits",
+            OpCase::Optimizer { adam: true, .. } => "adam",
+            OpCase::Optimizer { adam: false, .. } => "sgd",
         }
     }
 
@@ -53,6 +90,11 @@ impl OpCase {
                 )
             }
             OpCase::LeakyRelu { x, slope } => format!("x{x:?} slope {slope}"),
+            OpCase::Linear { x, weight, bias } => format!("x{x:?} w{weight:?}{}", if *bias { " +b" } else { "" }),
+            OpCase::Unary { x, .. } | OpCase::Reduce { x, .. } => format!("x{x:?}"),
+            OpCase::Optimizer { len, steps, .. } => {
+                format!("{len} values, {steps} steps, lr {OPT_LR}, weight decay {OPT_WEIGHT_DECAY}")
+            }
         }
     }
 }
@@ -66,6 +108,8 @@ pub struct Inputs {
     pub running_mean: Vec<f32>,
     pub running_var: Vec<f32>,
     pub grad_y: Vec<f32>,
+    /// Loss targets, same shape as x.
+    pub target: Vec<f32>,
 }
 
 fn uniform(rng: &mut ChaCha8Rng, n: usize, scale: f32) -> Vec<f32> {
@@ -101,6 +145,7 @@ pub fn make_inputs(case: &OpCase, seed: u64) -> crate::Result<Inputs> {
                 running_mean: (0..c).map(|_| offset + rng.gen_range(-0.5f32..0.5)).collect(),
                 running_var: (0..c).map(|_| rng.gen_range(0.5f32..2.0)).collect(),
                 grad_y: uniform(&mut rng, numel(x), 1.0),
+                target: Vec::new(),
             }
         }
         OpCase::LeakyRelu { x, .. } => {
@@ -110,6 +155,38 @@ pub fn make_inputs(case: &OpCase, seed: u64) -> crate::Result<Inputs> {
                 *v = 0.0;
             }
             Inputs { x: xv, grad_y: uniform(&mut rng, numel(x), 1.0), ..Default::default() }
+        }
+        OpCase::Linear { x, weight, bias } => {
+            let (n, i, o) = (x[0], x[1], weight[0]);
+            Inputs {
+                x: uniform(&mut rng, n * i, 1.0),
+                weight: uniform(&mut rng, o * i, (3.0 / i as f32).sqrt()),
+                bias: bias.then(|| uniform(&mut rng, o, 0.5)),
+                grad_y: uniform(&mut rng, n * o, (3.0 / n as f32).sqrt()),
+                ..Default::default()
+            }
+        }
+        OpCase::Unary { x, .. } => Inputs {
+            x: uniform(&mut rng, numel(x), 3.0),
+            grad_y: uniform(&mut rng, numel(x), 1.0),
+            ..Default::default()
+        },
+        OpCase::Reduce { x, f } => {
+            let mut target = uniform(&mut rng, numel(x), 1.0);
+            if *f == ReduceKind::BceWithLogits {
+                target.iter_mut().for_each(|t| *t = (*t + 1.0) / 2.0);
+            }
+            // logits up to ±30 exercise the stable form
+            let scale = if *f == ReduceKind::BceWithLogits { 30.0 } else { 1.0 };
+            Inputs {
+                x: uniform(&mut rng, numel(x), scale),
+                grad_y: vec![rng.gen_range(0.5f32..2.0)],
+                target,
+                ..Default::default()
+            }
+        }
+        OpCase::Optimizer { len, .. } => {
+            Inputs { x: uniform(&mut rng, *len, 1.0), grad_y: uniform(&mut rng, *len, 1.0), ..Default::default() }
         }
     })
 }
@@ -175,7 +252,13 @@ pub fn model_cases(n: usize) -> Vec<(String, OpCase)> {
             }
             v.push((format!("bn eval {tag}"), bn(vec![n, 4 * w, h / 8, wd / 8], Mode::Eval, 0.0)));
             v.push((format!("relu dec {tag}"), OpCase::LeakyRelu { x: vec![n, 2 * w, h / 4, wd / 4], slope: 0.0 }));
+            v.push((format!("tanh out {tag}"), OpCase::Unary { x: vec![n, c, h, wd], f: Unary::Tanh }));
+            v.push((format!("mse cycle {tag}"), OpCase::Reduce { x: vec![n, c, h, wd], f: ReduceKind::Mse }));
+            v.push((format!("bce logit {tag}"), OpCase::Reduce { x: vec![n, 1], f: ReduceKind::BceWithLogits }));
         }
+        let flat = 8 * w * (h / 16) * (wd / 16);
+        v.push((format!("fc1 {tag}"), OpCase::Linear { x: vec![n, flat], weight: vec![512, flat], bias: true }));
+        v.push((format!("fc2 {tag}"), OpCase::Linear { x: vec![n, 512], weight: vec![1, 512], bias: true }));
     }
     v
 }
@@ -203,5 +286,15 @@ pub fn awkward_cases() -> Vec<(String, OpCase)> {
         ("lrelu odd".into(), OpCase::LeakyRelu { x: vec![3, 5, 7, 11], slope: 0.2 }),
         ("lrelu slope 0.01 1-D".into(), OpCase::LeakyRelu { x: vec![1000], slope: 0.01 }),
         ("relu".into(), OpCase::LeakyRelu { x: vec![2, 3, 5, 5], slope: 0.0 }),
+        ("linear odd".into(), OpCase::Linear { x: vec![3, 37], weight: vec![5, 37], bias: true }),
+        ("linear batch1 no bias".into(), OpCase::Linear { x: vec![1, 9], weight: vec![13, 9], bias: false }),
+        ("tanh odd".into(), OpCase::Unary { x: vec![3, 5, 7], f: Unary::Tanh }),
+        ("sigmoid odd".into(), OpCase::Unary { x: vec![1001], f: Unary::Sigmoid }),
+        ("sum odd".into(), OpCase::Reduce { x: vec![3, 7, 11], f: ReduceKind::Sum }),
+        ("mean many".into(), OpCase::Reduce { x: vec![5, 4099], f: ReduceKind::Mean }),
+        ("mse odd".into(), OpCase::Reduce { x: vec![2, 3, 9, 7], f: ReduceKind::Mse }),
+        ("bce logits ±30".into(), OpCase::Reduce { x: vec![37], f: ReduceKind::BceWithLogits }),
+        ("adam 3 steps".into(), OpCase::Optimizer { len: 1037, adam: true, steps: 3 }),
+        ("sgd 2 steps".into(), OpCase::Optimizer { len: 301, adam: false, steps: 2 }),
     ]
 }

@@ -1,7 +1,9 @@
 //! Running one case: on a backend through `ops`, or through the direct f64 loops.
 
-use super::cases::{Inputs, OpCase};
+use super::cases::{Inputs, OpCase, ReduceKind, Unary, OPT_LR, OPT_WEIGHT_DECAY};
 use crate::cpu::direct;
+use crate::nn::optim::{Optimizer, OptimizerKind};
+use crate::nn::param::Param;
 use crate::ops;
 use crate::shape::{BatchNorm2d, BnGeom, ConvGeom};
 use crate::tensor::{Backend, Tensor};
@@ -61,6 +63,71 @@ pub fn on_backend(case: &OpCase, inp: &Inputs, backend: Backend) -> Result<Outpu
             let dy = t(x, &inp.grad_y, backend)?;
             out.push(("y", y.to_vec()?));
             out.push(("grad_x", ops::leaky_relu_backward(&xt, &dy, *slope)?.to_vec()?));
+        }
+        OpCase::Linear { x, weight, .. } => {
+            let xt = t(x, &inp.x, backend)?;
+            let wt = t(weight, &inp.weight, backend)?;
+            let bt = inp.bias.as_ref().map(|b| t(&[b.len()], b, backend)).transpose()?;
+            let y = ops::linear(&xt, &wt, bt.as_ref())?;
+            let dy = t(y.shape(), &inp.grad_y, backend)?;
+            out.push(("y", y.to_vec()?));
+            out.push(("grad_x", ops::linear_grad_input(&dy, &wt)?.to_vec()?));
+            out.push(("grad_weight", ops::linear_grad_weight(&dy, &xt)?.to_vec()?));
+            if bt.is_some() {
+                out.push(("grad_bias", ops::channel_sum(&dy)?.to_vec()?));
+            }
+        }
+        OpCase::Unary { x, f } => {
+            let xt = t(x, &inp.x, backend)?;
+            let dy = t(x, &inp.grad_y, backend)?;
+            let (y, dx) = match f {
+                Unary::Tanh => {
+                    let y = ops::tanh(&xt)?;
+                    let dx = ops::tanh_backward(&y, &dy)?;
+                    (y, dx)
+                }
+                Unary::Sigmoid => {
+                    let y = ops::sigmoid(&xt)?;
+                    let dx = ops::sigmoid_backward(&y, &dy)?;
+                    (y, dx)
+                }
+            };
+            out.push(("y", y.to_vec()?));
+            out.push(("grad_x", dx.to_vec()?));
+        }
+        OpCase::Reduce { x, f } => {
+            let xt = t(x, &inp.x, backend)?;
+            let g = t(&[], &inp.grad_y, backend)?;
+            let (y, dx) = match f {
+                ReduceKind::Sum => (ops::sum(&xt)?, ops::sum_backward(&g, x, 1.0)?),
+                ReduceKind::Mean => (ops::mean(&xt)?, ops::sum_backward(&g, x, 1.0 / xt.numel() as f32)?),
+                ReduceKind::Mse => {
+                    let tt = t(x, &inp.target, backend)?;
+                    (ops::mse(&xt, &tt)?, ops::mse_backward(&xt, &tt, &g)?)
+                }
+                ReduceKind::BceWithLogits => {
+                    let tt = t(x, &inp.target, backend)?;
+                    (ops::bce_with_logits(&xt, &tt)?, ops::bce_with_logits_backward(&xt, &tt, &g)?)
+                }
+            };
+            out.push(("y", y.to_vec()?));
+            out.push(("grad_x", dx.to_vec()?));
+        }
+        OpCase::Optimizer { len, adam, steps } => {
+            let p = Param::new("w", t(&[*len], &inp.x, backend)?);
+            let kind = if *adam { OptimizerKind::adam(OPT_LR) } else { OptimizerKind::sgd(OPT_LR) };
+            let kind = kind.with_weight_decay(OPT_WEIGHT_DECAY);
+            let mut opt = Optimizer::new(kind, vec![p.clone()]);
+            p.borrow_mut().grad = Some(t(&[*len], &inp.grad_y, backend)?);
+            for _ in 0..*steps {
+                opt.step()?;
+            }
+            let d = p.borrow();
+            let w = d.value.to_vec()?;
+            out.push(("weight_update", w.iter().zip(&inp.x).map(|(a, b)| a - b).collect()));
+            for (name, st) in &d.state {
+                out.push((if *name == "m" { "adam_m" } else { "adam_v" }, st.to_vec()?));
+            }
         }
     }
     Ok(out)
@@ -127,6 +194,63 @@ pub fn direct(case: &OpCase, inp: &Inputs) -> Result<Outputs<f64>> {
             let (xv, dy) = (w(&inp.x), w(&inp.grad_y));
             out.push(("y", direct::leaky_relu(&xv, *slope as f64)));
             out.push(("grad_x", direct::leaky_relu_backward(&xv, &dy, *slope as f64)));
+        }
+        OpCase::Linear { x, weight, .. } => {
+            let (n, i, o) = (x[0], x[1], weight[0]);
+            let (xv, wv, dy) = (w(&inp.x), w(&inp.weight), w(&inp.grad_y));
+            out.push(("y", direct::linear(&xv, &wv, bias.as_deref(), n, i, o)));
+            let (dx, dw, db) = direct::linear_backward(&xv, &wv, &dy, n, i, o);
+            out.push(("grad_x", dx));
+            out.push(("grad_weight", dw));
+            if bias.is_some() {
+                out.push(("grad_bias", db));
+            }
+        }
+        OpCase::Unary { f, .. } => {
+            let (xv, dy) = (w(&inp.x), w(&inp.grad_y));
+            let y: Vec<f64> = match f {
+                Unary::Tanh => xv.iter().map(|v| v.tanh()).collect(),
+                Unary::Sigmoid => xv.iter().map(|v| 1.0 / (1.0 + (-v).exp())).collect(),
+            };
+            let dx = y
+                .iter()
+                .zip(&dy)
+                .map(|(y, d)| match f {
+                    Unary::Tanh => d * (1.0 - y * y),
+                    Unary::Sigmoid => d * y * (1.0 - y),
+                })
+                .collect();
+            out.push(("y", y));
+            out.push(("grad_x", dx));
+        }
+        OpCase::Reduce { f, .. } => {
+            let (xv, tv, g) = (w(&inp.x), w(&inp.target), inp.grad_y[0] as f64);
+            let n = xv.len() as f64;
+            let (y, dx) = match f {
+                ReduceKind::Sum => (xv.iter().sum(), vec![g; xv.len()]),
+                ReduceKind::Mean => (xv.iter().sum::<f64>() / n, vec![g / n; xv.len()]),
+                ReduceKind::Mse => direct::mse(&xv, &tv, g),
+                ReduceKind::BceWithLogits => direct::bce_with_logits(&xv, &tv, g),
+            };
+            out.push(("y", vec![y]));
+            out.push(("grad_x", dx));
+        }
+        OpCase::Optimizer { adam, steps, .. } => {
+            let (x0, g) = (w(&inp.x), w(&inp.grad_y));
+            let (lr, wd) = (OPT_LR as f64, OPT_WEIGHT_DECAY as f64);
+            let update = |wn: &[f64]| wn.iter().zip(&x0).map(|(a, b)| a - b).collect::<Vec<f64>>();
+            if *adam {
+                let (wn, m, v) = direct::adam(&x0, &g, lr, 0.5, 0.999, 1e-8, wd, *steps);
+                out.push(("weight_update", update(&wn)));
+                out.push(("adam_m", m));
+                out.push(("adam_v", v));
+            } else {
+                let mut wn = x0.clone();
+                for _ in 0..*steps {
+                    wn.iter_mut().zip(&g).for_each(|(w, g)| *w -= lr * (g + wd * *w));
+                }
+                out.push(("weight_update", update(&wn)));
+            }
         }
     }
     Ok(out)

@@ -1,6 +1,6 @@
 //! Golden cases: `*.safetensors` files made by another framework (DESIGN.md §9).
 //!
-//! Metadata `op` and the op's parameters as decimal strings; input tensors `x`,
+//! Metadata `op` (conv2d, conv_transpose2d, batch_norm2d, leaky_relu, linear) and the op's parameters as decimal strings; input tensors `x`,
 //! `weight`, `bias`, `running_mean`, `running_var`, `grad_y`; expected tensors
 //! `y`, `grad_x`, `grad_weight`, `grad_bias`, `new_running_mean`, `new_running_var`.
 
@@ -128,8 +128,18 @@ pub fn load(path: &Path) -> Result<GoldenCase> {
             }
         }
         "leaky_relu" => OpCase::LeakyRelu { x: shape("x")?, slope: num("negative_slope")?.unwrap_or(0.01) as f32 },
+        "linear" => {
+            let (x, weight) = (shape("x")?, shape("weight")?);
+            if x.len() != 2 || weight.len() != 2 {
+                return ferr(path, format!("linear needs x [N, in] and weight [out, in], got {x:?} and {weight:?}"));
+            }
+            OpCase::Linear { x, weight, bias: tensors.contains_key("bias") }
+        }
         other => {
-            return ferr(path, format!("op {other:?} is not one of conv2d, conv_transpose2d, batch_norm2d, leaky_relu"))
+            return ferr(
+                path,
+                format!("op {other:?} is not one of conv2d, conv_transpose2d, batch_norm2d, leaky_relu, linear"),
+            )
         }
     };
     let x = data("x").unwrap_or_default();
@@ -140,6 +150,7 @@ pub fn load(path: &Path) -> Result<GoldenCase> {
         bias: data("bias"),
         running_mean: data("running_mean").unwrap_or_default(),
         running_var: data("running_var").unwrap_or_default(),
+        target: Vec::new(),
     };
     if matches!(op, OpCase::BatchNorm2d { .. }) {
         for t in ["weight", "bias", "running_mean", "running_var"] {

@@ -172,3 +172,82 @@ pub fn channel_stats(g: &BnGeom, x: &[f64]) -> Vec<(f64, f64)> {
         })
         .collect()
 }
+
+/// Linear forward `y = x·Wᵀ + b`; x: `[n, i]`, w: `[o, i]`.
+pub fn linear(x: &[f64], w: &[f64], b: Option<&[f64]>, n: usize, i: usize, o: usize) -> Vec<f64> {
+    let mut y = vec![0.0; n * o];
+    for r in 0..n {
+        for c in 0..o {
+            y[r * o + c] = b.map_or(0.0, |b| b[c]) + (0..i).map(|k| x[r * i + k] * w[c * i + k]).sum::<f64>();
+        }
+    }
+    y
+}
+
+/// Linear gradients `(dx, dW, db)` for upstream `dy: [n, o]`.
+pub fn linear_backward(
+    x: &[f64],
+    w: &[f64],
+    dy: &[f64],
+    n: usize,
+    i: usize,
+    o: usize,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let (mut dx, mut dw, mut db) = (vec![0.0; n * i], vec![0.0; o * i], vec![0.0; o]);
+    for r in 0..n {
+        for c in 0..o {
+            let g = dy[r * o + c];
+            db[c] += g;
+            for k in 0..i {
+                dx[r * i + k] += g * w[c * i + k];
+                dw[c * i + k] += g * x[r * i + k];
+            }
+        }
+    }
+    (dx, dw, db)
+}
+
+/// Mean-squared error and its gradient with respect to `a`, times `g`.
+pub fn mse(a: &[f64], b: &[f64], g: f64) -> (f64, Vec<f64>) {
+    let n = a.len() as f64;
+    let loss = a.iter().zip(b).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / n;
+    (loss, a.iter().zip(b).map(|(a, b)| g * 2.0 * (a - b) / n).collect())
+}
+
+/// Mean binary cross-entropy of logits `x` against targets `t`, from the definition
+/// −t·log σ(x) − (1 − t)·log(1 − σ(x)) with log σ(x) = −softplus(−x) and
+/// log(1 − σ(x)) = −softplus(x) (exact in f64 where 1 − σ(x) would round away),
+/// and its gradient, times `g`.
+pub fn bce_with_logits(x: &[f64], t: &[f64], g: f64) -> (f64, Vec<f64>) {
+    let n = x.len() as f64;
+    let softplus = |z: f64| z.max(0.0) + (-z.abs()).exp().ln_1p();
+    let sig = |v: f64| 1.0 / (1.0 + (-v).exp());
+    let loss = x.iter().zip(t).map(|(&x, &t)| t * softplus(-x) + (1.0 - t) * softplus(x)).sum::<f64>() / n;
+    (loss, x.iter().zip(t).map(|(&x, &t)| g * (sig(x) - t) / n).collect())
+}
+
+/// Adam (PyTorch semantics) for `steps` steps with the same gradient `g`; returns (w, m, v).
+#[allow(clippy::too_many_arguments)]
+pub fn adam(
+    w: &[f64],
+    g: &[f64],
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    weight_decay: f64,
+    steps: i32,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let (mut w, mut m, mut v) = (w.to_vec(), vec![0.0; w.len()], vec![0.0; w.len()]);
+    for t in 1..=steps {
+        for i in 0..w.len() {
+            let gi = g[i] + weight_decay * w[i];
+            m[i] = beta1 * m[i] + (1.0 - beta1) * gi;
+            v[i] = beta2 * v[i] + (1.0 - beta2) * gi * gi;
+            let mh = m[i] / (1.0 - beta1.powi(t));
+            let vh = v[i] / (1.0 - beta2.powi(t));
+            w[i] -= lr * mh / (vh.sqrt() + eps);
+        }
+    }
+    (w, m, v)
+}

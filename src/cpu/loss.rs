@@ -7,8 +7,10 @@ const CHUNK: usize = 1 << 12;
 
 /// `Σ f(i)` over `0..len` in fixed chunks (deterministic whatever the thread count).
 fn sum_by(len: usize, f: impl Fn(usize) -> f64 + Sync) -> f64 {
-    let parts: Vec<f64> =
-        (0..len.div_ceil(CHUNK)).into_par_iter().map(|c| (c * CHUNK..((c + 1) * CHUNK).min(len)).map(&f).sum()).collect();
+    let parts: Vec<f64> = (0..len.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| (c * CHUNK..((c + 1) * CHUNK).min(len)).map(&f).sum())
+        .collect();
     parts.iter().sum()
 }
 

@@ -51,7 +51,15 @@ fn matmul(
 }
 
 /// x: `[n, i]`, weight: `[o, i]`, bias `[o]` → y = x·Wᵀ + b: `[n, o]`.
-pub fn forward(ctx: &GpuContext, x: &GpuBuffer, w: &GpuBuffer, bias: Option<&GpuBuffer>, n: usize, i: usize, o: usize) -> GpuBuffer {
+pub fn forward(
+    ctx: &GpuContext,
+    x: &GpuBuffer,
+    w: &GpuBuffer,
+    bias: Option<&GpuBuffer>,
+    n: usize,
+    i: usize,
+    o: usize,
+) -> GpuBuffer {
     matmul(ctx, (n, o, i), (x, i, 1), (w, 1, i), bias)
 }
 

@@ -40,7 +40,15 @@ pub fn reduce(ctx: &GpuContext, op: Reduce, a: &GpuBuffer, b: Option<&GpuBuffer>
     let parts = a.len().div_ceil(CHUNK).max(1);
     let partial = ctx.alloc(parts);
     let (gx, gy) = split_groups(parts);
-    let p = Params { len: a.len() as u32, chunk: CHUNK as u32, op: op as u32, parts: parts as u32, scale, groups_x: gx, _p: [0; 2] };
+    let p = Params {
+        len: a.len() as u32,
+        chunk: CHUNK as u32,
+        op: op as u32,
+        parts: parts as u32,
+        scale,
+        groups_x: gx,
+        _p: [0; 2],
+    };
     let b = b.unwrap_or(a);
     ctx.launch(&PARTIAL_SUMS, &p, &[(1, a), (2, b), (3, &partial)], [gx, gy, 1]);
     let out = ctx.alloc(1);

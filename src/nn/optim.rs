@@ -24,6 +24,16 @@ impl OptimizerKind {
     pub fn sgd(lr: f32) -> Self {
         OptimizerKind::Sgd { lr, weight_decay: 0.0 }
     }
+
+    /// The same rule with an L2 penalty `wd·w` added to every gradient.
+    pub fn with_weight_decay(self, wd: f32) -> Self {
+        match self {
+            OptimizerKind::Adam { lr, beta1, beta2, eps, .. } => {
+                OptimizerKind::Adam { lr, beta1, beta2, eps, weight_decay: wd }
+            }
+            OptimizerKind::Sgd { lr, .. } => OptimizerKind::Sgd { lr, weight_decay: wd },
+        }
+    }
 }
 
 /// An optimizer over a fixed set of parameters; their state (Adam's `m`, `v`) lives in

@@ -96,4 +96,3 @@ pub fn batch_norm2d_backward(x: &Tensor, dy: &Tensor, gamma: &Tensor, saved: &Bn
         }
     })
 }
-

@@ -159,4 +159,3 @@ pub fn conv_transpose2d_backward(
         bias: if with_bias { Some(channel_sum(dy)?) } else { None },
     })
 }
-

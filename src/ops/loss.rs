@@ -11,6 +11,7 @@ fn scalar_cpu(v: f32) -> Tensor {
     Tensor::from_cpu(vec![], vec![v])
 }
 
+/// `scale·Σ term(a, b)`; the CPU computes the same with its own mean for the losses.
 fn reduce(op: &'static str, kind: Reduce, a: &Tensor, b: Option<&Tensor>, scale: f32) -> Result<Tensor> {
     if a.numel() == 0 {
         return shape_err(op, format!("input {:?} is empty", a.shape()));
@@ -25,7 +26,9 @@ fn reduce(op: &'static str, kind: Reduce, a: &Tensor, b: Option<&Tensor>, scale:
             Reduce::SquaredError => cpu::loss::mse(v[0], v[1]),
             Reduce::Bce => cpu::loss::bce_with_logits(v[0], v[1]),
         }),
-        Views::Gpu(v) => Tensor::from_gpu(vec![], gpu::loss::reduce(gpu::context()?, kind, v[0], v.get(1).copied(), scale)),
+        Views::Gpu(v) => {
+            Tensor::from_gpu(vec![], gpu::loss::reduce(gpu::context()?, kind, v[0], v.get(1).copied(), scale))
+        }
     })
 }
 
@@ -44,19 +47,21 @@ pub fn sum_backward(g: &Tensor, shape: &[usize], alpha: f32) -> Result<Tensor> {
     let len = shape.iter().product();
     Ok(match g.storage() {
         Storage::Cpu(v) => Tensor::from_cpu(shape.to_vec(), cpu::elementwise::broadcast(v[0], alpha, len)),
-        Storage::Gpu(b) => Tensor::from_gpu(shape.to_vec(), gpu::elementwise::broadcast(gpu::context()?, b, alpha, len)),
+        Storage::Gpu(b) => {
+            Tensor::from_gpu(shape.to_vec(), gpu::elementwise::broadcast(gpu::context()?, b, alpha, len))
+        }
     })
 }
 
 /// `mean((a − b)²)` over all elements → `[]`.
 pub fn mse(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    reduce("mse", Reduce::SquaredError, a, Some(b), 1.0)
+    reduce("mse", Reduce::SquaredError, a, Some(b), 1.0 / a.numel().max(1) as f32)
 }
 
 /// `mean(max(x, 0) − x·t + log(1 + e^−|x|))`: binary cross-entropy of logits `x` against
 /// targets `t` (same shape) in its numerically stable form → `[]`.
 pub fn bce_with_logits(x: &Tensor, t: &Tensor) -> Result<Tensor> {
-    reduce("bce_with_logits", Reduce::Bce, x, Some(t), 1.0)
+    reduce("bce_with_logits", Reduce::Bce, x, Some(t), 1.0 / x.numel().max(1) as f32)
 }
 
 fn loss_backward(op: &'static str, kind: Reduce, a: &Tensor, b: &Tensor, g: &Tensor) -> Result<Tensor> {

@@ -29,7 +29,10 @@ impl Tape {
     pub fn backward_for(&mut self, loss: Var, want: impl Fn(&Param) -> bool) -> Result<()> {
         let n = loss.0 + 1;
         if self.value(loss).numel() != 1 {
-            return shape_err("backward", format!("the loss must be a scalar, got shape {:?}", self.value(loss).shape()));
+            return shape_err(
+                "backward",
+                format!("the loss must be a scalar, got shape {:?}", self.value(loss).shape()),
+            );
         }
         // which nodes lead to a wanted parameter or a leaf that keeps its gradient
         let mut needed = vec![false; n];

@@ -26,20 +26,64 @@ pub(crate) enum Op {
     /// An input or a detached value: gradients stop here (kept if `requires_grad`).
     Leaf,
     Param(Param),
-    Conv2d { x: Var, w: Var, b: Option<Var>, p: Conv2d },
-    ConvTranspose2d { x: Var, w: Var, b: Option<Var>, p: ConvTranspose2d },
-    BatchNorm2d { x: Var, gamma: Var, beta: Var, saved: BnSaved, mode: Mode },
-    LeakyRelu { x: Var, slope: f32 },
-    Tanh { x: Var },
-    Sigmoid { x: Var },
-    Add { a: Var, b: Var },
-    Scale { x: Var, alpha: f32 },
-    Linear { x: Var, w: Var, b: Option<Var> },
-    Mse { a: Var, b: Var },
-    Bce { x: Var, target: Rc<Tensor> },
+    Conv2d {
+        x: Var,
+        w: Var,
+        b: Option<Var>,
+        p: Conv2d,
+    },
+    ConvTranspose2d {
+        x: Var,
+        w: Var,
+        b: Option<Var>,
+        p: ConvTranspose2d,
+    },
+    BatchNorm2d {
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        saved: BnSaved,
+        mode: Mode,
+    },
+    LeakyRelu {
+        x: Var,
+        slope: f32,
+    },
+    Tanh {
+        x: Var,
+    },
+    Sigmoid {
+        x: Var,
+    },
+    Add {
+        a: Var,
+        b: Var,
+    },
+    Scale {
+        x: Var,
+        alpha: f32,
+    },
+    Linear {
+        x: Var,
+        w: Var,
+        b: Option<Var>,
+    },
+    Mse {
+        a: Var,
+        b: Var,
+    },
+    Bce {
+        x: Var,
+        target: Rc<Tensor>,
+    },
     /// `alpha·Σ x` (sum: 1, mean: 1/N).
-    Sum { x: Var, alpha: f32 },
-    Reshape { x: Var },
+    Sum {
+        x: Var,
+        alpha: f32,
+    },
+    Reshape {
+        x: Var,
+    },
 }
 
 impl Op {
@@ -193,8 +237,15 @@ impl Tape {
         p: BatchNorm2d,
         mode: Mode,
     ) -> Result<Var> {
-        let (y, saved) =
-            ops::batch_norm2d(&self.value(x), &self.value(gamma), &self.value(beta), running_mean, running_var, &p, mode)?;
+        let (y, saved) = ops::batch_norm2d(
+            &self.value(x),
+            &self.value(gamma),
+            &self.value(beta),
+            running_mean,
+            running_var,
+            &p,
+            mode,
+        )?;
         Ok(self.push(y, Op::BatchNorm2d { x, gamma, beta, saved, mode }))
     }
 
