@@ -24,8 +24,30 @@ enum AuditBackend {
     All,
 }
 
+/// `WIDTHxHEIGHT`, e.g. `64x32`.
+fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("size {s:?} must look like 64x32 (WIDTHxHEIGHT)"))?;
+    let num = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("size {s:?} must look like 64x32 (WIDTHxHEIGHT)"));
+    Ok((num(w)?, num(h)?))
+}
+
 #[derive(Subcommand)]
 enum Cmd {
+    /// Render the synthetic two-season route: OUT/summer and OUT/winter, frame-aligned.
+    Synth {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        frames: usize,
+        /// Frame size WIDTHxHEIGHT.
+        #[arg(long, default_value = "64x32", value_parser = parse_size)]
+        size: (usize, usize),
+        /// 1 (grey) or 3 (colour).
+        #[arg(long, default_value_t = 1)]
+        channels: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// List the GPU adapters wgpu sees, in the order loopgan prefers them.
     Adapters,
     /// Check every kernel, forward and backward, against a reference.
@@ -50,6 +72,21 @@ enum Cmd {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
+        Cmd::Synth { out, frames, size, channels, seed } => {
+            let cfg = loopgan::data::synth::SynthConfig { frames, width: size.0, height: size.1, channels, seed };
+            let t = std::time::Instant::now();
+            loopgan::data::synth::write(&cfg, &out)?;
+            println!(
+                "wrote {frames} frame pairs ({}x{}, {channels} channel{}) to {}/summer and {}/winter in {:.1} s",
+                size.0,
+                size.1,
+                if channels == 1 { "" } else { "s" },
+                out.display(),
+                out.display(),
+                t.elapsed().as_secs_f64()
+            );
+            Ok(())
+        }
         Cmd::Adapters => {
             let list = gpu::adapters();
             if list.is_empty() {

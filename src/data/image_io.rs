@@ -1,0 +1,29 @@
+//! Writing frames and grids as PNG through the `image` crate.
+
+use crate::error::{Error, Result};
+use std::path::Path;
+
+/// Saves one frame `[C, H, W]` (C = 1 or 3) of 0–255 values as an 8-bit PNG.
+pub fn save_png(path: &Path, chw: &[f32], c: usize, h: usize, w: usize) -> Result<()> {
+    let px = |v: f32| v.round().clamp(0.0, 255.0) as u8;
+    let plane = h * w;
+    let res = if c == 1 {
+        image::GrayImage::from_raw(w as u32, h as u32, chw[..plane].iter().map(|&v| px(v)).collect())
+            .expect("buffer size matches")
+            .save(path)
+    } else {
+        let data = (0..plane).flat_map(|p| (0..3).map(move |k| px(chw[k * plane + p]))).collect();
+        image::RgbImage::from_raw(w as u32, h as u32, data).expect("buffer size matches").save(path)
+    };
+    res.map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot write PNG: {e}") })
+}
+
+/// Maps model outputs in [−1, 1] to 0–255 (`round((y + 1)/2·255)`).
+pub fn from_unit(v: &[f32]) -> Vec<f32> {
+    v.iter().map(|&y| ((y + 1.0) / 2.0 * 255.0).round().clamp(0.0, 255.0)).collect()
+}
+
+/// Maps 8-bit values to the model's [−1, 1] (`v/255·2 − 1`).
+pub fn to_unit(v: &[f32]) -> Vec<f32> {
+    v.iter().map(|&x| x / 255.0 * 2.0 - 1.0).collect()
+}

@@ -1,0 +1,311 @@
+//! The coupled GANs of DESIGN.md §4: two generators with skip connections
+//! (`g_ab`: A→B, `g_ba`: B→A) and two discriminators (`d_a`, `d_b`) whose fc1
+//! output, before its activation, is the place descriptor.
+
+use super::checkpoint::{self, Checkpoint};
+use super::init::Init;
+use super::layers::{BatchNorm, Conv, Linear};
+use super::optim::Optimizer;
+use super::param::Param;
+use super::store;
+use crate::error::{Error, Result};
+use crate::shape::Mode;
+use crate::tape::{Tape, Var};
+use crate::tensor::{Backend, Tensor};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The model's sizes; stored as the checkpoint's `config` (unknown keys are ignored).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    pub image_channels: usize,
+    pub image_height: usize,
+    pub image_width: usize,
+    /// w: the channel counts are w, 2w, 4w, 8w.
+    pub base_channels: usize,
+    /// F: the descriptor length (fc1's width).
+    pub feature_dim: usize,
+}
+
+impl ModelConfig {
+    /// Checks C ∈ {1, 3}, H and W positive multiples of 16, w ≥ 1, F ≥ 1.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Invalid(m));
+        if ![1, 3].contains(&self.image_channels) {
+            return bad(format!("image channels must be 1 (grey) or 3 (colour), got {}", self.image_channels));
+        }
+        for (what, v) in [("height", self.image_height), ("width", self.image_width)] {
+            if v == 0 || v % 16 != 0 {
+                return bad(format!("image {what} must be a positive multiple of 16 (four stride-2 layers), got {v}"));
+            }
+        }
+        if self.base_channels == 0 || self.feature_dim == 0 {
+            return bad("base channels and feature dim must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// The image shape `[C, H, W]`.
+    pub fn image_shape(&self) -> [usize; 3] {
+        [self.image_channels, self.image_height, self.image_width]
+    }
+
+    /// The length of the flattened encoder output, 8w·H/16·W/16.
+    pub fn flat_dim(&self) -> usize {
+        8 * self.base_channels * (self.image_height / 16) * (self.image_width / 16)
+    }
+}
+
+/// enc1 = LReLU₀.₂(conv), enc2..enc4 = LReLU₀.₂(BN(conv)): C → w → 2w → 4w → 8w.
+pub struct Encoder {
+    convs: Vec<Conv>,
+    bns: Vec<BatchNorm>,
+}
+
+impl Encoder {
+    fn new(net: &str, cfg: &ModelConfig, init: &mut Init) -> Result<Self> {
+        let w = cfg.base_channels;
+        let ch = [cfg.image_channels, w, 2 * w, 4 * w, 8 * w];
+        let mut convs = Vec::new();
+        let mut bns = Vec::new();
+        for i in 0..4 {
+            let prefix = format!("{net}.enc{}", i + 1);
+            convs.push(Conv::new(&prefix, ch[i], ch[i + 1], false, false, init)?);
+            if i > 0 {
+                bns.push(BatchNorm::new(&prefix, ch[i + 1], init)?);
+            }
+        }
+        Ok(Encoder { convs, bns })
+    }
+
+    /// The four encoder outputs, largest first.
+    fn forward(&mut self, tape: &mut Tape, x: Var, mode: Mode) -> Result<[Var; 4]> {
+        let mut outs = Vec::with_capacity(4);
+        let mut h = x;
+        for i in 0..4 {
+            h = self.convs[i].forward(tape, h)?;
+            if i > 0 {
+                h = self.bns[i - 1].forward(tape, h, mode)?;
+            }
+            h = tape.leaky_relu(h, 0.2)?;
+            outs.push(h);
+        }
+        Ok([outs[0], outs[1], outs[2], outs[3]])
+    }
+
+    fn params(&self) -> Vec<Param> {
+        let mut v: Vec<Param> = self.convs.iter().flat_map(Conv::params).collect();
+        v.extend(self.bns.iter().flat_map(|b| [b.gamma.clone(), b.beta.clone()]));
+        v
+    }
+}
+
+/// A generator: the encoder, dec1..dec3 = ReLU(BN(convT)) + the encoder output of the
+/// same size, out = tanh(convT + bias).
+pub struct Generator {
+    pub name: String,
+    enc: Encoder,
+    decs: Vec<Conv>,
+    dec_bns: Vec<BatchNorm>,
+    out: Conv,
+}
+
+impl Generator {
+    pub fn new(name: &str, cfg: &ModelConfig, init: &mut Init) -> Result<Self> {
+        let w = cfg.base_channels;
+        let ch = [8 * w, 4 * w, 2 * w, w];
+        let enc = Encoder::new(name, cfg, init)?;
+        let mut decs = Vec::new();
+        let mut dec_bns = Vec::new();
+        for i in 0..3 {
+            let prefix = format!("{name}.dec{}", i + 1);
+            decs.push(Conv::new(&prefix, ch[i], ch[i + 1], true, false, init)?);
+            dec_bns.push(BatchNorm::new(&prefix, ch[i + 1], init)?);
+        }
+        let out = Conv::new(&format!("{name}.dec4"), w, cfg.image_channels, true, true, init)?;
+        Ok(Generator { name: name.into(), enc, decs, dec_bns, out })
+    }
+
+    /// x: `[N, C, H, W]` in [−1, 1] → the translation, same shape, in (−1, 1).
+    pub fn forward(&mut self, tape: &mut Tape, x: Var, mode: Mode) -> Result<Var> {
+        let e = self.enc.forward(tape, x, mode)?;
+        let mut h = e[3];
+        for i in 0..3 {
+            h = self.decs[i].forward(tape, h)?;
+            h = self.dec_bns[i].forward(tape, h, mode)?;
+            h = tape.relu(h)?;
+            h = tape.add(h, e[2 - i])?;
+        }
+        let y = self.out.forward(tape, h)?;
+        tape.tanh(y)
+    }
+
+    pub fn params(&self) -> Vec<Param> {
+        let mut v = self.enc.params();
+        v.extend(self.decs.iter().flat_map(Conv::params));
+        v.extend(self.dec_bns.iter().flat_map(|b| [b.gamma.clone(), b.beta.clone()]));
+        v.extend(self.out.params());
+        v
+    }
+
+    fn bns_mut(&mut self) -> Vec<&mut BatchNorm> {
+        self.enc.bns.iter_mut().chain(self.dec_bns.iter_mut()).collect()
+    }
+}
+
+/// A discriminator: the encoder, flattened, fc1 (the descriptor), LReLU₀.₂, fc2 (a logit).
+pub struct Discriminator {
+    pub name: String,
+    enc: Encoder,
+    fc1: Linear,
+    fc2: Linear,
+}
+
+/// A discriminator's outputs.
+#[derive(Clone, Copy, Debug)]
+pub struct DiscOut {
+    /// fc1 before its activation: the place descriptor `[N, F]`.
+    pub features: Var,
+    /// `[N, 1]`.
+    pub logit: Var,
+}
+
+impl Discriminator {
+    pub fn new(name: &str, cfg: &ModelConfig, init: &mut Init) -> Result<Self> {
+        let enc = Encoder::new(name, cfg, init)?;
+        let fc1 = Linear::new(&format!("{name}.fc1"), cfg.flat_dim(), cfg.feature_dim, init)?;
+        let fc2 = Linear::new(&format!("{name}.fc2"), cfg.feature_dim, 1, init)?;
+        Ok(Discriminator { name: name.into(), enc, fc1, fc2 })
+    }
+
+    /// x: `[N, C, H, W]`.
+    pub fn forward(&mut self, tape: &mut Tape, x: Var, mode: Mode) -> Result<DiscOut> {
+        let e = self.enc.forward(tape, x, mode)?;
+        let flat = tape.flatten(e[3])?;
+        let features = self.fc1.forward(tape, flat)?;
+        let h = tape.leaky_relu(features, 0.2)?;
+        let logit = self.fc2.forward(tape, h)?;
+        Ok(DiscOut { features, logit })
+    }
+
+    pub fn params(&self) -> Vec<Param> {
+        let mut v = self.enc.params();
+        v.extend(self.fc1.params());
+        v.extend(self.fc2.params());
+        v
+    }
+
+    fn bns_mut(&mut self) -> Vec<&mut BatchNorm> {
+        self.enc.bns.iter_mut().collect()
+    }
+}
+
+/// The four networks.
+pub struct Gan {
+    pub config: ModelConfig,
+    pub backend: Backend,
+    pub g_ab: Generator,
+    pub g_ba: Generator,
+    pub d_a: Discriminator,
+    pub d_b: Discriminator,
+}
+
+impl Gan {
+    /// DCGAN-initialised from `seed` (the same weights on both backends).
+    pub fn new(config: ModelConfig, seed: u64, backend: Backend) -> Result<Self> {
+        config.validate()?;
+        let mut init = Init::new(seed, backend);
+        Ok(Gan {
+            config,
+            backend,
+            g_ab: Generator::new("g_ab", &config, &mut init)?,
+            g_ba: Generator::new("g_ba", &config, &mut init)?,
+            d_a: Discriminator::new("d_a", &config, &mut init)?,
+            d_b: Discriminator::new("d_b", &config, &mut init)?,
+        })
+    }
+
+    /// Generator parameters (both directions).
+    pub fn generator_params(&self) -> Vec<Param> {
+        self.g_ab.params().into_iter().chain(self.g_ba.params()).collect()
+    }
+
+    /// Discriminator parameters (both domains).
+    pub fn discriminator_params(&self) -> Vec<Param> {
+        self.d_a.params().into_iter().chain(self.d_b.params()).collect()
+    }
+
+    fn bns_mut(&mut self) -> Vec<&mut BatchNorm> {
+        let mut v = self.g_ab.bns_mut();
+        v.extend(self.g_ba.bns_mut());
+        v.extend(self.d_a.bns_mut());
+        v.extend(self.d_b.bns_mut());
+        v
+    }
+
+    /// The config as checkpoint JSON, with `extra` keys (seed, training settings) merged in.
+    pub fn config_json(&self, extra: &serde_json::Value) -> serde_json::Value {
+        let mut v = serde_json::to_value(self.config).expect("config serialises");
+        if let (Some(m), Some(e)) = (v.as_object_mut(), extra.as_object()) {
+            for (k, x) in e {
+                m.entry(k.clone()).or_insert(x.clone());
+            }
+        }
+        v
+    }
+
+    /// Writes every parameter, running statistic and (when given) the optimizers' state.
+    pub fn save(
+        &mut self,
+        path: &Path,
+        step: u64,
+        optimizers: Option<(&Optimizer, &Optimizer)>,
+        extra: &serde_json::Value,
+    ) -> Result<()> {
+        let config = self.config_json(extra);
+        let params: Vec<Param> = self.generator_params().into_iter().chain(self.discriminator_params()).collect();
+        let bns = self.bns_mut();
+        let buffers: Vec<(String, &Tensor)> = bns.iter().flat_map(|b| b.buffers()).collect();
+        if let Some((g, d)) = optimizers {
+            if g.steps != d.steps {
+                return Err(Error::Invalid(format!("optimizers out of step: {} vs {}", g.steps, d.steps)));
+            }
+        }
+        store::save(path, &params, &buffers, optimizers.map(|o| o.0), &config, step)
+    }
+
+    /// Reads the config of a checkpoint and builds the model from it on `backend`.
+    pub fn load(path: &Path, backend: Backend) -> Result<(Gan, Checkpoint)> {
+        let ckpt = checkpoint::load(path)?;
+        let config: ModelConfig = serde_json::from_value(ckpt.config.clone()).map_err(|e| Error::File {
+            path: path.display().to_string(),
+            msg: format!("metadata `config` does not describe a loopgan model: {e}"),
+        })?;
+        let mut gan = Gan::new(config, 0, backend)?;
+        gan.restore(&ckpt, None)?;
+        Ok((gan, ckpt))
+    }
+
+    /// Loads weights and running statistics (and, when given, the optimizers' state).
+    pub fn restore(&mut self, ckpt: &Checkpoint, optimizers: Option<(&mut Optimizer, &mut Optimizer)>) -> Result<()> {
+        let backend = self.backend;
+        let (g, d) = (self.generator_params(), self.discriminator_params());
+        match optimizers {
+            Some((og, od)) => {
+                store::restore(ckpt, &g, Some(og), backend)?;
+                store::restore(ckpt, &d, Some(od), backend)?;
+            }
+            None => {
+                store::restore(ckpt, &g, None, backend)?;
+                store::restore(ckpt, &d, None, backend)?;
+            }
+        }
+        for bn in self.bns_mut() {
+            let c = [bn.running_mean.numel()];
+            let mean = store::restore_buffer(ckpt, &format!("{}.bn.running_mean", bn.prefix), &c, backend)?;
+            let var = store::restore_buffer(ckpt, &format!("{}.bn.running_var", bn.prefix), &c, backend)?;
+            bn.set_buffers(mean, var);
+        }
+        Ok(())
+    }
+}
