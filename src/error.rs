@@ -34,6 +34,13 @@ pub enum Error {
     #[error("{path}: {msg}")]
     File { path: String, msg: String },
 
+    /// Training produced a non-finite loss.
+    #[error(
+        "training diverged at step {step}: loss `{term}` is {value}; the last checkpoint was kept \
+         (try a lower --lr, or resume from the checkpoint)"
+    )]
+    Diverged { step: u64, term: &'static str, value: f32 },
+
     /// Bad user input that is not about shapes (CLI values, configs).
     #[error("{0}")]
     Invalid(String),

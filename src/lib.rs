@@ -11,11 +11,13 @@ pub mod cpu;
 pub mod data;
 pub mod error;
 pub mod gpu;
+pub mod infer;
 pub mod nn;
 pub mod ops;
 pub mod shape;
 pub mod tape;
 pub mod tensor;
+pub mod train;
 
 pub use error::{Error, Result};
 pub use tensor::{Backend, Tensor};

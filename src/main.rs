@@ -27,7 +27,8 @@ enum AuditBackend {
 /// `WIDTHxHEIGHT`, e.g. `64x32`.
 fn parse_size(s: &str) -> Result<(usize, usize), String> {
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("size {s:?} must look like 64x32 (WIDTHxHEIGHT)"))?;
-    let num = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("size {s:?} must look like 64x32 (WIDTHxHEIGHT)"));
+    let num =
+        |v: &str| v.trim().parse::<usize>().map_err(|_| format!("size {s:?} must look like 64x32 (WIDTHxHEIGHT)"));
     Ok((num(w)?, num(h)?))
 }
 

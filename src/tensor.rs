@@ -139,6 +139,18 @@ impl Tensor {
         }
     }
 
+    /// Copies several tensors to the host; GPU tensors come back in one submission.
+    pub fn to_vec_many(ts: &[&Tensor]) -> Result<Vec<Vec<f32>>> {
+        let gpu: Vec<&GpuBuffer> = ts.iter().filter_map(|t| t.gpu_buffer()).collect();
+        let mut downloaded = if gpu.is_empty() { Vec::new() } else { gpu::context()?.download_many(&gpu)? }.into_iter();
+        ts.iter()
+            .map(|t| match &t.storage {
+                Storage::Cpu(v) => Ok(v.clone()),
+                Storage::Gpu(_) => Ok(downloaded.next().expect("one download per GPU tensor")),
+            })
+            .collect()
+    }
+
     /// This tensor on `backend` (a copy; the same values).
     pub fn to_backend(&self, backend: Backend) -> Result<Tensor> {
         let storage = match (&self.storage, backend) {

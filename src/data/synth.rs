@@ -344,8 +344,8 @@ fn render(world: &World, look: &Look, cfg: &SynthConfig, i: usize) -> Vec<[f32; 
                             Some(look.trunk)
                         } else if crown {
                             let c = mix(look.crown, [40.0, 70.0, 30.0], o.tint * 0.5);
-                            let snowy = look.season == Season::Winter
-                                && hash(x as u32, y as u32, (o.s * 10.0) as u32) < 0.35;
+                            let snowy =
+                                look.season == Season::Winter && hash(x as u32, y as u32, (o.s * 10.0) as u32) < 0.35;
                             Some(if snowy { [220.0, 222.0, 228.0] } else { scale(c, lit) })
                         } else {
                             None

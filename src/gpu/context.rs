@@ -257,15 +257,28 @@ impl GpuContext {
 
     /// Submits everything recorded, then reads `buf` back.
     pub fn download(&self, buf: &GpuBuffer) -> Result<Vec<f32>> {
-        if buf.is_empty() {
-            return Ok(Vec::new());
+        Ok(self.download_many(&[buf])?.pop().unwrap_or_default())
+    }
+
+    /// Submits everything recorded, then reads all of `bufs` back with one submission
+    /// and one wait (a training step reads its loss scalars this way).
+    pub fn download_many(&self, bufs: &[&GpuBuffer]) -> Result<Vec<Vec<f32>>> {
+        let total: u64 = bufs.iter().map(|b| b.len() as u64 * 4).sum();
+        if total == 0 {
+            return Ok(bufs.iter().map(|_| Vec::new()).collect());
         }
-        let bytes = buf.len() as u64 * 4;
-        let (class, staging) = self.take(Kind::Staging, bytes);
-        self.with_encoder(|enc| enc.copy_buffer_to_buffer(buf.raw(), 0, &staging, 0, bytes));
+        let (class, staging) = self.take(Kind::Staging, total);
+        let mut offset = 0;
+        for b in bufs {
+            let bytes = b.len() as u64 * 4;
+            if bytes > 0 {
+                self.with_encoder(|enc| enc.copy_buffer_to_buffer(b.raw(), 0, &staging, offset, bytes));
+            }
+            offset += bytes;
+        }
         self.flush();
         let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, 0..bytes, move |r| {
+        staging.map_async(wgpu::MapMode::Read, 0..total, move |r| {
             let _ = tx.send(r);
         });
         self.device
@@ -274,13 +287,19 @@ impl GpuContext {
         rx.recv()
             .map_err(|_| Error::Gpu("buffer mapping was dropped".into()))?
             .map_err(|e| Error::Gpu(format!("mapping a result buffer: {e}")))?;
-        let out = {
+        let all: Vec<f32> = {
             let view =
-                staging.get_mapped_range(0..bytes).map_err(|e| Error::Gpu(format!("reading a result buffer: {e}")))?;
+                staging.get_mapped_range(0..total).map_err(|e| Error::Gpu(format!("reading a result buffer: {e}")))?;
             bytemuck::cast_slice::<u8, f32>(&view).to_vec()
         };
         staging.unmap();
         self.release(Kind::Staging, class, staging);
+        let mut out = Vec::with_capacity(bufs.len());
+        let mut at = 0;
+        for b in bufs {
+            out.push(all[at..at + b.len()].to_vec());
+            at += b.len();
+        }
         Ok(out)
     }
 

@@ -63,7 +63,11 @@ impl Conv {
         let shape = if transposed { [c_in, c_out, 4, 4] } else { [c_out, c_in, 4, 4] };
         Ok(Conv {
             weight: Param::new(format!("{prefix}.conv.weight"), init.weight(&shape)?),
-            bias: if bias { Some(Param::new(format!("{prefix}.conv.bias"), init.constant(&[c_out], 0.0)?)) } else { None },
+            bias: if bias {
+                Some(Param::new(format!("{prefix}.conv.bias"), init.constant(&[c_out], 0.0)?))
+            } else {
+                None
+            },
             transposed,
         })
     }

@@ -175,6 +175,14 @@ impl Tape {
         }
     }
 
+    /// Consumes the tape, returning the value of `v` (without a copy when nothing else shares it).
+    pub fn into_value(mut self, v: Var) -> Tensor {
+        match self.nodes[v.0].value.take() {
+            Some(rc) => Rc::try_unwrap(rc).unwrap_or_else(|rc| (*rc).clone()),
+            None => self.value(v).clone(),
+        }
+    }
+
     /// The single value of a one-element var (a loss), read back from the device.
     pub fn item(&self, v: Var) -> Result<f32> {
         self.value(v).item()

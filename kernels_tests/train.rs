@@ -1,0 +1,123 @@
+//! Training the coupled GANs on the synthetic route: the cycle loss falls on both
+//! backends, the backends agree from the same initial weights, a stopped and
+//! resumed run continues exactly, and a diverging run stops.
+
+mod common;
+
+use loopgan::data::synth::{generate, SynthConfig};
+use loopgan::nn::model::{Gan, ModelConfig};
+use loopgan::nn::optim::OptimizerKind;
+use loopgan::train::{Domain, TrainOptions, Trainer};
+use loopgan::Backend;
+
+const CFG: ModelConfig =
+    ModelConfig { image_channels: 3, image_height: 32, image_width: 32, base_channels: 8, feature_dim: 16 };
+
+fn domains(frames: usize) -> (Domain, Domain) {
+    let (s, w) = generate(&SynthConfig { frames, width: 32, height: 32, channels: 3, seed: 5 }).unwrap();
+    (Domain::from_pixels(&s, [3, 32, 32]).unwrap(), Domain::from_pixels(&w, [3, 32, 32]).unwrap())
+}
+
+fn trainer(backend: Backend, batch: usize) -> Trainer {
+    let (a, b) = domains(48);
+    // λ = 10 weighs the cycle terms up so a few dozen steps show them fall
+    let opts = TrainOptions { batch, optimizer: OptimizerKind::adam(2e-3), cycle_weight: 10.0, ..Default::default() };
+    Trainer::new(Gan::new(CFG, 3, backend).unwrap(), a, b, opts).unwrap()
+}
+
+fn cycle_falls(backend: Backend, steps: usize) {
+    let mut t = trainer(backend, 8);
+    let losses: Vec<_> = (0..steps).map(|_| t.train_step().unwrap()).collect();
+    let cycle = |l: &loopgan::train::Losses| l.cycle_a + l.cycle_b;
+    let start = cycle(&losses[0]);
+    let end: f32 = losses[steps - 5..].iter().map(cycle).sum::<f32>() / 5.0;
+    eprintln!("{backend}: cycle loss {start:.4} → {end:.4} over {steps} steps");
+    assert!(end < 0.5 * start, "{backend}: cycle loss {start} → {end} did not fall well below its start");
+    assert_eq!(t.step, steps as u64);
+}
+
+#[test]
+fn cycle_loss_falls_on_cpu() {
+    cycle_falls(Backend::Cpu, 40);
+}
+
+#[test]
+fn cycle_loss_falls_on_gpu() {
+    if common::gpu_available() {
+        cycle_falls(Backend::Gpu, 20);
+    }
+}
+
+/// From the same initial weights the backends compute the same first losses: the
+/// first step's exactly up to f32 summation order (rtol 1e-4), the next two after
+/// Adam updates within rtol 2e-3.
+#[test]
+fn backends_agree_on_the_first_steps() {
+    if !common::gpu_available() {
+        return;
+    }
+    let (mut c, mut g) = (trainer(Backend::Cpu, 4), trainer(Backend::Gpu, 4));
+    for step in 0..3 {
+        let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
+        let rtol = if step == 0 { 1e-4 } else { 2e-3 };
+        for ((name, a), b) in loopgan::train::LOSS_COLUMNS.iter().zip(lc.values()).zip(lg.values()) {
+            assert!((a - b).abs() <= 1e-5 + rtol * a.abs(), "step {}: {name} cpu {a} vs gpu {b}", step + 1);
+        }
+    }
+}
+
+#[test]
+fn a_resumed_run_continues_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("checkpoint.safetensors");
+    let mut straight = trainer(Backend::Cpu, 4);
+    let want: Vec<_> = (0..6).map(|_| straight.train_step().unwrap()).collect();
+
+    let mut first = trainer(Backend::Cpu, 4);
+    for l in &want[..3] {
+        assert_eq!(&first.train_step().unwrap(), l);
+    }
+    first.save(&path, &serde_json::json!({"seed": 3})).unwrap();
+    drop(first);
+
+    // a fresh trainer with other initial weights, then the checkpoint
+    let (a, b) = domains(48);
+    let opts =
+        TrainOptions { batch: 4, optimizer: OptimizerKind::adam(2e-3), cycle_weight: 10.0, ..Default::default() };
+    let mut resumed = Trainer::new(Gan::new(CFG, 99, Backend::Cpu).unwrap(), a, b, opts).unwrap();
+    resumed.resume(&loopgan::nn::checkpoint::load(&path).unwrap()).unwrap();
+    assert_eq!(resumed.step, 3);
+    for l in &want[3..] {
+        assert_eq!(&resumed.train_step().unwrap(), l, "resumed step {}", resumed.step);
+    }
+}
+
+#[test]
+fn a_diverging_run_stops_with_a_message() {
+    let mut t = trainer(Backend::Cpu, 4);
+    t.gan.g_ab.params()[0].borrow_mut().value =
+        loopgan::Tensor::new(&[8, 3, 4, 4], vec![f32::NAN; 384], Backend::Cpu).unwrap();
+    let e = t.train_step().unwrap_err();
+    assert!(matches!(e, loopgan::Error::Diverged { step: 1, .. }), "{e}");
+    assert!(e.to_string().contains("diverged") && e.to_string().contains("checkpoint"), "{e}");
+}
+
+#[test]
+fn batch_and_shape_mismatches_are_clear_errors() {
+    let (a, b) = domains(6);
+    let e = Trainer::new(
+        Gan::new(CFG, 3, Backend::Cpu).unwrap(),
+        a.clone(),
+        b.clone(),
+        TrainOptions { batch: 7, ..Default::default() },
+    )
+    .err()
+    .unwrap();
+    assert!(e.to_string().contains("batch 7") && e.to_string().contains("6 images"), "{e}");
+    let grey = ModelConfig { image_channels: 1, ..CFG };
+    let e =
+        Trainer::new(Gan::new(grey, 3, Backend::Cpu).unwrap(), a, b, TrainOptions { batch: 2, ..Default::default() })
+            .err()
+            .unwrap();
+    assert!(e.to_string().contains("[3, 32, 32]") && e.to_string().contains("[1, 32, 32]"), "{e}");
+}

@@ -1,0 +1,220 @@
+//! The coupled-GAN training step (DESIGN.md §5) and the loop around it.
+//!
+//! One forward per step: a → g_ab → g_ba and b → g_ba → g_ab, each discriminator
+//! once on its real batch and once on the fake one (never concatenated, batch
+//! norm in training mode). The G loss backpropagates only into the generators
+//! and the D loss only into the discriminators — for the D loss that is the
+//! same as detaching the fakes — and both are then updated together, from
+//! gradients taken at the same parameters.
+
+pub mod run;
+pub mod sampler;
+
+use crate::error::{Error, Result};
+use crate::nn::model::Gan;
+use crate::nn::optim::{Optimizer, OptimizerKind};
+use crate::shape::Mode;
+use crate::tape::Tape;
+use crate::tensor::Tensor;
+use sampler::Sampler;
+
+/// Hyper-parameters of a run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrainOptions {
+    pub batch: usize,
+    pub optimizer: OptimizerKind,
+    /// λ, the weight of the cycle terms.
+    pub cycle_weight: f32,
+    /// Seeds the batch order (the weights are seeded when the model is built).
+    pub seed: u64,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        TrainOptions { batch: 64, optimizer: OptimizerKind::adam(2e-4), cycle_weight: 1.0, seed: 1 }
+    }
+}
+
+/// The loss terms of one step, as written to `losses.csv`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Losses {
+    /// BCE(d_b(g_ab(a)), 1).
+    pub g_adv_ab: f32,
+    /// BCE(d_a(g_ba(b)), 1).
+    pub g_adv_ba: f32,
+    /// MSE(g_ba(g_ab(a)), a).
+    pub cycle_a: f32,
+    /// MSE(g_ab(g_ba(b)), b).
+    pub cycle_b: f32,
+    pub g_total: f32,
+    /// BCE(d_a(a), 1) + BCE(d_a(g_ba(b)), 0).
+    pub d_a: f32,
+    /// BCE(d_b(b), 1) + BCE(d_b(g_ab(a)), 0).
+    pub d_b: f32,
+    pub d_total: f32,
+}
+
+/// Column names of `losses.csv` after `step`; the cycle terms' names contain `cycle`.
+pub const LOSS_COLUMNS: [&str; 8] = ["g_adv_ab", "g_adv_ba", "cycle_a", "cycle_b", "g_total", "d_a", "d_b", "d_total"];
+
+impl Losses {
+    pub fn values(&self) -> [f32; 8] {
+        [self.g_adv_ab, self.g_adv_ba, self.cycle_a, self.cycle_b, self.g_total, self.d_a, self.d_b, self.d_total]
+    }
+
+    fn from_values(v: &[f32]) -> Self {
+        Losses {
+            g_adv_ab: v[0],
+            g_adv_ba: v[1],
+            cycle_a: v[2],
+            cycle_b: v[3],
+            g_total: v[4],
+            d_a: v[5],
+            d_b: v[6],
+            d_total: v[7],
+        }
+    }
+
+    /// The first non-finite term, if any.
+    pub fn non_finite(&self) -> Option<(&'static str, f32)> {
+        LOSS_COLUMNS.iter().zip(self.values()).find(|(_, v)| !v.is_finite()).map(|(n, v)| (*n, v))
+    }
+}
+
+/// One domain's frames in the model's range, `[N, C, H, W]` in [−1, 1], on the host.
+#[derive(Clone, Debug)]
+pub struct Domain {
+    pub data: Vec<f32>,
+    pub n: usize,
+    /// `[C, H, W]`.
+    pub shape: [usize; 3],
+}
+
+impl Domain {
+    /// From 0–255 values `[N, C, H, W]`.
+    pub fn from_pixels(pixels: &[f32], shape: [usize; 3]) -> Result<Self> {
+        let len: usize = shape.iter().product();
+        if len == 0 || pixels.is_empty() || pixels.len() % len != 0 {
+            return Err(Error::Invalid(format!("{} values do not make frames of {shape:?}", pixels.len())));
+        }
+        Ok(Domain { data: crate::data::image_io::to_unit(pixels), n: pixels.len() / len, shape })
+    }
+
+    /// The frames at `idx` as a `[B, C, H, W]` tensor on the model's backend.
+    pub fn batch(&self, idx: &[usize], backend: crate::Backend) -> Result<Tensor> {
+        let len: usize = self.shape.iter().product();
+        let mut v = Vec::with_capacity(idx.len() * len);
+        for &i in idx {
+            v.extend_from_slice(&self.data[i * len..][..len]);
+        }
+        Tensor::new(&[idx.len(), self.shape[0], self.shape[1], self.shape[2]], v, backend)
+    }
+}
+
+/// The model, its two optimizers and the data, stepping.
+pub struct Trainer {
+    pub gan: Gan,
+    pub opt_g: Optimizer,
+    pub opt_d: Optimizer,
+    /// Steps taken.
+    pub step: u64,
+    pub options: TrainOptions,
+    a: Domain,
+    b: Domain,
+    sampler_a: Sampler,
+    sampler_b: Sampler,
+}
+
+impl Trainer {
+    /// Checks that the data fit the model and the batch fits the data.
+    pub fn new(gan: Gan, a: Domain, b: Domain, options: TrainOptions) -> Result<Self> {
+        let want = gan.config.image_shape();
+        for (name, d) in [("A", &a), ("B", &b)] {
+            if d.shape != want {
+                return Err(Error::Invalid(format!(
+                    "domain {name} frames are {:?} but the model takes {want:?} (channels, height, width)",
+                    d.shape
+                )));
+            }
+            if options.batch == 0 || options.batch > d.n {
+                return Err(Error::Invalid(format!(
+                    "batch {} does not fit domain {name}'s {} images; use --batch between 1 and {}",
+                    options.batch, d.n, d.n
+                )));
+            }
+        }
+        let opt_g = Optimizer::new(options.optimizer, gan.generator_params());
+        let opt_d = Optimizer::new(options.optimizer, gan.discriminator_params());
+        let (sampler_a, sampler_b) = (Sampler::new(a.n, options.seed), Sampler::new(b.n, options.seed ^ 0xB));
+        Ok(Trainer { gan, opt_g, opt_d, step: 0, options, a, b, sampler_a, sampler_b })
+    }
+
+    /// Writes the model, both optimizers' state and the step count to `path` atomically.
+    pub fn save(&mut self, path: &std::path::Path, extra: &serde_json::Value) -> Result<()> {
+        self.gan.save(path, self.step, Some((&self.opt_g, &self.opt_d)), extra)
+    }
+
+    /// Continues from a checkpoint written by [`Trainer::save`]: weights, running
+    /// statistics, optimizer state and step count.
+    pub fn resume(&mut self, ckpt: &crate::nn::checkpoint::Checkpoint) -> Result<()> {
+        self.gan.restore(ckpt, Some((&mut self.opt_g, &mut self.opt_d)))?;
+        self.step = ckpt.step;
+        Ok(())
+    }
+
+    /// One training step; returns its losses. A non-finite loss is [`Error::Diverged`]:
+    /// the caller must not save the (already updated) weights.
+    pub fn train_step(&mut self) -> Result<Losses> {
+        let backend = self.gan.backend;
+        let ia = self.sampler_a.batch(self.step, self.options.batch);
+        let ib = self.sampler_b.batch(self.step, self.options.batch);
+        let (xa, xb) = (self.a.batch(&ia, backend)?, self.b.batch(&ib, backend)?);
+        let gan = &mut self.gan;
+        let mut t = Tape::new(backend);
+        let (a, b) = (t.input(xa), t.input(xb));
+        let fake_b = gan.g_ab.forward(&mut t, a, Mode::Train)?;
+        let rec_a = gan.g_ba.forward(&mut t, fake_b, Mode::Train)?;
+        let fake_a = gan.g_ba.forward(&mut t, b, Mode::Train)?;
+        let rec_b = gan.g_ab.forward(&mut t, fake_a, Mode::Train)?;
+        let d_fake_b = gan.d_b.forward(&mut t, fake_b, Mode::Train)?.logit;
+        let d_fake_a = gan.d_a.forward(&mut t, fake_a, Mode::Train)?.logit;
+        let d_real_a = gan.d_a.forward(&mut t, a, Mode::Train)?.logit;
+        let d_real_b = gan.d_b.forward(&mut t, b, Mode::Train)?.logit;
+
+        let g_adv_ab = t.bce_with_logits(d_fake_b, 1.0)?;
+        let g_adv_ba = t.bce_with_logits(d_fake_a, 1.0)?;
+        let cycle_a = t.mse(rec_a, a)?;
+        let cycle_b = t.mse(rec_b, b)?;
+        let adv = t.add(g_adv_ab, g_adv_ba)?;
+        let cycle = t.add(cycle_a, cycle_b)?;
+        let cycle = t.scale(cycle, self.options.cycle_weight)?;
+        let g_total = t.add(adv, cycle)?;
+
+        let ra = t.bce_with_logits(d_real_a, 1.0)?;
+        let fa = t.bce_with_logits(d_fake_a, 0.0)?;
+        let d_a = t.add(ra, fa)?;
+        let rb = t.bce_with_logits(d_real_b, 1.0)?;
+        let fb = t.bce_with_logits(d_fake_b, 0.0)?;
+        let d_b = t.add(rb, fb)?;
+        let d_total = t.add(d_a, d_b)?;
+
+        self.opt_g.zero_grad();
+        self.opt_d.zero_grad();
+        let (gp, dp) = (self.opt_g.params().to_vec(), self.opt_d.params().to_vec());
+        t.backward_for(g_total, |p| gp.iter().any(|q| q.same(p)))?;
+        t.backward_for(d_total, |p| dp.iter().any(|q| q.same(p)))?;
+        self.opt_g.step()?;
+        self.opt_d.step()?;
+
+        let vars = [g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total];
+        let values: Vec<_> = vars.iter().map(|&v| t.value(v)).collect();
+        let refs: Vec<&Tensor> = values.iter().map(|v| &**v).collect();
+        let scalars: Vec<f32> = Tensor::to_vec_many(&refs)?.into_iter().map(|v| v[0]).collect();
+        let losses = Losses::from_values(&scalars);
+        self.step += 1;
+        if let Some((name, v)) = losses.non_finite() {
+            return Err(Error::Diverged { step: self.step, term: name, value: v });
+        }
+        Ok(losses)
+    }
+}

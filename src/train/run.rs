@@ -1,0 +1,129 @@
+//! The run folder (DESIGN.md §5): `checkpoint.safetensors`, `losses.csv`,
+//! `samples/` translation grids and `losses.png`.
+
+use super::{Losses, LOSS_COLUMNS};
+use crate::data::image_io;
+use crate::error::{Error, Result};
+use crate::infer;
+use crate::nn::model::Gan;
+use crate::tensor::Tensor;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// A run folder on disk.
+pub struct RunFolder {
+    pub dir: PathBuf,
+}
+
+fn ferr(path: &Path, msg: impl std::fmt::Display) -> Error {
+    Error::File { path: path.display().to_string(), msg: msg.to_string() }
+}
+
+impl RunFolder {
+    /// Creates (or, resuming, opens) the folder and its `samples/`. A new run refuses a
+    /// folder that already holds a checkpoint, so nothing is overwritten by accident.
+    pub fn open(dir: &Path, resume: bool) -> Result<Self> {
+        let run = RunFolder { dir: dir.to_path_buf() };
+        if resume && !run.checkpoint().exists() {
+            return Err(ferr(&run.checkpoint(), "--resume needs this checkpoint; start a new run without --resume"));
+        }
+        if !resume && run.checkpoint().exists() {
+            return Err(ferr(dir, "already holds a run; pass --resume to continue it, or choose another --out"));
+        }
+        std::fs::create_dir_all(run.samples()).map_err(|e| ferr(&run.samples(), format!("cannot create: {e}")))?;
+        Ok(run)
+    }
+
+    pub fn checkpoint(&self) -> PathBuf {
+        self.dir.join("checkpoint.safetensors")
+    }
+
+    pub fn losses_csv(&self) -> PathBuf {
+        self.dir.join("losses.csv")
+    }
+
+    pub fn samples(&self) -> PathBuf {
+        self.dir.join("samples")
+    }
+
+    pub fn losses_png(&self) -> PathBuf {
+        self.dir.join("losses.png")
+    }
+
+    /// The rows of `losses.csv`: (step, the terms of [`LOSS_COLUMNS`]).
+    pub fn read_losses(&self) -> Result<Vec<(u64, Vec<f32>)>> {
+        let path = self.losses_csv();
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(ferr(&path, format!("cannot read: {e}"))),
+        };
+        let mut rows = Vec::new();
+        for (i, line) in text.lines().enumerate().skip(1) {
+            let mut cells = line.split(',');
+            let bad = || ferr(&path, format!("line {} is not `step,{}`", i + 1, LOSS_COLUMNS.join(",")));
+            let step = cells.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
+            let vals: Vec<f32> = cells.map(|c| c.parse().map_err(|_| bad())).collect::<Result<_>>()?;
+            if vals.len() != LOSS_COLUMNS.len() {
+                return Err(bad());
+            }
+            rows.push((step, vals));
+        }
+        Ok(rows)
+    }
+
+    /// Keeps only the rows up to `step` (a resumed run continues from its checkpoint,
+    /// not from steps taken after it), rewriting the file atomically.
+    pub fn truncate_losses(&self, step: u64) -> Result<()> {
+        let rows: Vec<_> = self.read_losses()?.into_iter().filter(|r| r.0 <= step).collect();
+        let mut text = format!("step,{}\n", LOSS_COLUMNS.join(","));
+        for (s, v) in rows {
+            text += &format!("{s},{}\n", v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","));
+        }
+        crate::nn::checkpoint::write_atomic(&self.losses_csv(), text.as_bytes())
+    }
+
+    /// Appends one row (writing the header first when the file is new).
+    pub fn append_losses(&self, step: u64, l: &Losses) -> Result<()> {
+        let path = self.losses_csv();
+        let new = !path.exists();
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| ferr(&path, format!("cannot open: {e}")))?;
+        let mut line = String::new();
+        if new {
+            line += &format!("step,{}\n", LOSS_COLUMNS.join(","));
+        }
+        line += &format!("{step},{}\n", l.values().iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","));
+        f.write_all(line.as_bytes()).map_err(|e| ferr(&path, format!("cannot write: {e}")))
+    }
+
+    /// Writes `samples/step-NNNNNN.png`: one row per image, a | g_ab(a) | g_ba(g_ab(a)) |
+    /// b | g_ba(b) | g_ab(g_ba(b)), batch norm on running statistics.
+    pub fn write_samples(&self, gan: &mut Gan, a: &Tensor, b: &Tensor, step: u64) -> Result<PathBuf> {
+        let ab = infer::translate(&mut gan.g_ab, a.clone())?;
+        let aba = infer::translate(&mut gan.g_ba, ab.clone())?;
+        let ba = infer::translate(&mut gan.g_ba, b.clone())?;
+        let bab = infer::translate(&mut gan.g_ab, ba.clone())?;
+        let cols = Tensor::to_vec_many(&[a, &ab, &aba, b, &ba, &bab])?;
+        let [n, c, h, w] = [a.shape()[0], a.shape()[1], a.shape()[2], a.shape()[3]];
+        let (gw, gh) = (6 * w, n * h);
+        let mut grid = vec![0.0f32; c * gh * gw];
+        for (col, v) in cols.iter().enumerate() {
+            let px = image_io::from_unit(v);
+            for i in 0..n.min(v.len() / (c * h * w)) {
+                for ch in 0..c {
+                    for y in 0..h {
+                        let src = &px[((i * c + ch) * h + y) * w..][..w];
+                        grid[(ch * gh + i * h + y) * gw + col * w..][..w].copy_from_slice(src);
+                    }
+                }
+            }
+        }
+        let path = self.samples().join(format!("step-{step:06}.png"));
+        image_io::save_png(&path, &grid, c, gh, gw)?;
+        Ok(path)
+    }
+}
