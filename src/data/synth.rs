@@ -219,7 +219,8 @@ fn render(world: &World, look: &Look, cfg: &SynthConfig, i: usize) -> Vec<[f32; 
     let (w, h) = (cfg.width, cfg.height);
     let (wf, hf) = (w as f32, h as f32);
     let s = i as f32 * STEP;
-    let mut jr = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_mul(31).wrapping_add(i as u64) ^ look.season as u64 * 977);
+    let mut jr =
+        ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_mul(31).wrapping_add(i as u64) ^ (look.season as u64 * 977));
     // camera jitter: lateral shift and pitch, a few per cent of the frame
     let jx = jr.gen_range(-0.04f32..0.04) * wf;
     let jy = jr.gen_range(-0.03f32..0.03) * hf;

@@ -94,7 +94,7 @@ impl Domain {
     /// From 0–255 values `[N, C, H, W]`.
     pub fn from_pixels(pixels: &[f32], shape: [usize; 3]) -> Result<Self> {
         let len: usize = shape.iter().product();
-        if len == 0 || pixels.is_empty() || pixels.len() % len != 0 {
+        if len == 0 || pixels.is_empty() || !pixels.len().is_multiple_of(len) {
             return Err(Error::Invalid(format!("{} values do not make frames of {shape:?}", pixels.len())));
         }
         Ok(Domain { data: crate::data::image_io::to_unit(pixels), n: pixels.len() / len, shape })
