@@ -4,10 +4,11 @@
 //! Layers: [`shape`] (parameters and shape arithmetic), [`cpu`] (the reference),
 //! [`gpu`] (wgpu context and kernel launchers), [`tensor`] and [`ops`] (the
 //! dispatch layer), [`audit`] (kernel verification against the reference and
-//! against golden files from other frameworks).
+//! against golden files from other frameworks) and [`data`] (folders of frames).
 
 pub mod audit;
 pub mod cpu;
+pub mod data;
 pub mod error;
 pub mod gpu;
 pub mod ops;

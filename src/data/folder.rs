@@ -1,0 +1,238 @@
+//! Folders of frames (DESIGN.md §7): every PNG/JPEG in a folder, in sorted
+//! file-name order, optionally narrowed to `--frames FIRST:LAST`, converted to
+//! grey or colour and resized, as f32 values on the 0–255 scale.
+//!
+//! Values stay on the 8-bit scale so that thresholds stated on that scale (the
+//! motion filter's 2.0) mean what they say; the model maps to [−1, 1] itself.
+
+use crate::error::{Error, Result};
+use image::imageops::FilterType;
+use std::path::{Path, PathBuf};
+
+/// A 1-based, inclusive range of positions in sorted file-name order (`--frames FIRST:LAST`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameRange {
+    pub first: usize,
+    pub last: usize,
+}
+
+impl std::str::FromStr for FrameRange {
+    type Err = Error;
+
+    /// Parses `FIRST:LAST` (both ≥ 1, FIRST ≤ LAST).
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = |why: &str| Error::Invalid(format!("--frames {s:?}: {why} (expected FIRST:LAST, e.g. 1:600)"));
+        let (a, b) = s.split_once(':').ok_or_else(|| bad("no ':'"))?;
+        let first: usize = a.trim().parse().map_err(|_| bad("FIRST is not a whole number"))?;
+        let last: usize = b.trim().parse().map_err(|_| bad("LAST is not a whole number"))?;
+        if first == 0 {
+            return Err(bad("positions start at 1"));
+        }
+        if first > last {
+            return Err(bad("FIRST is after LAST"));
+        }
+        Ok(FrameRange { first, last })
+    }
+}
+
+/// Grey (one channel, Rec. 709 luma as the `image` crate computes it) or RGB.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Channels {
+    Grey,
+    Rgb,
+}
+
+impl Channels {
+    /// 1 or 3.
+    pub fn count(self) -> usize {
+        match self {
+            Channels::Grey => 1,
+            Channels::Rgb => 3,
+        }
+    }
+}
+
+/// How to load a folder.
+#[derive(Clone, Debug)]
+pub struct LoadOptions {
+    pub channels: Channels,
+    /// Resize every frame to `(width, height)`; `None` keeps the native size, which must then
+    /// be the same for every frame.
+    pub size: Option<(u32, u32)>,
+    pub frames: Option<FrameRange>,
+    /// Skip (and count) files that do not decode instead of failing on the first.
+    pub skip_bad: bool,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        LoadOptions { channels: Channels::Grey, size: None, frames: None, skip_bad: false }
+    }
+}
+
+/// Frames of one folder: `data: [N, C, H, W]`, 0–255.
+#[derive(Clone, Debug)]
+pub struct ImageSet {
+    /// File names (no folder), in load order.
+    pub names: Vec<String>,
+    pub channels: usize,
+    pub height: usize,
+    pub width: usize,
+    pub data: Vec<f32>,
+    /// Files that did not decode and were skipped (only with `skip_bad`).
+    pub skipped: Vec<String>,
+}
+
+impl ImageSet {
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.names.len()
+    }
+    /// Whether there are no frames.
+    pub fn is_empty(&self) -> bool {
+        self.names.is_empty()
+    }
+    /// Values per frame, `C·H·W`.
+    pub fn frame_len(&self) -> usize {
+        self.channels * self.height * self.width
+    }
+    /// Frame `i`: `[C, H, W]`.
+    pub fn frame(&self, i: usize) -> &[f32] {
+        let n = self.frame_len();
+        &self.data[i * n..(i + 1) * n]
+    }
+    /// The frames at `idx`, in that order.
+    pub fn select(&self, idx: &[usize]) -> ImageSet {
+        let mut data = Vec::with_capacity(idx.len() * self.frame_len());
+        for &i in idx {
+            data.extend_from_slice(self.frame(i));
+        }
+        ImageSet {
+            names: idx.iter().map(|&i| self.names[i].clone()).collect(),
+            channels: self.channels,
+            height: self.height,
+            width: self.width,
+            data,
+            skipped: self.skipped.clone(),
+        }
+    }
+}
+
+fn is_image(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+}
+
+/// The image files (PNG/JPEG by extension) of `dir`, sorted by file name.
+pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    let file_err = |msg: String| Error::File { path: dir.display().to_string(), msg };
+    let rd = std::fs::read_dir(dir).map_err(|e| file_err(format!("cannot read the folder: {e}")))?;
+    let mut files = Vec::new();
+    for entry in rd {
+        let p = entry.map_err(|e| file_err(format!("cannot list the folder: {e}")))?.path();
+        if p.is_file() && is_image(&p) {
+            files.push(p);
+        }
+    }
+    if files.is_empty() {
+        return Err(file_err("no PNG or JPEG images in this folder".into()));
+    }
+    files.sort_by(|a, b| a.file_name().cmp(&b.file_name()));
+    Ok(files)
+}
+
+fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
+    let img = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?
+        .decode()
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("not a readable image: {e}") })?;
+    // resize in f32 so that no second rounding to 8 bits happens
+    let (w, h, v) = match opts.channels {
+        Channels::Grey => {
+            let mut g = img.to_luma32f();
+            if let Some((w, h)) = opts.size.filter(|&s| s != g.dimensions()) {
+                g = image::imageops::resize(&g, w, h, FilterType::Triangle);
+            }
+            (g.width(), g.height(), g.into_raw())
+        }
+        Channels::Rgb => {
+            let mut c = img.to_rgb32f();
+            if let Some((w, h)) = opts.size.filter(|&s| s != c.dimensions()) {
+                c = image::imageops::resize(&c, w, h, FilterType::Triangle);
+            }
+            let (w, h) = c.dimensions();
+            let hw = (w * h) as usize;
+            let raw = c.into_raw();
+            // interleaved HWC → planar CHW
+            let mut chw = vec![0.0; raw.len()];
+            for (i, px) in raw.chunks_exact(3).enumerate() {
+                for ch in 0..3 {
+                    chw[ch * hw + i] = px[ch];
+                }
+            }
+            (w, h, chw)
+        }
+    };
+    Ok((w, h, v.into_iter().map(|x| x * 255.0).collect()))
+}
+
+/// Loads the images of `dir` as [`LoadOptions`] say. A missing or empty folder is an
+/// [`Error::File`] naming it; a file that does not decode is one naming the file (or is
+/// skipped and listed in [`ImageSet::skipped`] with `skip_bad`); `frames` past the end is
+/// [`Error::Invalid`].
+pub fn load_folder(dir: &Path, opts: &LoadOptions) -> Result<ImageSet> {
+    let mut files = list_images(dir)?;
+    if let Some(r) = opts.frames {
+        if r.last > files.len() {
+            return Err(Error::Invalid(format!(
+                "--frames {}:{}: {} holds only {} images",
+                r.first,
+                r.last,
+                dir.display(),
+                files.len()
+            )));
+        }
+        files = files[r.first - 1..r.last].to_vec();
+    }
+    let mut set = ImageSet {
+        names: Vec::new(),
+        channels: opts.channels.count(),
+        height: 0,
+        width: 0,
+        data: Vec::new(),
+        skipped: Vec::new(),
+    };
+    for path in &files {
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let (w, h, v) = match decode(path, opts) {
+            Ok(x) => x,
+            Err(_) if opts.skip_bad => {
+                set.skipped.push(name);
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        if set.names.is_empty() {
+            (set.width, set.height) = (w as usize, h as usize);
+        } else if (w as usize, h as usize) != (set.width, set.height) {
+            return Err(Error::File {
+                path: path.display().to_string(),
+                msg: format!(
+                    "is {w}×{h} but earlier frames are {}×{}; give a size to resize every frame",
+                    set.width, set.height
+                ),
+            });
+        }
+        set.names.push(name);
+        set.data.extend(v);
+    }
+    if set.names.is_empty() {
+        return Err(Error::File {
+            path: dir.display().to_string(),
+            msg: format!("none of the {} images could be read", files.len()),
+        });
+    }
+    Ok(set)
+}
