@@ -4,7 +4,8 @@
 //! Layers: [`shape`] (parameters and shape arithmetic), [`cpu`] (the reference),
 //! [`gpu`] (wgpu context and kernel launchers), [`tensor`] and [`ops`] (the
 //! dispatch layer), [`audit`] (kernel verification against the reference and
-//! against golden files from other frameworks) and [`data`] (folders of frames).
+//! against golden files from other frameworks), [`data`] (folders of frames) and
+//! [`place`] (distances, sequences, SeqSLAM, metrics, reports).
 
 pub mod audit;
 pub mod cpu;
@@ -12,6 +13,7 @@ pub mod data;
 pub mod error;
 pub mod gpu;
 pub mod ops;
+pub mod place;
 pub mod shape;
 pub mod tensor;
 

@@ -3,6 +3,8 @@
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 use loopgan::audit::{self, golden, Report};
+use loopgan::data::FrameRange;
+use loopgan::place::{self, baseline, BackendChoice};
 use loopgan::{gpu, Backend};
 use std::path::PathBuf;
 
@@ -22,6 +24,14 @@ enum AuditBackend {
     Gpu,
     Cpu,
     All,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum PlaceBackend {
+    /// A real GPU if there is one, else the CPU (on lavapipe the CPU is faster).
+    Auto,
+    Gpu,
+    Cpu,
 }
 
 #[derive(Subcommand)]
@@ -46,10 +56,71 @@ enum Cmd {
         #[arg(long)]
         golden_only: bool,
     },
+    /// Baselines that need no checkpoint: pixel and patchnorm cosine matching, SeqSLAM on raw queries.
+    Seqslam {
+        /// Folder of query frames (winter).
+        #[arg(long)]
+        query: PathBuf,
+        /// Folder of reference frames (summer, the map), frame-aligned with the queries.
+        #[arg(long)]
+        reference: PathBuf,
+        /// Sequence lengths n for pixel and patchnorm (concatenated descriptors).
+        #[arg(long, default_value = "1,10", value_delimiter = ',')]
+        seq: Vec<usize>,
+        /// SeqSLAM trajectory lengths ds.
+        #[arg(long, default_value = "10", value_delimiter = ',')]
+        ds: Vec<usize>,
+        /// A match is correct within ± this many frames.
+        #[arg(long, default_value_t = 1)]
+        tolerance: usize,
+        /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
+        #[arg(long)]
+        frames: Option<FrameRange>,
+        /// Skip (and count) images that do not decode instead of failing.
+        #[arg(long)]
+        skip_bad: bool,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: PlaceBackend,
+        /// Folder for report.json, report.md and the figures.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
+        Cmd::Seqslam { query, reference, seq, ds, tolerance, frames, skip_bad, backend, out } => {
+            let choice = match backend {
+                PlaceBackend::Auto => BackendChoice::Auto,
+                PlaceBackend::Gpu => BackendChoice::Gpu,
+                PlaceBackend::Cpu => BackendChoice::Cpu,
+            };
+            let backend = place::resolve_backend(choice)?;
+            if backend == Backend::Gpu {
+                eprintln!("backend: gpu ({})", gpu::context()?.adapter_name());
+            } else {
+                eprintln!("backend: cpu");
+            }
+            let cfg = baseline::Config { query, reference, seqs: seq, ds, tolerance, frames, skip_bad, backend, out };
+            let t = std::time::Instant::now();
+            let o = baseline::run(&cfg)?;
+            if o.skipped > 0 {
+                eprintln!("skipped {} unreadable images (--skip-bad)", o.skipped);
+            }
+            println!(
+                "{} queries, {} references after the motion filter; tolerance ±{}; {:.1} s",
+                o.report.queries,
+                o.report.references,
+                o.report.tolerance,
+                t.elapsed().as_secs_f64()
+            );
+            print!("{}", o.report.table());
+            println!("wrote:");
+            for f in &o.files {
+                println!("  {}", f.display());
+            }
+            Ok(())
+        }
         Cmd::Adapters => {
             let list = gpu::adapters();
             if list.is_empty() {

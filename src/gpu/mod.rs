@@ -4,6 +4,8 @@
 pub mod batch_norm;
 pub mod context;
 pub mod conv;
+pub mod cosine;
+pub mod difference;
 pub mod leaky_relu;
 pub mod reduce;
 

@@ -1,0 +1,367 @@
+//! Place recognition: metrics on hand-made cases, the motion filter, sequences,
+//! SeqSLAM on synthetic routes with a known alignment (also at 0.8× and 1.2×
+//! speed), GPU vs CPU distance and difference matrices, folder loading errors.
+//! Nothing here reads `../shared`.
+
+mod common;
+
+use loopgan::audit::{compare, compare::widen, Tol};
+use loopgan::data::{load_folder, Channels, FrameRange, ImageSet, LoadOptions};
+use loopgan::place::distance::{self, Grid};
+use loopgan::place::metrics::{evaluate, motion_filter, QueryMatch};
+use loopgan::place::report::{Report, ResultRow};
+use loopgan::place::{seqslam, sequence, Descriptors};
+use loopgan::{Backend, Error};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn m(candidates: &[usize], confidence: f64) -> Option<QueryMatch> {
+    Some(QueryMatch { candidates: candidates.to_vec(), confidence })
+}
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() < 1e-12
+}
+
+#[test]
+fn metrics_on_a_hand_made_case() {
+    // q0 right (0.9), q1 wrong first but right second (0.8), q2 right (0.7), q3 no match
+    let matches = vec![m(&[0, 7], 0.9), m(&[3, 1], 0.8), m(&[2], 0.7), None];
+    let r = evaluate(&matches, 0);
+    assert!(close(r.recall_at_1, 0.5), "{r:?}");
+    assert!(close(r.recall_at_5, 0.75), "{r:?}");
+    // points: (R 0.25, P 1), (0.25, 0.5), (0.5, 2/3); area = 0.25·(0.5 + 2/3)/2
+    let pts: Vec<(f64, f64)> = r.pr.iter().map(|p| (p.recall, p.precision)).collect();
+    assert_eq!(pts.len(), 3);
+    assert!(close(pts[0].0, 0.25) && close(pts[0].1, 1.0) && close(pts[1].1, 0.5) && close(pts[2].1, 2.0 / 3.0));
+    assert!(close(r.auc_pr, 0.25 * (0.5 + 2.0 / 3.0) / 2.0), "{}", r.auc_pr);
+    assert!(close(r.recall_at_100_precision, 0.25));
+}
+
+#[test]
+fn metrics_tolerance_ties_and_direction() {
+    // off by one: correct at tolerance 1 only
+    let off = vec![m(&[1], 0.5), m(&[0], 0.4), m(&[5], 0.3)];
+    assert!(close(evaluate(&off, 0).recall_at_1, 0.0));
+    assert!(close(evaluate(&off, 1).recall_at_1, 2.0 / 3.0));
+    // the most confident match is wrong: precision starts at 0, so no recall at 100% precision
+    let r = evaluate(&[m(&[9], 0.99), m(&[1], 0.5), m(&[2], 0.4)], 0);
+    assert!(close(r.recall_at_100_precision, 0.0) && close(r.pr[0].precision, 0.0));
+    // higher confidence is accepted first: the same matches with confidences flipped rank the
+    // wrong one last, giving recall 2/3 at 100% precision
+    let r = evaluate(&[m(&[9], 0.01), m(&[1], 0.5), m(&[2], 0.4)], 0);
+    assert!(close(r.recall_at_100_precision, 2.0 / 3.0), "{r:?}");
+    // tied confidences are accepted together: one point, precision 1/2
+    let r = evaluate(&[m(&[0], 0.5), m(&[0], 0.5)], 0);
+    assert_eq!(r.pr.len(), 1);
+    assert!(close(r.pr[0].precision, 0.5) && close(r.pr[0].recall, 0.5) && close(r.auc_pr, 0.0));
+    // all right: R@1 1, one point per query, AUC over recall 1/4..1 at precision 1 = 0.75
+    let all: Vec<_> = (0..4).map(|i| m(&[i], 1.0 - i as f64 / 10.0)).collect();
+    let r = evaluate(&all, 0);
+    assert!(close(r.recall_at_1, 1.0) && close(r.auc_pr, 0.75) && close(r.recall_at_100_precision, 1.0));
+}
+
+fn set(frames: &[Vec<f32>], h: usize, w: usize) -> ImageSet {
+    ImageSet {
+        names: (0..frames.len()).map(|i| format!("{i:03}.png")).collect(),
+        channels: 1,
+        height: h,
+        width: w,
+        data: frames.concat(),
+        skipped: vec![],
+    }
+}
+
+#[test]
+fn motion_filter_compares_with_the_last_kept_frame() {
+    // mean differences to the last kept: 1.0 (drop), 2.5 (keep), 1.5 (drop), 2.1 (keep), 2.0 (drop: ≤)
+    let levels = [0.0f32, 1.0, 2.5, 4.0, 4.6, 6.6];
+    let frames: Vec<Vec<f32>> = levels.iter().map(|&v| vec![v; 12]).collect();
+    assert_eq!(motion_filter(&set(&frames, 3, 4), 2.0), vec![0, 2, 4]);
+    // a mean, not a maximum: one pixel changing by 40 of 40 pixels is a mean of 1
+    let mut b = vec![10.0f32; 40];
+    b[0] = 50.0;
+    assert_eq!(motion_filter(&set(&[vec![10.0; 40], b], 5, 8), 2.0), vec![0]);
+}
+
+fn random(rng: &mut ChaCha8Rng, n: usize, dim: usize, lo: f32, hi: f32) -> Descriptors {
+    Descriptors { dim, data: (0..n * dim).map(|_| rng.gen_range(lo..hi)).collect() }
+}
+
+/// Cosine distance in f64 of explicitly concatenated sequences.
+fn naive(q: &Descriptors, r: &Descriptors, n: usize) -> Vec<f64> {
+    let (qs, rs) = (sequence::concat(q, n), sequence::concat(r, n));
+    let mut out = Vec::new();
+    for i in 0..qs.len() {
+        for j in 0..rs.len() {
+            let (a, b) = (qs.row(i), rs.row(j));
+            let dot: f64 = a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum();
+            let na: f64 = a.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+            let nb: f64 = b.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+            out.push(if na * nb > 0.0 { 1.0 - dot / (na * nb) } else { 1.0 });
+        }
+    }
+    out
+}
+
+#[test]
+fn sequence_concat_repeats_the_first_frame() {
+    let d = Descriptors::new(2, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
+    let s = sequence::concat(&d, 3);
+    assert_eq!(s.dim, 6);
+    assert_eq!(s.row(0), &[1.0, 2.0, 1.0, 2.0, 1.0, 2.0]);
+    assert_eq!(s.row(1), &[1.0, 2.0, 1.0, 2.0, 3.0, 4.0]);
+    assert_eq!(s.row(2), &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+}
+
+/// Distance tolerance: float32 dot products of a few thousand terms.
+const DIST_TOL: Tol = Tol::new(1e-5, 1e-4);
+
+#[test]
+fn cpu_distances_match_concatenated_sequences_across_tiles() {
+    // 300 × 2100 crosses the CPU tiles (256 queries, 2048 references) and their halos
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (q, r) = (random(&mut rng, 300, 6, -1.0, 1.0), random(&mut rng, 2100, 6, -1.0, 1.0));
+    for n in [1, 3] {
+        let got = distance::matrix(&q, &r, n, Backend::Cpu).unwrap();
+        let c = compare(&widen(&got), &naive(&q, &r, n), DIST_TOL);
+        assert!(c.pass, "n = {n}: {c}");
+    }
+}
+
+#[test]
+fn best_k_is_the_sorted_row_and_fills_the_grid() {
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let (q, r) = (random(&mut rng, 40, 9, 0.0, 1.0), random(&mut rng, 70, 9, 0.0, 1.0));
+    let full = distance::matrix(&q, &r, 2, Backend::Cpu).unwrap();
+    let mut grid = Grid::even(40, 70, 16);
+    let tops = distance::best_k(&q, &r, 2, 5, Backend::Cpu, Some(&mut grid)).unwrap();
+    for (i, t) in tops.iter().enumerate() {
+        let mut row: Vec<(f32, usize)> = full[i * 70..(i + 1) * 70].iter().copied().zip(0..).collect();
+        row.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let want: Vec<usize> = row[..5].iter().map(|x| x.1).collect();
+        assert_eq!(t.best.iter().map(|b| b.index).collect::<Vec<_>>(), want, "query {i}");
+    }
+    assert_eq!((grid.queries.len(), grid.references.len()), (16, 16));
+    for (a, &qi) in grid.queries.iter().enumerate() {
+        for (b, &ri) in grid.references.iter().enumerate() {
+            assert_eq!(grid.values[a * 16 + b], full[qi * 70 + ri]);
+        }
+    }
+}
+
+#[test]
+fn diagonal_normalisation_by_hand() {
+    // [[4, 2], [8, 9]]: (i, j) / (√m_ii · √m_jj)
+    let out = distance::normalise_diagonal(&[4.0, 2.0, 8.0, 9.0], 2, 2);
+    assert_eq!(out, vec![1.0, 2.0 / 6.0, 8.0 / 6.0, 1.0]);
+}
+
+#[test]
+fn gpu_distances_match_cpu() {
+    if !common::gpu_available() {
+        return;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    // odd sizes: not multiples of the 4×4 thread tiles; a zero row gives distance 1
+    let (mut q, r) = (random(&mut rng, 37, 70, 0.0, 255.0), random(&mut rng, 53, 70, -1.0, 1.0));
+    q.data[5 * 70..6 * 70].fill(0.0);
+    for n in [1, 4] {
+        let cpu = distance::matrix(&q, &r, n, Backend::Cpu).unwrap();
+        let gpu = distance::matrix(&q, &r, n, Backend::Gpu).unwrap();
+        let c = compare(&widen(&gpu), &widen(&cpu), DIST_TOL);
+        assert!(c.pass, "n = {n}: GPU vs CPU {c}");
+        let t_cpu = distance::best_k(&q, &r, n, 3, Backend::Cpu, None).unwrap();
+        let t_gpu = distance::best_k(&q, &r, n, 3, Backend::Gpu, None).unwrap();
+        let agree = t_cpu.iter().zip(&t_gpu).filter(|(a, b)| a.best[0].index == b.best[0].index).count();
+        assert!(agree >= 36, "n = {n}: best matches agree on only {agree} of 37 queries");
+    }
+}
+
+#[test]
+fn gpu_difference_matrix_matches_cpu() {
+    if !common::gpu_available() {
+        return;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let (q, r) = (random(&mut rng, 23, 64, -2.0, 2.0), random(&mut rng, 41, 64, -2.0, 2.0));
+    let cpu = seqslam::difference_rows(&q, &r, 3, 23, Backend::Cpu).unwrap();
+    let gpu = seqslam::difference_rows(&q, &r, 3, 23, Backend::Gpu).unwrap();
+    let direct: Vec<f64> = (3..23)
+        .flat_map(|i| {
+            let (q, r) = (&q, &r);
+            (0..41).map(move |j| {
+                q.row(i).iter().zip(r.row(j)).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / 64.0
+            })
+        })
+        .collect();
+    let tol = Tol::new(1e-5, 1e-5);
+    let c = compare(&widen(&cpu), &direct, tol);
+    assert!(c.pass, "CPU vs f64: {c}");
+    let c = compare(&widen(&gpu), &widen(&cpu), tol);
+    assert!(c.pass, "GPU vs CPU: {c}");
+}
+
+/// A synthetic route: `nr` random 16×16 reference frames, and queries that see
+/// reference ⌊j·speed⌋ under other light (0.5·x + 60) with noise.
+fn route(seed: u64, nr: usize, nq: usize, speed: f64) -> (Descriptors, Descriptors, Vec<usize>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let r = random(&mut rng, nr, 256, 0.0, 255.0);
+    let truth: Vec<usize> = (0..nq).map(|j| (j as f64 * speed).floor() as usize).collect();
+    let mut data = Vec::new();
+    for &t in &truth {
+        data.extend(r.row(t).iter().map(|&v| 0.5 * v + 60.0 + rng.gen_range(-30.0f32..30.0)));
+    }
+    (Descriptors { dim: 256, data }, r, truth)
+}
+
+fn seqslam_hits(speed: f64, p: &seqslam::Params) -> (usize, usize, Vec<Option<QueryMatch>>) {
+    let nq = 60;
+    let (q, r, truth) = route(11, (nq as f64 * speed) as usize + 12, nq, speed);
+    let out = seqslam::seqslam(&q, &r, (16, 16), p, Backend::Cpu, None).unwrap();
+    let matched: Vec<usize> = (0..nq).filter(|&j| out.matches[j].is_some()).collect();
+    let hits =
+        matched.iter().filter(|&&j| out.matches[j].as_ref().unwrap().candidates[0].abs_diff(truth[j]) <= 1).count();
+    (hits, matched.len(), out.matches)
+}
+
+#[test]
+fn seqslam_recovers_a_known_alignment_at_0_8_1_0_and_1_2_speed() {
+    let mean_confidence = |m: &[Option<QueryMatch>]| m.iter().flatten().map(|m| m.confidence).sum::<f64>() / 50.0;
+    for speed in [1.0, 0.8, 1.2] {
+        let (hits, matched, matches) = seqslam_hits(speed, &Default::default());
+        // ds = 10: the first and last 5 queries have no centred window
+        assert_eq!(matched, 50, "speed {speed}");
+        assert!(matches[..5].iter().chain(&matches[55..]).all(|m| m.is_none()), "speed {speed}");
+        assert_eq!(hits, matched, "speed {speed}: {hits} of {matched} within ±1 frame");
+        assert!(matches.iter().flatten().all(|m| m.confidence > 0.0 && m.confidence < 1.0 && m.candidates.len() == 5));
+        if speed != 1.0 {
+            // the velocity search is what fits: with v = 1 only, trajectories drift off the
+            // true path and the best one is far less distinct (measured: 0.61 vs 0.23)
+            let fixed = seqslam::Params { velocities: vec![100], ..Default::default() };
+            let (_, _, only_1) = seqslam_hits(speed, &fixed);
+            let (full, one) = (mean_confidence(&matches), mean_confidence(&only_1));
+            assert!(full > 0.5 && one < 0.4, "speed {speed}: mean confidence {full} with 0.8–1.2, {one} with 1.0 only");
+        }
+    }
+}
+
+#[test]
+fn seqslam_beats_single_frames_and_runs_the_same_on_the_gpu() {
+    // queries 1:1 with references: metrics' identity ground truth applies directly
+    let (q, r, _) = route(12, 80, 80, 1.0);
+    let out = seqslam::seqslam(&q, &r, (16, 16), &Default::default(), Backend::Cpu, None).unwrap();
+    let m = evaluate(&out.matches, 1);
+    assert!(close(m.recall_at_1, 70.0 / 80.0), "all 70 matched queries right: {}", m.recall_at_1);
+    if common::gpu_available() {
+        let g = seqslam::seqslam(&q, &r, (16, 16), &Default::default(), Backend::Gpu, None).unwrap();
+        for (a, b) in out.matches.iter().zip(&g.matches) {
+            let (a, b) = (
+                a.as_ref().map(|a| (a.candidates[0], a.confidence)),
+                b.as_ref().map(|b| (b.candidates[0], b.confidence)),
+            );
+            assert_eq!(a.map(|a| a.0), b.map(|b| b.0));
+            if let (Some(a), Some(b)) = (a, b) {
+                assert!((a.1 - b.1).abs() < 1e-4, "confidence CPU {} vs GPU {}", a.1, b.1);
+            }
+        }
+    }
+}
+
+#[test]
+fn patch_normalisation_and_contrast_enhancement_by_hand() {
+    // a 2×4 frame, patches of 2: [0 2 | 5 5] / [2 0 | 5 5] → ±1 and a constant patch → 0
+    let out = seqslam::patch_normalise(&[0.0, 2.0, 5.0, 5.0, 2.0, 0.0, 5.0, 5.0], 2, 4, 2);
+    assert_eq!(out, vec![-1.0, 1.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0]);
+    // window 2 (±1): at 0 the window is [0, 1]: mean 1, std √2 → (0 − 1)/√2
+    let e = seqslam::enhance_column(&[0.0, 2.0, 4.0, 4.0], 2);
+    let want = [-(0.5f64.sqrt()), 0.0, (4.0 - 10.0 / 3.0) / (4.0f64 / 3.0).sqrt(), 0.0];
+    for (g, w) in e.iter().zip(want) {
+        assert!((*g as f64 - w).abs() < 1e-6, "{e:?} vs {want:?}");
+    }
+}
+
+#[test]
+fn report_json_has_exactly_the_design_keys() {
+    let m = evaluate(&[m(&[0], 1.0)], 1);
+    let rep = Report { queries: 1, references: 1, tolerance: 1, results: vec![ResultRow::new("pixel", 1, &m)] };
+    let v: serde_json::Value = serde_json::to_value(&rep).unwrap();
+    let keys = |o: &serde_json::Value| {
+        let mut k: Vec<String> = o.as_object().unwrap().keys().cloned().collect();
+        k.sort();
+        k
+    };
+    assert_eq!(keys(&v), ["queries", "references", "results", "tolerance"]);
+    assert_eq!(
+        keys(&v["results"][0]),
+        ["auc_pr", "method", "recall_at_1", "recall_at_100_precision", "recall_at_5", "seq"]
+    );
+}
+
+fn write_png(path: &std::path::Path, w: u32, h: u32, v: u8) {
+    image::RgbImage::from_pixel(w, h, image::Rgb([v, v, v])).save(path).unwrap();
+}
+
+#[test]
+fn folders_load_sorted_narrowed_and_resized() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, v) in [("b.png", 20u8), ("a.png", 10), ("c.png", 30), ("d.png", 40)] {
+        write_png(&dir.path().join(name), 8, 4, v);
+    }
+    std::fs::write(dir.path().join("notes.txt"), "not an image").unwrap();
+    let all = load_folder(dir.path(), &LoadOptions::default()).unwrap();
+    assert_eq!(all.names, ["a.png", "b.png", "c.png", "d.png"]);
+    assert_eq!((all.channels, all.height, all.width), (1, 4, 8));
+    assert!(all.frame(1).iter().all(|&x| (x - 20.0).abs() < 1e-3), "grey values on 0–255");
+    let opts = LoadOptions { frames: Some("2:3".parse().unwrap()), size: Some((4, 2)), ..Default::default() };
+    let some = load_folder(dir.path(), &opts).unwrap();
+    assert_eq!(some.names, ["b.png", "c.png"]);
+    assert_eq!((some.height, some.width, some.data.len()), (2, 4, 16));
+    let rgb = load_folder(dir.path(), &LoadOptions { channels: Channels::Rgb, ..Default::default() }).unwrap();
+    assert_eq!((rgb.channels, rgb.frame_len()), (3, 96));
+}
+
+#[test]
+fn folder_errors_name_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nope");
+    let e = load_folder(&missing, &LoadOptions::default()).unwrap_err();
+    assert!(matches!(&e, Error::File { path, .. } if path.ends_with("nope")), "{e}");
+
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let e = load_folder(&empty, &LoadOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("empty") && e.to_string().contains("no PNG or JPEG"), "{e}");
+
+    let frames = dir.path().join("frames");
+    std::fs::create_dir(&frames).unwrap();
+    write_png(&frames.join("001.png"), 4, 4, 1);
+    std::fs::write(frames.join("002.png"), b"\x89PNG\r\n\x1a\n broken").unwrap();
+    write_png(&frames.join("003.png"), 4, 4, 3);
+    let e = load_folder(&frames, &LoadOptions::default()).unwrap_err();
+    assert!(matches!(&e, Error::File { path, .. } if path.ends_with("002.png")), "{e}");
+    let ok = load_folder(&frames, &LoadOptions { skip_bad: true, ..Default::default() }).unwrap();
+    assert_eq!(
+        (ok.names.clone(), ok.skipped.clone()),
+        (vec!["001.png".into(), "003.png".into()], vec!["002.png".into()])
+    );
+
+    let e =
+        load_folder(&frames, &LoadOptions { frames: Some("2:9".parse().unwrap()), ..Default::default() }).unwrap_err();
+    assert!(matches!(e, Error::Invalid(_)) && e.to_string().contains("only 3 images"), "{e}");
+
+    write_png(&frames.join("004.png"), 6, 4, 3);
+    let e = load_folder(&frames, &LoadOptions { skip_bad: true, ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("004.png") && e.to_string().contains("6×4"), "{e}");
+}
+
+#[test]
+fn frame_ranges_parse_with_clear_errors() {
+    assert_eq!("1:600".parse::<FrameRange>().unwrap(), FrameRange { first: 1, last: 600 });
+    for (bad, why) in
+        [("600", "no ':'"), ("0:5", "start at 1"), ("5:2", "after LAST"), ("a:3", "FIRST"), ("1:", "LAST")]
+    {
+        let e = bad.parse::<FrameRange>().unwrap_err();
+        assert!(e.to_string().contains(why), "{bad}: {e}");
+    }
+}

@@ -1,0 +1,218 @@
+//! The methods that need no checkpoint (`loopgan seqslam`): `pixel`, `patchnorm`
+//! and `seqslam-raw` on frame-aligned query and reference folders, with the
+//! motion filter, report and figures. The building blocks ([`cosine_method`],
+//! [`seqslam_method`]) take descriptor matrices and frames, so methods on GAN
+//! features or translated queries reuse them.
+
+use super::distance::{self, Grid};
+use super::metrics::{self, Metrics, QueryMatch};
+use super::report::{Report, ResultRow};
+use super::{plots, seqslam, Descriptors};
+use crate::data::{self, Channels, FrameRange, ImageSet, LoadOptions};
+use crate::error::{Error, Result};
+use crate::Backend;
+use std::path::{Path, PathBuf};
+
+/// The motion filter's threshold (mean absolute grey difference, 0–255 scale).
+pub const MOTION_THRESHOLD: f64 = 2.0;
+/// Frames per axis of a heatmap.
+const HEATMAP_FRAMES: usize = 400;
+
+/// One method at one sequence length: its metrics and its heatmap's subsample.
+#[derive(Clone, Debug)]
+pub struct MethodResult {
+    pub method: String,
+    pub seq: usize,
+    pub metrics: Metrics,
+    pub grid: Grid,
+}
+
+impl MethodResult {
+    /// Its `report.json` row.
+    pub fn row(&self) -> ResultRow {
+        ResultRow::new(&self.method, self.seq, &self.metrics)
+    }
+}
+
+/// Nearest-neighbour matching by cosine distance of sequence descriptors, for each length
+/// in `seqs`: `q: [Nq, F]`, `r: [Nr, F]`, query i's truth is reference i. A query's
+/// confidence is its best match's cosine similarity (1 − distance).
+pub fn cosine_method(
+    method: &str,
+    q: &Descriptors,
+    r: &Descriptors,
+    seqs: &[usize],
+    tolerance: usize,
+    backend: Backend,
+) -> Result<Vec<MethodResult>> {
+    seqs.iter()
+        .map(|&n| {
+            let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
+            let tops = distance::best_k(q, r, n, 5, backend, Some(&mut grid))?;
+            let matches: Vec<Option<QueryMatch>> = tops
+                .into_iter()
+                .map(|t| {
+                    let confidence = 1.0 - t.best.first()?.distance as f64;
+                    Some(QueryMatch { candidates: t.best.iter().map(|b| b.index).collect(), confidence })
+                })
+                .collect();
+            if grid.queries == grid.references {
+                grid.values = distance::normalise_diagonal(&grid.values, grid.queries.len(), grid.references.len());
+            }
+            Ok(MethodResult { method: method.into(), seq: n, metrics: metrics::evaluate(&matches, tolerance), grid })
+        })
+        .collect()
+}
+
+/// SeqSLAM for each ds in `ds_list` on grey frames `q: [Nq, H·W]`, `r: [Nr, H·W]`.
+pub fn seqslam_method(
+    method: &str,
+    q: &Descriptors,
+    r: &Descriptors,
+    hw: (usize, usize),
+    ds_list: &[usize],
+    tolerance: usize,
+    backend: Backend,
+) -> Result<Vec<MethodResult>> {
+    ds_list
+        .iter()
+        .map(|&ds| {
+            let p = seqslam::Params { ds, ..Default::default() };
+            let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
+            let out = seqslam::seqslam(q, r, hw, &p, backend, Some(&mut grid))?;
+            Ok(MethodResult {
+                method: method.into(),
+                seq: ds,
+                metrics: metrics::evaluate(&out.matches, tolerance),
+                grid,
+            })
+        })
+        .collect()
+}
+
+/// Grey frames as descriptors `[N, H·W]` (0–255).
+pub fn pixels(set: &ImageSet) -> Descriptors {
+    Descriptors {
+        dim: set.height * set.width,
+        data: (0..set.len()).flat_map(|i| metrics::grey_frame(set, i)).collect(),
+    }
+}
+
+/// `loopgan seqslam`'s settings.
+#[derive(Clone, Debug)]
+pub struct Config {
+    pub query: PathBuf,
+    pub reference: PathBuf,
+    /// Sequence lengths n for `pixel` and `patchnorm`.
+    pub seqs: Vec<usize>,
+    /// Trajectory lengths ds for `seqslam-raw`.
+    pub ds: Vec<usize>,
+    pub tolerance: usize,
+    pub frames: Option<FrameRange>,
+    pub skip_bad: bool,
+    pub backend: Backend,
+    pub out: PathBuf,
+}
+
+/// The frame-aligned query and reference frames after the motion filter.
+pub struct Frames {
+    pub query: ImageSet,
+    pub reference: ImageSet,
+    /// Positions (in the loaded folders) of the frames kept.
+    pub kept: Vec<usize>,
+    /// Frames loaded per folder, before the filter.
+    pub loaded: usize,
+}
+
+/// Loads both folders grey (queries resized to the references' size) and applies the
+/// motion filter of the reference frames to both.
+pub fn load_pair(query: &Path, reference: &Path, frames: Option<FrameRange>, skip_bad: bool) -> Result<Frames> {
+    let opts = LoadOptions { channels: Channels::Grey, size: None, frames, skip_bad };
+    let r = data::load_folder(reference, &opts)?;
+    let q = data::load_folder(query, &LoadOptions { size: Some((r.width as u32, r.height as u32)), ..opts })?;
+    if q.len() != r.len() {
+        return Err(Error::Invalid(format!(
+            "frame-aligned folders must hold as many frames: {} has {}, {} has {}",
+            query.display(),
+            q.len(),
+            reference.display(),
+            r.len()
+        )));
+    }
+    let kept = metrics::motion_filter(&r, MOTION_THRESHOLD);
+    Ok(Frames { query: q.select(&kept), reference: r.select(&kept), kept, loaded: r.len() })
+}
+
+/// What [`run`] produced.
+pub struct Outcome {
+    pub report: Report,
+    pub results: Vec<MethodResult>,
+    /// Every file written.
+    pub files: Vec<PathBuf>,
+    /// Images skipped as unreadable (with `skip_bad`), query then reference folder.
+    pub skipped: usize,
+}
+
+fn check_lengths(what: &str, v: &[usize]) -> Result<()> {
+    if v.is_empty() || v.contains(&0) {
+        return Err(Error::Invalid(format!("{what} needs one or more positive lengths, got {v:?}")));
+    }
+    Ok(())
+}
+
+/// Runs `pixel` and `patchnorm` at each sequence length and `seqslam-raw` at each ds,
+/// writes `report.json`, `report.md`, `pr_curves.png` and one heatmap per result into `cfg.out`.
+pub fn run(cfg: &Config) -> Result<Outcome> {
+    check_lengths("--seq", &cfg.seqs)?;
+    check_lengths("--ds", &cfg.ds)?;
+    let f = load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)?;
+    let hw = (f.reference.height, f.reference.width);
+    let (q, r) = (pixels(&f.query), pixels(&f.reference));
+    let pn = |d: &Descriptors| Descriptors { dim: d.dim, data: seqslam::patch_normalise(&d.data, hw.0, hw.1, 8) };
+    let mut results = cosine_method("pixel", &q, &r, &cfg.seqs, cfg.tolerance, cfg.backend)?;
+    results.extend(cosine_method("patchnorm", &pn(&q), &pn(&r), &cfg.seqs, cfg.tolerance, cfg.backend)?);
+    results.extend(seqslam_method("seqslam-raw", &q, &r, hw, &cfg.ds, cfg.tolerance, cfg.backend)?);
+    let report = Report {
+        queries: f.query.len(),
+        references: f.reference.len(),
+        tolerance: cfg.tolerance,
+        results: results.iter().map(MethodResult::row).collect(),
+    };
+    std::fs::create_dir_all(&cfg.out)
+        .map_err(|e| Error::File { path: cfg.out.display().to_string(), msg: format!("creating the folder: {e}") })?;
+    let mut figures = vec!["pr_curves.png".to_string()];
+    let curves: Vec<(String, Vec<metrics::PrPoint>)> =
+        results.iter().map(|m| (format!("{} (seq {})", m.method, m.seq), m.metrics.pr.clone())).collect();
+    plots::pr_curves(&cfg.out.join("pr_curves.png"), &curves)?;
+    for m in &results {
+        let (name, title) = if m.method.starts_with("seqslam") {
+            (
+                format!("difference_{}_ds{}.png", m.method, m.seq),
+                format!("{}: enhanced difference matrix (ds {})", m.method, m.seq),
+            )
+        } else {
+            (
+                format!("distance_{}_seq{}.png", m.method, m.seq),
+                format!("{}: cosine distance, seq {} (diagonal-normalised)", m.method, m.seq),
+            )
+        };
+        plots::heatmap(&cfg.out.join(&name), &m.grid, &title)?;
+        figures.push(name);
+    }
+    let setting = format!(
+        "Queries `{}`, references `{}`{}; backend {}; {} of {} frame pairs kept by the motion filter \
+         (mean absolute grey difference to the previously kept reference frame > {MOTION_THRESHOLD}).",
+        cfg.query.display(),
+        cfg.reference.display(),
+        cfg.frames.map(|r| format!(", frames {}:{}", r.first, r.last)).unwrap_or_default(),
+        cfg.backend,
+        f.kept.len(),
+        f.loaded,
+    );
+    report.write_json(&cfg.out)?;
+    report.write_markdown(&cfg.out, &setting, &figures)?;
+    let mut files: Vec<PathBuf> = ["report.json", "report.md"].iter().map(|n| cfg.out.join(n)).collect();
+    files.extend(figures.iter().map(|n| cfg.out.join(n)));
+    let skipped = f.query.skipped.len() + f.reference.skipped.len();
+    Ok(Outcome { report, results, files, skipped })
+}

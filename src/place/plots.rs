@@ -1,0 +1,124 @@
+//! Figures: precision–recall curves and distance-matrix heatmaps, drawn with
+//! plotters into a pixel buffer and written as PNG with the `image` crate.
+//! Text uses a font embedded in the binary (epaint's Ubuntu Light), so no system
+//! font is needed.
+
+use super::distance::Grid;
+use super::metrics::PrPoint;
+use crate::error::{Error, Result};
+use plotters::prelude::*;
+use plotters::style::colors::colormaps::ViridisRGB;
+use std::path::Path;
+use std::sync::Once;
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // the font bytes are a crate constant: failing to parse them is a build defect
+        plotters::style::register_font("sans-serif", FontStyle::Normal, epaint_default_fonts::UBUNTU_LIGHT)
+            .unwrap_or_else(|_| panic!("embedded font does not parse"));
+    });
+}
+
+fn draw_err(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::File { path: path.display().to_string(), msg: format!("drawing: {e}") }
+}
+
+/// Renders with `draw` onto a `w × h` RGB canvas and writes it as PNG to `path`.
+fn render(
+    path: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(DrawingArea<BitMapBackend, plotters::coord::Shift>) -> std::result::Result<(), String>,
+) -> Result<()> {
+    register_font();
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        draw(root).map_err(|e| draw_err(path, e))?;
+    }
+    let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| draw_err(path, "buffer size"))?;
+    img.save(path).map_err(|e| Error::File { path: path.display().to_string(), msg: format!("writing PNG: {e}") })
+}
+
+/// `pr_curves.png`: one precision–recall curve per `(label, points)`.
+pub fn pr_curves(path: &Path, curves: &[(String, Vec<PrPoint>)]) -> Result<()> {
+    render(path, (900, 650), |root| {
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption("Precision-recall (threshold on the match confidence)", ("sans-serif", 22))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0f64..1.0, 0.0f64..1.02)
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc("recall")
+            .y_desc("precision")
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        for (i, (label, pts)) in curves.iter().enumerate() {
+            let colour = Palette99::pick(i).to_rgba();
+            chart
+                .draw_series(LineSeries::new(pts.iter().map(|p| (p.recall, p.precision)), colour.stroke_width(2)))
+                .map_err(|e| e.to_string())?
+                .label(label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        root.present().map_err(|e| e.to_string())
+    })
+}
+
+/// A heatmap of `grid` (rows: queries, columns: references; NaN cells are left white),
+/// colours scaled from its minimum (dark) to its maximum (bright).
+pub fn heatmap(path: &Path, grid: &Grid, title: &str) -> Result<()> {
+    let (nr, nc) = (grid.queries.len(), grid.references.len());
+    let finite = || grid.values.iter().copied().filter(|v| v.is_finite());
+    let lo = finite().fold(f32::INFINITY, f32::min);
+    let hi = finite().fold(f32::NEG_INFINITY, f32::max);
+    let (lo, hi) = if lo < hi { (lo, hi) } else { (lo, lo + 1.0) };
+    let last = |v: &[usize]| v.last().map_or(1, |&x| x + 1);
+    let (qmax, rmax) = (last(&grid.queries), last(&grid.references));
+    // the query axis runs downwards, as in the paper's matrices
+    render(path, (760, 720), |root| {
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..rmax as f64, qmax as f64..0f64)
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("reference frame")
+            .y_desc("query frame")
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_label_formatter(&|v| format!("{v:.0}"))
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        let edge = |v: &[usize], i: usize, end: usize| if i + 1 < v.len() { v[i + 1] } else { end } as f64;
+        let cells = (0..nr).flat_map(|i| (0..nc).map(move |j| (i, j))).filter_map(|(i, j)| {
+            let v = grid.values[i * nc + j];
+            v.is_finite().then(|| {
+                let c = ViridisRGB.get_color_normalized(v, lo, hi);
+                let (x0, x1) = (grid.references[j] as f64, edge(&grid.references, j, rmax));
+                let (y0, y1) = (grid.queries[i] as f64, edge(&grid.queries, i, qmax));
+                Rectangle::new([(x0, y0), (x1, y1)], c.filled())
+            })
+        });
+        chart.draw_series(cells).map_err(|e| e.to_string())?;
+        root.present().map_err(|e| e.to_string())
+    })
+}

@@ -1,0 +1,90 @@
+//! `report.json` (exactly the keys of DESIGN.md §6) and `report.md`.
+
+use super::metrics::Metrics;
+use crate::error::{Error, Result};
+use std::path::Path;
+
+/// One method at one sequence length (for SeqSLAM: ds).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ResultRow {
+    pub method: String,
+    pub seq: usize,
+    pub recall_at_1: f64,
+    pub recall_at_5: f64,
+    pub auc_pr: f64,
+    pub recall_at_100_precision: f64,
+}
+
+impl ResultRow {
+    /// The row of `metrics` for `method` at `seq`.
+    pub fn new(method: &str, seq: usize, m: &Metrics) -> Self {
+        ResultRow {
+            method: method.into(),
+            seq,
+            recall_at_1: m.recall_at_1,
+            recall_at_5: m.recall_at_5,
+            auc_pr: m.auc_pr,
+            recall_at_100_precision: m.recall_at_100_precision,
+        }
+    }
+}
+
+/// The whole report: `queries` and `references` count the frames after the motion filter.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Report {
+    pub queries: usize,
+    pub references: usize,
+    pub tolerance: usize,
+    pub results: Vec<ResultRow>,
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text)
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("writing: {e}") })
+}
+
+impl Report {
+    /// The results as an aligned text table.
+    pub fn table(&self) -> String {
+        let mut s =
+            format!("{:<20} {:>4} {:>7} {:>7} {:>7} {:>9}\n", "method", "seq", "R@1", "R@5", "AUC-PR", "R@100%P");
+        for r in &self.results {
+            s += &format!(
+                "{:<20} {:>4} {:>7.3} {:>7.3} {:>7.3} {:>9.3}\n",
+                r.method, r.seq, r.recall_at_1, r.recall_at_5, r.auc_pr, r.recall_at_100_precision
+            );
+        }
+        s
+    }
+
+    /// Writes `report.json` into `dir`.
+    pub fn write_json(&self, dir: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| Error::Invalid(format!("report: {e}")))?;
+        write(&dir.join("report.json"), &(text + "\n"))
+    }
+
+    /// Writes `report.md` into `dir`: the table, the setting and the figures (`figures`: file names).
+    pub fn write_markdown(&self, dir: &Path, setting: &str, figures: &[String]) -> Result<()> {
+        let mut s = String::from("# Place recognition report\n\n");
+        s += setting;
+        s += &format!(
+            "\n\n{} queries, {} references after the motion filter; a match is correct within ±{} frame(s).\n\n",
+            self.queries, self.references, self.tolerance
+        );
+        s += "| method | seq | R@1 | R@5 | AUC-PR | recall at 100% precision |\n|---|---:|---:|---:|---:|---:|\n";
+        for r in &self.results {
+            s += &format!(
+                "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
+                r.method, r.seq, r.recall_at_1, r.recall_at_5, r.auc_pr, r.recall_at_100_precision
+            );
+        }
+        s += "\n`seq` is the sequence length n of concatenated descriptors; for SeqSLAM it is ds.\n\
+              Precision–recall thresholds each query's confidence (higher = more confident: \
+              cosine similarity of the best match, or 1 − best / second-best trajectory cost for SeqSLAM); \
+              recall = correct accepted matches / all queries; AUC-PR is the trapezoid rule over the curve's points.\n\n";
+        for f in figures {
+            s += &format!("![{f}]({f})\n\n");
+        }
+        write(&dir.join("report.md"), &s)
+    }
+}

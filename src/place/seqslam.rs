@@ -1,0 +1,300 @@
+//! SeqSLAM as in OpenSeqSLAM (Milford & Wyeth 2012; DESIGN.md §6).
+//!
+//! 1. Patch normalisation: each 8×8 patch of a grey frame to zero mean and unit
+//!    standard deviation (a constant patch becomes 0; edge patches of frames whose
+//!    size is not a multiple of 8 are normalised as the smaller patches they are).
+//! 2. Difference matrix D[q, r] = mean absolute difference of the normalised frames.
+//! 3. Local contrast enhancement along the reference axis: each D[q, r] becomes
+//!    (D[q, r] − μ) / σ over references r − R/2 ..= r + R/2 (clipped at the ends;
+//!    σ with the n − 1 divisor, as MATLAB's `std`; R = 10), then the whole matrix is
+//!    shifted so its minimum is 0.
+//! 4. Trajectory search: for query q, the ds + 1 queries q − ds/2 ..= q − ds/2 + ds
+//!    (OpenSeqSLAM's window, centred on q) against references s + ⌊k·v⌋, k = 0..=ds,
+//!    for velocities v = 0.8, 0.9, …, 1.2; a trajectory past the last reference costs ∞.
+//!    Each start s keeps its cheapest velocity. Queries without a full window (the
+//!    first and last ds/2) get no match, as in OpenSeqSLAM.
+//! 5. The match is the cheapest start s (the reference reported is the one the
+//!    trajectory passes at q, s + ⌊ds/2·v⌋); its score is best cost / best cost of the
+//!    starts outside s ± R/2 (lower is better); confidence = 1 − score.
+//!
+//! It scales by streaming over blocks of queries: only a block's columns of D (plus
+//! the ds-frame halo) are ever in memory, D is computed tile by tile (on the GPU when
+//! that backend is chosen), and the global shift of step 3 is applied at the end (a
+//! constant added to every cell adds (ds + 1)× it to every trajectory and so does not
+//! change which one is cheapest).
+
+use super::distance::Grid;
+use super::metrics::QueryMatch;
+use super::Descriptors;
+use crate::error::{Error, Result};
+use crate::gpu;
+use crate::Backend;
+use rayon::prelude::*;
+
+/// OpenSeqSLAM's parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Params {
+    /// Patch side of the normalisation (8).
+    pub patch: usize,
+    /// Contrast-enhancement window along the reference axis (10).
+    pub enhance_window: usize,
+    /// Trajectory length: ds + 1 queries (10).
+    pub ds: usize,
+    /// Velocities in hundredths of a reference frame per query frame (80, 90, …, 120).
+    pub velocities: Vec<usize>,
+    /// Starts within ± this/2 of the best are excluded from the second best (10).
+    pub match_window: usize,
+    /// Candidates kept per query (for R@5).
+    pub k: usize,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params { patch: 8, enhance_window: 10, ds: 10, velocities: vec![80, 90, 100, 110, 120], match_window: 10, k: 5 }
+    }
+}
+
+/// Queries per streamed block.
+const BLOCK_Q: usize = 256;
+/// References per GPU tile.
+const TILE_R: usize = 4096;
+
+/// Patch normalisation of grey frames `frames: [N, H·W]` (row-major `h × w`).
+pub fn patch_normalise(frames: &[f32], h: usize, w: usize, patch: usize) -> Vec<f32> {
+    let mut out = frames.to_vec();
+    out.par_chunks_mut(h * w).for_each(|img| {
+        for y0 in (0..h).step_by(patch) {
+            for x0 in (0..w).step_by(patch) {
+                let (y1, x1) = ((y0 + patch).min(h), (x0 + patch).min(w));
+                let cells = || (y0..y1).flat_map(move |y| (x0..x1).map(move |x| y * w + x));
+                let m = ((y1 - y0) * (x1 - x0)) as f64;
+                let mean = cells().map(|i| img[i] as f64).sum::<f64>() / m;
+                let var = cells().map(|i| (img[i] as f64 - mean).powi(2)).sum::<f64>() / m;
+                let sd = var.sqrt();
+                for i in cells() {
+                    img[i] = if sd > 0.0 { ((img[i] as f64 - mean) / sd) as f32 } else { 0.0 };
+                }
+            }
+        }
+    });
+    out
+}
+
+fn mean_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    // 16 independent partial sums let the compiler vectorise the loop
+    let mut acc = [0.0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..16 {
+            acc[l] += (x[l] - y[l]).abs();
+        }
+    }
+    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| (x - y).abs()).sum();
+    (acc.iter().sum::<f32>() + tail) / a.len().max(1) as f32
+}
+
+/// The difference matrix for queries `q0..q1`: `[q1 − q0, Nr]`, query-major.
+pub fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, backend: Backend) -> Result<Vec<f32>> {
+    let nr = r.len();
+    let mut out = vec![0.0f32; (q1 - q0) * nr];
+    match backend {
+        Backend::Cpu => {
+            // 8 queries per task share each reference row while it is in cache
+            const REFS: usize = 64;
+            out.par_chunks_mut(8 * nr).enumerate().for_each(|(c, rows)| {
+                let qs = q0 + c * 8;
+                let nqs = rows.len() / nr;
+                for r0 in (0..nr).step_by(REFS) {
+                    for j in r0..(r0 + REFS).min(nr) {
+                        let rr = r.row(j);
+                        for i in 0..nqs {
+                            rows[i * nr + j] = mean_abs_diff(q.row(qs + i), rr);
+                        }
+                    }
+                }
+            });
+        }
+        Backend::Gpu => {
+            let ctx = gpu::context()?;
+            let qb = ctx.upload(q.rows(q0..q1));
+            for r0 in (0..nr).step_by(TILE_R) {
+                let r1 = (r0 + TILE_R).min(nr);
+                let rb = ctx.upload(r.rows(r0..r1));
+                let d = ctx.download(&gpu::difference::mean_abs_diff(ctx, &qb, &rb, q1 - q0, r1 - r0, q.dim))?;
+                for i in 0..q1 - q0 {
+                    out[i * nr + r0..i * nr + r1].copy_from_slice(&d[i * (r1 - r0)..(i + 1) * (r1 - r0)]);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Contrast enhancement of one query's column `d: [Nr]` along the reference axis
+/// (before the global shift). A window with σ = 0 gives 0.
+pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
+    let n = d.len();
+    let half = window / 2;
+    // f64 prefix sums: O(Nr) per column whatever the window
+    let mut s1 = vec![0.0f64; n + 1];
+    let mut s2 = vec![0.0f64; n + 1];
+    for (i, &v) in d.iter().enumerate() {
+        s1[i + 1] = s1[i] + v as f64;
+        s2[i + 1] = s2[i] + v as f64 * v as f64;
+    }
+    (0..n)
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
+            let m = (b - a) as f64;
+            let mean = (s1[b] - s1[a]) / m;
+            let var = if m > 1.0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
+            let sd = var.sqrt();
+            if sd > 0.0 {
+                ((d[i] as f64 - mean) / sd) as f32
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+/// One query's trajectory search over enhanced columns `cols` (ds + 1 of them, `[Nr]` each,
+/// unshifted): the `k` cheapest starts as (cost, start, velocity), cheapest first, and the
+/// cheapest cost outside ± match_window/2 of the best (∞ if none).
+fn search(cols: &[&[f32]], p: &Params) -> Found {
+    let nr = cols[0].len();
+    let mut best = vec![(f64::INFINITY, 0usize); nr];
+    let mut acc = vec![0.0f64; nr];
+    for &v in &p.velocities {
+        let reach = p.ds * v / 100;
+        if reach >= nr {
+            continue;
+        }
+        let valid = nr - reach;
+        acc[..valid].fill(0.0);
+        for (k, col) in cols.iter().enumerate() {
+            let off = k * v / 100;
+            for (a, &c) in acc[..valid].iter_mut().zip(&col[off..off + valid]) {
+                *a += c as f64;
+            }
+        }
+        for (b, &a) in best[..valid].iter_mut().zip(&acc[..valid]) {
+            if a < b.0 {
+                *b = (a, v);
+            }
+        }
+    }
+    let mut order: Vec<usize> = (0..nr).filter(|&s| best[s].0.is_finite()).collect();
+    let kk = p.k.max(1).min(order.len());
+    if kk == 0 {
+        return (Vec::new(), f64::INFINITY);
+    }
+    let cmp = |a: &usize, b: &usize| best[*a].0.total_cmp(&best[*b].0).then(a.cmp(b));
+    if kk < order.len() {
+        order.select_nth_unstable_by(kk - 1, cmp);
+        order.truncate(kk);
+    }
+    order.sort_by(cmp);
+    let top: Vec<(f64, usize, usize)> = order.iter().map(|&s| (best[s].0, s, best[s].1)).collect();
+    let s0 = top[0].1;
+    let half = p.match_window / 2;
+    let second = (0..nr).filter(|&s| s + half < s0 || s > s0 + half).map(|s| best[s].0).fold(f64::INFINITY, f64::min);
+    (top, second)
+}
+
+/// A query's search result: the cheapest starts (cost, start, velocity) and the second-best cost.
+type Found = (Vec<(f64, usize, usize)>, f64);
+
+/// What [`seqslam`] returns.
+#[derive(Clone, Debug)]
+pub struct Output {
+    /// One per query; `None` for queries without a full trajectory window.
+    pub matches: Vec<Option<QueryMatch>>,
+    /// The global minimum of the enhanced matrix (subtracted by the shift).
+    pub min_enhanced: f64,
+}
+
+/// SeqSLAM of grey frames `q: [Nq, H·W]` against `r: [Nr, H·W]` (frames of `h × w`),
+/// already patch-normalised or not (`normalise`). With `grid`, also fills that
+/// subsample of the shifted, enhanced difference matrix.
+pub fn seqslam(
+    q: &Descriptors,
+    r: &Descriptors,
+    (h, w): (usize, usize),
+    p: &Params,
+    backend: Backend,
+    grid: Option<&mut Grid>,
+) -> Result<Output> {
+    if q.dim != r.dim || q.dim != h * w {
+        return Err(Error::Invalid(format!(
+            "seqslam: frames of {} (queries) and {} (references) values, expected {h}×{w}",
+            q.dim, r.dim
+        )));
+    }
+    if p.ds == 0 || p.velocities.is_empty() || p.patch == 0 {
+        return Err(Error::Invalid("seqslam: ds, patch size and velocities must be positive".into()));
+    }
+    let qn = Descriptors { dim: q.dim, data: patch_normalise(&q.data, h, w, p.patch) };
+    let rn = Descriptors { dim: r.dim, data: patch_normalise(&r.data, h, w, p.patch) };
+    let (nq, nr) = (q.len(), r.len());
+    let c = p.ds / 2;
+    let mut raw: Vec<Option<Found>> = vec![None; nq];
+    let mut gmin = f64::INFINITY;
+    let mut grid_raw: Vec<(usize, usize, f32)> = Vec::new();
+    for b0 in (0..nq).step_by(BLOCK_Q) {
+        let b1 = (b0 + BLOCK_Q).min(nq);
+        // columns needed: every query whose window overlaps a query of this block
+        let (c0, c1) = (b0.saturating_sub(c), (b1 + p.ds - c).min(nq));
+        let d = difference_rows(&qn, &rn, c0, c1, backend)?;
+        let enh: Vec<Vec<f32>> = d.par_chunks(nr).map(|col| enhance_column(col, p.enhance_window)).collect();
+        gmin = enh.iter().flatten().fold(gmin, |m, &v| m.min(v as f64));
+        if let Some(g) = grid.as_deref() {
+            for (row, &qi) in g.queries.iter().enumerate().filter(|(_, &qi)| qi >= b0 && qi < b1) {
+                for (col, &ri) in g.references.iter().enumerate() {
+                    grid_raw.push((row, col, enh[qi - c0][ri]));
+                }
+            }
+        }
+        let found: Vec<(usize, Found)> = (b0..b1)
+            .into_par_iter()
+            .filter(|&qi| qi >= c && qi - c + p.ds < nq)
+            .map(|qi| {
+                let cols: Vec<&[f32]> = (0..=p.ds).map(|k| enh[qi - c + k - c0].as_slice()).collect();
+                (qi, search(&cols, p))
+            })
+            .collect();
+        for (qi, f) in found {
+            raw[qi] = Some(f);
+        }
+    }
+    let shift = -gmin;
+    if let Some(g) = grid {
+        let nc = g.references.len();
+        for (row, col, v) in grid_raw {
+            g.values[row * nc + col] = (v as f64 + shift) as f32;
+        }
+    }
+    let len = (p.ds + 1) as f64;
+    let matches = raw
+        .into_iter()
+        .map(|f| {
+            let (top, second) = f?;
+            if top.is_empty() {
+                return None;
+            }
+            let best = top[0].0 + len * shift;
+            let second = second + len * shift;
+            let score = if second.is_infinite() {
+                0.0
+            } else if second > 0.0 {
+                best / second
+            } else {
+                1.0
+            };
+            let candidates = top.iter().map(|&(_, s, v)| (s + c * v / 100).min(nr - 1)).collect();
+            Some(QueryMatch { candidates, confidence: 1.0 - score })
+        })
+        .collect();
+    Ok(Output { matches, min_enhanced: gmin })
+}
