@@ -4,7 +4,8 @@
 //! Layers: [`shape`] (parameters and shape arithmetic), [`cpu`] (the reference),
 //! [`gpu`] (wgpu context and kernel launchers), [`tensor`] and [`ops`] (the
 //! dispatch layer), [`audit`] (kernel verification against the reference and
-//! against golden files from other frameworks).
+//! against golden files from other frameworks), [`data`] (folders of frames) and
+//! [`place`] (distances, sequences, SeqSLAM, metrics, reports).
 
 pub mod audit;
 pub mod cpu;
@@ -14,6 +15,7 @@ pub mod gpu;
 pub mod infer;
 pub mod nn;
 pub mod ops;
+pub mod place;
 pub mod shape;
 pub mod tape;
 pub mod tensor;

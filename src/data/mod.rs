@@ -1,4 +1,7 @@
 //! Data: folders of frames (DESIGN.md §7), the synthetic route, PNG output.
 
+pub mod folder;
 pub mod image_io;
 pub mod synth;
+
+pub use folder::{list_images, load_folder, Channels, FrameRange, ImageSet, LoadOptions};
