@@ -22,3 +22,43 @@ pub fn describe(d: &mut Discriminator, x: Tensor) -> Result<Tensor> {
     let out = d.forward(&mut t, v, Mode::Eval)?;
     Ok(t.into_value(out.features))
 }
+
+/// Images per inference batch: bounds device memory whatever the folder's size.
+pub const BATCH: usize = 64;
+
+/// Which generator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Direction {
+    /// `g_ab`: summer → winter.
+    AToB,
+    /// `g_ba`: winter → summer.
+    BToA,
+}
+
+/// Translates every frame of `d` (in [−1, 1]) with the chosen generator, in batches;
+/// returns `[N, C, H, W]` values in [−1, 1] on the host.
+pub fn translate_all(gan: &mut crate::nn::model::Gan, dir: Direction, d: &crate::train::Domain) -> Result<Vec<f32>> {
+    let mut out = Vec::with_capacity(d.data.len());
+    for start in (0..d.n).step_by(BATCH) {
+        let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
+        let x = d.batch(&idx, gan.backend)?;
+        let g = match dir {
+            Direction::AToB => &mut gan.g_ab,
+            Direction::BToA => &mut gan.g_ba,
+        };
+        out.extend(translate(g, x)?.to_vec()?);
+    }
+    Ok(out)
+}
+
+/// fc1 descriptors of every frame of `d` by `d_a` (`domain_a`) or `d_b`, in batches: `[N, F]`.
+pub fn describe_all(gan: &mut crate::nn::model::Gan, domain_a: bool, d: &crate::train::Domain) -> Result<Vec<f32>> {
+    let mut out = Vec::with_capacity(d.n * gan.config.feature_dim);
+    for start in (0..d.n).step_by(BATCH) {
+        let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
+        let x = d.batch(&idx, gan.backend)?;
+        let disc = if domain_a { &mut gan.d_a } else { &mut gan.d_b };
+        out.extend(describe(disc, x)?.to_vec()?);
+    }
+    Ok(out)
+}

@@ -16,6 +16,7 @@ pub mod infer;
 pub mod nn;
 pub mod ops;
 pub mod place;
+pub mod plot;
 pub mod shape;
 pub mod tape;
 pub mod tensor;

@@ -5,40 +5,11 @@
 
 use super::distance::Grid;
 use super::metrics::PrPoint;
-use crate::error::{Error, Result};
+use crate::error::Result;
+use crate::plot::render;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 use std::path::Path;
-use std::sync::Once;
-
-fn register_font() {
-    static ONCE: Once = Once::new();
-    ONCE.call_once(|| {
-        // the font bytes are a crate constant: failing to parse them is a build defect
-        plotters::style::register_font("sans-serif", FontStyle::Normal, epaint_default_fonts::UBUNTU_LIGHT)
-            .unwrap_or_else(|_| panic!("embedded font does not parse"));
-    });
-}
-
-fn draw_err(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::File { path: path.display().to_string(), msg: format!("drawing: {e}") }
-}
-
-/// Renders with `draw` onto a `w × h` RGB canvas and writes it as PNG to `path`.
-fn render(
-    path: &Path,
-    (w, h): (u32, u32),
-    draw: impl FnOnce(DrawingArea<BitMapBackend, plotters::coord::Shift>) -> std::result::Result<(), String>,
-) -> Result<()> {
-    register_font();
-    let mut buf = vec![255u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        draw(root).map_err(|e| draw_err(path, e))?;
-    }
-    let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| draw_err(path, "buffer size"))?;
-    img.save(path).map_err(|e| Error::File { path: path.display().to_string(), msg: format!("writing PNG: {e}") })
-}
 
 /// `pr_curves.png`: one precision–recall curve per `(label, points)`.
 pub fn pr_curves(path: &Path, curves: &[(String, Vec<PrPoint>)]) -> Result<()> {

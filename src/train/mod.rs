@@ -7,8 +7,10 @@
 //! same as detaching the fakes — and both are then updated together, from
 //! gradients taken at the same parameters.
 
+pub mod plot;
 pub mod run;
 pub mod sampler;
+pub mod session;
 
 use crate::error::{Error, Result};
 use crate::nn::model::Gan;

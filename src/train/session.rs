@@ -1,0 +1,194 @@
+//! A whole training run as `loopgan train` does it: pick the model (flags, `--init`
+//! or the run being resumed), load both folders at the model's size, step, and
+//! keep the run folder up to date. Ctrl-C (the `stop` flag) ends the run with a
+//! checkpoint; a diverging run ends with an error and keeps the last good one.
+
+use super::run::RunFolder;
+use super::{plot, Domain, Losses, TrainOptions, Trainer};
+use crate::data::{load_folder, Channels, FrameRange, LoadOptions};
+use crate::error::{Error, Result};
+use crate::nn::checkpoint::{self, Checkpoint};
+use crate::nn::model::{Gan, ModelConfig};
+use crate::tensor::Backend;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// What `loopgan train` was asked for.
+#[derive(Clone, Debug)]
+pub struct TrainSpec {
+    pub a: PathBuf,
+    pub b: PathBuf,
+    pub out: PathBuf,
+    /// (width, height) and channels; None: from the checkpoint, else 64×64 and 3.
+    pub size: Option<(usize, usize)>,
+    pub channels: Option<usize>,
+    pub base_channels: usize,
+    pub feature_dim: usize,
+    /// Total steps of the run (a resumed run continues up to this count).
+    pub steps: u64,
+    pub options: TrainOptions,
+    pub init: Option<PathBuf>,
+    pub resume: bool,
+    pub backend: Backend,
+    pub frames: Option<FrameRange>,
+    pub skip_bad: bool,
+    /// Write a sample grid every this many steps (0: only at the end).
+    pub sample_every: u64,
+    /// Write the checkpoint (and losses.png) every this many steps (0: only at the end).
+    pub checkpoint_every: u64,
+}
+
+/// Progress after one step.
+#[derive(Clone, Copy, Debug)]
+pub struct StepReport {
+    pub step: u64,
+    pub total: u64,
+    pub losses: Losses,
+    /// Images (A and B together) per second over this step.
+    pub images_per_s: f64,
+}
+
+/// How a run ended.
+#[derive(Clone, Debug)]
+pub struct Summary {
+    pub first_step: u64,
+    pub last_step: u64,
+    pub interrupted: bool,
+    pub last_losses: Option<Losses>,
+    pub seconds: f64,
+    pub skipped: usize,
+    pub config: ModelConfig,
+}
+
+fn conflict(ck: &Path, what: &str, theirs: String, ours: String) -> Error {
+    Error::Invalid(format!(
+        "{} was trained on {what} {theirs} but the flags ask for {ours}; drop the flag or use a matching checkpoint",
+        ck.display()
+    ))
+}
+
+fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>) -> Result<ModelConfig> {
+    let Some(ck) = ckpt else {
+        let (w, h) = spec.size.unwrap_or((64, 64));
+        return Ok(ModelConfig {
+            image_channels: spec.channels.unwrap_or(3),
+            image_height: h,
+            image_width: w,
+            base_channels: spec.base_channels,
+            feature_dim: spec.feature_dim,
+        });
+    };
+    let cfg: ModelConfig = serde_json::from_value(ck.config.clone()).map_err(|e| Error::File {
+        path: ck.path.display().to_string(),
+        msg: format!("metadata `config` does not describe a loopgan model: {e}"),
+    })?;
+    if let Some((w, h)) = spec.size.filter(|&(w, h)| (w, h) != (cfg.image_width, cfg.image_height)) {
+        return Err(conflict(&ck.path, "images of", format!("{}x{}", cfg.image_width, cfg.image_height), format!("{w}x{h}")));
+    }
+    if let Some(c) = spec.channels.filter(|&c| c != cfg.image_channels) {
+        return Err(conflict(&ck.path, "channels", cfg.image_channels.to_string(), c.to_string()));
+    }
+    Ok(cfg)
+}
+
+fn load_domain(dir: &Path, cfg: &ModelConfig, spec: &TrainSpec) -> Result<(Domain, usize)> {
+    let (d, _, skipped) = load_for_model(dir, cfg, spec.frames, spec.skip_bad)?;
+    Ok((d, skipped))
+}
+
+/// Runs the training `spec` describes; `on_step` sees every step.
+pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepReport)) -> Result<Summary> {
+    let folder = RunFolder::open(&spec.out, spec.resume)?;
+    let ckpt = if spec.resume {
+        Some(checkpoint::load(&folder.checkpoint())?)
+    } else {
+        spec.init.as_deref().map(checkpoint::load).transpose()?
+    };
+    let config = model_config(spec, ckpt.as_ref())?;
+    config.validate()?;
+    let (a, skipped_a) = load_domain(&spec.a, &config, spec)?;
+    let (b, skipped_b) = load_domain(&spec.b, &config, spec)?;
+    let mut gan = Gan::new(config, spec.options.seed, spec.backend)?;
+    if let (Some(ck), false) = (&ckpt, spec.resume) {
+        gan.restore(ck, None)?; // --init: weights only, fresh optimizers, step 0
+    }
+    // the sample grids show the same first four frames of each folder all run long
+    let show = |d: &Domain| (0..d.n.min(4)).collect::<Vec<_>>();
+    let (show_a, show_b) = (show(&a), show(&b));
+    let (sample_a, sample_b) = (a.clone(), b.clone());
+    let mut trainer = Trainer::new(gan, a, b, spec.options)?;
+    if let (Some(ck), true) = (&ckpt, spec.resume) {
+        trainer.resume(ck)?;
+        folder.truncate_losses(trainer.step)?;
+    }
+    let extra = serde_json::json!({
+        "seed": spec.options.seed,
+        "batch": spec.options.batch,
+        "optimizer": format!("{:?}", spec.options.optimizer),
+        "cycle_weight": spec.options.cycle_weight,
+        "a": spec.a.display().to_string(),
+        "b": spec.b.display().to_string(),
+    });
+    let first_step = trainer.step;
+    let started = Instant::now();
+    let mut last_losses = None;
+    let mut interrupted = false;
+    let save = |t: &mut Trainer| -> Result<()> {
+        t.save(&folder.checkpoint(), &extra)?;
+        plot::losses_png(&folder.losses_png(), &folder.read_losses()?)
+    };
+    let samples = |t: &mut Trainer| -> Result<()> {
+        let (xa, xb) = (sample_a.batch(&show_a, spec.backend)?, sample_b.batch(&show_b, spec.backend)?);
+        folder.write_samples(&mut t.gan, &xa, &xb, t.step).map(|_| ())
+    };
+    while trainer.step < spec.steps {
+        if stop.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        let t0 = Instant::now();
+        let losses = trainer.train_step()?;
+        folder.append_losses(trainer.step, &losses)?;
+        last_losses = Some(losses);
+        let images_per_s = (2 * spec.options.batch) as f64 / t0.elapsed().as_secs_f64();
+        on_step(&StepReport { step: trainer.step, total: spec.steps, losses, images_per_s });
+        if spec.sample_every > 0 && trainer.step % spec.sample_every == 0 {
+            samples(&mut trainer)?;
+        }
+        if spec.checkpoint_every > 0 && trainer.step % spec.checkpoint_every == 0 {
+            save(&mut trainer)?;
+        }
+    }
+    save(&mut trainer)?;
+    samples(&mut trainer)?;
+    Ok(Summary {
+        first_step,
+        last_step: trainer.step,
+        interrupted,
+        last_losses,
+        seconds: started.elapsed().as_secs_f64(),
+        skipped: skipped_a + skipped_b,
+        config,
+    })
+}
+
+/// The model of a checkpoint on `backend`, for `translate`, `features` and `eval`.
+pub fn load_model(path: &Path, backend: Backend) -> Result<Gan> {
+    Ok(Gan::load(path, backend)?.0)
+}
+
+/// Loads a folder at a model's size and channels, in [−1, 1]; returns the file names and
+/// how many unreadable files `skip_bad` skipped.
+pub fn load_for_model(
+    dir: &Path,
+    cfg: &ModelConfig,
+    frames: Option<FrameRange>,
+    skip_bad: bool,
+) -> Result<(Domain, Vec<String>, usize)> {
+    let channels = if cfg.image_channels == 1 { Channels::Grey } else { Channels::Rgb };
+    let opts = LoadOptions { channels, size: Some((cfg.image_width as u32, cfg.image_height as u32)), frames, skip_bad };
+    let set = load_folder(dir, &opts)?;
+    Ok((Domain::from_pixels(&set.data, cfg.image_shape())?, set.names, set.skipped.len()))
+}
+
