@@ -7,6 +7,7 @@
 
 use crate::error::{Error, Result};
 use image::imageops::FilterType;
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// A 1-based, inclusive range of positions in sorted file-name order (`--frames FIRST:LAST`).
@@ -204,9 +205,11 @@ pub fn load_folder(dir: &Path, opts: &LoadOptions) -> Result<ImageSet> {
         data: Vec::new(),
         skipped: Vec::new(),
     };
-    for path in &files {
+    // decoding dominates loading large folders: decode in parallel, then assemble in order
+    let decoded: Vec<Result<(u32, u32, Vec<f32>)>> = files.par_iter().map(|p| decode(p, opts)).collect();
+    for (path, d) in files.iter().zip(decoded) {
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let (w, h, v) = match decode(path, opts) {
+        let (w, h, v) = match d {
             Ok(x) => x,
             Err(_) if opts.skip_bad => {
                 set.skipped.push(name);
