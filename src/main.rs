@@ -2,11 +2,24 @@
 
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
 use loopgan::audit::{self, golden, Report};
+use loopgan::data::image_io;
 use loopgan::data::FrameRange;
+use loopgan::infer;
 use loopgan::place::{self, baseline, BackendChoice};
+use loopgan::train::session::{self, Settings, TrainSpec};
 use loopgan::{gpu, Backend};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+fn skipped_note(n: usize) -> String {
+    if n > 0 {
+        format!(" ({n} unreadable images skipped)")
+    } else {
+        String::new()
+    }
+}
 
 #[derive(Parser)]
 #[command(
@@ -108,10 +121,290 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Train the coupled GANs on two unpaired folders (A: summer, B: winter).
+    Train {
+        #[arg(long)]
+        a: PathBuf,
+        #[arg(long)]
+        b: PathBuf,
+        /// The run folder: checkpoint.safetensors, losses.csv, samples/, losses.png.
+        #[arg(long)]
+        out: PathBuf,
+        /// Model image size WIDTHxHEIGHT, multiples of 16 (default 64x64, or the checkpoint's).
+        #[arg(long, value_parser = parse_size)]
+        size: Option<(usize, usize)>,
+        /// 1 (grey) or 3 (colour) (default 3, or the checkpoint's).
+        #[arg(long)]
+        channels: Option<usize>,
+        #[arg(long, default_value_t = 64)]
+        base_channels: usize,
+        #[arg(long, default_value_t = 512)]
+        feature_dim: usize,
+        /// Images per domain per step (default 64, or the resumed run's).
+        #[arg(long)]
+        batch: Option<usize>,
+        /// Total steps of the run (a resumed run continues up to this count).
+        #[arg(long, default_value_t = 1000)]
+        steps: u64,
+        /// Learning rate (default 2e-4, or the resumed run's).
+        #[arg(long)]
+        lr: Option<f32>,
+        /// adam (β 0.5/0.999, ε 1e-8) or sgd (default adam, or the resumed run's).
+        #[arg(long, value_enum)]
+        optimizer: Option<OptimizerArg>,
+        /// L2 weight decay added to the gradients (default 0, or the resumed run's).
+        #[arg(long)]
+        weight_decay: Option<f32>,
+        /// λ, the weight of the cycle-consistency terms (default 1, or the resumed run's).
+        #[arg(long)]
+        cycle_weight: Option<f32>,
+        /// Start from this checkpoint's weights (its config decides the model).
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// Continue the run in --out: its step count and optimizer state.
+        #[arg(long)]
+        resume: bool,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: PlaceBackend,
+        /// Seeds the initial weights and the batch order (default 1, or the resumed run's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Only frames FIRST..=LAST (1-based, sorted order) of each folder.
+        #[arg(long)]
+        frames: Option<FrameRange>,
+        #[arg(long)]
+        skip_bad: bool,
+        /// A sample grid every this many steps (0: only at the end).
+        #[arg(long, default_value_t = 100)]
+        sample_every: u64,
+        /// The checkpoint and losses.png every this many steps (0: only at the end).
+        #[arg(long, default_value_t = 100)]
+        checkpoint_every: u64,
+    },
+    /// Translate a folder with a checkpoint's generator (batch norm on running statistics).
+    Translate {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long, value_enum)]
+        direction: DirectionArg,
+        #[arg(long)]
+        input: PathBuf,
+        /// Output folder: one PNG per input, same file names.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        frames: Option<FrameRange>,
+        #[arg(long)]
+        skip_bad: bool,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: PlaceBackend,
+    },
+    /// Describe a folder with a discriminator's fc1 features (safetensors `features` [N, F]).
+    Features {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Which discriminator: d_a or d_b.
+        #[arg(long, value_enum)]
+        domain: DomainArg,
+        /// Translate first (b2a: winter frames into summer before d_a).
+        #[arg(long, value_enum)]
+        translate: Option<DirectionArg>,
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        frames: Option<FrameRange>,
+        #[arg(long)]
+        skip_bad: bool,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: PlaceBackend,
+    },
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OptimizerArg {
+    Adam,
+    Sgd,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum DirectionArg {
+    A2b,
+    B2a,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum DomainArg {
+    A,
+    B,
+}
+
+impl DirectionArg {
+    fn direction(self) -> infer::Direction {
+        match self {
+            DirectionArg::A2b => infer::Direction::AToB,
+            DirectionArg::B2a => infer::Direction::BToA,
+        }
+    }
+}
+
+fn resolve(backend: PlaceBackend) -> anyhow::Result<Backend> {
+    let choice = match backend {
+        PlaceBackend::Auto => BackendChoice::Auto,
+        PlaceBackend::Gpu => BackendChoice::Gpu,
+        PlaceBackend::Cpu => BackendChoice::Cpu,
+    };
+    let backend = place::resolve_backend(choice)?;
+    if backend == Backend::Gpu {
+        eprintln!("backend: gpu ({})", gpu::context()?.adapter_name());
+    } else {
+        eprintln!("backend: cpu ({} threads)", rayon::current_num_threads());
+    }
+    Ok(backend)
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+fn train(spec: TrainSpec) -> anyhow::Result<()> {
+    ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::SeqCst) {
+            std::process::exit(130); // a second Ctrl-C: leave now
+        }
+        eprintln!("\nCtrl-C: finishing this step and writing the checkpoint (again to quit at once)");
+    })
+    .context("installing the Ctrl-C handler")?;
+    let bar = ProgressBar::new(spec.steps);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
+            .expect("valid template"),
+    );
+    let summary = session::run(&spec, &STOP, |r| {
+        bar.set_position(r.step);
+        let l = &r.losses;
+        bar.set_message(format!(
+            "G {:.3} (adv {:.3}+{:.3}, cycle {:.4}+{:.4})  D {:.3}  {:.1} img/s",
+            l.g_total, l.g_adv_ab, l.g_adv_ba, l.cycle_a, l.cycle_b, l.d_total, r.images_per_s
+        ));
+    });
+    bar.finish_and_clear();
+    let summary = summary?;
+    let c = summary.config;
+    println!(
+        "{} steps {}..{} of a {}x{}x{} model (base {}, features {}, batch {}, {} lr {}) in {:.1} s{}",
+        if summary.interrupted { "interrupted after" } else { "trained" },
+        summary.first_step,
+        summary.last_step,
+        c.image_channels,
+        c.image_height,
+        c.image_width,
+        c.base_channels,
+        c.feature_dim,
+        summary.options.batch,
+        summary.options.optimizer.name(),
+        summary.options.optimizer.lr(),
+        summary.seconds,
+        if summary.skipped > 0 { format!(" ({} unreadable images skipped)", summary.skipped) } else { String::new() }
+    );
+    if let Some(l) = summary.last_losses {
+        println!(
+            "last losses: G {:.4} (adv {:.4} + {:.4}, cycle {:.4} + {:.4}), D {:.4} (d_a {:.4}, d_b {:.4})",
+            l.g_total, l.g_adv_ab, l.g_adv_ba, l.cycle_a, l.cycle_b, l.d_total, l.d_a, l.d_b
+        );
+    }
+    println!("run folder: {} (checkpoint.safetensors, losses.csv, losses.png, samples/)", spec.out.display());
+    Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
+        Cmd::Train {
+            a,
+            b,
+            out,
+            size,
+            channels,
+            base_channels,
+            feature_dim,
+            batch,
+            steps,
+            lr,
+            optimizer,
+            weight_decay,
+            cycle_weight,
+            init,
+            resume,
+            backend,
+            seed,
+            frames,
+            skip_bad,
+            sample_every,
+            checkpoint_every,
+        } => {
+            if init.is_some() && resume {
+                bail!("--init and --resume exclude each other: --resume continues the run in --out");
+            }
+            let optimizer = optimizer.map(|o| match o {
+                OptimizerArg::Adam => "adam",
+                OptimizerArg::Sgd => "sgd",
+            });
+            let spec = TrainSpec {
+                a,
+                b,
+                out,
+                size,
+                channels,
+                base_channels,
+                feature_dim,
+                steps,
+                settings: Settings { batch, optimizer, lr, weight_decay, cycle_weight, seed },
+                init,
+                resume,
+                backend: resolve(backend)?,
+                frames,
+                skip_bad,
+                sample_every,
+                checkpoint_every,
+            };
+            train(spec)
+        }
+        Cmd::Translate { checkpoint, direction, input, out, frames, skip_bad, backend } => {
+            let mut gan = session::load_model(&checkpoint, resolve(backend)?)?;
+            let (d, names, skipped) = session::load_for_model(&input, &gan.config, frames, skip_bad)?;
+            let y = infer::translate_all(&mut gan, direction.direction(), &d)?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let [c, h, w] = gan.config.image_shape();
+            let len = c * h * w;
+            for (i, name) in names.iter().enumerate() {
+                let png = std::path::Path::new(name).with_extension("png");
+                let px = image_io::from_unit(&y[i * len..][..len]);
+                image_io::save_png(&out.join(png), &px, c, h, w)?;
+            }
+            println!("translated {} images into {}{}", names.len(), out.display(), skipped_note(skipped));
+            Ok(())
+        }
+        Cmd::Features { checkpoint, domain, translate, input, out, frames, skip_bad, backend } => {
+            let mut gan = session::load_model(&checkpoint, resolve(backend)?)?;
+            let (mut d, names, skipped) = session::load_for_model(&input, &gan.config, frames, skip_bad)?;
+            if let Some(t) = translate {
+                d.data = infer::translate_all(&mut gan, t.direction(), &d)?;
+            }
+            let f = infer::describe_all(&mut gan, domain == DomainArg::A, &d)?;
+            let dim = gan.config.feature_dim;
+            let meta = vec![
+                ("names".to_string(), serde_json::to_string(&names)?),
+                ("domain".to_string(), if domain == DomainArg::A { "a" } else { "b" }.to_string()),
+            ];
+            loopgan::nn::checkpoint::save(
+                &out,
+                &[("features".to_string(), vec![names.len(), dim], f)],
+                &serde_json::to_value(gan.config)?,
+                0,
+                &meta,
+            )?;
+            println!("wrote features [{}, {dim}] to {}{}", names.len(), out.display(), skipped_note(skipped));
+            Ok(())
+        }
         Cmd::Synth { out, frames, size, channels, seed } => {
             let cfg = loopgan::data::synth::SynthConfig { frames, width: size.0, height: size.1, channels, seed };
             let t = std::time::Instant::now();
@@ -128,17 +421,7 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Cmd::Seqslam { query, reference, seq, ds, tolerance, frames, skip_bad, backend, out } => {
-            let choice = match backend {
-                PlaceBackend::Auto => BackendChoice::Auto,
-                PlaceBackend::Gpu => BackendChoice::Gpu,
-                PlaceBackend::Cpu => BackendChoice::Cpu,
-            };
-            let backend = place::resolve_backend(choice)?;
-            if backend == Backend::Gpu {
-                eprintln!("backend: gpu ({})", gpu::context()?.adapter_name());
-            } else {
-                eprintln!("backend: cpu");
-            }
+            let backend = resolve(backend)?;
             let cfg = baseline::Config { query, reference, seqs: seq, ds, tolerance, frames, skip_bad, backend, out };
             let t = std::time::Instant::now();
             let o = baseline::run(&cfg)?;

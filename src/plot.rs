@@ -35,4 +35,3 @@ pub fn render(
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| draw_err(path, "buffer size"))?;
     img.save(path).map_err(|e| Error::File { path: path.display().to_string(), msg: format!("writing PNG: {e}") })
 }
-

@@ -25,6 +25,37 @@ impl OptimizerKind {
         OptimizerKind::Sgd { lr, weight_decay: 0.0 }
     }
 
+    /// `adam` or `sgd`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            OptimizerKind::Adam { .. } => "adam",
+            OptimizerKind::Sgd { .. } => "sgd",
+        }
+    }
+
+    /// The learning rate.
+    pub fn lr(&self) -> f32 {
+        match self {
+            OptimizerKind::Adam { lr, .. } | OptimizerKind::Sgd { lr, .. } => *lr,
+        }
+    }
+
+    /// The L2 weight decay.
+    pub fn weight_decay(&self) -> f32 {
+        match self {
+            OptimizerKind::Adam { weight_decay, .. } | OptimizerKind::Sgd { weight_decay, .. } => *weight_decay,
+        }
+    }
+
+    /// The rule called `name` (`adam` with DESIGN.md's β and ε, or `sgd`) at `lr`.
+    pub fn from_name(name: &str, lr: f32, weight_decay: f32) -> Result<Self> {
+        match name {
+            "adam" => Ok(OptimizerKind::adam(lr).with_weight_decay(weight_decay)),
+            "sgd" => Ok(OptimizerKind::sgd(lr).with_weight_decay(weight_decay)),
+            other => Err(Error::Invalid(format!("unknown optimizer {other:?}: use adam or sgd"))),
+        }
+    }
+
     /// The same rule with an L2 penalty `wd·w` added to every gradient.
     pub fn with_weight_decay(self, wd: f32) -> Self {
         match self {

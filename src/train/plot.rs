@@ -19,7 +19,13 @@ pub fn losses_png(path: &Path, rows: &[(u64, Vec<f32>)]) -> Result<()> {
             .y_label_area_size(55)
             .build_cartesian_2d(0u64..last, 0f32..top)
             .map_err(|e| e.to_string())?;
-        chart.configure_mesh().x_desc("step").y_desc("loss").label_style(("sans-serif", 15)).draw().map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc("step")
+            .y_desc("loss")
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| e.to_string())?;
         for (k, name) in LOSS_COLUMNS.iter().enumerate() {
             let colour = Palette99::pick(k).to_rgba();
             chart

@@ -9,6 +9,7 @@ use crate::data::{load_folder, Channels, FrameRange, LoadOptions};
 use crate::error::{Error, Result};
 use crate::nn::checkpoint::{self, Checkpoint};
 use crate::nn::model::{Gan, ModelConfig};
+use crate::nn::optim::OptimizerKind;
 use crate::tensor::Backend;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -27,7 +28,9 @@ pub struct TrainSpec {
     pub feature_dim: usize,
     /// Total steps of the run (a resumed run continues up to this count).
     pub steps: u64,
-    pub options: TrainOptions,
+    /// Training settings; those left None come from the checkpoint when resuming,
+    /// else from DESIGN.md's defaults.
+    pub settings: Settings,
     pub init: Option<PathBuf>,
     pub resume: bool,
     pub backend: Backend,
@@ -37,6 +40,50 @@ pub struct TrainSpec {
     pub sample_every: u64,
     /// Write the checkpoint (and losses.png) every this many steps (0: only at the end).
     pub checkpoint_every: u64,
+}
+
+/// Training settings as given on the command line.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Settings {
+    pub batch: Option<usize>,
+    /// `adam` or `sgd`.
+    pub optimizer: Option<&'static str>,
+    pub lr: Option<f32>,
+    pub weight_decay: Option<f32>,
+    pub cycle_weight: Option<f32>,
+    pub seed: Option<u64>,
+}
+
+impl Settings {
+    /// Fills what is None from `saved` (a resumed run's checkpoint config), then from the defaults.
+    pub fn resolve(&self, saved: Option<&serde_json::Value>) -> Result<TrainOptions> {
+        let d = TrainOptions::default();
+        let get = |k: &str| saved.and_then(|v| v.get(k));
+        let f = |k: &str| get(k).and_then(|v| v.as_f64()).map(|v| v as f32);
+        let u = |k: &str| get(k).and_then(|v| v.as_u64());
+        let name =
+            self.optimizer.map(str::to_string).or_else(|| get("optimizer").and_then(|v| v.as_str()).map(String::from));
+        let lr = self.lr.or(f("lr")).unwrap_or(d.optimizer.lr());
+        let wd = self.weight_decay.or(f("weight_decay")).unwrap_or(0.0);
+        Ok(TrainOptions {
+            batch: self.batch.or(u("batch").map(|v| v as usize)).unwrap_or(d.batch),
+            optimizer: OptimizerKind::from_name(name.as_deref().unwrap_or("adam"), lr, wd)?,
+            cycle_weight: self.cycle_weight.or(f("cycle_weight")).unwrap_or(d.cycle_weight),
+            seed: self.seed.or(u("seed")).unwrap_or(d.seed),
+        })
+    }
+
+    /// The resolved settings as checkpoint config keys.
+    fn to_json(o: &TrainOptions) -> serde_json::Value {
+        serde_json::json!({
+            "seed": o.seed,
+            "batch": o.batch,
+            "optimizer": o.optimizer.name(),
+            "lr": o.optimizer.lr(),
+            "weight_decay": o.optimizer.weight_decay(),
+            "cycle_weight": o.cycle_weight,
+        })
+    }
 }
 
 /// Progress after one step.
@@ -59,6 +106,7 @@ pub struct Summary {
     pub seconds: f64,
     pub skipped: usize,
     pub config: ModelConfig,
+    pub options: TrainOptions,
 }
 
 fn conflict(ck: &Path, what: &str, theirs: String, ours: String) -> Error {
@@ -84,7 +132,12 @@ fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>) -> Result<ModelConf
         msg: format!("metadata `config` does not describe a loopgan model: {e}"),
     })?;
     if let Some((w, h)) = spec.size.filter(|&(w, h)| (w, h) != (cfg.image_width, cfg.image_height)) {
-        return Err(conflict(&ck.path, "images of", format!("{}x{}", cfg.image_width, cfg.image_height), format!("{w}x{h}")));
+        return Err(conflict(
+            &ck.path,
+            "images of",
+            format!("{}x{}", cfg.image_width, cfg.image_height),
+            format!("{w}x{h}"),
+        ));
     }
     if let Some(c) = spec.channels.filter(|&c| c != cfg.image_channels) {
         return Err(conflict(&ck.path, "channels", cfg.image_channels.to_string(), c.to_string()));
@@ -106,10 +159,11 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         spec.init.as_deref().map(checkpoint::load).transpose()?
     };
     let config = model_config(spec, ckpt.as_ref())?;
+    let options = spec.settings.resolve(ckpt.as_ref().filter(|_| spec.resume).map(|c| &c.config))?;
     config.validate()?;
     let (a, skipped_a) = load_domain(&spec.a, &config, spec)?;
     let (b, skipped_b) = load_domain(&spec.b, &config, spec)?;
-    let mut gan = Gan::new(config, spec.options.seed, spec.backend)?;
+    let mut gan = Gan::new(config, options.seed, spec.backend)?;
     if let (Some(ck), false) = (&ckpt, spec.resume) {
         gan.restore(ck, None)?; // --init: weights only, fresh optimizers, step 0
     }
@@ -117,19 +171,14 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     let show = |d: &Domain| (0..d.n.min(4)).collect::<Vec<_>>();
     let (show_a, show_b) = (show(&a), show(&b));
     let (sample_a, sample_b) = (a.clone(), b.clone());
-    let mut trainer = Trainer::new(gan, a, b, spec.options)?;
+    let mut trainer = Trainer::new(gan, a, b, options)?;
     if let (Some(ck), true) = (&ckpt, spec.resume) {
         trainer.resume(ck)?;
         folder.truncate_losses(trainer.step)?;
     }
-    let extra = serde_json::json!({
-        "seed": spec.options.seed,
-        "batch": spec.options.batch,
-        "optimizer": format!("{:?}", spec.options.optimizer),
-        "cycle_weight": spec.options.cycle_weight,
-        "a": spec.a.display().to_string(),
-        "b": spec.b.display().to_string(),
-    });
+    let mut extra = Settings::to_json(&options);
+    extra["a"] = serde_json::json!(spec.a.display().to_string());
+    extra["b"] = serde_json::json!(spec.b.display().to_string());
     let first_step = trainer.step;
     let started = Instant::now();
     let mut last_losses = None;
@@ -151,7 +200,7 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         let losses = trainer.train_step()?;
         folder.append_losses(trainer.step, &losses)?;
         last_losses = Some(losses);
-        let images_per_s = (2 * spec.options.batch) as f64 / t0.elapsed().as_secs_f64();
+        let images_per_s = (2 * options.batch) as f64 / t0.elapsed().as_secs_f64();
         on_step(&StepReport { step: trainer.step, total: spec.steps, losses, images_per_s });
         if spec.sample_every > 0 && trainer.step % spec.sample_every == 0 {
             samples(&mut trainer)?;
@@ -170,6 +219,7 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         seconds: started.elapsed().as_secs_f64(),
         skipped: skipped_a + skipped_b,
         config,
+        options,
     })
 }
 
@@ -187,8 +237,8 @@ pub fn load_for_model(
     skip_bad: bool,
 ) -> Result<(Domain, Vec<String>, usize)> {
     let channels = if cfg.image_channels == 1 { Channels::Grey } else { Channels::Rgb };
-    let opts = LoadOptions { channels, size: Some((cfg.image_width as u32, cfg.image_height as u32)), frames, skip_bad };
+    let opts =
+        LoadOptions { channels, size: Some((cfg.image_width as u32, cfg.image_height as u32)), frames, skip_bad };
     let set = load_folder(dir, &opts)?;
     Ok((Domain::from_pixels(&set.data, cfg.image_shape())?, set.names, set.skipped.len()))
 }
-
