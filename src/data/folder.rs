@@ -148,7 +148,10 @@ fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
         .and_then(|r| r.with_guessed_format())
         .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?
         .decode()
-        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("not a readable image: {e}") })?;
+        .map_err(|e| Error::File {
+            path: path.display().to_string(),
+            msg: format!("not a readable image ({e}); fix or remove it, or pass --skip-bad to skip such files"),
+        })?;
     // resize in f32 so that no second rounding to 8 bits happens
     let (w, h, v) = match opts.channels {
         Channels::Grey => {

@@ -1,0 +1,142 @@
+//! `loopgan train / translate / features` end to end through the binary: the run
+//! folder, resuming, guardrails and their messages, and the inference outputs.
+
+use loopgan::data::synth::{write, SynthConfig};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn loopgan(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_loopgan")).args(args).output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+/// Two tiny frame-aligned folders of 12 colour frames.
+fn route(dir: &Path) -> (PathBuf, PathBuf) {
+    write(&SynthConfig { frames: 12, width: 32, height: 32, channels: 3, seed: 2 }, dir).unwrap();
+    (dir.join("summer"), dir.join("winter"))
+}
+
+fn train(a: &Path, b: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["train", "--a", p(a), "--b", p(b), "--out", p(out), "--backend", "cpu"];
+    args.extend_from_slice(extra);
+    loopgan(&args)
+}
+
+const TINY: [&str; 10] =
+    ["--size", "32x32", "--channels", "3", "--base-channels", "4", "--feature-dim", "8", "--batch", "4"];
+
+#[test]
+fn a_run_writes_its_folder_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let run = tmp.path().join("run");
+    let o = train(&a, &b, &run, &[&TINY[..], &["--steps", "3", "--sample-every", "2"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    for f in
+        ["checkpoint.safetensors", "losses.csv", "losses.png", "samples/step-000002.png", "samples/step-000003.png"]
+    {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    assert_eq!(header[0], "step");
+    assert_eq!(header.iter().filter(|h| h.contains("cycle")).count(), 2, "{header:?}");
+    assert_eq!(csv.lines().count(), 4);
+    let grid = image::open(run.join("samples/step-000003.png")).unwrap();
+    assert_eq!((grid.width(), grid.height()), (6 * 32, 4 * 32), "4 rows of a | ab | aba | b | ba | bab");
+
+    // a new run may not overwrite it
+    let o = train(&a, &b, &run, &[&TINY[..], &["--steps", "3"]].concat());
+    assert!(!o.status.success() && text(&o).contains("--resume"), "{}", text(&o));
+    // resuming takes the settings from the checkpoint and continues the step count
+    let o = train(&a, &b, &run, &["--steps", "5", "--resume"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("steps 3..5") && text(&o).contains("batch 4"), "{}", text(&o));
+    let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
+    let steps: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(steps, ["1", "2", "3", "4", "5"]);
+    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
+    assert_eq!(ck.step, 5);
+    assert_eq!(ck.config["base_channels"], 4);
+
+    // --init takes the model from the checkpoint; a conflicting size is an error
+    let o =
+        train(&a, &b, &tmp.path().join("run2"), &["--init", p(&run.join("checkpoint.safetensors")), "--size", "64x32"]);
+    assert!(!o.status.success() && text(&o).contains("32x32") && text(&o).contains("64x32"), "{}", text(&o));
+
+    // translate: one PNG per input, same names; features: [N, F]
+    let tr = tmp.path().join("translated");
+    let ckpt = run.join("checkpoint.safetensors");
+    let o = loopgan(&[
+        "translate",
+        "--checkpoint",
+        p(&ckpt),
+        "--direction",
+        "b2a",
+        "--input",
+        p(&b),
+        "--out",
+        p(&tr),
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let mut names: Vec<String> =
+        std::fs::read_dir(&tr).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    names.sort();
+    assert_eq!(names, (1..=12).map(|i| format!("images-{i:05}.png")).collect::<Vec<_>>());
+    let feats = tmp.path().join("f.safetensors");
+    let o = loopgan(&[
+        "features",
+        "--checkpoint",
+        p(&ckpt),
+        "--domain",
+        "a",
+        "--translate",
+        "b2a",
+        "--input",
+        p(&b),
+        "--out",
+        p(&feats),
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let bytes = std::fs::read(&feats).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(st.tensor("features").unwrap().shape(), &[12, 8]);
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let names: Vec<String> = serde_json::from_str(&meta.metadata().as_ref().unwrap()["names"]).unwrap();
+    assert_eq!(names.len(), 12);
+}
+
+#[test]
+fn bad_input_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let o = train(&tmp.path().join("nowhere"), &b, &tmp.path().join("r1"), &TINY);
+    assert!(!o.status.success() && text(&o).contains("nowhere"), "{}", text(&o));
+    std::fs::write(a.join("images-00099.png"), b"not a png").unwrap();
+    let o = train(&a, &b, &tmp.path().join("r2"), &[&TINY[..], &["--steps", "1"]].concat());
+    assert!(
+        !o.status.success() && text(&o).contains("images-00099.png") && text(&o).contains("--skip-bad"),
+        "{}",
+        text(&o)
+    );
+    let o = train(&a, &b, &tmp.path().join("r3"), &[&TINY[..], &["--steps", "1", "--skip-bad"]].concat());
+    assert!(o.status.success() && text(&o).contains("1 unreadable"), "{}", text(&o));
+    std::fs::remove_file(a.join("images-00099.png")).unwrap();
+    let o = train(&a, &b, &tmp.path().join("r4"), &["--size", "30x32", "--steps", "1"]);
+    assert!(!o.status.success() && text(&o).contains("multiple of 16"), "{}", text(&o));
+    let o = train(&a, &b, &tmp.path().join("r5"), &[&TINY[..8], &["--batch", "50"]].concat());
+    assert!(!o.status.success() && text(&o).contains("batch 50"), "{}", text(&o));
+    let o = train(&a, &b, &tmp.path().join("r6"), &["--resume"]);
+    assert!(!o.status.success() && text(&o).contains("--resume"), "{}", text(&o));
+}
