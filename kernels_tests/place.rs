@@ -321,6 +321,27 @@ fn folders_load_sorted_narrowed_and_resized() {
     assert_eq!((rgb.channels, rgb.frame_len()), (3, 96));
 }
 
+/// Nordland's partitioned layout: `sectionK/N.png`, numbers without zero padding.
+#[test]
+fn nested_sections_load_in_natural_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut v = 0u8;
+    for section in ["section1", "section2", "section10"] {
+        std::fs::create_dir(dir.path().join(section)).unwrap();
+        for n in [1, 2, 10] {
+            v += 1;
+            write_png(&dir.path().join(section).join(format!("{n}.png")), 4, 4, v);
+        }
+    }
+    let set = load_folder(dir.path(), &LoadOptions::default()).unwrap();
+    let want: Vec<String> =
+        ["section1", "section2", "section10"].iter().flat_map(|s| [1, 2, 10].map(|n| format!("{s}/{n}.png"))).collect();
+    assert_eq!(set.names, want);
+    let values: Vec<f32> = (0..9).map(|i| set.frame(i)[0]).collect();
+    assert_eq!(values, (1..=9).map(|x| x as f32).collect::<Vec<_>>(), "frames in route order");
+    assert_eq!(loopgan::data::folder::natural_cmp("images-00010.png", "images-00009.png"), std::cmp::Ordering::Greater);
+}
+
 #[test]
 fn folder_errors_name_what_is_wrong() {
     let dir = tempfile::tempdir().unwrap();

@@ -172,6 +172,12 @@ enum Cmd {
         /// Only frames FIRST..=LAST (1-based, sorted order) of each folder.
         #[arg(long)]
         frames: Option<FrameRange>,
+        /// Frames of A only (overrides --frames; e.g. the Nordland split's summer part).
+        #[arg(long)]
+        frames_a: Option<FrameRange>,
+        /// Frames of B only (overrides --frames).
+        #[arg(long)]
+        frames_b: Option<FrameRange>,
         #[arg(long)]
         skip_bad: bool,
         /// A sample grid every this many steps (0: only at the end).
@@ -337,6 +343,8 @@ fn main() -> anyhow::Result<()> {
             backend,
             seed,
             frames,
+            frames_a,
+            frames_b,
             skip_bad,
             sample_every,
             checkpoint_every,
@@ -361,7 +369,8 @@ fn main() -> anyhow::Result<()> {
                 init,
                 resume,
                 backend: resolve(backend)?,
-                frames,
+                frames_a: frames_a.or(frames),
+                frames_b: frames_b.or(frames),
                 skip_bad,
                 sample_every,
                 checkpoint_every,
@@ -376,9 +385,12 @@ fn main() -> anyhow::Result<()> {
             let [c, h, w] = gan.config.image_shape();
             let len = c * h * w;
             for (i, name) in names.iter().enumerate() {
-                let png = std::path::Path::new(name).with_extension("png");
+                let png = out.join(std::path::Path::new(name).with_extension("png"));
+                if let Some(parent) = png.parent() {
+                    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+                }
                 let px = image_io::from_unit(&y[i * len..][..len]);
-                image_io::save_png(&out.join(png), &px, c, h, w)?;
+                image_io::save_png(&png, &px, c, h, w)?;
             }
             println!("translated {} images into {}{}", names.len(), out.display(), skipped_note(skipped));
             Ok(())

@@ -125,21 +125,74 @@ fn is_image(p: &Path) -> bool {
         .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
 }
 
-/// The image files (PNG/JPEG by extension) of `dir`, sorted by file name.
+/// Orders names as people do: digit runs by value (`2.png` before `10.png`,
+/// `section2` before `section10`), the rest by characters; zero-padded names sort as
+/// they would lexicographically.
+pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    fn chunks(s: &str) -> Vec<(bool, &str)> {
+        let mut v = Vec::new();
+        let mut start = 0;
+        let bytes = s.as_bytes();
+        for i in 1..=bytes.len() {
+            if i == bytes.len() || bytes[i].is_ascii_digit() != bytes[start].is_ascii_digit() {
+                v.push((bytes[start].is_ascii_digit(), &s[start..i]));
+                start = i;
+            }
+        }
+        v
+    }
+    let (ca, cb) = (chunks(a), chunks(b));
+    for (x, y) in ca.iter().zip(&cb) {
+        let ord = match (x, y) {
+            ((true, p), (true, q)) => {
+                let (p, q) = (p.trim_start_matches('0'), q.trim_start_matches('0'));
+                p.len().cmp(&q.len()).then_with(|| p.cmp(q))
+            }
+            ((_, p), (_, q)) => p.cmp(q),
+        };
+        if ord != std::cmp::Ordering::Equal {
+            return ord;
+        }
+    }
+    ca.len().cmp(&cb.len()).then_with(|| a.cmp(b))
+}
+
+/// The image files (PNG/JPEG by extension) of `dir` in natural file-name order. A folder
+/// with no images but subfolders (Nordland's partitioned layout,
+/// `…_images_test/sectionK/N.png`) yields the images of its subfolders, section by section.
 pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     let file_err = |msg: String| Error::File { path: dir.display().to_string(), msg };
     let rd = std::fs::read_dir(dir).map_err(|e| file_err(format!("cannot read the folder: {e}")))?;
-    let mut files = Vec::new();
+    let (mut files, mut dirs) = (Vec::new(), Vec::new());
     for entry in rd {
         let p = entry.map_err(|e| file_err(format!("cannot list the folder: {e}")))?.path();
         if p.is_file() && is_image(&p) {
             files.push(p);
+        } else if p.is_dir() {
+            dirs.push(p);
+        }
+    }
+    let by_name = |a: &PathBuf, b: &PathBuf| {
+        natural_cmp(
+            &a.file_name().unwrap_or_default().to_string_lossy(),
+            &b.file_name().unwrap_or_default().to_string_lossy(),
+        )
+    };
+    if files.is_empty() && !dirs.is_empty() {
+        dirs.sort_by(by_name);
+        for d in &dirs {
+            if let Ok(mut v) = list_images(d) {
+                files.append(&mut v);
+            }
+        }
+        if !files.is_empty() {
+            return Ok(files);
         }
     }
     if files.is_empty() {
-        return Err(file_err("no PNG or JPEG images in this folder".into()));
+        return Err(file_err("no PNG or JPEG images in this folder (or its subfolders)".into()));
     }
-    files.sort_by(|a, b| a.file_name().cmp(&b.file_name()));
+    files.sort_by(by_name);
     Ok(files)
 }
 
@@ -153,6 +206,7 @@ fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
             msg: format!("not a readable image ({e}); fix or remove it, or pass --skip-bad to skip such files"),
         })?;
     // resize in f32 so that no second rounding to 8 bits happens
+    let native = (img.width(), img.height());
     let (w, h, v) = match opts.channels {
         Channels::Grey => {
             let mut g = img.to_luma32f();
@@ -179,7 +233,9 @@ fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
             (w, h, chw)
         }
     };
-    Ok((w, h, v.into_iter().map(|x| x * 255.0).collect()))
+    // unresized 8-bit values come back exact (x/255·255 is not, in f32)
+    let exact = opts.size.is_none_or(|s| s == native) && img.color().bytes_per_pixel() <= 4;
+    Ok((w, h, v.into_iter().map(|x| if exact { (x * 255.0).round() } else { x * 255.0 }).collect()))
 }
 
 /// Loads the images of `dir` as [`LoadOptions`] say. A missing or empty folder is an
@@ -211,7 +267,8 @@ pub fn load_folder(dir: &Path, opts: &LoadOptions) -> Result<ImageSet> {
     // decoding dominates loading large folders: decode in parallel, then assemble in order
     let decoded: Vec<Result<(u32, u32, Vec<f32>)>> = files.par_iter().map(|p| decode(p, opts)).collect();
     for (path, d) in files.iter().zip(decoded) {
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        // relative to the folder, so nested layouts keep their sections apart
+        let name = path.strip_prefix(dir).unwrap_or(path).to_string_lossy().into_owned();
         let (w, h, v) = match d {
             Ok(x) => x,
             Err(_) if opts.skip_bad => {

@@ -34,7 +34,9 @@ pub struct TrainSpec {
     pub init: Option<PathBuf>,
     pub resume: bool,
     pub backend: Backend,
-    pub frames: Option<FrameRange>,
+    /// Frames of A and of B (`--frames`, or `--frames-a` / `--frames-b` for disjoint parts).
+    pub frames_a: Option<FrameRange>,
+    pub frames_b: Option<FrameRange>,
     pub skip_bad: bool,
     /// Write a sample grid every this many steps (0: only at the end).
     pub sample_every: u64,
@@ -145,8 +147,8 @@ fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>) -> Result<ModelConf
     Ok(cfg)
 }
 
-fn load_domain(dir: &Path, cfg: &ModelConfig, spec: &TrainSpec) -> Result<(Domain, usize)> {
-    let (d, _, skipped) = load_for_model(dir, cfg, spec.frames, spec.skip_bad)?;
+fn load_domain(dir: &Path, cfg: &ModelConfig, frames: Option<FrameRange>, skip_bad: bool) -> Result<(Domain, usize)> {
+    let (d, _, skipped) = load_for_model(dir, cfg, frames, skip_bad)?;
     Ok((d, skipped))
 }
 
@@ -161,8 +163,8 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     let config = model_config(spec, ckpt.as_ref())?;
     let options = spec.settings.resolve(ckpt.as_ref().filter(|_| spec.resume).map(|c| &c.config))?;
     config.validate()?;
-    let (a, skipped_a) = load_domain(&spec.a, &config, spec)?;
-    let (b, skipped_b) = load_domain(&spec.b, &config, spec)?;
+    let (a, skipped_a) = load_domain(&spec.a, &config, spec.frames_a, spec.skip_bad)?;
+    let (b, skipped_b) = load_domain(&spec.b, &config, spec.frames_b, spec.skip_bad)?;
     let mut gan = Gan::new(config, options.seed, spec.backend)?;
     if let (Some(ck), false) = (&ckpt, spec.resume) {
         gan.restore(ck, None)?; // --init: weights only, fresh optimizers, step 0
