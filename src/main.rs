@@ -189,43 +189,53 @@ enum Cmd {
     },
     /// Translate a folder with a checkpoint's generator (batch norm on running statistics).
     Translate {
-        #[arg(long)]
-        checkpoint: PathBuf,
         #[arg(long, value_enum)]
         direction: DirectionArg,
-        #[arg(long)]
-        input: PathBuf,
         /// Output folder: one PNG per input, same file names.
         #[arg(long)]
         out: PathBuf,
-        #[arg(long)]
-        frames: Option<FrameRange>,
-        #[arg(long)]
-        skip_bad: bool,
-        #[arg(long, value_enum, default_value = "auto")]
-        backend: PlaceBackend,
+        #[command(flatten)]
+        io: InferArgs,
     },
     /// Describe a folder with a discriminator's fc1 features (safetensors `features` [N, F]).
     Features {
-        #[arg(long)]
-        checkpoint: PathBuf,
         /// Which discriminator: d_a or d_b.
         #[arg(long, value_enum)]
         domain: DomainArg,
         /// Translate first (b2a: winter frames into summer before d_a).
         #[arg(long, value_enum)]
         translate: Option<DirectionArg>,
-        #[arg(long)]
-        input: PathBuf,
+        /// The safetensors file to write.
         #[arg(long)]
         out: PathBuf,
-        #[arg(long)]
-        frames: Option<FrameRange>,
-        #[arg(long)]
-        skip_bad: bool,
-        #[arg(long, value_enum, default_value = "auto")]
-        backend: PlaceBackend,
+        #[command(flatten)]
+        io: InferArgs,
     },
+}
+
+/// What inference from a checkpoint reads.
+#[derive(clap::Args)]
+struct InferArgs {
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long)]
+    input: PathBuf,
+    /// Only frames FIRST..=LAST (1-based, sorted order).
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    #[arg(long)]
+    skip_bad: bool,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: PlaceBackend,
+}
+
+impl InferArgs {
+    /// The checkpoint's model and the input folder at its size, in [−1, 1].
+    fn load(&self) -> anyhow::Result<(loopgan::nn::model::Gan, loopgan::train::Domain, Vec<String>, usize)> {
+        let gan = session::load_model(&self.checkpoint, resolve(self.backend)?)?;
+        let (d, names, skipped) = session::load_for_model(&self.input, &gan.config, self.frames, self.skip_bad)?;
+        Ok((gan, d, names, skipped))
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -377,9 +387,8 @@ fn main() -> anyhow::Result<()> {
             };
             train(spec)
         }
-        Cmd::Translate { checkpoint, direction, input, out, frames, skip_bad, backend } => {
-            let mut gan = session::load_model(&checkpoint, resolve(backend)?)?;
-            let (d, names, skipped) = session::load_for_model(&input, &gan.config, frames, skip_bad)?;
+        Cmd::Translate { direction, out, io } => {
+            let (mut gan, d, names, skipped) = io.load()?;
             let y = infer::translate_all(&mut gan, direction.direction(), &d)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let [c, h, w] = gan.config.image_shape();
@@ -395,9 +404,8 @@ fn main() -> anyhow::Result<()> {
             println!("translated {} images into {}{}", names.len(), out.display(), skipped_note(skipped));
             Ok(())
         }
-        Cmd::Features { checkpoint, domain, translate, input, out, frames, skip_bad, backend } => {
-            let mut gan = session::load_model(&checkpoint, resolve(backend)?)?;
-            let (mut d, names, skipped) = session::load_for_model(&input, &gan.config, frames, skip_bad)?;
+        Cmd::Features { domain, translate, out, io } => {
+            let (mut gan, mut d, names, skipped) = io.load()?;
             if let Some(t) = translate {
                 d.data = infer::translate_all(&mut gan, t.direction(), &d)?;
             }

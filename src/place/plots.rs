@@ -13,40 +13,16 @@ use std::path::Path;
 
 /// `pr_curves.png`: one precision–recall curve per `(label, points)`.
 pub fn pr_curves(path: &Path, curves: &[(String, Vec<PrPoint>)]) -> Result<()> {
-    render(path, (900, 650), |root| {
-        root.fill(&WHITE).map_err(|e| e.to_string())?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption("Precision-recall (threshold on the match confidence)", ("sans-serif", 22))
-            .margin(15)
-            .x_label_area_size(45)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0.0f64..1.0, 0.0f64..1.02)
-            .map_err(|e| e.to_string())?;
-        chart
-            .configure_mesh()
-            .x_desc("recall")
-            .y_desc("precision")
-            .label_style(("sans-serif", 15))
-            .draw()
-            .map_err(|e| e.to_string())?;
-        for (i, (label, pts)) in curves.iter().enumerate() {
-            let colour = Palette99::pick(i).to_rgba();
-            chart
-                .draw_series(LineSeries::new(pts.iter().map(|p| (p.recall, p.precision)), colour.stroke_width(2)))
-                .map_err(|e| e.to_string())?
-                .label(label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .draw()
-            .map_err(|e| e.to_string())?;
-        root.present().map_err(|e| e.to_string())
-    })
+    let series: Vec<(String, Vec<(f64, f64)>)> =
+        curves.iter().map(|(l, pts)| (l.clone(), pts.iter().map(|p| (p.recall, p.precision)).collect())).collect();
+    crate::plot::lines(
+        path,
+        (900, 650),
+        "Precision-recall (threshold on the match confidence)",
+        ("recall", "precision"),
+        (0.0..1.0, 0.0..1.02),
+        &series,
+    )
 }
 
 /// A heatmap of `grid` (rows: queries, columns: references; NaN cells are left white),
