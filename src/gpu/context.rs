@@ -238,14 +238,6 @@ impl GpuContext {
         buf
     }
 
-    /// Overwrites the start of `buf` with host data (ordered before recorded commands: flush first
-    /// if recorded commands must see the old contents).
-    pub fn write(&self, buf: &GpuBuffer, data: &[f32]) {
-        assert!(data.len() <= buf.len());
-        self.flush();
-        self.queue.write_buffer(buf.raw(), 0, bytemuck::cast_slice(data));
-    }
-
     /// A new buffer holding a copy of `src`.
     pub fn copy(&self, src: &GpuBuffer) -> GpuBuffer {
         let dst = self.alloc(src.len());

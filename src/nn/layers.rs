@@ -6,7 +6,7 @@ use super::param::Param;
 use crate::error::Result;
 use crate::shape::{BatchNorm2d, Conv2d, ConvTranspose2d, Mode};
 use crate::tape::{Tape, Var};
-use crate::tensor::{Backend, Tensor};
+use crate::tensor::Tensor;
 
 /// Batch norm with γ, β and running statistics (`<prefix>.bn.*`).
 pub struct BatchNorm {
@@ -111,15 +111,4 @@ impl Linear {
     pub fn params(&self) -> Vec<Param> {
         vec![self.weight.clone(), self.bias.clone()]
     }
-}
-
-/// Moves every parameter's value to `backend` (a copy when it is elsewhere).
-pub fn move_params(params: &[Param], backend: Backend) -> Result<()> {
-    for p in params {
-        let mut d = p.borrow_mut();
-        if d.value.backend() != backend {
-            d.value = d.value.to_backend(backend)?;
-        }
-    }
-    Ok(())
 }

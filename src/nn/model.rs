@@ -290,16 +290,9 @@ impl Gan {
     pub fn restore(&mut self, ckpt: &Checkpoint, optimizers: Option<(&mut Optimizer, &mut Optimizer)>) -> Result<()> {
         let backend = self.backend;
         let (g, d) = (self.generator_params(), self.discriminator_params());
-        match optimizers {
-            Some((og, od)) => {
-                store::restore(ckpt, &g, Some(og), backend)?;
-                store::restore(ckpt, &d, Some(od), backend)?;
-            }
-            None => {
-                store::restore(ckpt, &g, None, backend)?;
-                store::restore(ckpt, &d, None, backend)?;
-            }
-        }
+        let (og, od) = optimizers.map_or((None, None), |(g, d)| (Some(g), Some(d)));
+        store::restore(ckpt, &g, og, backend)?;
+        store::restore(ckpt, &d, od, backend)?;
         for bn in self.bns_mut() {
             let c = [bn.running_mean.numel()];
             let mean = store::restore_buffer(ckpt, &format!("{}.bn.running_mean", bn.prefix), &c, backend)?;
