@@ -1,11 +1,15 @@
 //! The GPU context on its own (a test binary of its own, so no concurrent test
 //! allocates meanwhile): pipelines are built once, buffers come from the pool,
-//! and an op given tensors from two backends is an error.
+//! an op given tensors from two backends is an error, and a training step is
+//! one submission that allocates nothing once warm.
 
 mod common;
 
 use common::gpu_available;
+use loopgan::data::synth::{generate, SynthConfig};
+use loopgan::nn::model::{Gan, ModelConfig};
 use loopgan::shape::Conv2d;
+use loopgan::train::{Domain, TrainOptions, Trainer};
 use loopgan::{ops, Backend, Error, Tensor};
 
 fn step() -> Vec<f32> {
@@ -38,4 +42,19 @@ fn pipelines_cached_buffers_pooled_backends_not_mixed() {
     let e = ops::conv2d(&x, &w, None, &Conv2d::new(1, 1)).unwrap_err();
     assert!(matches!(e, Error::BackendMismatch { op: "conv2d", .. }), "{e}");
     assert!(e.to_string().contains("on gpu") && e.to_string().contains("on cpu"), "{e}");
+
+    // a whole training step is one submission, and the steady state allocates nothing
+    let cfg = ModelConfig { image_channels: 1, image_height: 16, image_width: 32, base_channels: 4, feature_dim: 8 };
+    let (s, w) = generate(&SynthConfig { frames: 6, width: 32, height: 16, channels: 1, seed: 4 }).unwrap();
+    let (a, b) = (Domain::from_pixels(&s, [1, 16, 32]).unwrap(), Domain::from_pixels(&w, [1, 16, 32]).unwrap());
+    let opts = TrainOptions { batch: 3, ..Default::default() };
+    let mut t = Trainer::new(Gan::new(cfg, 1, Backend::Gpu).unwrap(), a, b, opts).unwrap();
+    t.train_step().unwrap(); // first step: pipelines, Adam state, pool fill
+    t.train_step().unwrap();
+    let (subs, (bytes, _)) = (ctx.submissions(), ctx.memory());
+    for _ in 0..3 {
+        t.train_step().unwrap();
+    }
+    assert_eq!(ctx.submissions() - subs, 3, "a training step must be one submission");
+    assert_eq!(ctx.memory().0, bytes, "training steps kept allocating device memory");
 }

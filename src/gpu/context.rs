@@ -68,6 +68,7 @@ pub struct GpuContext {
     pub info: wgpu::AdapterInfo,
     modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
     pipelines_built: std::sync::atomic::AtomicUsize,
+    submissions: std::sync::atomic::AtomicUsize,
     pipelines: Mutex<HashMap<(&'static str, &'static str), Arc<wgpu::ComputePipeline>>>,
     state: Mutex<State>,
 }
@@ -141,6 +142,7 @@ fn build() -> Result<GpuContext> {
         info,
         modules: Mutex::default(),
         pipelines_built: Default::default(),
+        submissions: Default::default(),
         pipelines: Mutex::default(),
         state: Mutex::default(),
     })
@@ -303,6 +305,7 @@ impl GpuContext {
             // submit under the lock: encoders must reach the queue in the order they were
             // taken, or a later read-back could run before the kernels it reads
             self.queue.submit(Some(enc.finish()));
+            self.submissions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let deferred = std::mem::take(&mut st.deferred);
             for (k, c, b) in deferred {
                 st.pool.entry((k, c)).or_default().push(b);
@@ -317,6 +320,11 @@ impl GpuContext {
             .poll(wgpu::PollType::wait_indefinitely())
             .map(|_| ())
             .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))
+    }
+
+    /// How many command buffers have been submitted (a training step should be one).
+    pub fn submissions(&self) -> usize {
+        self.submissions.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// How many compute pipelines have been built (each kernel once per process).
