@@ -115,6 +115,50 @@ fn a_run_writes_its_folder_and_resumes() {
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let names: Vec<String> = serde_json::from_str(&meta.metadata().as_ref().unwrap()["names"]).unwrap();
     assert_eq!(names.len(), 12);
+
+    // eval: all six methods on the same frames, with their figures
+    let rep = tmp.path().join("report");
+    let o = loopgan(&[
+        "eval",
+        "--checkpoint",
+        p(&ckpt),
+        "--query",
+        p(&b),
+        "--reference",
+        p(&a),
+        "--seq",
+        "1,3",
+        "--ds",
+        "4",
+        "--out",
+        p(&rep),
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rep.join("report.json")).unwrap()).unwrap();
+    let got: Vec<(String, u64)> = v["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["method"].as_str().unwrap().to_string(), r["seq"].as_u64().unwrap()))
+        .collect();
+    let mut want = Vec::new();
+    for (m, seqs) in [
+        ("pixel", &[1, 3][..]),
+        ("patchnorm", &[1, 3]),
+        ("seqslam-raw", &[4]),
+        ("pixel-generated", &[1, 3]),
+        ("gan-features", &[1, 3]),
+        ("seqslam-generated", &[4]),
+    ] {
+        want.extend(seqs.iter().map(|&n| (m.to_string(), n as u64)));
+    }
+    assert_eq!(got, want);
+    for f in ["report.md", "pr_curves.png", "distance_pixel_seq1.png", "distance_gan-features_seq1.png"] {
+        assert!(rep.join(f).exists(), "{f} missing");
+    }
 }
 
 #[test]

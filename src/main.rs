@@ -13,6 +13,25 @@ use loopgan::{gpu, Backend};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// Prints a place-recognition run's table and files.
+fn print_outcome(o: &baseline::Outcome, started: std::time::Instant) {
+    if o.skipped > 0 {
+        eprintln!("skipped {} unreadable images (--skip-bad)", o.skipped);
+    }
+    println!(
+        "{} queries, {} references after the motion filter; tolerance ±{}; {:.1} s",
+        o.report.queries,
+        o.report.references,
+        o.report.tolerance,
+        started.elapsed().as_secs_f64()
+    );
+    print!("{}", o.report.table());
+    println!("wrote:");
+    for f in &o.files {
+        println!("  {}", f.display());
+    }
+}
+
 fn skipped_note(n: usize) -> String {
     if n > 0 {
         format!(" ({n} unreadable images skipped)")
@@ -113,6 +132,36 @@ enum Cmd {
         #[arg(long)]
         frames: Option<FrameRange>,
         /// Skip (and count) images that do not decode instead of failing.
+        #[arg(long)]
+        skip_bad: bool,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: PlaceBackend,
+        /// Folder for report.json, report.md and the figures.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// All six place-recognition methods with a checkpoint: report.json, report.md, figures.
+    Eval {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Folder of query frames (winter).
+        #[arg(long)]
+        query: PathBuf,
+        /// Folder of reference frames (summer, the map), frame-aligned with the queries.
+        #[arg(long)]
+        reference: PathBuf,
+        /// Sequence lengths n for the cosine methods (pixel, patchnorm, pixel-generated, gan-features).
+        #[arg(long, default_value = "1,5,10,20", value_delimiter = ',')]
+        seq: Vec<usize>,
+        /// SeqSLAM trajectory lengths ds (seqslam-raw, seqslam-generated).
+        #[arg(long, default_value = "10", value_delimiter = ',')]
+        ds: Vec<usize>,
+        /// A match is correct within ± this many frames.
+        #[arg(long, default_value_t = 1)]
+        tolerance: usize,
+        /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
+        #[arg(long)]
+        frames: Option<FrameRange>,
         #[arg(long)]
         skip_bad: bool,
         #[arg(long, value_enum, default_value = "auto")]
@@ -444,22 +493,14 @@ fn main() -> anyhow::Result<()> {
             let backend = resolve(backend)?;
             let cfg = baseline::Config { query, reference, seqs: seq, ds, tolerance, frames, skip_bad, backend, out };
             let t = std::time::Instant::now();
-            let o = baseline::run(&cfg)?;
-            if o.skipped > 0 {
-                eprintln!("skipped {} unreadable images (--skip-bad)", o.skipped);
-            }
-            println!(
-                "{} queries, {} references after the motion filter; tolerance ±{}; {:.1} s",
-                o.report.queries,
-                o.report.references,
-                o.report.tolerance,
-                t.elapsed().as_secs_f64()
-            );
-            print!("{}", o.report.table());
-            println!("wrote:");
-            for f in &o.files {
-                println!("  {}", f.display());
-            }
+            print_outcome(&baseline::run(&cfg)?, t);
+            Ok(())
+        }
+        Cmd::Eval { checkpoint, query, reference, seq, ds, tolerance, frames, skip_bad, backend, out } => {
+            let backend = resolve(backend)?;
+            let cfg = baseline::Config { query, reference, seqs: seq, ds, tolerance, frames, skip_bad, backend, out };
+            let t = std::time::Instant::now();
+            print_outcome(&place::gan::run(&checkpoint, &cfg)?, t);
             Ok(())
         }
         Cmd::Adapters => {

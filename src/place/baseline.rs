@@ -163,28 +163,60 @@ fn check_lengths(what: &str, v: &[usize]) -> Result<()> {
 /// Runs `pixel` and `patchnorm` at each sequence length and `seqslam-raw` at each ds,
 /// writes `report.json`, `report.md`, `pr_curves.png` and one heatmap per result into `cfg.out`.
 pub fn run(cfg: &Config) -> Result<Outcome> {
+    let f = load_checked(cfg)?;
+    let results = methods(&f, cfg)?;
+    let setting = format!(
+        "Queries `{}`, references `{}`{}; backend {}",
+        cfg.query.display(),
+        cfg.reference.display(),
+        cfg.frames.map(|r| format!(", frames {}:{}", r.first, r.last)).unwrap_or_default(),
+        cfg.backend,
+    );
+    let (report, files) = write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting)?;
+    let skipped = f.query.skipped.len() + f.reference.skipped.len();
+    Ok(Outcome { report, results, files, skipped })
+}
+
+/// Checks the lengths and loads the frame pair of `cfg`.
+pub fn load_checked(cfg: &Config) -> Result<Frames> {
     check_lengths("--seq", &cfg.seqs)?;
     check_lengths("--ds", &cfg.ds)?;
-    let f = load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)?;
+    load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)
+}
+
+/// `pixel` and `patchnorm` at each sequence length and `seqslam-raw` at each ds.
+pub fn methods(f: &Frames, cfg: &Config) -> Result<Vec<MethodResult>> {
     let hw = (f.reference.height, f.reference.width);
     let (q, r) = (pixels(&f.query), pixels(&f.reference));
     let pn = |d: &Descriptors| Descriptors { dim: d.dim, data: seqslam::patch_normalise(&d.data, hw.0, hw.1, 8) };
     let mut results = cosine_method("pixel", &q, &r, &cfg.seqs, cfg.tolerance, cfg.backend)?;
     results.extend(cosine_method("patchnorm", &pn(&q), &pn(&r), &cfg.seqs, cfg.tolerance, cfg.backend)?);
     results.extend(seqslam_method("seqslam-raw", &q, &r, hw, &cfg.ds, cfg.tolerance, cfg.backend)?);
+    Ok(results)
+}
+
+/// Writes `report.json`, `report.md`, `pr_curves.png` and one heatmap per result into `out`;
+/// returns the report and every file written. `setting` opens the report's description.
+pub fn write_outputs(
+    out: &Path,
+    f: &Frames,
+    tolerance: usize,
+    results: &[MethodResult],
+    setting: &str,
+) -> Result<(Report, Vec<PathBuf>)> {
     let report = Report {
         queries: f.query.len(),
         references: f.reference.len(),
-        tolerance: cfg.tolerance,
+        tolerance,
         results: results.iter().map(MethodResult::row).collect(),
     };
-    std::fs::create_dir_all(&cfg.out)
-        .map_err(|e| Error::File { path: cfg.out.display().to_string(), msg: format!("creating the folder: {e}") })?;
+    std::fs::create_dir_all(out)
+        .map_err(|e| Error::File { path: out.display().to_string(), msg: format!("creating the folder: {e}") })?;
     let mut figures = vec!["pr_curves.png".to_string()];
     let curves: Vec<(String, Vec<metrics::PrPoint>)> =
         results.iter().map(|m| (format!("{} (seq {})", m.method, m.seq), m.metrics.pr.clone())).collect();
-    plots::pr_curves(&cfg.out.join("pr_curves.png"), &curves)?;
-    for m in &results {
+    plots::pr_curves(&out.join("pr_curves.png"), &curves)?;
+    for m in results {
         let (name, title) = if m.method.starts_with("seqslam") {
             (
                 format!("difference_{}_ds{}.png", m.method, m.seq),
@@ -196,23 +228,18 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
                 format!("{}: cosine distance, seq {} (diagonal-normalised)", m.method, m.seq),
             )
         };
-        plots::heatmap(&cfg.out.join(&name), &m.grid, &title)?;
+        plots::heatmap(&out.join(&name), &m.grid, &title)?;
         figures.push(name);
     }
     let setting = format!(
-        "Queries `{}`, references `{}`{}; backend {}; {} of {} frame pairs kept by the motion filter \
+        "{setting}; {} of {} frame pairs kept by the motion filter \
          (mean absolute grey difference to the previously kept reference frame > {MOTION_THRESHOLD}).",
-        cfg.query.display(),
-        cfg.reference.display(),
-        cfg.frames.map(|r| format!(", frames {}:{}", r.first, r.last)).unwrap_or_default(),
-        cfg.backend,
         f.kept.len(),
         f.loaded,
     );
-    report.write_json(&cfg.out)?;
-    report.write_markdown(&cfg.out, &setting, &figures)?;
-    let mut files: Vec<PathBuf> = ["report.json", "report.md"].iter().map(|n| cfg.out.join(n)).collect();
-    files.extend(figures.iter().map(|n| cfg.out.join(n)));
-    let skipped = f.query.skipped.len() + f.reference.skipped.len();
-    Ok(Outcome { report, results, files, skipped })
+    report.write_json(out)?;
+    report.write_markdown(out, &setting, &figures)?;
+    let mut files: Vec<PathBuf> = ["report.json", "report.md"].iter().map(|n| out.join(n)).collect();
+    files.extend(figures.iter().map(|n| out.join(n)));
+    Ok((report, files))
 }

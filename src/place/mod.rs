@@ -7,6 +7,7 @@
 
 pub mod baseline;
 pub mod distance;
+pub mod gan;
 pub mod metrics;
 pub mod plots;
 pub mod report;

@@ -102,6 +102,31 @@ impl Domain {
         Ok(Domain { data: crate::data::image_io::to_unit(pixels), n: pixels.len() / len, shape })
     }
 
+    /// The frames at `idx`, in that order.
+    pub fn select(&self, idx: &[usize]) -> Domain {
+        let len: usize = self.shape.iter().product();
+        Domain {
+            data: idx.iter().flat_map(|&i| self.data[i * len..][..len].iter().copied()).collect(),
+            n: idx.len(),
+            shape: self.shape,
+        }
+    }
+
+    /// Grey frames `[N, H·W]` in 0–255 (colour by luma), as SeqSLAM and pixel matching take them.
+    pub fn grey_pixels(&self) -> Vec<f32> {
+        let [c, h, w] = self.shape;
+        let plane = h * w;
+        (0..self.n)
+            .flat_map(|i| {
+                let f = &self.data[i * c * plane..][..c * plane];
+                (0..plane).map(move |p| {
+                    let v = if c == 3 { 0.299 * f[p] + 0.587 * f[plane + p] + 0.114 * f[2 * plane + p] } else { f[p] };
+                    (v + 1.0) / 2.0 * 255.0
+                })
+            })
+            .collect()
+    }
+
     /// The frames at `idx` as a `[B, C, H, W]` tensor on the model's backend.
     pub fn batch(&self, idx: &[usize], backend: crate::Backend) -> Result<Tensor> {
         let len: usize = self.shape.iter().product();
