@@ -135,8 +135,9 @@ fn cli_audit_writes_documented_json() {
         .arg(golden_dir())
         .arg("--json")
         .arg(&json)
-        .status()
-        .unwrap();
+        .output()
+        .unwrap()
+        .status;
     assert!(status.success());
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["pass"], true);
@@ -157,10 +158,11 @@ fn cli_audit_writes_documented_json() {
     let n = case.len();
     case[n - 1] ^= 0x40; // flip a bit of the last value (an expected or input float)
     std::fs::write(bad.path().join("flipped.safetensors"), case).unwrap();
-    let status = Command::new(env!("CARGO_BIN_EXE_loopgan"))
+    let out = Command::new(env!("CARGO_BIN_EXE_loopgan"))
         .args(["audit", "--backend", "cpu", "--golden-only", "--golden"])
         .arg(bad.path())
-        .status()
+        .output()
         .unwrap();
-    assert!(!status.success(), "a corrupted expected value must fail the audit");
+    assert!(!out.status.success(), "a corrupted expected value must fail the audit");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("FAILED"), "the table says what failed");
 }
