@@ -37,6 +37,9 @@ fn a_run_writes_its_folder_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = route(tmp.path());
     let run = tmp.path().join("run");
+    // leftovers of a run that died before its first checkpoint do not leak into a new one
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("losses.csv"), "step,stale\n1,2\n").unwrap();
     let o = train(&a, &b, &run, &[&TINY[..], &["--steps", "3", "--sample-every", "2"]].concat());
     assert!(o.status.success(), "{}", text(&o));
     for f in

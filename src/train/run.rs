@@ -83,6 +83,12 @@ impl RunFolder {
         crate::nn::checkpoint::write_atomic(&self.losses_csv(), text.as_bytes())
     }
 
+    /// Starts `losses.csv` afresh: the header only.
+    pub fn reset_losses(&self) -> Result<()> {
+        let header = format!("step,{}\n", LOSS_COLUMNS.join(","));
+        crate::nn::checkpoint::write_atomic(&self.losses_csv(), header.as_bytes())
+    }
+
     /// Appends one row (writing the header first when the file is new).
     pub fn append_losses(&self, step: u64, l: &Losses) -> Result<()> {
         let path = self.losses_csv();

@@ -177,6 +177,9 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     if let (Some(ck), true) = (&ckpt, spec.resume) {
         trainer.resume(ck)?;
         folder.truncate_losses(trainer.step)?;
+    } else {
+        // a run that died before its first checkpoint may have left rows behind
+        folder.reset_losses()?;
     }
     let mut extra = Settings::to_json(&options);
     extra["a"] = serde_json::json!(spec.a.display().to_string());
