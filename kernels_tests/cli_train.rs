@@ -187,3 +187,32 @@ fn bad_input_is_a_clear_error() {
     let o = train(&a, &b, &tmp.path().join("r6"), &["--resume"]);
     assert!(!o.status.success() && text(&o).contains("--resume"), "{}", text(&o));
 }
+
+/// Ctrl-C (SIGINT) ends the run after the current step with a checkpoint of it.
+#[test]
+fn ctrl_c_writes_a_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let run = tmp.path().join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_loopgan"))
+        .args(["train", "--a", p(&a), "--b", p(&b), "--out", p(&run), "--backend", "cpu", "--steps", "1000000"])
+        .args(TINY)
+        .args(["--sample-every", "0", "--checkpoint-every", "0"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let rows = || std::fs::read_to_string(run.join("losses.csv")).map_or(0, |t| t.lines().count().saturating_sub(1));
+    let t0 = std::time::Instant::now();
+    while rows() < 2 {
+        assert!(t0.elapsed().as_secs() < 120, "training never started");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    // the shell's own kill: present wherever sh is
+    let kill = format!("kill -INT {}", child.id());
+    assert!(Command::new("sh").args(["-c", &kill]).status().unwrap().success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("interrupted after"));
+    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
+    assert_eq!(ck.step as usize, rows(), "the checkpoint holds every step in losses.csv");
+}
