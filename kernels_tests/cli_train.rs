@@ -194,7 +194,7 @@ fn ctrl_c_writes_a_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = route(tmp.path());
     let run = tmp.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_loopgan"))
+    let child = Command::new(env!("CARGO_BIN_EXE_loopgan"))
         .args(["train", "--a", p(&a), "--b", p(&b), "--out", p(&run), "--backend", "cpu", "--steps", "1000000"])
         .args(TINY)
         .args(["--sample-every", "0", "--checkpoint-every", "0"])
