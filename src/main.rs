@@ -113,62 +113,21 @@ enum Cmd {
     },
     /// Baselines that need no checkpoint: pixel and patchnorm cosine matching, SeqSLAM on raw queries.
     Seqslam {
-        /// Folder of query frames (winter).
-        #[arg(long)]
-        query: PathBuf,
-        /// Folder of reference frames (summer, the map), frame-aligned with the queries.
-        #[arg(long)]
-        reference: PathBuf,
         /// Sequence lengths n for pixel and patchnorm (concatenated descriptors).
         #[arg(long, default_value = "1,10", value_delimiter = ',')]
         seq: Vec<usize>,
-        /// SeqSLAM trajectory lengths ds.
-        #[arg(long, default_value = "10", value_delimiter = ',')]
-        ds: Vec<usize>,
-        /// A match is correct within ± this many frames.
-        #[arg(long, default_value_t = 1)]
-        tolerance: usize,
-        /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
-        #[arg(long)]
-        frames: Option<FrameRange>,
-        /// Skip (and count) images that do not decode instead of failing.
-        #[arg(long)]
-        skip_bad: bool,
-        #[arg(long, value_enum, default_value = "auto")]
-        backend: PlaceBackend,
-        /// Folder for report.json, report.md and the figures.
-        #[arg(long)]
-        out: PathBuf,
+        #[command(flatten)]
+        place: PlaceArgs,
     },
     /// All six place-recognition methods with a checkpoint: report.json, report.md, figures.
     Eval {
         #[arg(long)]
         checkpoint: PathBuf,
-        /// Folder of query frames (winter).
-        #[arg(long)]
-        query: PathBuf,
-        /// Folder of reference frames (summer, the map), frame-aligned with the queries.
-        #[arg(long)]
-        reference: PathBuf,
         /// Sequence lengths n for the cosine methods (pixel, patchnorm, pixel-generated, gan-features).
         #[arg(long, default_value = "1,5,10,20", value_delimiter = ',')]
         seq: Vec<usize>,
-        /// SeqSLAM trajectory lengths ds (seqslam-raw, seqslam-generated).
-        #[arg(long, default_value = "10", value_delimiter = ',')]
-        ds: Vec<usize>,
-        /// A match is correct within ± this many frames.
-        #[arg(long, default_value_t = 1)]
-        tolerance: usize,
-        /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
-        #[arg(long)]
-        frames: Option<FrameRange>,
-        #[arg(long)]
-        skip_bad: bool,
-        #[arg(long, value_enum, default_value = "auto")]
-        backend: PlaceBackend,
-        /// Folder for report.json, report.md and the figures.
-        #[arg(long)]
-        out: PathBuf,
+        #[command(flatten)]
+        place: PlaceArgs,
     },
     /// Train the coupled GANs on two unpaired folders (A: summer, B: winter).
     Train {
@@ -260,6 +219,51 @@ enum Cmd {
         #[command(flatten)]
         io: InferArgs,
     },
+}
+
+/// What place recognition reads and writes (`seqslam`, `eval`).
+#[derive(clap::Args)]
+struct PlaceArgs {
+    /// Folder of query frames (winter).
+    #[arg(long)]
+    query: PathBuf,
+    /// Folder of reference frames (summer, the map), frame-aligned with the queries.
+    #[arg(long)]
+    reference: PathBuf,
+    /// SeqSLAM trajectory lengths ds.
+    #[arg(long, default_value = "10", value_delimiter = ',')]
+    ds: Vec<usize>,
+    /// A match is correct within ± this many frames.
+    #[arg(long, default_value_t = 1)]
+    tolerance: usize,
+    /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    /// Skip (and count) images that do not decode instead of failing.
+    #[arg(long)]
+    skip_bad: bool,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: PlaceBackend,
+    /// Folder for report.json, report.md and the figures.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl PlaceArgs {
+    fn config(self, seqs: Vec<usize>) -> anyhow::Result<baseline::Config> {
+        let PlaceArgs { query, reference, ds, tolerance, frames, skip_bad, backend, out } = self;
+        Ok(baseline::Config {
+            query,
+            reference,
+            seqs,
+            ds,
+            tolerance,
+            frames,
+            skip_bad,
+            backend: resolve(backend)?,
+            out,
+        })
+    }
 }
 
 /// What inference from a checkpoint reads.
@@ -489,16 +493,14 @@ fn main() -> anyhow::Result<()> {
             );
             Ok(())
         }
-        Cmd::Seqslam { query, reference, seq, ds, tolerance, frames, skip_bad, backend, out } => {
-            let backend = resolve(backend)?;
-            let cfg = baseline::Config { query, reference, seqs: seq, ds, tolerance, frames, skip_bad, backend, out };
+        Cmd::Seqslam { seq, place } => {
+            let cfg = place.config(seq)?;
             let t = std::time::Instant::now();
             print_outcome(&baseline::run(&cfg)?, t);
             Ok(())
         }
-        Cmd::Eval { checkpoint, query, reference, seq, ds, tolerance, frames, skip_bad, backend, out } => {
-            let backend = resolve(backend)?;
-            let cfg = baseline::Config { query, reference, seqs: seq, ds, tolerance, frames, skip_bad, backend, out };
+        Cmd::Eval { checkpoint, seq, place } => {
+            let cfg = place.config(seq)?;
             let t = std::time::Instant::now();
             print_outcome(&place::gan::run(&checkpoint, &cfg)?, t);
             Ok(())
