@@ -48,7 +48,7 @@ fn loss(case: &OpCase, inp: &Inputs64) -> f64 {
             direct::linear(&inp.x, &inp.weight, inp.bias.as_deref(), x[0], x[1], weight[0])
         }
         OpCase::Unary { f: Unary::Tanh, .. } => inp.x.iter().map(|v| v.tanh()).collect(),
-        OpCase::Unary { f: Unary::Sigmoid, .. } => inp.x.iter().map(|v| 1.0 / (1.0 + (-v).exp())).collect(),
+        OpCase::Unary { f: Unary::Sigmoid, .. } => inp.x.iter().map(|&v| direct::sigmoid(v)).collect(),
         OpCase::Reduce { f, .. } => vec![match f {
             ReduceKind::Sum => inp.x.iter().sum(),
             ReduceKind::Mean => inp.x.iter().sum::<f64>() / inp.x.len() as f64,

@@ -158,7 +158,7 @@ fn loss_f64(net: &Net, which: char) -> f64 {
             let g = ConvGeom::conv2d(&net.x.0, &[3, 2, 3, 3], None, &Conv2d::new(2, 0)).unwrap();
             let h = direct::leaky_relu(&direct::conv_forward(&g, &x, &w("conv.weight"), None), 0.2);
             let f = direct::linear(&h, &w("fc1.weight"), Some(&w("fc1.bias")), 3, 12, 5);
-            let s: Vec<f64> = f.iter().map(|v| 1.0 / (1.0 + (-v).exp())).collect();
+            let s: Vec<f64> = f.iter().map(|&v| direct::sigmoid(v)).collect();
             let logit = direct::linear(&s, &w("fc2.weight"), Some(&w("fc2.bias")), 3, 5, 1);
             direct::bce_with_logits(&logit, &[1.0; 3], 1.0).0 + 0.5 * f.iter().sum::<f64>() / f.len() as f64
         }

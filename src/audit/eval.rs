@@ -1,6 +1,7 @@
 //! Running one case: on a backend through `ops`, or through the direct f64 loops.
 
 use super::cases::{Inputs, OpCase, ReduceKind, Unary, OPT_LR, OPT_WEIGHT_DECAY};
+use super::compare::widen as w;
 use crate::cpu::direct;
 use crate::nn::optim::{Optimizer, OptimizerKind};
 use crate::nn::param::Param;
@@ -143,10 +144,6 @@ fn push_conv(out: &mut Outputs<f32>, y: Tensor, g: ops::ConvGrads) -> Result<()>
     Ok(())
 }
 
-fn w(v: &[f32]) -> Vec<f64> {
-    v.iter().map(|&x| x as f64).collect()
-}
-
 /// Forward and backward of `case` through [`direct`]'s f64 loops.
 pub fn direct(case: &OpCase, inp: &Inputs) -> Result<Outputs<f64>> {
     let mut out: Outputs<f64> = Vec::new();
@@ -210,7 +207,7 @@ pub fn direct(case: &OpCase, inp: &Inputs) -> Result<Outputs<f64>> {
             let (xv, dy) = (w(&inp.x), w(&inp.grad_y));
             let y: Vec<f64> = match f {
                 Unary::Tanh => xv.iter().map(|v| v.tanh()).collect(),
-                Unary::Sigmoid => xv.iter().map(|v| 1.0 / (1.0 + (-v).exp())).collect(),
+                Unary::Sigmoid => xv.iter().map(|&v| direct::sigmoid(v)).collect(),
             };
             let dx = y
                 .iter()

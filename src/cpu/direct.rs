@@ -214,6 +214,11 @@ pub fn mse(a: &[f64], b: &[f64], g: f64) -> (f64, Vec<f64>) {
     (loss, a.iter().zip(b).map(|(a, b)| g * 2.0 * (a - b) / n).collect())
 }
 
+/// The logistic function in f64.
+pub fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
 /// Mean binary cross-entropy of logits `x` against targets `t`, from the definition
 /// −t·log σ(x) − (1 − t)·log(1 − σ(x)) with log σ(x) = −softplus(−x) and
 /// log(1 − σ(x)) = −softplus(x) (exact in f64 where 1 − σ(x) would round away),
@@ -221,9 +226,8 @@ pub fn mse(a: &[f64], b: &[f64], g: f64) -> (f64, Vec<f64>) {
 pub fn bce_with_logits(x: &[f64], t: &[f64], g: f64) -> (f64, Vec<f64>) {
     let n = x.len() as f64;
     let softplus = |z: f64| z.max(0.0) + (-z.abs()).exp().ln_1p();
-    let sig = |v: f64| 1.0 / (1.0 + (-v).exp());
     let loss = x.iter().zip(t).map(|(&x, &t)| t * softplus(-x) + (1.0 - t) * softplus(x)).sum::<f64>() / n;
-    (loss, x.iter().zip(t).map(|(&x, &t)| g * (sig(x) - t) / n).collect())
+    (loss, x.iter().zip(t).map(|(&x, &t)| g * (sigmoid(x) - t) / n).collect())
 }
 
 /// Adam (PyTorch semantics) for `steps` steps with the same gradient `g`; returns (w, m, v).
