@@ -11,6 +11,7 @@ pub mod audit;
 pub mod cpu;
 pub mod data;
 pub mod error;
+pub mod experiment;
 pub mod gpu;
 pub mod infer;
 pub mod nn;

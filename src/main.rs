@@ -6,6 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use loopgan::audit::{self, golden, Report};
 use loopgan::data::image_io;
 use loopgan::data::FrameRange;
+use loopgan::experiment;
 use loopgan::infer;
 use loopgan::place::{self, baseline, BackendChoice};
 use loopgan::train::session::{self, Settings, TrainSpec};
@@ -138,45 +139,9 @@ enum Cmd {
         /// The run folder: checkpoint.safetensors, losses.csv, samples/, losses.png.
         #[arg(long)]
         out: PathBuf,
-        /// Model image size WIDTHxHEIGHT, multiples of 16 (default 64x64, or the checkpoint's).
-        #[arg(long, value_parser = parse_size)]
-        size: Option<(usize, usize)>,
-        /// 1 (grey) or 3 (colour) (default 3, or the checkpoint's).
-        #[arg(long)]
-        channels: Option<usize>,
-        #[arg(long, default_value_t = 64)]
-        base_channels: usize,
-        #[arg(long, default_value_t = 512)]
-        feature_dim: usize,
-        /// Images per domain per step (default 64, or the resumed run's).
-        #[arg(long)]
-        batch: Option<usize>,
         /// Total steps of the run (a resumed run continues up to this count).
         #[arg(long, default_value_t = 1000)]
         steps: u64,
-        /// Learning rate (default 2e-4, or the resumed run's).
-        #[arg(long)]
-        lr: Option<f32>,
-        /// adam (β 0.5/0.999, ε 1e-8) or sgd (default adam, or the resumed run's).
-        #[arg(long, value_enum)]
-        optimizer: Option<OptimizerArg>,
-        /// L2 weight decay added to the gradients (default 0, or the resumed run's).
-        #[arg(long)]
-        weight_decay: Option<f32>,
-        /// λ, the weight of the cycle-consistency terms (default 1, or the resumed run's).
-        #[arg(long)]
-        cycle_weight: Option<f32>,
-        /// Start from this checkpoint's weights (its config decides the model).
-        #[arg(long)]
-        init: Option<PathBuf>,
-        /// Continue the run in --out: its step count and optimizer state.
-        #[arg(long)]
-        resume: bool,
-        #[arg(long, value_enum, default_value = "auto")]
-        backend: PlaceBackend,
-        /// Seeds the initial weights and the batch order (default 1, or the resumed run's).
-        #[arg(long)]
-        seed: Option<u64>,
         /// Only frames FIRST..=LAST (1-based, sorted order) of each folder.
         #[arg(long)]
         frames: Option<FrameRange>,
@@ -186,14 +151,55 @@ enum Cmd {
         /// Frames of B only (overrides --frames).
         #[arg(long)]
         frames_b: Option<FrameRange>,
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// The paper's protocol on a frame-aligned route: split, train, evaluate every method.
+    Experiment {
+        /// The route: DATA/summer and DATA/winter, frame-aligned (the Nordland layout).
         #[arg(long)]
-        skip_bad: bool,
-        /// A sample grid every this many steps (0: only at the end).
-        #[arg(long, default_value_t = 100)]
-        sample_every: u64,
-        /// The checkpoint and losses.png every this many steps (0: only at the end).
-        #[arg(long, default_value_t = 100)]
-        checkpoint_every: u64,
+        data: PathBuf,
+        /// The run folder: the training run's files, then report.md, report.json and the figures.
+        #[arg(long)]
+        out: PathBuf,
+        /// Test frames (default: the first quarter of the route).
+        #[arg(long)]
+        test: Option<FrameRange>,
+        /// Summer frames to train on (default: the next three eighths).
+        #[arg(long)]
+        train_a: Option<FrameRange>,
+        /// Winter frames to train on (default: the last three eighths).
+        #[arg(long)]
+        train_b: Option<FrameRange>,
+        /// Total steps of the run (a resumed run continues up to this count).
+        #[arg(long, default_value_t = 1000)]
+        steps: u64,
+        /// Also stop after this many minutes of training (in this invocation).
+        #[arg(long)]
+        minutes: Option<f64>,
+        /// Sequence lengths n for the cosine methods.
+        #[arg(long, default_value = "1,5,10,20", value_delimiter = ',')]
+        seq: Vec<usize>,
+        /// SeqSLAM trajectory lengths ds (default: the sequence lengths above 1).
+        #[arg(long, value_delimiter = ',')]
+        ds: Option<Vec<usize>>,
+        /// A match is correct within ± this many frames.
+        #[arg(long, default_value_t = 1)]
+        tolerance: usize,
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// The main job on the embedded default: a synthetic route, a model trained for a few
+    /// minutes, every method evaluated; prints the headline table.
+    Demo {
+        /// The run folder (the route's frames, the training run, the report).
+        #[arg(long, default_value = "demo-run")]
+        out: PathBuf,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: PlaceBackend,
+        /// Minutes of training (the whole demo takes about a minute more).
+        #[arg(long, default_value_t = loopgan::experiment::demo::MINUTES)]
+        minutes: f64,
     },
     /// Translate a folder with a checkpoint's generator (batch norm on running statistics).
     Translate {
@@ -262,6 +268,111 @@ impl PlaceArgs {
             skip_bad,
             backend: resolve(backend)?,
             out,
+        })
+    }
+}
+
+/// The model and training settings `train` and `experiment` share.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Model image size WIDTHxHEIGHT, multiples of 16 (default 64x64, or the checkpoint's).
+    #[arg(long, value_parser = parse_size)]
+    size: Option<(usize, usize)>,
+    /// 1 (grey) or 3 (colour) (default 3, or the checkpoint's).
+    #[arg(long)]
+    channels: Option<usize>,
+    #[arg(long, default_value_t = 64)]
+    base_channels: usize,
+    #[arg(long, default_value_t = 512)]
+    feature_dim: usize,
+    /// Images per domain per step (default 64, or the resumed run's).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Learning rate (default 2e-4, or the resumed run's).
+    #[arg(long)]
+    lr: Option<f32>,
+    /// adam (β 0.5/0.999, ε 1e-8) or sgd (default adam, or the resumed run's).
+    #[arg(long, value_enum)]
+    optimizer: Option<OptimizerArg>,
+    /// L2 weight decay added to the gradients (default 0, or the resumed run's).
+    #[arg(long)]
+    weight_decay: Option<f32>,
+    /// λ, the weight of the cycle-consistency terms (default 1, or the resumed run's).
+    #[arg(long)]
+    cycle_weight: Option<f32>,
+    /// Start from this checkpoint's weights (its config decides the model).
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Continue the run in --out: its step count and optimizer state.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: PlaceBackend,
+    /// Seeds the initial weights and the batch order (default 1, or the resumed run's).
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    skip_bad: bool,
+    /// A sample grid every this many steps (0: only at the end).
+    #[arg(long, default_value_t = 100)]
+    sample_every: u64,
+    /// The checkpoint and losses.png every this many steps (0: only at the end).
+    #[arg(long, default_value_t = 100)]
+    checkpoint_every: u64,
+}
+
+impl RunArgs {
+    /// The training run on folders `a`, `b` into `out`.
+    fn spec(
+        self,
+        (a, b, out): (PathBuf, PathBuf, PathBuf),
+        steps: u64,
+        frames: [Option<FrameRange>; 2],
+    ) -> anyhow::Result<TrainSpec> {
+        let RunArgs {
+            size,
+            channels,
+            base_channels,
+            feature_dim,
+            batch,
+            lr,
+            optimizer,
+            weight_decay,
+            cycle_weight,
+            init,
+            resume,
+            backend,
+            seed,
+            skip_bad,
+            sample_every,
+            checkpoint_every,
+        } = self;
+        if init.is_some() && resume {
+            bail!("--init and --resume exclude each other: --resume continues the run in --out");
+        }
+        let optimizer = optimizer.map(|o| match o {
+            OptimizerArg::Adam => "adam",
+            OptimizerArg::Sgd => "sgd",
+        });
+        Ok(TrainSpec {
+            a,
+            b,
+            out,
+            size,
+            channels,
+            base_channels,
+            feature_dim,
+            steps,
+            settings: Settings { batch, optimizer, lr, weight_decay, cycle_weight, seed },
+            init,
+            resume,
+            backend: resolve(backend)?,
+            frames_a: frames[0],
+            frames_b: frames[1],
+            skip_bad,
+            sample_every,
+            checkpoint_every,
+            time_limit: None,
         })
     }
 }
@@ -335,7 +446,8 @@ fn resolve(backend: PlaceBackend) -> anyhow::Result<Backend> {
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
-fn train(spec: TrainSpec) -> anyhow::Result<()> {
+/// Runs a training session with a progress bar and Ctrl-C handling; prints how it went.
+fn train(spec: TrainSpec) -> anyhow::Result<session::Summary> {
     ctrlc::set_handler(|| {
         if STOP.swap(true, Ordering::SeqCst) {
             std::process::exit(130); // a second Ctrl-C: leave now
@@ -343,17 +455,23 @@ fn train(spec: TrainSpec) -> anyhow::Result<()> {
         eprintln!("\nCtrl-C: finishing this step and writing the checkpoint (again to quit at once)");
     })
     .context("installing the Ctrl-C handler")?;
-    let bar = ProgressBar::new(spec.steps);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
-            .expect("valid template"),
-    );
+    // a time-limited run shows time, not steps: its step count is not known ahead
+    let bar = match spec.time_limit {
+        Some(limit) => ProgressBar::new(limit.as_secs().max(1)).with_style(
+            ProgressStyle::with_template("{bar:30} {msg}  [{elapsed_precise} of {len} s]").expect("valid template"),
+        ),
+        None => ProgressBar::new(spec.steps).with_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
+                .expect("valid template"),
+        ),
+    };
+    let started = std::time::Instant::now();
     let summary = session::run(&spec, &STOP, |r| {
-        bar.set_position(r.step);
+        bar.set_position(if spec.time_limit.is_some() { started.elapsed().as_secs() } else { r.step });
         let l = &r.losses;
         bar.set_message(format!(
-            "G {:.3} (adv {:.3}+{:.3}, cycle {:.4}+{:.4})  D {:.3}  {:.1} img/s",
-            l.g_total, l.g_adv_ab, l.g_adv_ba, l.cycle_a, l.cycle_b, l.d_total, r.images_per_s
+            "step {}  G {:.3} (adv {:.3}+{:.3}, cycle {:.4}+{:.4})  D {:.3}  {:.1} img/s",
+            r.step, l.g_total, l.g_adv_ab, l.g_adv_ba, l.cycle_a, l.cycle_b, l.d_total, r.images_per_s
         ));
     });
     bar.finish_and_clear();
@@ -382,63 +500,53 @@ fn train(spec: TrainSpec) -> anyhow::Result<()> {
         );
     }
     println!("run folder: {} (checkpoint.safetensors, losses.csv, losses.png, samples/)", spec.out.display());
+    Ok(summary)
+}
+
+/// `--minutes M` as a duration; refuses what is not a positive finite number.
+fn minutes_to_duration(minutes: f64) -> anyhow::Result<std::time::Duration> {
+    if !(minutes.is_finite() && minutes > 0.0) {
+        bail!("--minutes must be a positive number of minutes, got {minutes}");
+    }
+    Ok(std::time::Duration::from_secs_f64(minutes * 60.0))
+}
+
+/// Trains, then (unless interrupted) evaluates every method and prints the headline table.
+fn run_experiment(e: &experiment::Experiment) -> anyhow::Result<()> {
+    let summary = train(e.train.clone())?;
+    if summary.interrupted {
+        println!("interrupted before the evaluation; continue with the same command and --resume");
+        return Ok(());
+    }
+    let t = std::time::Instant::now();
+    eprintln!("evaluating every method on the test frames {}:{}", e.split.test.first, e.split.test.last);
+    let o = experiment::evaluate(e)?;
+    print_outcome(&o.eval, t);
+    println!("\n{}", experiment::headline(&o.eval.report));
+    println!("report: {}", e.train.out.join("report.md").display());
     Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
-        Cmd::Train {
-            a,
-            b,
-            out,
-            size,
-            channels,
-            base_channels,
-            feature_dim,
-            batch,
-            steps,
-            lr,
-            optimizer,
-            weight_decay,
-            cycle_weight,
-            init,
-            resume,
-            backend,
-            seed,
-            frames,
-            frames_a,
-            frames_b,
-            skip_bad,
-            sample_every,
-            checkpoint_every,
-        } => {
-            if init.is_some() && resume {
-                bail!("--init and --resume exclude each other: --resume continues the run in --out");
-            }
-            let optimizer = optimizer.map(|o| match o {
-                OptimizerArg::Adam => "adam",
-                OptimizerArg::Sgd => "sgd",
-            });
-            let spec = TrainSpec {
-                a,
-                b,
-                out,
-                size,
-                channels,
-                base_channels,
-                feature_dim,
-                steps,
-                settings: Settings { batch, optimizer, lr, weight_decay, cycle_weight, seed },
-                init,
-                resume,
-                backend: resolve(backend)?,
-                frames_a: frames_a.or(frames),
-                frames_b: frames_b.or(frames),
-                skip_bad,
-                sample_every,
-                checkpoint_every,
-            };
-            train(spec)
+        Cmd::Train { a, b, out, steps, frames, frames_a, frames_b, run } => {
+            train(run.spec((a, b, out), steps, [frames_a.or(frames), frames_b.or(frames)])?).map(|_| ())
+        }
+        Cmd::Experiment { data, out, test, train_a, train_b, steps, minutes, seq, ds, tolerance, run } => {
+            let (summer, winter) = (data.join("summer"), data.join("winter"));
+            let split = experiment::resolve_split(&summer, &winter, [test, train_a, train_b])?;
+            eprintln!("split: {}", split.describe());
+            let mut spec = run.spec((summer, winter, out), steps, [Some(split.train_a), Some(split.train_b)])?;
+            spec.time_limit = minutes.map(minutes_to_duration).transpose()?;
+            let ds = ds.unwrap_or_else(|| seq.iter().copied().filter(|&n| n > 1).collect());
+            let e = experiment::Experiment { train: spec, split, seqs: seq, ds, tolerance };
+            run_experiment(&e)
+        }
+        Cmd::Demo { out, backend, minutes } => {
+            let backend = resolve(backend)?;
+            let e = experiment::demo::prepare(&out, backend, minutes_to_duration(minutes)?)?;
+            eprintln!("synthetic route in {}; split: {}", out.join("route").display(), e.split.describe());
+            run_experiment(&e)
         }
         Cmd::Translate { direction, out, io } => {
             let (mut gan, d, names, skipped) = io.load()?;

@@ -27,3 +27,21 @@ pub fn from_unit(v: &[f32]) -> Vec<f32> {
 pub fn to_unit(v: &[f32]) -> Vec<f32> {
     v.iter().map(|&x| x / 255.0 * 2.0 - 1.0).collect()
 }
+
+/// Tiles images side by side: `columns[j]` holds `rows` images `[rows, c, h, w]` (any
+/// value range); image i of column j goes to row i, column j. Returns `[c, rows·h, cols·w]`.
+pub fn grid(columns: &[&[f32]], rows: usize, c: usize, h: usize, w: usize) -> Vec<f32> {
+    let (gh, gw) = (rows * h, columns.len() * w);
+    let mut out = vec![0.0f32; c * gh * gw];
+    for (col, px) in columns.iter().enumerate() {
+        for i in 0..rows.min(px.len() / (c * h * w)) {
+            for ch in 0..c {
+                for y in 0..h {
+                    let src = &px[((i * c + ch) * h + y) * w..][..w];
+                    out[(ch * gh + i * h + y) * gw + col * w..][..w].copy_from_slice(src);
+                }
+            }
+        }
+    }
+    out
+}

@@ -215,7 +215,22 @@ pub fn write_outputs(
     let mut figures = vec!["pr_curves.png".to_string()];
     let curves: Vec<(String, Vec<metrics::PrPoint>)> =
         results.iter().map(|m| (format!("{} (seq {})", m.method, m.seq), m.metrics.pr.clone())).collect();
-    plots::pr_curves(&out.join("pr_curves.png"), &curves)?;
+    plots::pr_curves(&out.join("pr_curves.png"), "Precision-recall (threshold on the match confidence)", &curves)?;
+    // one figure per sequence length (SeqSLAM's ds = n), as the paper compares them
+    let mut seqs: Vec<usize> = results.iter().map(|m| m.seq).collect();
+    seqs.sort_unstable();
+    seqs.dedup();
+    for n in seqs {
+        let name = format!("pr_seq{n}.png");
+        let at_n: Vec<(String, Vec<metrics::PrPoint>)> =
+            results.iter().filter(|m| m.seq == n).map(|m| (m.method.clone(), m.metrics.pr.clone())).collect();
+        plots::pr_curves(
+            &out.join(&name),
+            &format!("Precision-recall at sequence length {n} (SeqSLAM: ds {n})"),
+            &at_n,
+        )?;
+        figures.push(name);
+    }
     for m in results {
         let (name, title) = if m.method.starts_with("seqslam") {
             (

@@ -11,18 +11,11 @@ use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 use std::path::Path;
 
-/// `pr_curves.png`: one precision–recall curve per `(label, points)`.
-pub fn pr_curves(path: &Path, curves: &[(String, Vec<PrPoint>)]) -> Result<()> {
+/// A precision–recall figure titled `title`: one curve per `(label, points)`.
+pub fn pr_curves(path: &Path, title: &str, curves: &[(String, Vec<PrPoint>)]) -> Result<()> {
     let series: Vec<(String, Vec<(f64, f64)>)> =
         curves.iter().map(|(l, pts)| (l.clone(), pts.iter().map(|p| (p.recall, p.precision)).collect())).collect();
-    crate::plot::lines(
-        path,
-        (900, 650),
-        "Precision-recall (threshold on the match confidence)",
-        ("recall", "precision"),
-        (0.0..1.0, 0.0..1.02),
-        &series,
-    )
+    crate::plot::lines(path, (900, 650), title, ("recall", "precision"), (0.0..1.0, 0.0..1.02), &series)
 }
 
 /// A heatmap of `grid` (rows: queries, columns: references; NaN cells are left white),

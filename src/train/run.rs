@@ -113,23 +113,13 @@ impl RunFolder {
         let aba = infer::translate(&mut gan.g_ba, ab.clone())?;
         let ba = infer::translate(&mut gan.g_ba, b.clone())?;
         let bab = infer::translate(&mut gan.g_ab, ba.clone())?;
-        let cols = Tensor::to_vec_many(&[a, &ab, &aba, b, &ba, &bab])?;
+        let cols: Vec<Vec<f32>> =
+            Tensor::to_vec_many(&[a, &ab, &aba, b, &ba, &bab])?.iter().map(|v| image_io::from_unit(v)).collect();
+        let refs: Vec<&[f32]> = cols.iter().map(Vec::as_slice).collect();
         let [n, c, h, w] = [a.shape()[0], a.shape()[1], a.shape()[2], a.shape()[3]];
-        let (gw, gh) = (6 * w, n * h);
-        let mut grid = vec![0.0f32; c * gh * gw];
-        for (col, v) in cols.iter().enumerate() {
-            let px = image_io::from_unit(v);
-            for i in 0..n.min(v.len() / (c * h * w)) {
-                for ch in 0..c {
-                    for y in 0..h {
-                        let src = &px[((i * c + ch) * h + y) * w..][..w];
-                        grid[(ch * gh + i * h + y) * gw + col * w..][..w].copy_from_slice(src);
-                    }
-                }
-            }
-        }
+        let grid = image_io::grid(&refs, n, c, h, w);
         let path = self.samples().join(format!("step-{step:06}.png"));
-        image_io::save_png(&path, &grid, c, gh, gw)?;
+        image_io::save_png(&path, &grid, c, n * h, 6 * w)?;
         Ok(path)
     }
 }

@@ -42,6 +42,9 @@ pub struct TrainSpec {
     pub sample_every: u64,
     /// Write the checkpoint (and losses.png) every this many steps (0: only at the end).
     pub checkpoint_every: u64,
+    /// Stop after the step that passes this much training time (this invocation's), as if
+    /// `steps` were reached: `loopgan demo --minutes`.
+    pub time_limit: Option<std::time::Duration>,
 }
 
 /// Training settings as given on the command line.
@@ -196,7 +199,7 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         let (xa, xb) = (sample_a.batch(&show_a, spec.backend)?, sample_b.batch(&show_b, spec.backend)?);
         folder.write_samples(&mut t.gan, &xa, &xb, t.step).map(|_| ())
     };
-    while trainer.step < spec.steps {
+    while trainer.step < spec.steps && spec.time_limit.is_none_or(|limit| started.elapsed() < limit) {
         if stop.load(Ordering::SeqCst) {
             interrupted = true;
             break;

@@ -1,0 +1,108 @@
+//! `loopgan experiment` and `loopgan demo` end to end through the binary: the split,
+//! training, the evaluation of every method into one run folder, and their errors.
+
+use loopgan::data::synth::{write, SynthConfig};
+use loopgan::place::report::Report;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn loopgan(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_loopgan")).args(args).output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+const METHODS: [&str; 6] =
+    ["pixel", "patchnorm", "pixel-generated", "gan-features", "seqslam-raw", "seqslam-generated"];
+
+fn report(dir: &Path) -> Report {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn experiment_splits_trains_and_evaluates() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("route");
+    write(&SynthConfig { frames: 80, width: 32, height: 16, channels: 1, seed: 3 }, &data).unwrap();
+    let run = tmp.path().join("run");
+    let tiny = ["--size", "32x16", "--channels", "1", "--base-channels", "4", "--feature-dim", "8", "--batch", "4"];
+    let mut args = vec!["experiment", "--data", p(&data), "--out", p(&run), "--steps", "2", "--backend", "cpu"];
+    args.extend_from_slice(&["--seq", "1,5", "--sample-every", "0"]);
+    args.extend_from_slice(&tiny);
+    let o = loopgan(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = text(&o);
+    // the default split of 80 frames: a quarter for the test, three eighths per season
+    assert!(out.contains("split: test 1:20, summer 21:50, winter 51:80"), "{out}");
+    assert!(out.contains("gan-features") && (out.contains("ahead") || out.contains("behind")), "{out}");
+    let r = report(&run);
+    for m in METHODS {
+        let seqs: Vec<usize> = r.results.iter().filter(|x| x.method == m).map(|x| x.seq).collect();
+        let want = if m.starts_with("seqslam") { vec![5] } else { vec![1, 5] };
+        assert_eq!(seqs, want, "{m}: ds defaults to the sequence lengths above 1");
+    }
+    assert!(r.queries <= 20 && r.queries > 0, "only the test frames are evaluated: {}", r.queries);
+    for f in ["checkpoint.safetensors", "losses.csv", "report.md", "pr_curves.png", "pr_seq1.png", "pr_seq5.png"] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let grid = image::open(run.join("translations.png")).unwrap();
+    assert_eq!((grid.width(), grid.height()), (3 * 32, 8 * 16), "8 rows of query | translated | reference");
+
+    // resuming continues the same run and evaluates again
+    args[6] = "4";
+    args.push("--resume");
+    let o = loopgan(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("steps 2..4"), "{}", text(&o));
+
+    // a split whose parts overlap is refused before anything is trained
+    let o = loopgan(&[
+        "experiment",
+        "--data",
+        p(&data),
+        "--out",
+        p(&tmp.path().join("bad")),
+        "--test",
+        "1:30",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("--test 1:30 and --train-a 21:50 overlap"), "{}", text(&o));
+    assert!(!tmp.path().join("bad").join("checkpoint.safetensors").exists());
+
+    // folders that are not frame-aligned
+    let lopsided = tmp.path().join("lopsided");
+    write(&SynthConfig { frames: 20, width: 32, height: 16, channels: 1, seed: 3 }, &lopsided).unwrap();
+    std::fs::remove_file(lopsided.join("winter").join("images-00020.png")).unwrap();
+    let o = loopgan(&["experiment", "--data", p(&lopsided), "--out", p(&run), "--backend", "cpu"]);
+    assert!(!o.status.success() && text(&o).contains("frame-aligned"), "{}", text(&o));
+}
+
+#[test]
+fn demo_runs_end_to_end_on_the_synthetic_route() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = loopgan(&["demo", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let r = report(&out);
+    for m in METHODS {
+        assert!(r.results.iter().any(|x| x.method == m), "{m} missing from the report");
+    }
+    assert_eq!(r.tolerance, 1);
+    for f in ["route/summer", "route/winter", "report.md", "pr_curves.png", "translations.png", "losses.png"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    assert!(text(&o).contains("R@1 by sequence length"), "{}", text(&o));
+    // a second demo into the same folder refuses instead of overwriting the run
+    let o = loopgan(&["demo", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
+    assert!(!o.status.success() && text(&o).contains("already holds a demo run"), "{}", text(&o));
+    let o = loopgan(&["demo", "--out", p(&tmp.path().join("x")), "--minutes=0"]);
+    assert!(!o.status.success() && text(&o).contains("--minutes must be a positive"), "{}", text(&o));
+}

@@ -1,0 +1,59 @@
+//! `loopgan demo`: the experiment on the embedded default — the synthetic two-season
+//! route ([`crate::data::synth`]) — with a model sized to train in a few minutes on a
+//! 2-core machine.
+
+use super::{Experiment, Split};
+use crate::data::synth::{self, SynthConfig};
+use crate::data::FrameRange;
+use crate::error::{Error, Result};
+use crate::tensor::Backend;
+use crate::train::session::{Settings, TrainSpec};
+use std::path::Path;
+use std::time::Duration;
+
+/// Default minutes of training.
+pub const MINUTES: f64 = 8.0;
+
+/// The route: 500 test frames, then 1000 summer and 1000 winter training frames.
+pub const ROUTE: SynthConfig = SynthConfig { frames: 2500, width: 64, height: 32, channels: 1, seed: 1 };
+
+/// The split of [`ROUTE`].
+pub const SPLIT: Split = Split {
+    test: FrameRange { first: 1, last: 500 },
+    train_a: FrameRange { first: 501, last: 1500 },
+    train_b: FrameRange { first: 1501, last: 2500 },
+};
+
+/// Renders the route into `out/route` and describes the experiment: a base-16 model
+/// (features 256) at the route's 64×32 grey, trained for `minutes` on `backend`.
+pub fn prepare(out: &Path, backend: Backend, minutes: Duration) -> Result<Experiment> {
+    if out.join("checkpoint.safetensors").exists() {
+        return Err(Error::File {
+            path: out.display().to_string(),
+            msg: "already holds a demo run; remove it or choose another --out".into(),
+        });
+    }
+    let route = out.join("route");
+    synth::write(&ROUTE, &route)?;
+    let train = TrainSpec {
+        a: route.join("summer"),
+        b: route.join("winter"),
+        out: out.to_path_buf(),
+        size: Some((ROUTE.width, ROUTE.height)),
+        channels: Some(ROUTE.channels),
+        base_channels: 16,
+        feature_dim: 256,
+        steps: u64::MAX,
+        settings: Settings { batch: Some(16), cycle_weight: Some(10.0), ..Settings::default() },
+        init: None,
+        resume: false,
+        backend,
+        frames_a: Some(SPLIT.train_a),
+        frames_b: Some(SPLIT.train_b),
+        skip_bad: false,
+        sample_every: 250,
+        checkpoint_every: 250,
+        time_limit: Some(minutes),
+    };
+    Ok(Experiment { train, split: SPLIT, seqs: vec![1, 5, 10, 20], ds: vec![5, 10, 20], tolerance: 1 })
+}

@@ -1,0 +1,123 @@
+//! The paper's protocol end to end (DESIGN.md §6): a frame-aligned route split into a
+//! test part and two disjoint training parts, the coupled GANs trained on the unpaired
+//! training parts, and every place-recognition method evaluated on the test part, into
+//! one run folder. `loopgan experiment` runs it on a folder of the user's; `loopgan demo`
+//! ([`demo`]) on the synthetic route.
+
+pub mod demo;
+pub mod figures;
+pub mod split;
+
+pub use split::Split;
+
+use crate::data::{list_images, FrameRange};
+use crate::error::{Error, Result};
+use crate::place::baseline::{self, Outcome};
+use crate::place::report::Report;
+use crate::train::session::TrainSpec;
+use std::path::{Path, PathBuf};
+
+/// One experiment: the training run (its `a`/`b` are the summer/winter folders, its
+/// `out` the run folder, its frames the split's training parts) and the evaluation.
+#[derive(Clone, Debug)]
+pub struct Experiment {
+    pub train: TrainSpec,
+    pub split: Split,
+    /// Sequence lengths n of the cosine methods.
+    pub seqs: Vec<usize>,
+    /// SeqSLAM trajectory lengths ds.
+    pub ds: Vec<usize>,
+    pub tolerance: usize,
+}
+
+/// Counts the frames of both folders (which must match) and fills the parts of the split
+/// not given (`[test, train_a, train_b]`) from [`Split::default_for`], then validates it.
+pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 3]) -> Result<Split> {
+    let (ns, nw) = (list_images(summer)?.len(), list_images(winter)?.len());
+    if ns != nw {
+        return Err(Error::Invalid(format!(
+            "the route's folders must be frame-aligned: {} has {ns} images, {} has {nw}",
+            summer.display(),
+            winter.display()
+        )));
+    }
+    let d = Split::default_for(ns)?;
+    let [test, a, b] = given;
+    let split =
+        Split { test: test.unwrap_or(d.test), train_a: a.unwrap_or(d.train_a), train_b: b.unwrap_or(d.train_b) };
+    split.validate(ns)?;
+    Ok(split)
+}
+
+impl Experiment {
+    /// The evaluation's settings: winter queries against summer references on the test frames,
+    /// written into the run folder.
+    pub fn eval_config(&self) -> baseline::Config {
+        baseline::Config {
+            query: self.train.b.clone(),
+            reference: self.train.a.clone(),
+            seqs: self.seqs.clone(),
+            ds: self.ds.clone(),
+            tolerance: self.tolerance,
+            frames: Some(self.split.test),
+            skip_bad: self.train.skip_bad,
+            backend: self.train.backend,
+            out: self.train.out.clone(),
+        }
+    }
+
+    /// The run folder's checkpoint.
+    pub fn checkpoint(&self) -> PathBuf {
+        self.train.out.join("checkpoint.safetensors")
+    }
+}
+
+/// What [`evaluate`] produced.
+pub struct Evaluated {
+    pub eval: Outcome,
+}
+
+/// Evaluates every method with the run's checkpoint (after training) and writes the
+/// report, the figures and `translations.png` into the run folder.
+pub fn evaluate(e: &Experiment) -> Result<Evaluated> {
+    let mut eval = crate::place::gan::run(&e.checkpoint(), &e.eval_config())?;
+    let grid = figures::translation_grid(e)?;
+    eval.files.push(grid);
+    Ok(Evaluated { eval })
+}
+
+fn r1(report: &Report, method: &str, seq: usize) -> Option<f64> {
+    report.results.iter().find(|r| r.method == method && r.seq == seq).map(|r| r.recall_at_1)
+}
+
+/// The paper's two comparisons at each sequence length, R@1: `gan-features` against
+/// `pixel`, and `seqslam-generated` against `seqslam-raw` (ds = n).
+pub fn headline(report: &Report) -> String {
+    let mut seqs: Vec<usize> = report.results.iter().map(|r| r.seq).collect();
+    seqs.sort_unstable();
+    seqs.dedup();
+    let cell = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.3}"));
+    let mark = |ours: Option<f64>, base: Option<f64>| match (ours, base) {
+        (Some(o), Some(b)) if o > b => "ahead",
+        (Some(_), Some(_)) => "behind",
+        _ => "",
+    };
+    let mut s = format!(
+        "R@1 by sequence length n (SeqSLAM: ds = n)\n{:>4} {:>8} {:>13} {:>7} {:>12} {:>18} {:>7}\n",
+        "n", "pixel", "gan-features", "", "seqslam-raw", "seqslam-generated", ""
+    );
+    for n in seqs {
+        let (p, g) = (r1(report, "pixel", n), r1(report, "gan-features", n));
+        let (sr, sg) = (r1(report, "seqslam-raw", n), r1(report, "seqslam-generated", n));
+        s += &format!(
+            "{n:>4} {:>8} {:>13} {:>7} {:>12} {:>18} {:>7}\n",
+            cell(p),
+            cell(g),
+            mark(g, p),
+            cell(sr),
+            cell(sg),
+            mark(sg, sr)
+        );
+    }
+    s
+}

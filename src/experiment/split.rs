@@ -1,0 +1,108 @@
+//! The paper's split (DESIGN.md §6): test on one part of a frame-aligned route, train
+//! on disjoint parts — summer from one, winter from another — so no true pair is ever
+//! seen in training.
+
+use crate::data::FrameRange;
+use crate::error::{Error, Result};
+
+/// Three parts of a route of frame-aligned summer/winter folders (1-based positions).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Split {
+    /// Frames evaluated (queries and references).
+    pub test: FrameRange,
+    /// Summer frames trained on.
+    pub train_a: FrameRange,
+    /// Winter frames trained on.
+    pub train_b: FrameRange,
+}
+
+fn overlaps(x: FrameRange, y: FrameRange) -> bool {
+    x.first <= y.last && y.first <= x.last
+}
+
+fn show(r: FrameRange) -> String {
+    format!("{}:{}", r.first, r.last)
+}
+
+impl Split {
+    /// The proportions of `../shared/data/nordland_trimmed/README.md` for a route of
+    /// `frames` frames: the first quarter is the test, the next three eighths train
+    /// summer, the last three eighths train winter (2400 frames: 1:600, 601:1500,
+    /// 1501:2400).
+    pub fn default_for(frames: usize) -> Result<Split> {
+        if frames < 8 {
+            return Err(Error::Invalid(format!(
+                "a route of {frames} frames is too short to split into a test part and two training parts; \
+                 it needs at least 8 frames"
+            )));
+        }
+        let test_last = frames / 4;
+        let a_last = test_last + (frames - test_last) / 2;
+        Ok(Split {
+            test: FrameRange { first: 1, last: test_last },
+            train_a: FrameRange { first: test_last + 1, last: a_last },
+            train_b: FrameRange { first: a_last + 1, last: frames },
+        })
+    }
+
+    /// Checks that every part lies within `frames` and that the parts are pairwise disjoint.
+    pub fn validate(&self, frames: usize) -> Result<()> {
+        for (name, r) in [("--test", self.test), ("--train-a", self.train_a), ("--train-b", self.train_b)] {
+            if r.last > frames {
+                return Err(Error::Invalid(format!(
+                    "{name} {} reaches past the route's {frames} frames; choose frames within 1:{frames}",
+                    show(r)
+                )));
+            }
+        }
+        let pairs = [
+            ("--test", self.test, "--train-a", self.train_a),
+            ("--test", self.test, "--train-b", self.train_b),
+            ("--train-a", self.train_a, "--train-b", self.train_b),
+        ];
+        for (n1, r1, n2, r2) in pairs {
+            if overlaps(r1, r2) {
+                return Err(Error::Invalid(format!(
+                    "{n1} {} and {n2} {} overlap; the paper's protocol needs disjoint parts \
+                     (no true summer/winter pair may be seen in training)",
+                    show(r1),
+                    show(r2)
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// `test 1:600, summer 601:1500, winter 1501:2400`.
+    pub fn describe(&self) -> String {
+        format!("test {}, summer {}, winter {}", show(self.test), show(self.train_a), show(self.train_b))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_matches_the_nordland_readme() {
+        let s = Split::default_for(2400).unwrap();
+        assert_eq!(s.describe(), "test 1:600, summer 601:1500, winter 1501:2400");
+        s.validate(2400).unwrap();
+        let odd = Split::default_for(1001).unwrap();
+        odd.validate(1001).unwrap();
+        assert_eq!(odd.train_b.last, 1001);
+        assert!(Split::default_for(7).is_err());
+    }
+
+    #[test]
+    fn overlapping_or_out_of_range_parts_are_refused() {
+        let r = |first, last| FrameRange { first, last };
+        let s = Split { test: r(1, 10), train_a: r(10, 20), train_b: r(21, 30) };
+        let e = s.validate(30).unwrap_err().to_string();
+        assert!(e.contains("--test 1:10 and --train-a 10:20 overlap"), "{e}");
+        let s = Split { test: r(1, 10), train_a: r(11, 20), train_b: r(15, 30) };
+        assert!(s.validate(30).unwrap_err().to_string().contains("--train-a 11:20 and --train-b 15:30"));
+        let s = Split { test: r(1, 10), train_a: r(11, 20), train_b: r(21, 31) };
+        assert!(s.validate(30).unwrap_err().to_string().contains("reaches past the route's 30 frames"));
+    }
+}
