@@ -105,8 +105,8 @@ impl World {
                 kind,
                 s,
                 x: side * rng.gen_range(4.5f32..28.0),
-                width: rng.gen_range(2.0f32..5.0),
-                height: rng.gen_range(4.0f32..14.0),
+                width: rng.gen_range(3.0f32..7.0),
+                height: rng.gen_range(6.0f32..18.0),
                 tint: rng.gen_range(0.0f32..1.0),
             });
         }
@@ -184,8 +184,8 @@ impl Look {
                 season,
                 sky: [205.0, 208.0, 212.0],
                 sky_top: [170.0, 175.0, 185.0],
-                mountain: [190.0, 195.0, 205.0],
-                snow_line: 0.0,
+                mountain: [120.0, 125.0, 135.0],
+                snow_line: 0.55,
                 ground: [225.0, 228.0, 235.0],
                 crown: [45.0, 55.0, 50.0],
                 trunk: [60.0, 55.0, 50.0],
@@ -259,7 +259,7 @@ fn render(world: &World, look: &Look, cfg: &SynthConfig, i: usize) -> Vec<[f32; 
             let (px, py) = (x as f32 + 0.5 - jx, y as f32 + 0.5);
             let theta = (px - wf / 2.0) / focal;
             let u = s / 400.0 + theta * 6.0;
-            let ridge = (noise(&world.ridge, u) * 0.7 + noise(&world.ridge, u * 3.1 + 500.0) * 0.3) * 0.28 * hf;
+            let ridge = (noise(&world.ridge, u) * 0.7 + noise(&world.ridge, u * 3.1 + 500.0) * 0.3) * 0.45 * hf;
             let c = if py < horizon - ridge {
                 mix(look.sky_top, look.sky, (py / horizon).clamp(0.0, 1.0))
             } else if py < horizon {
@@ -271,7 +271,7 @@ fn render(world: &World, look: &Look, cfg: &SynthConfig, i: usize) -> Vec<[f32; 
                 let depth = (py - horizon).max(0.5) / (hf - horizon);
                 let tex = match look.season {
                     // grass: world-anchored texture that streams towards the camera
-                    Season::Summer => 30.0 * hash(x as u32, ((s / STEP) as u32).wrapping_add(y as u32 * 3), 1) - 15.0,
+                    Season::Summer => 10.0 * hash(x as u32, ((s / STEP) as u32).wrapping_add(y as u32 * 3), 1) - 5.0,
                     Season::Winter => 8.0 * hash(x as u32, y as u32, (s / STEP) as u32) - 4.0,
                 };
                 scale(look.ground, 0.8 + 0.3 * depth).map(|v| v + tex)
@@ -381,7 +381,7 @@ fn render(world: &World, look: &Look, cfg: &SynthConfig, i: usize) -> Vec<[f32; 
             let t = x as f32 / wf - band_pos;
             let band = 1.0 - band_amp * (-(t * t) * 8.0).exp();
             let mut c = scale(img[y * w + x], light * band);
-            if look.season == Season::Winter && hash(x as u32, y as u32, i as u32 ^ 0xBEEF) < 0.04 * fog {
+            if look.season == Season::Winter && hash(x as u32, y as u32, i as u32 ^ 0xBEEF) < 0.01 * fog {
                 c = [245.0, 245.0, 248.0];
             }
             img[y * w + x] = c;
