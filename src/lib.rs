@@ -5,9 +5,11 @@
 //! [`gpu`] (wgpu context and kernel launchers), [`tensor`] and [`ops`] (the
 //! dispatch layer), [`audit`] (kernel verification against the reference and
 //! against golden files from other frameworks), [`data`] (folders of frames) and
-//! [`place`] (distances, sequences, SeqSLAM, metrics, reports).
+//! [`place`] (distances, sequences, SeqSLAM, metrics, reports); [`bench`] times
+//! the kernels, a training step and inference at the model's shapes.
 
 pub mod audit;
+pub mod bench;
 pub mod cpu;
 pub mod data;
 pub mod error;

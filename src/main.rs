@@ -4,6 +4,7 @@ use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use loopgan::audit::{self, golden, Report};
+use loopgan::bench;
 use loopgan::data::image_io;
 use loopgan::data::FrameRange;
 use loopgan::infer;
@@ -204,6 +205,40 @@ enum Cmd {
         out: PathBuf,
         #[command(flatten)]
         io: InferArgs,
+    },
+    /// Time every kernel at the model's shapes, a training step and inference; memory of training.
+    Bench {
+        /// cpu, gpu (the adapter loopgan picks) or all (cpu, then gpu, in one run).
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: AuditBackend,
+        /// Images per domain per training step, per inference call, and N of every kernel.
+        #[arg(long, default_value_t = 16)]
+        batch: usize,
+        /// Model image size WIDTHxHEIGHT, multiples of 16.
+        #[arg(long, default_value = "64x64", value_parser = parse_size)]
+        size: (usize, usize),
+        /// 1 (grey) or 3 (colour).
+        #[arg(long, default_value_t = 3)]
+        channels: usize,
+        #[arg(long, default_value_t = 64)]
+        base_channels: usize,
+        #[arg(long, default_value_t = 512)]
+        feature_dim: usize,
+        /// Timed runs of each measurement (the median is reported), after one warm-up run.
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        /// Memory growth check: run --memory-warmup steps, then this many, reading memory after each part (0: skip).
+        #[arg(long, default_value_t = 0)]
+        memory_steps: usize,
+        /// Training steps of the growth check before its first reading.
+        #[arg(long, default_value_t = bench::GROWTH_WARMUP_STEPS)]
+        memory_warmup: usize,
+        /// Seeds the weights and the random images.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write the results as JSON ({"runs": [...]}, one run per backend) to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// Describe a folder with a discriminator's fc1 features (safetensors `features` [N, F]).
     Features {
@@ -518,6 +553,55 @@ fn main() -> anyhow::Result<()> {
             }
             if let Ok(ctx) = gpu::context() {
                 println!("chosen: {} (set LOOPGAN_ADAPTER=<part of a name> to force another)", ctx.adapter_name());
+            }
+            Ok(())
+        }
+        Cmd::Bench {
+            backend,
+            batch,
+            size,
+            channels,
+            base_channels,
+            feature_dim,
+            reps,
+            memory_steps,
+            memory_warmup,
+            seed,
+            json,
+        } => {
+            let cfg = bench::BenchConfig {
+                model: loopgan::nn::model::ModelConfig {
+                    image_channels: channels,
+                    image_height: size.1,
+                    image_width: size.0,
+                    base_channels,
+                    feature_dim,
+                },
+                batch,
+                reps,
+                memory_steps,
+                memory_warmup,
+                seed,
+            };
+            cfg.validate()?;
+            let backends: Vec<Backend> = match backend {
+                AuditBackend::Cpu => vec![Backend::Cpu],
+                AuditBackend::Gpu => vec![Backend::Gpu],
+                AuditBackend::All => vec![Backend::Cpu, Backend::Gpu],
+            };
+            if backends.contains(&Backend::Gpu) {
+                gpu::context().context("benchmarking the GPU backend (use --backend cpu for the CPU only)")?;
+            }
+            let mut report = bench::Report::default();
+            for b in backends {
+                let run = bench::run(&cfg, b, &mut |what| eprintln!("bench {b}: {what}"))?;
+                print!("{}", run.table());
+                report.runs.push(run);
+            }
+            if let Some(path) = json {
+                let text = serde_json::to_string_pretty(&report)?;
+                std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("wrote {}", path.display());
             }
             Ok(())
         }

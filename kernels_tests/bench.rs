@@ -1,0 +1,164 @@
+//! `loopgan bench` through the binary at a tiny model: the JSON document's keys,
+//! that every kernel of the model was timed (each shape once), that the numbers
+//! are sane (positive, finite, images/s = batch / seconds per step), and that the
+//! GPU buffer pool does not grow over training steps after the warm-up. No timing
+//! is asserted. Runs the CPU backend, and with `--backend all` the GPU too when there
+//! is an adapter (`LOOPGAN_REQUIRE_GPU=1` makes a missing one a failure).
+
+mod common;
+
+use serde_json::Value;
+use std::collections::HashSet;
+use std::process::{Command, Output};
+
+fn loopgan(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_loopgan")).args(args).output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// A short growth check: lavapipe takes ~0.2 s for even this tiny model's step.
+const MEMORY_WARMUP: u64 = 2;
+const MEMORY_STEPS: u64 = 6;
+
+/// The 13 op directions the model runs, as `kernels[].name`.
+const NAMES: [&str; 13] = [
+    "conv2d_forward",
+    "conv2d_grad_input",
+    "conv2d_grad_weight",
+    "conv_transpose2d_forward",
+    "conv_transpose2d_grad_input",
+    "conv_transpose2d_grad_weight",
+    "batch_norm2d_forward",
+    "batch_norm2d_backward",
+    "leaky_relu_forward",
+    "leaky_relu_backward",
+    "linear_forward",
+    "linear_grad_input",
+    "linear_grad_weight",
+];
+
+fn positive(v: &Value, what: &str) -> f64 {
+    let x = v.as_f64().unwrap_or_else(|| panic!("{what} is not a number: {v}"));
+    assert!(x.is_finite() && x > 0.0, "{what} = {x}");
+    x
+}
+
+fn check_run(run: &Value, backend: &str) {
+    for key in ["backend", "adapter", "config", "kernels", "train_step", "inference", "memory"] {
+        assert!(run.get(key).is_some(), "{backend} run lacks `{key}`: {run}");
+    }
+    assert_eq!(run["backend"], backend);
+    assert!(!run["adapter"].as_str().unwrap().is_empty());
+
+    let kernels = run["kernels"].as_array().unwrap();
+    let mut seen = HashSet::new();
+    for k in kernels {
+        for key in ["name", "shape", "layers", "ms", "gflops", "gbps"] {
+            assert!(k.get(key).is_some(), "kernel lacks `{key}`: {k}");
+        }
+        let (name, shape) = (k["name"].as_str().unwrap(), k["shape"].as_str().unwrap());
+        assert!(seen.insert((name, shape)), "{name} at {shape} timed twice");
+        positive(&k["ms"], &format!("{backend} {name} {shape} ms"));
+        assert!(!k["layers"].as_array().unwrap().is_empty(), "{k}");
+        let rates: Vec<&Value> = [&k["gflops"], &k["gbps"]].into_iter().filter(|v| !v.is_null()).collect();
+        assert!(!rates.is_empty(), "{name} has neither GFLOP/s nor GB/s");
+        for r in rates {
+            positive(r, &format!("{backend} {name} rate"));
+        }
+    }
+    let count = |n: &str| kernels.iter().filter(|k| k["name"] == n).count();
+    for n in NAMES {
+        assert!(count(n) > 0, "{backend}: no {n} kernel");
+    }
+    // four encoder convs, four decoder convs; six batch norms on four distinct shapes
+    assert_eq!(count("conv2d_grad_weight"), 4);
+    assert_eq!(count("conv_transpose2d_forward"), 4);
+    assert_eq!(count("batch_norm2d_forward"), 4);
+    assert!(kernels
+        .iter()
+        .filter(|k| k["name"].as_str().unwrap().starts_with("conv"))
+        .all(|k| k["gflops"].is_number()));
+    let merged = kernels.iter().find(|k| k["name"] == "batch_norm2d_backward").unwrap();
+    assert_eq!(merged["layers"], serde_json::json!(["enc2", "dec2"]), "{merged}");
+    assert_eq!(count("sgemm"), usize::from(backend == "cpu"), "sgemm is the CPU run's reference");
+
+    let t = &run["train_step"];
+    assert_eq!(t["batch"], 2);
+    let s = positive(&t["seconds_per_step"], "seconds_per_step");
+    let ips = positive(&t["images_per_s"], "images_per_s");
+    assert!((ips - 2.0 / s).abs() <= 1e-9 * ips, "images_per_s {ips} != batch / {s}");
+    positive(&run["inference"]["ms_per_image"], "ms_per_image");
+
+    let m = &run["memory"];
+    for key in ["rss_peak_bytes", "rss_bytes", "gpu_pool_bytes", "gpu_pool_peak_bytes", "growth"] {
+        assert!(m.get(key).is_some(), "memory lacks `{key}`: {m}");
+    }
+    if cfg!(target_os = "linux") {
+        positive(&m["rss_peak_bytes"], "rss_peak_bytes");
+        positive(&m["rss_bytes"], "rss_bytes");
+    }
+    let g = &m["growth"];
+    assert_eq!(g["warmup_steps"], MEMORY_WARMUP);
+    assert_eq!(g["steps"], MEMORY_STEPS);
+    if backend == "gpu" {
+        positive(&m["gpu_pool_bytes"], "gpu_pool_bytes");
+        assert_eq!(g["gpu_pool_growth_bytes"], 0, "the GPU pool grew after the warm-up: {g}");
+        assert_eq!(g["gpu_pool_after_steps_bytes"], g["gpu_pool_after_warmup_bytes"]);
+    } else {
+        assert!(m["gpu_pool_bytes"].is_null() && g["gpu_pool_growth_bytes"].is_null(), "{m}");
+    }
+}
+
+#[test]
+fn bench_times_every_kernel_step_and_memory() {
+    let backend = if common::gpu_available() { "all" } else { "cpu" };
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("bench.json");
+    let (warmup, steps) = (MEMORY_WARMUP.to_string(), MEMORY_STEPS.to_string());
+    let o = loopgan(&[
+        "bench",
+        "--backend",
+        backend,
+        "--channels",
+        "1",
+        "--size",
+        "32x16",
+        "--base-channels",
+        "4",
+        "--feature-dim",
+        "8",
+        "--batch",
+        "2",
+        "--reps",
+        "1",
+        "--memory-steps",
+        &steps,
+        "--memory-warmup",
+        &warmup,
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("conv2d_grad_weight") && stdout.contains("train step:"), "{stdout}");
+    let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let runs = doc["runs"].as_array().unwrap();
+    let want: &[&str] = if backend == "all" { &["cpu", "gpu"] } else { &["cpu"] };
+    assert_eq!(runs.len(), want.len());
+    for (run, b) in runs.iter().zip(want) {
+        check_run(run, b);
+    }
+}
+
+#[test]
+fn bench_refuses_bad_sizes_before_running() {
+    let o = loopgan(&["bench", "--size", "30x16"]);
+    assert!(!o.status.success() && text(&o).contains("multiple of 16"), "{}", text(&o));
+    let o = loopgan(&["bench", "--size", "16x16", "--batch", "1"]);
+    assert!(!o.status.success() && text(&o).contains("--batch 2"), "{}", text(&o));
+    let o = loopgan(&["bench", "--reps", "0"]);
+    assert!(!o.status.success() && text(&o).contains("--reps"), "{}", text(&o));
+}

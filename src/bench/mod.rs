@@ -1,0 +1,258 @@
+//! `loopgan bench`: speed and memory of one backend at the model's shapes
+//! (DESIGN.md §10, issue 7).
+//!
+//! One [`Run`] per backend holds:
+//! - every kernel of the model ([`shapes::model_kernels`]: conv2d and
+//!   conv_transpose2d forward / input gradient / weight gradient, batch norm in
+//!   training mode forward / backward, leaky ReLU forward / backward, fc1 forward /
+//!   gradients), each distinct shape once, timed through [`crate::ops`], with
+//!   GFLOP/s or GB/s; on the CPU also the sgemm reference at 1024³;
+//! - one real training step ([`crate::train::Trainer::train_step`]) on random images;
+//! - inference: translate with `g_ba`, describe with `d_a.fc1`, per image, batched;
+//! - memory: peak resident memory of a training step, the GPU pool's size, and with
+//!   `memory_steps` > 0 the readings after a warm-up and after that many more steps.
+//!
+//! Every time is the median of `reps` runs after one warm-up run; GPU timings wait
+//! for the device before the clock stops. The training step and memory come first,
+//! while the process holds nothing else, then inference, then the kernels.
+
+pub mod kernels;
+pub mod memory;
+pub mod shapes;
+pub mod step;
+pub mod timing;
+
+pub use kernels::KernelTiming;
+pub use step::{Growth, Inference, Memory, TrainStep, GROWTH_WARMUP_STEPS};
+
+use crate::error::{Error, Result};
+use crate::gpu;
+use crate::nn::model::ModelConfig;
+use crate::tensor::Backend;
+use serde::Serialize;
+use std::fmt::Write;
+
+/// What to benchmark.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct BenchConfig {
+    /// The model's sizes (the kernels' shapes follow from them).
+    #[serde(flatten)]
+    pub model: ModelConfig,
+    /// Images per domain in a training step; images per inference call; N of every kernel.
+    pub batch: usize,
+    /// Timed runs of everything (the median is reported), after one warm-up run.
+    pub reps: usize,
+    /// Steps of the growth check after its warm-up; 0 skips it.
+    pub memory_steps: usize,
+    /// Steps of the growth check before its first reading.
+    pub memory_warmup: usize,
+    /// Seeds the weights and the random images.
+    pub seed: u64,
+}
+
+impl Default for BenchConfig {
+    /// The paper's model (3×64×64, base 64, F 512) at batch 16, 5 reps, no growth check.
+    fn default() -> Self {
+        BenchConfig {
+            model: ModelConfig {
+                image_channels: 3,
+                image_height: 64,
+                image_width: 64,
+                base_channels: 64,
+                feature_dim: 512,
+            },
+            batch: 16,
+            reps: 5,
+            memory_steps: 0,
+            memory_warmup: GROWTH_WARMUP_STEPS,
+            seed: 1,
+        }
+    }
+}
+
+impl BenchConfig {
+    /// Checks the model, batch ≥ 1 (and enough values per channel for enc4's batch norm)
+    /// and reps ≥ 1.
+    pub fn validate(&self) -> Result<()> {
+        self.model.validate()?;
+        let m = &self.model;
+        if self.batch == 0 || self.reps == 0 {
+            return Err(Error::Invalid("--batch and --reps must be at least 1".into()));
+        }
+        if self.batch * (m.image_height / 16) * (m.image_width / 16) < 2 {
+            return Err(Error::Invalid(format!(
+                "batch {} at {}x{} leaves one value per channel for enc4's batch norm \
+                 (training mode needs two); use --batch 2 or more",
+                self.batch, m.image_width, m.image_height
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Everything measured on one backend.
+#[derive(Clone, Debug, Serialize)]
+pub struct Run {
+    /// `cpu` or `gpu`.
+    pub backend: String,
+    /// The wgpu adapter's name and API, or the CPU with its rayon threads.
+    pub adapter: String,
+    pub config: BenchConfig,
+    /// Kernels in model order (convs, batch norm, activations, fc1), then `sgemm` on the CPU.
+    pub kernels: Vec<KernelTiming>,
+    pub train_step: TrainStep,
+    pub inference: Inference,
+    pub memory: Memory,
+}
+
+/// The `--json` document: one run per backend, in the order they ran.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Report {
+    pub runs: Vec<Run>,
+}
+
+/// The CPU's model name from `/proc/cpuinfo`, when there is one.
+fn cpu_model() -> Option<String> {
+    let text = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("model name"))?;
+    Some(line.split_once(':')?.1.trim().to_string())
+}
+
+/// How a run names its backend: the adapter (`llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan)`)
+/// or `cpu (2 rayon threads, <CPU model>)`. No GPU adapter is [`Error::NoAdapter`].
+pub fn adapter_description(backend: Backend) -> Result<String> {
+    Ok(match backend {
+        Backend::Gpu => gpu::context()?.adapter_name(),
+        Backend::Cpu => {
+            let threads = rayon::current_num_threads();
+            match cpu_model() {
+                Some(m) => format!("cpu ({threads} rayon threads, {m})"),
+                None => format!("cpu ({threads} rayon threads)"),
+            }
+        }
+    })
+}
+
+/// Runs the whole benchmark on `backend`; `progress` hears what is being timed.
+pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) -> Result<Run> {
+    cfg.validate()?;
+    let adapter = adapter_description(backend)?;
+    let m = step::train_and_infer(cfg, backend, progress)?;
+    let mut kernels = Vec::new();
+    for k in shapes::model_kernels(&cfg.model, cfg.batch) {
+        progress(&format!("kernels: {} ({})", k.op.describe(), k.layers.join(", ")));
+        kernels.extend(kernels::time_shape(&k, backend, cfg.reps)?);
+    }
+    if backend == Backend::Cpu {
+        progress(&format!("sgemm {0}x{0}x{0}", kernels::SGEMM_SIZE));
+        kernels.push(kernels::time_sgemm(cfg.reps)?);
+    }
+    Ok(Run {
+        backend: backend.to_string(),
+        adapter,
+        config: *cfg,
+        kernels,
+        train_step: m.train_step,
+        inference: m.inference,
+        memory: m.memory,
+    })
+}
+
+fn mib(b: Option<u64>) -> String {
+    b.map_or("n/a".into(), |b| format!("{:.1} MiB", b as f64 / (1 << 20) as f64))
+}
+
+fn signed_mib(b: Option<i64>) -> String {
+    b.map_or("n/a".into(), |b| format!("{:+.1} MiB", b as f64 / (1 << 20) as f64))
+}
+
+/// A rate with two decimals, or four below 0.1 (tiny shapes on a GPU are launch-bound).
+fn rate(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| if v < 0.1 { format!("{v:.4}") } else { format!("{v:.2}") })
+}
+
+impl Run {
+    /// The human-readable table `loopgan bench` prints.
+    pub fn table(&self) -> String {
+        let c = &self.config;
+        let m = &c.model;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "== {}: {}\nmodel {}x{}x{} (C x H x W), base {}, F {}, batch {}; median of {} after 1 warm-up",
+            self.backend,
+            self.adapter,
+            m.image_channels,
+            m.image_height,
+            m.image_width,
+            m.base_channels,
+            m.feature_dim,
+            c.batch,
+            c.reps
+        );
+        let shape_w = self.kernels.iter().map(|k| k.shape.len()).max().unwrap_or(5).max(5);
+        let layer_w = self.kernels.iter().map(|k| k.layers.join(",").len()).max().unwrap_or(6).max(6);
+        let _ = writeln!(
+            s,
+            "{:<28}  {:<shape_w$}  {:<layer_w$}  {:>10}  {:>9}  {:>8}",
+            "kernel", "shape", "layers", "ms", "GFLOP/s", "GB/s"
+        );
+        for k in &self.kernels {
+            let _ = writeln!(
+                s,
+                "{:<28}  {:<shape_w$}  {:<layer_w$}  {:>10.4}  {:>9}  {:>8}",
+                k.name,
+                k.shape,
+                k.layers.join(","),
+                k.ms,
+                rate(k.gflops),
+                rate(k.gbps)
+            );
+        }
+        let t = &self.train_step;
+        let _ = writeln!(
+            s,
+            "train step: {:.4} s/step, {:.2} images/s (batch {} per domain / s per step)",
+            t.seconds_per_step, t.images_per_s, t.batch
+        );
+        let _ = writeln!(
+            s,
+            "inference (translate g_ba + describe d_a.fc1, batch {}): {:.3} ms/image",
+            self.inference.batch, self.inference.ms_per_image
+        );
+        let mem = &self.memory;
+        let _ = write!(
+            s,
+            "memory: peak RSS {} ({}), RSS {}",
+            mib(mem.rss_peak_bytes),
+            if mem.rss_peak_is_step_only { "timed steps" } else { "process so far" },
+            mib(mem.rss_bytes)
+        );
+        if mem.gpu_pool_bytes.is_some() {
+            let _ = write!(s, ", GPU pool {}", mib(mem.gpu_pool_bytes));
+        }
+        s.push('\n');
+        if let Some(g) = &mem.growth {
+            let _ = write!(
+                s,
+                "growth over {} steps after {} warm-up: RSS {} -> {} ({})",
+                g.steps,
+                g.warmup_steps,
+                mib(g.rss_after_warmup_bytes),
+                mib(g.rss_after_steps_bytes),
+                signed_mib(g.rss_growth_bytes)
+            );
+            if g.gpu_pool_after_steps_bytes.is_some() {
+                let _ = write!(
+                    s,
+                    ", GPU pool {} -> {} ({} bytes)",
+                    mib(g.gpu_pool_after_warmup_bytes),
+                    mib(g.gpu_pool_after_steps_bytes),
+                    g.gpu_pool_growth_bytes.map_or("n/a".into(), |b| format!("{b:+}"))
+                );
+            }
+            s.push('\n');
+        }
+        s
+    }
+}

@@ -1,0 +1,167 @@
+//! The whole model: one real training step ([`Trainer::train_step`], as `loopgan
+//! train` runs it), inference (translate + describe), and memory over many steps.
+//!
+//! The data are random images in [−1, 1] of the configured size, `batch` per
+//! domain, so every step sees the whole (synthetic) folder; speed does not depend
+//! on the pixel values.
+
+use super::timing::{median, sync};
+use super::{memory, BenchConfig};
+use crate::error::Result;
+use crate::infer;
+use crate::nn::model::{Gan, ModelConfig};
+use crate::tensor::{Backend, Tensor};
+use crate::train::{Domain, TrainOptions, Trainer};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::time::Instant;
+
+/// Steps run before the growth check's first reading, by default.
+pub const GROWTH_WARMUP_STEPS: usize = 10;
+
+/// Training-step speed.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainStep {
+    /// Images per domain per step (the step reads `batch` A images and `batch` B images).
+    pub batch: usize,
+    /// Median seconds of one step after one warm-up step.
+    pub seconds_per_step: f64,
+    /// `batch / seconds_per_step`: images of one domain per second.
+    pub images_per_s: f64,
+}
+
+/// Inference speed.
+#[derive(Clone, Debug, Serialize)]
+pub struct Inference {
+    /// Images per call.
+    pub batch: usize,
+    /// Median milliseconds of one batch divided by `batch`: host images in, host descriptors out.
+    pub ms_per_image: f64,
+}
+
+/// Memory readings at two points of a long run.
+#[derive(Clone, Debug, Serialize)]
+pub struct Growth {
+    /// Steps before the first reading (`--memory-warmup`, default [`GROWTH_WARMUP_STEPS`]).
+    pub warmup_steps: usize,
+    /// Steps between the two readings (`--memory-steps`).
+    pub steps: usize,
+    pub rss_after_warmup_bytes: Option<u64>,
+    pub rss_after_steps_bytes: Option<u64>,
+    /// After minus before (may be negative).
+    pub rss_growth_bytes: Option<i64>,
+    pub gpu_pool_after_warmup_bytes: Option<u64>,
+    pub gpu_pool_after_steps_bytes: Option<u64>,
+    /// After minus before: 0 when the steady state creates no buffers.
+    pub gpu_pool_growth_bytes: Option<i64>,
+}
+
+/// Memory of training. RSS values are the whole process's (on lavapipe that includes
+/// the "device" buffers); `None` where `/proc/self/status` does not exist.
+#[derive(Clone, Debug, Serialize)]
+pub struct Memory {
+    /// Peak resident bytes (`VmHWM`) over the timed training steps.
+    pub rss_peak_bytes: Option<u64>,
+    /// Whether the peak was reset after the warm-up step (`/proc/self/clear_refs`), so it
+    /// covers the timed steps only; otherwise it is the process's peak so far.
+    pub rss_peak_is_step_only: bool,
+    /// Resident bytes (`VmRSS`) after the timed steps.
+    pub rss_bytes: Option<u64>,
+    /// Bytes of the GPU buffer pool after the timed steps (model, optimizer state and
+    /// every intermediate of a step; the pool keeps buffers for reuse); `None` on the CPU.
+    pub gpu_pool_bytes: Option<u64>,
+    /// The pool's peak so far.
+    pub gpu_pool_peak_bytes: Option<u64>,
+    /// The growth check (`--memory-steps N`), `None` when skipped.
+    pub growth: Option<Growth>,
+}
+
+fn random_domain(cfg: &ModelConfig, n: usize, seed: u64) -> Domain {
+    let shape = cfg.image_shape();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let len = n * shape.iter().product::<usize>();
+    Domain { data: (0..len).map(|_| rng.gen_range(-1.0f32..1.0)).collect(), n, shape }
+}
+
+fn diff(a: Option<u64>, b: Option<u64>) -> Option<i64> {
+    Some(b? as i64 - a? as i64)
+}
+
+/// What [`train_and_infer`] measured.
+pub struct Measured {
+    pub train_step: TrainStep,
+    pub inference: Inference,
+    pub memory: Memory,
+}
+
+/// Builds the model on `backend` (seeded), times `reps` training steps after one warm-up
+/// step, reads memory, runs the growth check when `memory_steps` > 0, then times
+/// inference with the trained model. `progress` hears about each phase.
+pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) -> Result<Measured> {
+    let BenchConfig { model, batch, reps, memory_steps, memory_warmup, seed } = *cfg;
+    let gan = Gan::new(model, seed, backend)?;
+    let (a, b) = (random_domain(&model, batch, seed ^ 0xA), random_domain(&model, batch, seed ^ 0xB));
+    let options = TrainOptions { batch, seed, ..TrainOptions::default() };
+    let mut trainer = Trainer::new(gan, a, b.clone(), options)?;
+
+    progress(&format!("training step: 1 warm-up + {reps} timed"));
+    trainer.train_step()?;
+    sync(backend)?;
+    let step_only = memory::reset_peak();
+    let mut times = Vec::with_capacity(reps);
+    for _ in 0..reps.max(1) {
+        let t = Instant::now();
+        trainer.train_step()?;
+        sync(backend)?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let seconds_per_step = median(times);
+    let pool = memory::gpu_pool(backend);
+    let mut mem = Memory {
+        rss_peak_bytes: memory::peak_rss_bytes(),
+        rss_peak_is_step_only: step_only,
+        rss_bytes: memory::rss_bytes(),
+        gpu_pool_bytes: pool.map(|p| p.0),
+        gpu_pool_peak_bytes: pool.map(|p| p.1),
+        growth: None,
+    };
+
+    if memory_steps > 0 {
+        progress(&format!("memory: {memory_warmup} warm-up steps + {memory_steps}"));
+        for _ in 0..memory_warmup {
+            trainer.train_step()?;
+        }
+        sync(backend)?;
+        let (rss0, pool0) = (memory::rss_bytes(), memory::gpu_pool(backend).map(|p| p.0));
+        for _ in 0..memory_steps {
+            trainer.train_step()?;
+        }
+        sync(backend)?;
+        let (rss1, pool1) = (memory::rss_bytes(), memory::gpu_pool(backend).map(|p| p.0));
+        mem.growth = Some(Growth {
+            warmup_steps: memory_warmup,
+            steps: memory_steps,
+            rss_after_warmup_bytes: rss0,
+            rss_after_steps_bytes: rss1,
+            rss_growth_bytes: diff(rss0, rss1),
+            gpu_pool_after_warmup_bytes: pool0,
+            gpu_pool_after_steps_bytes: pool1,
+            gpu_pool_growth_bytes: diff(pool0, pool1),
+        });
+    }
+
+    progress(&format!("inference: translate (g_ba) + describe (d_a.fc1), batch {batch}"));
+    let gan = &mut trainer.gan;
+    let [c, h, w] = model.image_shape();
+    let s = super::timing::median_seconds(backend, reps, || {
+        let x = Tensor::new(&[batch, c, h, w], b.data.clone(), backend)?;
+        let y = infer::translate(&mut gan.g_ba, x)?;
+        infer::describe(&mut gan.d_a, y)?.to_vec().map(drop)
+    })?;
+    Ok(Measured {
+        train_step: TrainStep { batch, seconds_per_step, images_per_s: batch as f64 / seconds_per_step },
+        inference: Inference { batch, ms_per_image: s * 1e3 / batch as f64 },
+        memory: mem,
+    })
+}
