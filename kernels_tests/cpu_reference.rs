@@ -212,3 +212,38 @@ fn batch_norm2d_large_mean_keeps_variance() {
         assert!((rv[c] as f64 - unbiased).abs() < 1e-4 * unbiased, "channel {c}: var {} vs {unbiased}", rv[c]);
     }
 }
+
+#[test]
+fn conv_results_do_not_depend_on_the_thread_count() {
+    // 100 images of 3×19×13 (two groups of images, 86 + 14), stride 2, padding 0
+    let g = ConvGeom::conv2d(&[100, 3, 19, 13], &[5, 3, 4, 3], None, &loopgan::shape::Conv2d::new(2, 0)).unwrap();
+    let fill = |len: usize, seed: usize| -> Vec<f32> {
+        (0..len).map(|i| ((i * 7919 + seed) % 101) as f32 / 50.0 - 1.0).collect()
+    };
+    let x = fill(g.n * g.c_in * g.h * g.w, 1);
+    let w = fill(g.c_out * g.k(), 2);
+    let dy = fill(g.n * g.c_out * g.ho * g.wo, 3);
+    let run = || {
+        (
+            loopgan::cpu::conv::forward(&g, &x, &w, None),
+            loopgan::cpu::conv::backward_data(&g, &dy, &w, None),
+            loopgan::cpu::conv::backward_filter(&g, &x, &dy),
+        )
+    };
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(run);
+    let three = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap().install(run);
+    assert!(one.0 == three.0, "forward differs between 1 and 3 threads");
+    assert!(one.1 == three.1, "backward-data differs between 1 and 3 threads");
+    assert!(one.2 == three.2, "backward-filter differs between 1 and 3 threads");
+    // and the grouped GEMMs still mean the textbook loops
+    let (x64, w64, dy64) = (widen(&x), widen(&w), widen(&dy));
+    let refs = [
+        ("forward", widen(&one.0), direct::conv_forward(&g, &x64, &w64, None)),
+        ("backward-data", widen(&one.1), direct::conv_backward_data(&g, &dy64, &w64, None)),
+        ("backward-filter", widen(&one.2), direct::conv_backward_filter(&g, &x64, &dy64)),
+    ];
+    for (name, got, want) in refs {
+        let c = compare::compare(&got, &want, Tol::new(1e-5, 1e-4));
+        assert!(c.pass, "{name}: max |err| {} > bound {} at {}", c.max_abs_err, c.bound, c.worst_index);
+    }
+}

@@ -1,76 +1,108 @@
-//! Convolution on the CPU: im2col + sgemm, parallel over images with rayon.
+//! Convolution on the CPU: im2col + sgemm over groups of images, with rayon.
 //!
 //! The three primitives of [`ConvGeom`] serve conv2d and conv_transpose2d in
-//! both directions (see `shape.rs`). Weight gradients are summed over fixed
-//! chunks of images in a fixed order, so results do not depend on thread count.
+//! both directions (see `shape.rs`). Images are processed in groups whose columns
+//! (`group · ho · wo`) are laid side by side, so each primitive is a few large GEMMs
+//! instead of one small GEMM per image: the deep layers have only 4×4 or 8×8 output
+//! pixels, where per-image GEMMs are memory-bound (the weights are repacked for every
+//! image). The group size depends only on the geometry, and each output element's
+//! sum runs in a fixed order, so results do not depend on the thread count.
 
 use super::gemm::{sgemm, Mat};
 use crate::shape::ConvGeom;
 use rayon::prelude::*;
 
-/// Images per weight-gradient partial sum; fixed so results are deterministic.
-const FILTER_CHUNK: usize = 4;
+/// Columns per GEMM the group size aims for.
+const TARGET_COLUMNS: usize = 4096;
+/// Largest im2col buffer, in floats (64 MiB).
+const MAX_COL_FLOATS: usize = 16 << 20;
 
-/// Unrolls one image `[c_in, h, w]` into `col: [c_in·kh·kw, ho·wo]` (zeros at padding).
-fn im2col(g: &ConvGeom, img: &[f32], col: &mut [f32]) {
-    let p = g.ho * g.wo;
-    for ci in 0..g.c_in {
-        for ky in 0..g.kh {
-            for kx in 0..g.kw {
-                let row = &mut col[((ci * g.kh + ky) * g.kw + kx) * p..][..p];
-                for oy in 0..g.ho {
-                    let iy = (oy * g.stride + ky) as isize - g.padding as isize;
-                    let dst = &mut row[oy * g.wo..][..g.wo];
-                    if iy < 0 || iy >= g.h as isize {
-                        dst.fill(0.0);
-                        continue;
-                    }
-                    let src = &img[(ci * g.h + iy as usize) * g.w..][..g.w];
-                    for (ox, d) in dst.iter_mut().enumerate() {
-                        let ix = (ox * g.stride + kx) as isize - g.padding as isize;
-                        *d = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
-                    }
+/// Images per group: about [`TARGET_COLUMNS`] columns, within [`MAX_COL_FLOATS`].
+fn group_size(g: &ConvGeom) -> usize {
+    let p = (g.ho * g.wo).max(1);
+    let by_columns = TARGET_COLUMNS.div_ceil(p);
+    let by_memory = (MAX_COL_FLOATS / (g.k() * p).max(1)).max(1);
+    by_columns.min(by_memory).clamp(1, g.n.max(1))
+}
+
+/// Unrolls images `[count, c_in, h, w]` into `col: [c_in·kh·kw, count·ho·wo]` (zeros at
+/// padding); image j fills columns `j·ho·wo ..`.
+fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
+    let (p, plane) = (g.ho * g.wo, g.h * g.w);
+    col.par_chunks_mut(count * p).enumerate().for_each(|(row, dst)| {
+        let (ci, ky, kx) = (row / (g.kh * g.kw), row / g.kw % g.kh, row % g.kw);
+        for (j, dst) in dst.chunks_mut(p).enumerate() {
+            let img = &images[(j * g.c_in + ci) * plane..][..plane];
+            for oy in 0..g.ho {
+                let iy = (oy * g.stride + ky) as isize - g.padding as isize;
+                let d = &mut dst[oy * g.wo..][..g.wo];
+                if iy < 0 || iy >= g.h as isize {
+                    d.fill(0.0);
+                    continue;
+                }
+                let src = &img[iy as usize * g.w..][..g.w];
+                for (ox, v) in d.iter_mut().enumerate() {
+                    let ix = (ox * g.stride + kx) as isize - g.padding as isize;
+                    *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
                 }
             }
         }
-    }
+    });
 }
 
-/// Adds `col: [c_in·kh·kw, ho·wo]` back into one image `[c_in, h, w]` (the adjoint of im2col).
-fn col2im(g: &ConvGeom, col: &[f32], img: &mut [f32]) {
-    let p = g.ho * g.wo;
-    for ci in 0..g.c_in {
-        for ky in 0..g.kh {
-            for kx in 0..g.kw {
-                let row = &col[((ci * g.kh + ky) * g.kw + kx) * p..][..p];
-                for oy in 0..g.ho {
-                    let iy = (oy * g.stride + ky) as isize - g.padding as isize;
-                    if iy < 0 || iy >= g.h as isize {
-                        continue;
-                    }
-                    let dst = &mut img[(ci * g.h + iy as usize) * g.w..][..g.w];
-                    for (ox, v) in row[oy * g.wo..][..g.wo].iter().enumerate() {
-                        let ix = (ox * g.stride + kx) as isize - g.padding as isize;
-                        if ix >= 0 && ix < g.w as isize {
-                            dst[ix as usize] += v;
+/// Adds `col: [c_in·kh·kw, count·ho·wo]` back into images `[count, c_in, h, w]` (the
+/// adjoint of [`im2col`]), one image per task.
+fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
+    let (p, plane) = (g.ho * g.wo, g.h * g.w);
+    let stride = count * p;
+    images.par_chunks_mut(g.c_in * plane).enumerate().for_each(|(j, img)| {
+        for ci in 0..g.c_in {
+            let dst_plane = &mut img[ci * plane..][..plane];
+            for ky in 0..g.kh {
+                for kx in 0..g.kw {
+                    let row = &col[((ci * g.kh + ky) * g.kw + kx) * stride + j * p..][..p];
+                    for oy in 0..g.ho {
+                        let iy = (oy * g.stride + ky) as isize - g.padding as isize;
+                        if iy < 0 || iy >= g.h as isize {
+                            continue;
+                        }
+                        let dst = &mut dst_plane[iy as usize * g.w..][..g.w];
+                        for (ox, v) in row[oy * g.wo..][..g.wo].iter().enumerate() {
+                            let ix = (ox * g.stride + kx) as isize - g.padding as isize;
+                            if ix >= 0 && ix < g.w as isize {
+                                dst[ix as usize] += v;
+                            }
                         }
                     }
                 }
             }
         }
-    }
+    });
 }
 
-/// Runs `f(image_index, out_chunk)` over images; parallel across images when there
-/// are enough of them, otherwise one image at a time with a multi-threaded gemm.
-fn per_image(n: usize, out: &mut [f32], f: impl Fn(usize, &mut [f32], usize) + Sync) {
-    let per = out.len() / n;
-    let threads = rayon::current_num_threads();
-    if n >= threads {
-        out.par_chunks_mut(per).enumerate().for_each(|(i, o)| f(i, o, 1));
-    } else {
-        out.chunks_mut(per).enumerate().for_each(|(i, o)| f(i, o, threads));
-    }
+/// `[count, c, p]` → `[c, count·p]` (image j's plane of channel c at columns `j·p ..`).
+fn to_channel_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]) {
+    out.par_chunks_mut(count * p).enumerate().for_each(|(ch, row)| {
+        for (j, dst) in row.chunks_mut(p).enumerate() {
+            dst.copy_from_slice(&x[(j * c + ch) * p..][..p]);
+        }
+    });
+}
+
+/// `[c, count·p]` → `[count, c, p]`, the inverse of [`to_channel_major`].
+fn to_image_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]) {
+    out.par_chunks_mut(c * p).enumerate().for_each(|(j, img)| {
+        for (ch, dst) in img.chunks_mut(p).enumerate() {
+            dst.copy_from_slice(&x[ch * count * p + j * p..][..p]);
+        }
+    });
+}
+
+/// The groups of images: `(first image, count)`.
+fn groups(g: &ConvGeom) -> impl Iterator<Item = (usize, usize)> {
+    let size = group_size(g);
+    let n = g.n;
+    (0..n).step_by(size).map(move |s| (s, size.min(n - s)))
 }
 
 /// Adds `bias[c]` to every `[.., c, plane]` of `x: [n, c, plane]`.
@@ -85,13 +117,17 @@ fn add_bias(x: &mut [f32], bias: &[f32], plane: usize) {
 /// Convolution forward: image `[n, c_in, h, w]`, weight `[c_out, c_in, kh, kw]`,
 /// bias `[c_out]` → out `[n, c_out, ho, wo]`.
 pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    let (k, p) = (g.k(), g.ho * g.wo);
+    let (k, p, img_len) = (g.k(), g.ho * g.wo, g.c_in * g.h * g.w);
+    let threads = rayon::current_num_threads();
     let mut out = vec![0.0f32; g.n * g.c_out * p];
-    per_image(g.n, &mut out, |i, o, threads| {
-        let mut col = vec![0.0f32; k * p];
-        im2col(g, &image[i * g.c_in * g.h * g.w..][..g.c_in * g.h * g.w], &mut col);
-        sgemm((g.c_out, p, k), Mat::n(weight), Mat::n(&col), o, false, threads);
-    });
+    let size = group_size(g);
+    let (mut col, mut y) = (vec![0.0f32; k * size * p], vec![0.0f32; g.c_out * size * p]);
+    for (start, count) in groups(g) {
+        let cols = count * p;
+        im2col(g, &image[start * img_len..][..count * img_len], count, &mut col[..k * cols]);
+        sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col[..k * cols]), &mut y[..g.c_out * cols], false, threads);
+        to_image_major(&y[..g.c_out * cols], count, g.c_out, p, &mut out[start * g.c_out * p..][..count * g.c_out * p]);
+    }
     if let Some(b) = bias {
         add_bias(&mut out, b, p);
     }
@@ -103,19 +139,17 @@ pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>
 /// `[c_in]` → image-side tensor `[n, c_in, h, w]`.
 pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let (k, p, plane) = (g.k(), g.ho * g.wo, g.h * g.w);
+    let threads = rayon::current_num_threads();
     let mut image = vec![0.0f32; g.n * g.c_in * plane];
-    per_image(g.n, &mut image, |i, img, threads| {
-        let mut col = vec![0.0f32; k * p];
-        sgemm(
-            (k, p, g.c_out),
-            Mat::t(weight),
-            Mat::n(&out[i * g.c_out * p..][..g.c_out * p]),
-            &mut col,
-            false,
-            threads,
-        );
-        col2im(g, &col, img);
-    });
+    let size = group_size(g);
+    let (mut col, mut y) = (vec![0.0f32; k * size * p], vec![0.0f32; g.c_out * size * p]);
+    for (start, count) in groups(g) {
+        let cols = count * p;
+        let src = &out[start * g.c_out * p..][..count * g.c_out * p];
+        to_channel_major(src, count, g.c_out, p, &mut y[..g.c_out * cols]);
+        sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(&y[..g.c_out * cols]), &mut col[..k * cols], false, threads);
+        col2im(g, &col[..k * cols], count, &mut image[start * g.c_in * plane..][..count * g.c_in * plane]);
+    }
     if let Some(b) = bias {
         add_bias(&mut image, b, plane);
     }
@@ -123,30 +157,22 @@ pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f
 }
 
 /// Convolution backward-filter: image `[n, c_in, h, w]`, out-side gradient
-/// `[n, c_out, ho, wo]` → weight gradient `[c_out, c_in, kh, kw]`.
+/// `[n, c_out, ho, wo]` → weight gradient `[c_out, c_in, kh, kw]`. Groups are added
+/// into the result in order.
 pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
-    let (k, p) = (g.k(), g.ho * g.wo);
-    let (img_len, out_len) = (g.c_in * g.h * g.w, g.c_out * p);
-    let chunks: Vec<usize> = (0..g.n).step_by(FILTER_CHUNK).collect();
-    let threads = if chunks.len() >= rayon::current_num_threads() { 1 } else { rayon::current_num_threads() };
-    let partials: Vec<Vec<f32>> = chunks
-        .par_iter()
-        .map(|&start| {
-            let mut dw = vec![0.0f32; g.c_out * k];
-            let mut col = vec![0.0f32; k * p];
-            for i in start..(start + FILTER_CHUNK).min(g.n) {
-                im2col(g, &image[i * img_len..][..img_len], &mut col);
-                sgemm((g.c_out, k, p), Mat::n(&out[i * out_len..][..out_len]), Mat::t(&col), &mut dw, true, threads);
-            }
-            dw
-        })
-        .collect();
-    let mut iter = partials.into_iter();
-    let mut total = iter.next().unwrap_or_else(|| vec![0.0; g.c_out * k]);
-    for part in iter {
-        total.iter_mut().zip(&part).for_each(|(t, v)| *t += v);
+    let (k, p, img_len) = (g.k(), g.ho * g.wo, g.c_in * g.h * g.w);
+    let threads = rayon::current_num_threads();
+    let mut dw = vec![0.0f32; g.c_out * k];
+    let size = group_size(g);
+    let (mut col, mut y) = (vec![0.0f32; k * size * p], vec![0.0f32; g.c_out * size * p]);
+    for (start, count) in groups(g) {
+        let cols = count * p;
+        im2col(g, &image[start * img_len..][..count * img_len], count, &mut col[..k * cols]);
+        let src = &out[start * g.c_out * p..][..count * g.c_out * p];
+        to_channel_major(src, count, g.c_out, p, &mut y[..g.c_out * cols]);
+        sgemm((g.c_out, k, cols), Mat::n(&y[..g.c_out * cols]), Mat::t(&col[..k * cols]), &mut dw, true, threads);
     }
-    total
+    dw
 }
 
 /// Per-channel sums of `x: [n, c, plane]` → `[c]` (bias gradients), accumulated in f64.
