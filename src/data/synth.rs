@@ -1,13 +1,15 @@
 //! The synthetic two-season route (DESIGN.md §7): a procedurally generated
-//! railway line — skyline, trees, poles, buildings, tunnels — rendered along the
-//! track once per season from the same geometry, so frame i of `summer/` and of
-//! `winter/` show the same place.
+//! railway line — skyline, trees, poles, buildings, rock cuts, lakes, tunnels —
+//! rendered along the track once per season from the same geometry, so frame i of
+//! `summer/` and of `winter/` show the same place.
 //!
 //! What changes between seasons is what defeats raw pixels: palettes (green
-//! ground and crowns against snow, bare deciduous trees), light (sun from one
-//! side against overcast), weather that varies along the route independently in
-//! each season (cloud shadows, fog, snowfall) and a small camera jitter. What a
-//! person recognises stays: the skyline, the buildings, the poles and tunnels.
+//! ground and crowns against snow, bare deciduous trees, open water against ice),
+//! light (sun from one side against overcast), weather that varies along the route
+//! independently in each season (cloud shadows, fog, snowfall) and a small camera
+//! jitter. What a person recognises stays: the skyline, the rock cuts beside the
+//! track, the buildings, lakes, poles and tunnels — large, place-specific shapes, as
+//! on the Nordland line, that a translation can keep.
 
 use crate::error::{Error, Result};
 use rand::{Rng, SeedableRng};
@@ -57,10 +59,51 @@ struct Object {
     tint: f32,
 }
 
+/// A stretch of the route with something along one side of the track: a rock cut
+/// (a wall `height` m high at lateral distance `x`) or a lake (water beyond `x`).
+#[derive(Clone, Copy, Debug)]
+struct Stretch {
+    s0: f32,
+    s1: f32,
+    /// −1 left, +1 right.
+    side: f32,
+    x: f32,
+    height: f32,
+}
+
+impl Stretch {
+    fn contains(&self, s: f32) -> bool {
+        s >= self.s0 && s < self.s1
+    }
+}
+
+/// Stretches every `gap` metres on average, `len` long, on random sides.
+fn stretches(
+    rng: &mut ChaCha8Rng,
+    length: f32,
+    gap: std::ops::Range<f32>,
+    len: std::ops::Range<f32>,
+    x: std::ops::Range<f32>,
+) -> Vec<Stretch> {
+    let mut out = Vec::new();
+    let mut s = rng.gen_range(gap.clone());
+    while s < length {
+        let l = rng.gen_range(len.clone());
+        let side = if rng.gen_bool(0.5) { -1.0 } else { 1.0 };
+        out.push(Stretch { s0: s, s1: s + l, side, x: rng.gen_range(x.clone()), height: rng.gen_range(4.0f32..9.0) });
+        s += l + rng.gen_range(gap.clone());
+    }
+    out
+}
+
 /// The geometry shared by both seasons.
 struct World {
     objects: Vec<Object>,
     tunnels: Vec<(f32, f32)>,
+    /// Rock cuts: the large, place-specific walls beside the track (as on Nordland).
+    cuts: Vec<Stretch>,
+    /// Lakes: open water (summer) or ice (winter) beside the track.
+    lakes: Vec<Stretch>,
     /// Skyline value noise: heights at integer lattice points of the azimuth coordinate.
     ridge: Vec<f32>,
 }
@@ -137,8 +180,15 @@ impl World {
             s += len;
         }
         objects.retain(|o| !tunnels.iter().any(|&(a, b)| o.s > a - 10.0 && o.s < b + 10.0));
+        let cuts = stretches(&mut rng, length, 150.0..600.0, 40.0..150.0, 4.0..7.0);
+        let lakes = stretches(&mut rng, length, 300.0..900.0, 100.0..300.0, 6.0..15.0);
+        // nothing stands inside a rock wall or on a lake
+        objects.retain(|o| {
+            o.kind == Kind::Pole
+                || !cuts.iter().chain(&lakes).any(|c| c.contains(o.s) && o.x * c.side > 0.0 && o.x.abs() > c.x - 1.0)
+        });
         objects.sort_by(|a, b| a.s.total_cmp(&b.s));
-        World { objects, tunnels, ridge: lattice(&mut rng, 4096) }
+        World { objects, tunnels, cuts, lakes, ridge: lattice(&mut rng, 4096) }
     }
 
     fn tunnel_at(&self, s: f32) -> Option<(f32, f32)> {
@@ -274,7 +324,17 @@ fn render(world: &World, look: &Look, cfg: &SynthConfig, i: usize) -> Vec<[f32; 
                     Season::Summer => 10.0 * hash(x as u32, ((s / STEP) as u32).wrapping_add(y as u32 * 3), 1) - 5.0,
                     Season::Winter => 8.0 * hash(x as u32, y as u32, (s / STEP) as u32) - 4.0,
                 };
-                scale(look.ground, 0.8 + 0.3 * depth).map(|v| v + tex)
+                // the ground point under this pixel: distance ahead and lateral offset
+                let d = focal * CAM_HEIGHT / (py - horizon).max(0.5);
+                let lateral = (px - wf / 2.0) * d / focal;
+                let lake = world.lakes.iter().find(|l| l.contains(s + d) && lateral * l.side > l.x);
+                match (lake, look.season) {
+                    (Some(_), Season::Summer) => {
+                        [55.0, 70.0, 88.0].map(|v| v + 6.0 * hash(x as u32, y as u32, (s / STEP) as u32))
+                    }
+                    (Some(_), Season::Winter) => [172.0, 182.0, 194.0],
+                    (None, _) => scale(look.ground, 0.8 + 0.3 * depth).map(|v| v + tex),
+                }
             };
             img[y * w + x] = c;
         }
@@ -372,6 +432,36 @@ fn render(world: &World, look: &Look, cfg: &SynthConfig, i: usize) -> Vec<[f32; 
                 if let Some(c) = c {
                     img[y * w + x] = mix(c, look.sky, haze);
                 }
+            }
+        }
+    }
+    // rock cuts, nearer than everything on their side
+    for x in 0..w {
+        let off = x as f32 + 0.5 - (wf / 2.0 + jx);
+        for c in &world.cuts {
+            if off * c.side <= 0.0 {
+                continue;
+            }
+            let d = focal * c.x / off.abs();
+            if d < 1.0 || !c.contains(s + d) {
+                continue;
+            }
+            let base = horizon + focal * CAM_HEIGHT / d;
+            let top = horizon + focal * (CAM_HEIGHT - c.height) / d;
+            let haze = (fog * d / MAX_DIST * 1.6).min(0.9);
+            let y0 = top.floor().max(0.0) as usize;
+            let y1 = (base.ceil().max(0.0) as usize).min(h);
+            for y in y0..y1 {
+                let v = (y as f32 + 0.5 - top) / (base - top).max(1e-3);
+                // rock strata anchored to the world: the same face in both seasons
+                let grain = hash(((s + d) * 2.0) as u32, (v * 6.0) as u32, 3);
+                let col = match look.season {
+                    Season::Summer if v < 0.15 => [70.0, 100.0, 50.0],
+                    Season::Summer => [110.0, 104.0, 96.0].map(|k| k - 30.0 * grain),
+                    Season::Winter if v < 0.25 || grain > 0.8 => [225.0, 228.0, 235.0],
+                    Season::Winter => [95.0, 97.0, 104.0].map(|k| k - 30.0 * grain),
+                };
+                img[y * w + x] = mix(col, look.sky, haze);
             }
         }
     }

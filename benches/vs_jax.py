@@ -1,0 +1,101 @@
+"""loopgan's CPU backend against JAX/XLA on the CPU, side by side in one run (issue 7).
+
+For each batch size, runs `loopgan bench --backend cpu` (the real training step, the
+kernels and the sgemm reference) and then `benches/jax_step.py` (the same step in JAX,
+jit-compiled), one after the other on the same machine, and prints seconds per step and
+the ratio. Numpy's sgemm (OpenBLAS) at 1024³ is timed in the same run as the BLAS-class
+reference for the conv rates. The machines are shared and noisy: quote the ratios.
+
+    cargo build --release
+    python3 benches/vs_jax.py [--batch 16 64] [--reps 3] [--jax-steps 2] [--json FILE]
+
+Needs python3 with jax and numpy; not part of the test suite.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+
+
+def numpy_sgemm(n=1024, reps=10):
+    a = np.random.rand(n, n).astype(np.float32)
+    b = np.random.rand(n, n).astype(np.float32)
+    for _ in range(3):
+        a @ b
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t)
+    return 2 * n**3 / sorted(times)[len(times) // 2] / 1e9
+
+
+def run_json(cmd, path):
+    print("+", " ".join(cmd), file=sys.stderr, flush=True)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    with open(path) as f:
+        return json.load(f)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, nargs="+", default=[16, 64])
+    ap.add_argument("--reps", type=int, default=3, help="loopgan bench --reps")
+    ap.add_argument("--jax-steps", type=int, default=2, help="timed JAX steps (median)")
+    ap.add_argument("--loopgan", default=os.path.join(ROOT, "target", "release", "loopgan"))
+    ap.add_argument("--json", metavar="FILE")
+    args = ap.parse_args()
+    tmp = tempfile.mkdtemp()
+    rows = []
+    blas = numpy_sgemm()
+    print(f"numpy sgemm 1024^3: {blas:.1f} GFLOP/s", flush=True)
+    for b in args.batch:
+        ours = run_json(
+            [args.loopgan, "bench", "--backend", "cpu", "--batch", str(b), "--reps", str(args.reps),
+             "--json", os.path.join(tmp, f"ours{b}.json")],
+            os.path.join(tmp, f"ours{b}.json"),
+        )["runs"][0]
+        jax = run_json(
+            [sys.executable, os.path.join(HERE, "jax_step.py"), "--batch", str(b), "--steps", str(args.jax_steps),
+             "--json", os.path.join(tmp, f"jax{b}.json")],
+            os.path.join(tmp, f"jax{b}.json"),
+        )["runs"][0]
+        convs = [k for k in ours["kernels"] if k["name"].startswith("conv")]
+        flops = sum(k["gflops"] * k["ms"] for k in convs) / 1e3  # GFLOP over all conv kernels
+        conv_rate = flops / (sum(k["ms"] for k in convs) / 1e3)
+        sgemm = next(k["gflops"] for k in ours["kernels"] if k["name"] == "sgemm")
+        rows.append({
+            "batch": b,
+            "loopgan_seconds_per_step": ours["train_step"]["seconds_per_step"],
+            "jax_seconds_per_step": jax["seconds_per_step"],
+            "speedup": jax["seconds_per_step"] / ours["train_step"]["seconds_per_step"],
+            "loopgan_conv_gflops": conv_rate,
+            "loopgan_sgemm_gflops": sgemm,
+            "numpy_sgemm_gflops": blas,
+            "jax_compile_s": jax["compile_s"],
+        })
+        r = rows[-1]
+        print(
+            f"batch {b}: loopgan {r['loopgan_seconds_per_step']:.3f} s/step, JAX {r['jax_seconds_per_step']:.3f} "
+            f"s/step -> {r['speedup']:.2f}x; loopgan conv kernels {conv_rate:.1f} GFLOP/s "
+            f"({conv_rate / blas:.0%} of numpy's sgemm), loopgan sgemm {sgemm:.1f}",
+            flush=True,
+        )
+    blas_after = numpy_sgemm()
+    print(f"numpy sgemm 1024^3 after: {blas_after:.1f} GFLOP/s")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"numpy_sgemm_gflops_after": blas_after, "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
