@@ -12,7 +12,7 @@ use std::path::Path;
 use std::time::Duration;
 
 /// Default minutes of training.
-pub const MINUTES: f64 = 8.0;
+pub const MINUTES: f64 = 7.0;
 
 /// The route: 500 test frames, then 1000 summer and 1000 winter training frames.
 pub const ROUTE: SynthConfig = SynthConfig { frames: 2500, width: 64, height: 32, channels: 1, seed: 1 };
