@@ -93,6 +93,71 @@ fn conv2d_full_batch_layers_match_cpu() {
     }
 }
 
+/// gemm.wgsl's every tile variant (not only the one this adapter's convs use) against a
+/// direct sum, at awkward sizes: m, n not multiples of 4, padding columns full of NaN
+/// (they must never reach a stored output), split-K with a short last chunk, a bias,
+/// r = 1, and the conv epilogue (n = (image, pixel) into [batch, m, plane]).
+#[test]
+fn gemm_variants_match_direct_sum() {
+    use loopgan::gpu::gemm::{gemm_into, Block, Dims, OutMap};
+    if !gpu_available() {
+        return;
+    }
+    let ctx = loopgan::gpu::context().unwrap();
+    // (m, n, r, splits, chunk, bias, plane): plane > 0 selects the conv epilogue
+    let shapes: [(usize, usize, usize, usize, usize, bool, usize); 5] = [
+        (37, 53, 19, 1, 19, false, 0),
+        (5, 3, 1, 1, 1, true, 0),
+        (1, 70, 300, 3, 128, false, 0),
+        (19, 30, 7, 2, 4, true, 6),
+        (64, 64, 64, 1, 64, false, 0),
+    ];
+    for block in Block::ALL {
+        for &(m, n, r, splits, chunk, has_bias, plane) in &shapes {
+            let (mp, np) =
+                (m.div_ceil(block.m_align()) * block.m_align(), n.div_ceil(block.n_align()) * block.n_align());
+            let val = |i: usize, s: usize| ((i * 7919 + s) % 211) as f32 / 105.0 - 1.0;
+            let fill = |w: usize, cols: usize, s: usize| -> Vec<f32> {
+                (0..r * w).map(|i| if i % w < cols { val(i, s) } else { f32::NAN }).collect()
+            };
+            let (a, b) = (fill(mp, m, 1), fill(np, n, 2));
+            let bias: Vec<f32> = (0..m).map(|i| val(i, 3)).collect();
+            let map = if plane > 0 {
+                OutMap { m_stride: plane, n_div: plane, n_q_stride: m * plane, split_stride: m * n }
+            } else {
+                OutMap::row_major(m, n)
+            };
+            let (ga, gb, gbias) = (ctx.upload(&a), ctx.upload(&b), ctx.upload(&bias));
+            let out = ctx.alloc(splits * m * n);
+            let d = Dims { m, n, r, mp, np };
+            gemm_into(ctx, block, d, &ga, &gb, has_bias.then_some(&gbias), map, (splits, chunk), &out);
+            let got = ctx.download(&out).unwrap();
+            let mut worst = (0.0f32, 0.0f32);
+            for s in 0..splits {
+                for i in 0..m {
+                    for j in 0..n {
+                        let rs = (s * chunk)..((s + 1) * chunk).min(r);
+                        let mut want: f32 = rs.map(|k| a[k * mp + i] * b[k * np + j]).sum();
+                        if has_bias {
+                            want += bias[i];
+                        }
+                        let at =
+                            s * map.split_stride + i * map.m_stride + (j / map.n_div) * map.n_q_stride + j % map.n_div;
+                        let err = (got[at] - want).abs();
+                        worst = (worst.0.max(if err.is_nan() { f32::INFINITY } else { err }), worst.1.max(want.abs()));
+                    }
+                }
+            }
+            assert!(
+                worst.0 <= 1e-5 + 1e-4 * worst.1,
+                "{block:?} m {m} n {n} r {r} splits {splits}: worst error {} (max |ref| {})",
+                worst.0,
+                worst.1
+            );
+        }
+    }
+}
+
 fn bits(t: &Tensor) -> Vec<u32> {
     t.to_vec().unwrap().iter().map(|v| v.to_bits()).collect()
 }

@@ -25,6 +25,8 @@ pub struct Kernel {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 enum Kind {
     Storage,
+    /// Kernel-only workspace: never written by the queue, so reusable at once (see [`GpuContext::scratch`]).
+    Scratch,
     Uniform,
     Staging,
 }
@@ -33,7 +35,7 @@ impl Kind {
     fn usage(self) -> wgpu::BufferUsages {
         use wgpu::BufferUsages as U;
         match self {
-            Kind::Storage => U::STORAGE | U::COPY_SRC | U::COPY_DST,
+            Kind::Storage | Kind::Scratch => U::STORAGE | U::COPY_SRC | U::COPY_DST,
             Kind::Uniform => U::UNIFORM | U::COPY_DST,
             Kind::Staging => U::MAP_READ | U::COPY_DST,
         }
@@ -158,6 +160,7 @@ pub fn context() -> Result<&'static GpuContext> {
 /// A pooled storage buffer of `len` f32 values; returns to the pool on drop.
 pub struct GpuBuffer {
     buffer: Option<wgpu::Buffer>,
+    kind: Kind,
     class: u64,
     len: usize,
 }
@@ -180,7 +183,7 @@ impl GpuBuffer {
 impl Drop for GpuBuffer {
     fn drop(&mut self) {
         if let (Some(b), Some(Ok(ctx))) = (self.buffer.take(), CONTEXT.get()) {
-            ctx.release(Kind::Storage, self.class, b);
+            ctx.release(self.kind, self.class, b);
         }
     }
 }
@@ -211,7 +214,7 @@ impl GpuContext {
 
     fn release(&self, kind: Kind, class: u64, b: wgpu::Buffer) {
         let mut st = self.state.lock().unwrap();
-        if st.encoder.is_some() {
+        if st.encoder.is_some() && kind != Kind::Scratch {
             st.deferred.push((kind, class, b));
         } else {
             st.pool.entry((kind, class)).or_default().push(b);
@@ -221,7 +224,17 @@ impl GpuContext {
     /// An uninitialised buffer of `len` f32 values (every kernel writes all of its output).
     pub fn alloc(&self, len: usize) -> GpuBuffer {
         let (class, b) = self.take(Kind::Storage, (len as u64 * 4).max(4));
-        GpuBuffer { buffer: Some(b), class, len }
+        GpuBuffer { buffer: Some(b), kind: Kind::Storage, class, len }
+    }
+
+    /// An uninitialised workspace buffer of `len` f32 values for data that only kernels
+    /// write and read (im2col operands, split-K partials). Commands run in recording
+    /// order and the queue never writes it, so when dropped it is reusable at once, even
+    /// by later commands of the same submission: a step's workspace is the largest one
+    /// op needs, not the sum. Never pass it to [`GpuContext::upload`]-style queue writes.
+    pub fn scratch(&self, len: usize) -> GpuBuffer {
+        let (class, b) = self.take(Kind::Scratch, (len as u64 * 4).max(4));
+        GpuBuffer { buffer: Some(b), kind: Kind::Scratch, class, len }
     }
 
     /// A buffer of `len` zeros.

@@ -7,6 +7,7 @@ pub mod conv;
 pub mod cosine;
 pub mod difference;
 pub mod elementwise;
+pub mod gemm;
 pub mod leaky_relu;
 pub mod linear;
 pub mod loss;

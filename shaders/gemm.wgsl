@@ -1,0 +1,388 @@
+// Dense GEMM on padded, reduction-major operands, for the conv GEMMs (after im2col.wgsl
+// has laid them out):
+//
+//   C[m, n] = Σ_{r in this split's chunk} A[r, m] · B[r, n]   (+ bias[m])
+//
+// A is [r_total, mp] and B is [r_total, np] with mp, np multiples of 4 (the padding
+// columns hold anything; they only reach outputs that are never stored), so each
+// reduction step loads vec4s of A along m and of B along n with no bounds checks.
+// No workgroup memory or barriers: they are costly on lavapipe (DESIGN.md §2).
+//
+// Tile size: a thread owning a×b outputs loads a + b values per reduction step for a·b
+// FMAs. On lavapipe (Mesa 22.3) every storage-buffer load is a per-invocation scalar
+// loop with a bounds check, so loads, not FMAs, set the rate. Measured at 1024³ on the
+// shared 2-core AVX2 host (benches/gemm.rs, GFLOP/s): linear.wgsl's scalar-load 4×4 0.37,
+// gemm_4x4 0.39, 8×4 0.46, 8×8 0.76, 16×8 1.0, 32×8 1.24, gemm_16x16 1.51; variants with
+// one column per invocation and rows shared by the workgroup (uniform loads) 0.17.
+// So lavapipe gets gemm_16x16; gemm_4x4 (few registers) is for real GPUs, where a
+// workgroup-tiled variant would do better still. Entry names give m×n per thread.
+//
+// The epilogue stores C[m, n] for m < m_total, n < n_total at
+//   split·out_split + m·out_m + (n / out_nd)·out_nq + n % out_nd,
+// which is plain row-major [m_total, n_total] (out_nd ≥ n_total, out_m = n_total) or a
+// conv output [batch, m_total, plane] with n = (image, pixel) (out_nd = plane,
+// out_m = plane, out_nq = m_total·plane). Splits of the reduction (split-K) go to
+// separate slices and are summed in order afterwards, so no float atomics.
+
+struct Params {
+    m_total: u32, n_total: u32, mp4: u32, np4: u32,
+    r_total: u32, chunk: u32, has_bias: u32, groups_x: u32,
+    out_m: u32, out_nd: u32, out_nq: u32, out_split: u32,
+    z_tiles: u32, _p0: u32, _p1: u32, _p2: u32,
+}
+
+@group(0) @binding(0) var<uniform> P: Params;
+@group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> bias: array<f32>;
+@group(0) @binding(4) var<storage, read_write> c: array<f32>;
+
+fn store_row(m: u32, n0: u32, split: u32, v: vec4<f32>) {
+    if (m >= P.m_total) {
+        return;
+    }
+    var add = 0.0;
+    if (P.has_bias != 0u) {
+        add = bias[m];
+    }
+    let base = split * P.out_split + m * P.out_m;
+    for (var j = 0u; j < 4u; j++) {
+        let n = n0 + j;
+        if (n < P.n_total) {
+            c[base + (n / P.out_nd) * P.out_nq + n % P.out_nd] = v[j] + add;
+        }
+    }
+}
+
+// 4 rows (m) × 4 columns (n) per thread; x (+ z % z_tiles): column tiles,
+// y: row tiles, z / z_tiles: the split. mp4 is a multiple of 1, np4 of 1.
+@compute @workgroup_size(16, 4, 1)
+fn gemm_4x4(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let nt = (gid.x + (gid.z % P.z_tiles) * P.groups_x * 16u) * 1u;
+    let split = gid.z / P.z_tiles;
+    let mt = gid.y * 1u;
+    if (nt >= P.np4 || mt >= P.mp4) {
+        return;
+    }
+    let r0 = split * P.chunk;
+    let r1 = min(P.r_total, r0 + P.chunk);
+    var ia = r0 * P.mp4 + mt;
+    var ib = r0 * P.np4 + nt;
+    var c0_0 = vec4<f32>(0.0);
+    var c1_0 = vec4<f32>(0.0);
+    var c2_0 = vec4<f32>(0.0);
+    var c3_0 = vec4<f32>(0.0);
+    for (var r = r0; r < r1; r++) {
+        let a0 = a[ia];
+        let b0 = b[ib];
+        c0_0 += a0.x * b0;
+        c1_0 += a0.y * b0;
+        c2_0 += a0.z * b0;
+        c3_0 += a0.w * b0;
+        ia += P.mp4;
+        ib += P.np4;
+    }
+    let m0 = mt * 4u;
+    let n0 = nt * 4u;
+    store_row(m0 + 0u, n0 + 0u, split, c0_0);
+    store_row(m0 + 1u, n0 + 0u, split, c1_0);
+    store_row(m0 + 2u, n0 + 0u, split, c2_0);
+    store_row(m0 + 3u, n0 + 0u, split, c3_0);
+}
+
+// 8 rows (m) × 8 columns (n) per thread; x (+ z % z_tiles): column tiles,
+// y: row tiles, z / z_tiles: the split. mp4 is a multiple of 2, np4 of 2.
+@compute @workgroup_size(16, 4, 1)
+fn gemm_8x8(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let nt = (gid.x + (gid.z % P.z_tiles) * P.groups_x * 16u) * 2u;
+    let split = gid.z / P.z_tiles;
+    let mt = gid.y * 2u;
+    if (nt >= P.np4 || mt >= P.mp4) {
+        return;
+    }
+    let r0 = split * P.chunk;
+    let r1 = min(P.r_total, r0 + P.chunk);
+    var ia = r0 * P.mp4 + mt;
+    var ib = r0 * P.np4 + nt;
+    var c0_0 = vec4<f32>(0.0);
+    var c0_1 = vec4<f32>(0.0);
+    var c1_0 = vec4<f32>(0.0);
+    var c1_1 = vec4<f32>(0.0);
+    var c2_0 = vec4<f32>(0.0);
+    var c2_1 = vec4<f32>(0.0);
+    var c3_0 = vec4<f32>(0.0);
+    var c3_1 = vec4<f32>(0.0);
+    var c4_0 = vec4<f32>(0.0);
+    var c4_1 = vec4<f32>(0.0);
+    var c5_0 = vec4<f32>(0.0);
+    var c5_1 = vec4<f32>(0.0);
+    var c6_0 = vec4<f32>(0.0);
+    var c6_1 = vec4<f32>(0.0);
+    var c7_0 = vec4<f32>(0.0);
+    var c7_1 = vec4<f32>(0.0);
+    for (var r = r0; r < r1; r++) {
+        let a0 = a[ia];
+        let a1 = a[ia + 1u];
+        let b0 = b[ib];
+        let b1 = b[ib + 1u];
+        c0_0 += a0.x * b0;
+        c0_1 += a0.x * b1;
+        c1_0 += a0.y * b0;
+        c1_1 += a0.y * b1;
+        c2_0 += a0.z * b0;
+        c2_1 += a0.z * b1;
+        c3_0 += a0.w * b0;
+        c3_1 += a0.w * b1;
+        c4_0 += a1.x * b0;
+        c4_1 += a1.x * b1;
+        c5_0 += a1.y * b0;
+        c5_1 += a1.y * b1;
+        c6_0 += a1.z * b0;
+        c6_1 += a1.z * b1;
+        c7_0 += a1.w * b0;
+        c7_1 += a1.w * b1;
+        ia += P.mp4;
+        ib += P.np4;
+    }
+    let m0 = mt * 4u;
+    let n0 = nt * 4u;
+    store_row(m0 + 0u, n0 + 0u, split, c0_0);
+    store_row(m0 + 0u, n0 + 4u, split, c0_1);
+    store_row(m0 + 1u, n0 + 0u, split, c1_0);
+    store_row(m0 + 1u, n0 + 4u, split, c1_1);
+    store_row(m0 + 2u, n0 + 0u, split, c2_0);
+    store_row(m0 + 2u, n0 + 4u, split, c2_1);
+    store_row(m0 + 3u, n0 + 0u, split, c3_0);
+    store_row(m0 + 3u, n0 + 4u, split, c3_1);
+    store_row(m0 + 4u, n0 + 0u, split, c4_0);
+    store_row(m0 + 4u, n0 + 4u, split, c4_1);
+    store_row(m0 + 5u, n0 + 0u, split, c5_0);
+    store_row(m0 + 5u, n0 + 4u, split, c5_1);
+    store_row(m0 + 6u, n0 + 0u, split, c6_0);
+    store_row(m0 + 6u, n0 + 4u, split, c6_1);
+    store_row(m0 + 7u, n0 + 0u, split, c7_0);
+    store_row(m0 + 7u, n0 + 4u, split, c7_1);
+}
+
+// 16 rows (m) × 16 columns (n) per thread; x (+ z % z_tiles): column tiles,
+// y: row tiles, z / z_tiles: the split. mp4 is a multiple of 4, np4 of 4.
+@compute @workgroup_size(16, 4, 1)
+fn gemm_16x16(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let nt = (gid.x + (gid.z % P.z_tiles) * P.groups_x * 16u) * 4u;
+    let split = gid.z / P.z_tiles;
+    let mt = gid.y * 4u;
+    if (nt >= P.np4 || mt >= P.mp4) {
+        return;
+    }
+    let r0 = split * P.chunk;
+    let r1 = min(P.r_total, r0 + P.chunk);
+    var ia = r0 * P.mp4 + mt;
+    var ib = r0 * P.np4 + nt;
+    var c0_0 = vec4<f32>(0.0);
+    var c0_1 = vec4<f32>(0.0);
+    var c0_2 = vec4<f32>(0.0);
+    var c0_3 = vec4<f32>(0.0);
+    var c1_0 = vec4<f32>(0.0);
+    var c1_1 = vec4<f32>(0.0);
+    var c1_2 = vec4<f32>(0.0);
+    var c1_3 = vec4<f32>(0.0);
+    var c2_0 = vec4<f32>(0.0);
+    var c2_1 = vec4<f32>(0.0);
+    var c2_2 = vec4<f32>(0.0);
+    var c2_3 = vec4<f32>(0.0);
+    var c3_0 = vec4<f32>(0.0);
+    var c3_1 = vec4<f32>(0.0);
+    var c3_2 = vec4<f32>(0.0);
+    var c3_3 = vec4<f32>(0.0);
+    var c4_0 = vec4<f32>(0.0);
+    var c4_1 = vec4<f32>(0.0);
+    var c4_2 = vec4<f32>(0.0);
+    var c4_3 = vec4<f32>(0.0);
+    var c5_0 = vec4<f32>(0.0);
+    var c5_1 = vec4<f32>(0.0);
+    var c5_2 = vec4<f32>(0.0);
+    var c5_3 = vec4<f32>(0.0);
+    var c6_0 = vec4<f32>(0.0);
+    var c6_1 = vec4<f32>(0.0);
+    var c6_2 = vec4<f32>(0.0);
+    var c6_3 = vec4<f32>(0.0);
+    var c7_0 = vec4<f32>(0.0);
+    var c7_1 = vec4<f32>(0.0);
+    var c7_2 = vec4<f32>(0.0);
+    var c7_3 = vec4<f32>(0.0);
+    var c8_0 = vec4<f32>(0.0);
+    var c8_1 = vec4<f32>(0.0);
+    var c8_2 = vec4<f32>(0.0);
+    var c8_3 = vec4<f32>(0.0);
+    var c9_0 = vec4<f32>(0.0);
+    var c9_1 = vec4<f32>(0.0);
+    var c9_2 = vec4<f32>(0.0);
+    var c9_3 = vec4<f32>(0.0);
+    var c10_0 = vec4<f32>(0.0);
+    var c10_1 = vec4<f32>(0.0);
+    var c10_2 = vec4<f32>(0.0);
+    var c10_3 = vec4<f32>(0.0);
+    var c11_0 = vec4<f32>(0.0);
+    var c11_1 = vec4<f32>(0.0);
+    var c11_2 = vec4<f32>(0.0);
+    var c11_3 = vec4<f32>(0.0);
+    var c12_0 = vec4<f32>(0.0);
+    var c12_1 = vec4<f32>(0.0);
+    var c12_2 = vec4<f32>(0.0);
+    var c12_3 = vec4<f32>(0.0);
+    var c13_0 = vec4<f32>(0.0);
+    var c13_1 = vec4<f32>(0.0);
+    var c13_2 = vec4<f32>(0.0);
+    var c13_3 = vec4<f32>(0.0);
+    var c14_0 = vec4<f32>(0.0);
+    var c14_1 = vec4<f32>(0.0);
+    var c14_2 = vec4<f32>(0.0);
+    var c14_3 = vec4<f32>(0.0);
+    var c15_0 = vec4<f32>(0.0);
+    var c15_1 = vec4<f32>(0.0);
+    var c15_2 = vec4<f32>(0.0);
+    var c15_3 = vec4<f32>(0.0);
+    for (var r = r0; r < r1; r++) {
+        let a0 = a[ia];
+        let a1 = a[ia + 1u];
+        let a2 = a[ia + 2u];
+        let a3 = a[ia + 3u];
+        let b0 = b[ib];
+        let b1 = b[ib + 1u];
+        let b2 = b[ib + 2u];
+        let b3 = b[ib + 3u];
+        c0_0 += a0.x * b0;
+        c0_1 += a0.x * b1;
+        c0_2 += a0.x * b2;
+        c0_3 += a0.x * b3;
+        c1_0 += a0.y * b0;
+        c1_1 += a0.y * b1;
+        c1_2 += a0.y * b2;
+        c1_3 += a0.y * b3;
+        c2_0 += a0.z * b0;
+        c2_1 += a0.z * b1;
+        c2_2 += a0.z * b2;
+        c2_3 += a0.z * b3;
+        c3_0 += a0.w * b0;
+        c3_1 += a0.w * b1;
+        c3_2 += a0.w * b2;
+        c3_3 += a0.w * b3;
+        c4_0 += a1.x * b0;
+        c4_1 += a1.x * b1;
+        c4_2 += a1.x * b2;
+        c4_3 += a1.x * b3;
+        c5_0 += a1.y * b0;
+        c5_1 += a1.y * b1;
+        c5_2 += a1.y * b2;
+        c5_3 += a1.y * b3;
+        c6_0 += a1.z * b0;
+        c6_1 += a1.z * b1;
+        c6_2 += a1.z * b2;
+        c6_3 += a1.z * b3;
+        c7_0 += a1.w * b0;
+        c7_1 += a1.w * b1;
+        c7_2 += a1.w * b2;
+        c7_3 += a1.w * b3;
+        c8_0 += a2.x * b0;
+        c8_1 += a2.x * b1;
+        c8_2 += a2.x * b2;
+        c8_3 += a2.x * b3;
+        c9_0 += a2.y * b0;
+        c9_1 += a2.y * b1;
+        c9_2 += a2.y * b2;
+        c9_3 += a2.y * b3;
+        c10_0 += a2.z * b0;
+        c10_1 += a2.z * b1;
+        c10_2 += a2.z * b2;
+        c10_3 += a2.z * b3;
+        c11_0 += a2.w * b0;
+        c11_1 += a2.w * b1;
+        c11_2 += a2.w * b2;
+        c11_3 += a2.w * b3;
+        c12_0 += a3.x * b0;
+        c12_1 += a3.x * b1;
+        c12_2 += a3.x * b2;
+        c12_3 += a3.x * b3;
+        c13_0 += a3.y * b0;
+        c13_1 += a3.y * b1;
+        c13_2 += a3.y * b2;
+        c13_3 += a3.y * b3;
+        c14_0 += a3.z * b0;
+        c14_1 += a3.z * b1;
+        c14_2 += a3.z * b2;
+        c14_3 += a3.z * b3;
+        c15_0 += a3.w * b0;
+        c15_1 += a3.w * b1;
+        c15_2 += a3.w * b2;
+        c15_3 += a3.w * b3;
+        ia += P.mp4;
+        ib += P.np4;
+    }
+    let m0 = mt * 4u;
+    let n0 = nt * 4u;
+    store_row(m0 + 0u, n0 + 0u, split, c0_0);
+    store_row(m0 + 0u, n0 + 4u, split, c0_1);
+    store_row(m0 + 0u, n0 + 8u, split, c0_2);
+    store_row(m0 + 0u, n0 + 12u, split, c0_3);
+    store_row(m0 + 1u, n0 + 0u, split, c1_0);
+    store_row(m0 + 1u, n0 + 4u, split, c1_1);
+    store_row(m0 + 1u, n0 + 8u, split, c1_2);
+    store_row(m0 + 1u, n0 + 12u, split, c1_3);
+    store_row(m0 + 2u, n0 + 0u, split, c2_0);
+    store_row(m0 + 2u, n0 + 4u, split, c2_1);
+    store_row(m0 + 2u, n0 + 8u, split, c2_2);
+    store_row(m0 + 2u, n0 + 12u, split, c2_3);
+    store_row(m0 + 3u, n0 + 0u, split, c3_0);
+    store_row(m0 + 3u, n0 + 4u, split, c3_1);
+    store_row(m0 + 3u, n0 + 8u, split, c3_2);
+    store_row(m0 + 3u, n0 + 12u, split, c3_3);
+    store_row(m0 + 4u, n0 + 0u, split, c4_0);
+    store_row(m0 + 4u, n0 + 4u, split, c4_1);
+    store_row(m0 + 4u, n0 + 8u, split, c4_2);
+    store_row(m0 + 4u, n0 + 12u, split, c4_3);
+    store_row(m0 + 5u, n0 + 0u, split, c5_0);
+    store_row(m0 + 5u, n0 + 4u, split, c5_1);
+    store_row(m0 + 5u, n0 + 8u, split, c5_2);
+    store_row(m0 + 5u, n0 + 12u, split, c5_3);
+    store_row(m0 + 6u, n0 + 0u, split, c6_0);
+    store_row(m0 + 6u, n0 + 4u, split, c6_1);
+    store_row(m0 + 6u, n0 + 8u, split, c6_2);
+    store_row(m0 + 6u, n0 + 12u, split, c6_3);
+    store_row(m0 + 7u, n0 + 0u, split, c7_0);
+    store_row(m0 + 7u, n0 + 4u, split, c7_1);
+    store_row(m0 + 7u, n0 + 8u, split, c7_2);
+    store_row(m0 + 7u, n0 + 12u, split, c7_3);
+    store_row(m0 + 8u, n0 + 0u, split, c8_0);
+    store_row(m0 + 8u, n0 + 4u, split, c8_1);
+    store_row(m0 + 8u, n0 + 8u, split, c8_2);
+    store_row(m0 + 8u, n0 + 12u, split, c8_3);
+    store_row(m0 + 9u, n0 + 0u, split, c9_0);
+    store_row(m0 + 9u, n0 + 4u, split, c9_1);
+    store_row(m0 + 9u, n0 + 8u, split, c9_2);
+    store_row(m0 + 9u, n0 + 12u, split, c9_3);
+    store_row(m0 + 10u, n0 + 0u, split, c10_0);
+    store_row(m0 + 10u, n0 + 4u, split, c10_1);
+    store_row(m0 + 10u, n0 + 8u, split, c10_2);
+    store_row(m0 + 10u, n0 + 12u, split, c10_3);
+    store_row(m0 + 11u, n0 + 0u, split, c11_0);
+    store_row(m0 + 11u, n0 + 4u, split, c11_1);
+    store_row(m0 + 11u, n0 + 8u, split, c11_2);
+    store_row(m0 + 11u, n0 + 12u, split, c11_3);
+    store_row(m0 + 12u, n0 + 0u, split, c12_0);
+    store_row(m0 + 12u, n0 + 4u, split, c12_1);
+    store_row(m0 + 12u, n0 + 8u, split, c12_2);
+    store_row(m0 + 12u, n0 + 12u, split, c12_3);
+    store_row(m0 + 13u, n0 + 0u, split, c13_0);
+    store_row(m0 + 13u, n0 + 4u, split, c13_1);
+    store_row(m0 + 13u, n0 + 8u, split, c13_2);
+    store_row(m0 + 13u, n0 + 12u, split, c13_3);
+    store_row(m0 + 14u, n0 + 0u, split, c14_0);
+    store_row(m0 + 14u, n0 + 4u, split, c14_1);
+    store_row(m0 + 14u, n0 + 8u, split, c14_2);
+    store_row(m0 + 14u, n0 + 12u, split, c14_3);
+    store_row(m0 + 15u, n0 + 0u, split, c15_0);
+    store_row(m0 + 15u, n0 + 4u, split, c15_1);
+    store_row(m0 + 15u, n0 + 8u, split, c15_2);
+    store_row(m0 + 15u, n0 + 12u, split, c15_3);
+}
+
