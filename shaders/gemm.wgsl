@@ -37,7 +37,20 @@ struct Params {
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> c: array<f32>;
 
-fn store_row(m: u32, n0: u32, split: u32, v: vec4<f32>) {
+// Where the 4 columns from n0 go in `c` (minus the row term), or NONE past n_total.
+const NONE: u32 = 0xffffffffu;
+fn col_offsets(n0: u32, split: u32) -> vec4<u32> {
+    var o = vec4<u32>(NONE);
+    for (var j = 0u; j < 4u; j++) {
+        let n = n0 + j;
+        if (n < P.n_total) {
+            o[j] = split * P.out_split + (n / P.out_nd) * P.out_nq + n % P.out_nd;
+        }
+    }
+    return o;
+}
+
+fn store_row(m: u32, o: vec4<u32>, v: vec4<f32>) {
     if (m >= P.m_total) {
         return;
     }
@@ -45,11 +58,10 @@ fn store_row(m: u32, n0: u32, split: u32, v: vec4<f32>) {
     if (P.has_bias != 0u) {
         add = bias[m];
     }
-    let base = split * P.out_split + m * P.out_m;
+    let base = m * P.out_m;
     for (var j = 0u; j < 4u; j++) {
-        let n = n0 + j;
-        if (n < P.n_total) {
-            c[base + (n / P.out_nd) * P.out_nq + n % P.out_nd] = v[j] + add;
+        if (o[j] != NONE) {
+            c[base + o[j]] = v[j] + add;
         }
     }
 }
@@ -84,10 +96,11 @@ fn gemm_4x4(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let m0 = mt * 4u;
     let n0 = nt * 4u;
-    store_row(m0 + 0u, n0 + 0u, split, c0_0);
-    store_row(m0 + 1u, n0 + 0u, split, c1_0);
-    store_row(m0 + 2u, n0 + 0u, split, c2_0);
-    store_row(m0 + 3u, n0 + 0u, split, c3_0);
+    let o0 = col_offsets(n0 + 0u, split);
+    store_row(m0 + 0u, o0, c0_0);
+    store_row(m0 + 1u, o0, c1_0);
+    store_row(m0 + 2u, o0, c2_0);
+    store_row(m0 + 3u, o0, c3_0);
 }
 
 // 8 rows (m) × 8 columns (n) per thread; x (+ z % z_tiles): column tiles,
@@ -146,22 +159,24 @@ fn gemm_8x8(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let m0 = mt * 4u;
     let n0 = nt * 4u;
-    store_row(m0 + 0u, n0 + 0u, split, c0_0);
-    store_row(m0 + 0u, n0 + 4u, split, c0_1);
-    store_row(m0 + 1u, n0 + 0u, split, c1_0);
-    store_row(m0 + 1u, n0 + 4u, split, c1_1);
-    store_row(m0 + 2u, n0 + 0u, split, c2_0);
-    store_row(m0 + 2u, n0 + 4u, split, c2_1);
-    store_row(m0 + 3u, n0 + 0u, split, c3_0);
-    store_row(m0 + 3u, n0 + 4u, split, c3_1);
-    store_row(m0 + 4u, n0 + 0u, split, c4_0);
-    store_row(m0 + 4u, n0 + 4u, split, c4_1);
-    store_row(m0 + 5u, n0 + 0u, split, c5_0);
-    store_row(m0 + 5u, n0 + 4u, split, c5_1);
-    store_row(m0 + 6u, n0 + 0u, split, c6_0);
-    store_row(m0 + 6u, n0 + 4u, split, c6_1);
-    store_row(m0 + 7u, n0 + 0u, split, c7_0);
-    store_row(m0 + 7u, n0 + 4u, split, c7_1);
+    let o0 = col_offsets(n0 + 0u, split);
+    let o1 = col_offsets(n0 + 4u, split);
+    store_row(m0 + 0u, o0, c0_0);
+    store_row(m0 + 0u, o1, c0_1);
+    store_row(m0 + 1u, o0, c1_0);
+    store_row(m0 + 1u, o1, c1_1);
+    store_row(m0 + 2u, o0, c2_0);
+    store_row(m0 + 2u, o1, c2_1);
+    store_row(m0 + 3u, o0, c3_0);
+    store_row(m0 + 3u, o1, c3_1);
+    store_row(m0 + 4u, o0, c4_0);
+    store_row(m0 + 4u, o1, c4_1);
+    store_row(m0 + 5u, o0, c5_0);
+    store_row(m0 + 5u, o1, c5_1);
+    store_row(m0 + 6u, o0, c6_0);
+    store_row(m0 + 6u, o1, c6_1);
+    store_row(m0 + 7u, o0, c7_0);
+    store_row(m0 + 7u, o1, c7_1);
 }
 
 // 16 rows (m) × 16 columns (n) per thread; x (+ z % z_tiles): column tiles,
@@ -320,69 +335,73 @@ fn gemm_16x16(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let m0 = mt * 4u;
     let n0 = nt * 4u;
-    store_row(m0 + 0u, n0 + 0u, split, c0_0);
-    store_row(m0 + 0u, n0 + 4u, split, c0_1);
-    store_row(m0 + 0u, n0 + 8u, split, c0_2);
-    store_row(m0 + 0u, n0 + 12u, split, c0_3);
-    store_row(m0 + 1u, n0 + 0u, split, c1_0);
-    store_row(m0 + 1u, n0 + 4u, split, c1_1);
-    store_row(m0 + 1u, n0 + 8u, split, c1_2);
-    store_row(m0 + 1u, n0 + 12u, split, c1_3);
-    store_row(m0 + 2u, n0 + 0u, split, c2_0);
-    store_row(m0 + 2u, n0 + 4u, split, c2_1);
-    store_row(m0 + 2u, n0 + 8u, split, c2_2);
-    store_row(m0 + 2u, n0 + 12u, split, c2_3);
-    store_row(m0 + 3u, n0 + 0u, split, c3_0);
-    store_row(m0 + 3u, n0 + 4u, split, c3_1);
-    store_row(m0 + 3u, n0 + 8u, split, c3_2);
-    store_row(m0 + 3u, n0 + 12u, split, c3_3);
-    store_row(m0 + 4u, n0 + 0u, split, c4_0);
-    store_row(m0 + 4u, n0 + 4u, split, c4_1);
-    store_row(m0 + 4u, n0 + 8u, split, c4_2);
-    store_row(m0 + 4u, n0 + 12u, split, c4_3);
-    store_row(m0 + 5u, n0 + 0u, split, c5_0);
-    store_row(m0 + 5u, n0 + 4u, split, c5_1);
-    store_row(m0 + 5u, n0 + 8u, split, c5_2);
-    store_row(m0 + 5u, n0 + 12u, split, c5_3);
-    store_row(m0 + 6u, n0 + 0u, split, c6_0);
-    store_row(m0 + 6u, n0 + 4u, split, c6_1);
-    store_row(m0 + 6u, n0 + 8u, split, c6_2);
-    store_row(m0 + 6u, n0 + 12u, split, c6_3);
-    store_row(m0 + 7u, n0 + 0u, split, c7_0);
-    store_row(m0 + 7u, n0 + 4u, split, c7_1);
-    store_row(m0 + 7u, n0 + 8u, split, c7_2);
-    store_row(m0 + 7u, n0 + 12u, split, c7_3);
-    store_row(m0 + 8u, n0 + 0u, split, c8_0);
-    store_row(m0 + 8u, n0 + 4u, split, c8_1);
-    store_row(m0 + 8u, n0 + 8u, split, c8_2);
-    store_row(m0 + 8u, n0 + 12u, split, c8_3);
-    store_row(m0 + 9u, n0 + 0u, split, c9_0);
-    store_row(m0 + 9u, n0 + 4u, split, c9_1);
-    store_row(m0 + 9u, n0 + 8u, split, c9_2);
-    store_row(m0 + 9u, n0 + 12u, split, c9_3);
-    store_row(m0 + 10u, n0 + 0u, split, c10_0);
-    store_row(m0 + 10u, n0 + 4u, split, c10_1);
-    store_row(m0 + 10u, n0 + 8u, split, c10_2);
-    store_row(m0 + 10u, n0 + 12u, split, c10_3);
-    store_row(m0 + 11u, n0 + 0u, split, c11_0);
-    store_row(m0 + 11u, n0 + 4u, split, c11_1);
-    store_row(m0 + 11u, n0 + 8u, split, c11_2);
-    store_row(m0 + 11u, n0 + 12u, split, c11_3);
-    store_row(m0 + 12u, n0 + 0u, split, c12_0);
-    store_row(m0 + 12u, n0 + 4u, split, c12_1);
-    store_row(m0 + 12u, n0 + 8u, split, c12_2);
-    store_row(m0 + 12u, n0 + 12u, split, c12_3);
-    store_row(m0 + 13u, n0 + 0u, split, c13_0);
-    store_row(m0 + 13u, n0 + 4u, split, c13_1);
-    store_row(m0 + 13u, n0 + 8u, split, c13_2);
-    store_row(m0 + 13u, n0 + 12u, split, c13_3);
-    store_row(m0 + 14u, n0 + 0u, split, c14_0);
-    store_row(m0 + 14u, n0 + 4u, split, c14_1);
-    store_row(m0 + 14u, n0 + 8u, split, c14_2);
-    store_row(m0 + 14u, n0 + 12u, split, c14_3);
-    store_row(m0 + 15u, n0 + 0u, split, c15_0);
-    store_row(m0 + 15u, n0 + 4u, split, c15_1);
-    store_row(m0 + 15u, n0 + 8u, split, c15_2);
-    store_row(m0 + 15u, n0 + 12u, split, c15_3);
+    let o0 = col_offsets(n0 + 0u, split);
+    let o1 = col_offsets(n0 + 4u, split);
+    let o2 = col_offsets(n0 + 8u, split);
+    let o3 = col_offsets(n0 + 12u, split);
+    store_row(m0 + 0u, o0, c0_0);
+    store_row(m0 + 0u, o1, c0_1);
+    store_row(m0 + 0u, o2, c0_2);
+    store_row(m0 + 0u, o3, c0_3);
+    store_row(m0 + 1u, o0, c1_0);
+    store_row(m0 + 1u, o1, c1_1);
+    store_row(m0 + 1u, o2, c1_2);
+    store_row(m0 + 1u, o3, c1_3);
+    store_row(m0 + 2u, o0, c2_0);
+    store_row(m0 + 2u, o1, c2_1);
+    store_row(m0 + 2u, o2, c2_2);
+    store_row(m0 + 2u, o3, c2_3);
+    store_row(m0 + 3u, o0, c3_0);
+    store_row(m0 + 3u, o1, c3_1);
+    store_row(m0 + 3u, o2, c3_2);
+    store_row(m0 + 3u, o3, c3_3);
+    store_row(m0 + 4u, o0, c4_0);
+    store_row(m0 + 4u, o1, c4_1);
+    store_row(m0 + 4u, o2, c4_2);
+    store_row(m0 + 4u, o3, c4_3);
+    store_row(m0 + 5u, o0, c5_0);
+    store_row(m0 + 5u, o1, c5_1);
+    store_row(m0 + 5u, o2, c5_2);
+    store_row(m0 + 5u, o3, c5_3);
+    store_row(m0 + 6u, o0, c6_0);
+    store_row(m0 + 6u, o1, c6_1);
+    store_row(m0 + 6u, o2, c6_2);
+    store_row(m0 + 6u, o3, c6_3);
+    store_row(m0 + 7u, o0, c7_0);
+    store_row(m0 + 7u, o1, c7_1);
+    store_row(m0 + 7u, o2, c7_2);
+    store_row(m0 + 7u, o3, c7_3);
+    store_row(m0 + 8u, o0, c8_0);
+    store_row(m0 + 8u, o1, c8_1);
+    store_row(m0 + 8u, o2, c8_2);
+    store_row(m0 + 8u, o3, c8_3);
+    store_row(m0 + 9u, o0, c9_0);
+    store_row(m0 + 9u, o1, c9_1);
+    store_row(m0 + 9u, o2, c9_2);
+    store_row(m0 + 9u, o3, c9_3);
+    store_row(m0 + 10u, o0, c10_0);
+    store_row(m0 + 10u, o1, c10_1);
+    store_row(m0 + 10u, o2, c10_2);
+    store_row(m0 + 10u, o3, c10_3);
+    store_row(m0 + 11u, o0, c11_0);
+    store_row(m0 + 11u, o1, c11_1);
+    store_row(m0 + 11u, o2, c11_2);
+    store_row(m0 + 11u, o3, c11_3);
+    store_row(m0 + 12u, o0, c12_0);
+    store_row(m0 + 12u, o1, c12_1);
+    store_row(m0 + 12u, o2, c12_2);
+    store_row(m0 + 12u, o3, c12_3);
+    store_row(m0 + 13u, o0, c13_0);
+    store_row(m0 + 13u, o1, c13_1);
+    store_row(m0 + 13u, o2, c13_2);
+    store_row(m0 + 13u, o3, c13_3);
+    store_row(m0 + 14u, o0, c14_0);
+    store_row(m0 + 14u, o1, c14_1);
+    store_row(m0 + 14u, o2, c14_2);
+    store_row(m0 + 14u, o3, c14_3);
+    store_row(m0 + 15u, o0, c15_0);
+    store_row(m0 + 15u, o1, c15_1);
+    store_row(m0 + 15u, o2, c15_2);
+    store_row(m0 + 15u, o3, c15_3);
 }
 

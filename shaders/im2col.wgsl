@@ -13,7 +13,6 @@
 //            colgrad[(ci, ky, kx), (img, oy, ox)] (k-major, row width `width`), + bias[ci].
 //            Every output sums its own taps in a fixed order: no atomics, deterministic.
 //
-// Each im2col / relayout thread writes one vec4 (4 consecutive columns).
 
 struct Params {
     n: u32, c_in: u32, h: u32, w: u32,
@@ -30,15 +29,8 @@ struct Params {
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 
-fn image_at(k: u32, pixel: u32) -> f32 {
-    let kk = P.kh * P.kw;
-    let plane = P.ho * P.wo;
-    let ci = k / kk;
-    let ky = (k % kk) / P.kw;
-    let kx = k % P.kw;
-    let img = pixel / plane;
-    let oy = (pixel % plane) / P.wo;
-    let ox = pixel % P.wo;
+// Value of the im2col matrix at k = (ci, ky, kx), pixel = (img, oy, ox).
+fn tap(ci: u32, ky: u32, kx: u32, img: u32, oy: u32, ox: u32) -> f32 {
     let iy = i32(oy * P.stride + ky) - i32(P.pad);
     let ix = i32(ox * P.stride + kx) - i32(P.pad);
     if (iy < 0 || iy >= i32(P.h) || ix < 0 || ix >= i32(P.w)) {
@@ -47,89 +39,153 @@ fn image_at(k: u32, pixel: u32) -> f32 {
     return src[((img * P.c_in + ci) * P.h + u32(iy)) * P.w + u32(ix)];
 }
 
-// x (+ z): vec4 index into dst, row-major over [rows, width / 4].
+// Integer division by a runtime value is a per-lane scalar loop on llvmpipe, so each
+// thread of im2col / relayout writes 16 consecutive columns (4 vec4), decomposing its
+// first column once and stepping the rest with carries.
+const RUN: u32 = 16u;
+
+// x (+ z): one run of 16 columns of one row of dst.
 @compute @workgroup_size(64, 1, 1)
 fn im2col(@builtin(global_invocation_id) gid: vec3<u32>) {
     let q = gid.x + gid.z * P.groups_x * 64u;
-    let w4 = P.width / 4u;
-    if (q >= P.rows * w4) {
+    let runs = (P.width + RUN - 1u) / RUN;
+    if (q >= P.rows * runs) {
         return;
     }
-    let i = q / w4;
-    let j0 = (q % w4) * 4u;
-    var v = vec4<f32>(0.0);
-    for (var t = 0u; t < 4u; t++) {
-        let j = j0 + t;
-        if (j < P.cols) {
+    let i = q / runs;
+    let j0 = (q % runs) * RUN;
+    let kk = P.kh * P.kw;
+    let plane = P.ho * P.wo;
+    // k = (ci, ky, kx) and pixel = (img, oy, ox); the column index steps one of them
+    var k = j0;
+    var pixel = i;
+    if (P.k_major != 0u) {
+        k = i;
+        pixel = j0;
+    }
+    var ci = k / kk;
+    var ky = (k % kk) / P.kw;
+    var kx = k % P.kw;
+    var img = pixel / plane;
+    var oy = (pixel % plane) / P.wo;
+    var ox = pixel % P.wo;
+    for (var v4 = 0u; v4 < RUN / 4u; v4++) {
+        let jv = j0 + v4 * 4u;
+        if (jv >= P.width) {
+            break;
+        }
+        var v = vec4<f32>(0.0);
+        for (var t = 0u; t < 4u; t++) {
+            if (jv + t < P.cols) {
+                v[t] = tap(ci, ky, kx, img, oy, ox);
+            }
             if (P.k_major != 0u) {
-                v[t] = image_at(i, j);
+                ox += 1u;
+                if (ox == P.wo) {
+                    ox = 0u;
+                    oy += 1u;
+                    if (oy == P.ho) {
+                        oy = 0u;
+                        img += 1u;
+                    }
+                }
             } else {
-                v[t] = image_at(j, i);
+                kx += 1u;
+                if (kx == P.kw) {
+                    kx = 0u;
+                    ky += 1u;
+                    if (ky == P.kh) {
+                        ky = 0u;
+                        ci += 1u;
+                    }
+                }
             }
         }
+        dst[(i * P.width + jv) / 4u] = v;
     }
-    dst[q] = v;
 }
 
 @compute @workgroup_size(64, 1, 1)
 fn relayout(@builtin(global_invocation_id) gid: vec3<u32>) {
     let q = gid.x + gid.z * P.groups_x * 64u;
-    let w4 = P.width / 4u;
-    if (q >= P.rows * w4) {
+    let runs = (P.width + RUN - 1u) / RUN;
+    if (q >= P.rows * runs) {
         return;
     }
-    let i = q / w4;
-    let j0 = (q % w4) * 4u;
+    let i = q / runs;
+    let j0 = (q % runs) * RUN;
     let ibase = (i / P.di) * P.si1 + (i % P.di) * P.si0;
-    var v = vec4<f32>(0.0);
-    for (var t = 0u; t < 4u; t++) {
-        let j = j0 + t;
-        if (j < P.cols) {
-            v[t] = src[ibase + (j / P.dj) * P.sj1 + (j % P.dj) * P.sj0];
-        }
-    }
-    dst[q] = v;
-}
-
-// x (+ z): one image-side element each; src is colgrad here.
-@compute @workgroup_size(64, 1, 1)
-fn col2im(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let e = gid.x + gid.z * P.groups_x * 64u;
-    let hw = P.h * P.w;
-    if (e >= P.n * P.c_in * hw) {
-        return;
-    }
-    let x = e % P.w;
-    let y = (e / P.w) % P.h;
-    let ci = (e / hw) % P.c_in;
-    let img = e / (hw * P.c_in);
-    let s = P.stride;
-    let plane = P.ho * P.wo;
-    var acc = 0.0;
-    for (var ky = (y + P.pad) % s; ky < P.kh; ky += s) {
-        let ty = i32(y + P.pad) - i32(ky);
-        if (ty < 0) {
+    var jq = j0 / P.dj;
+    var jr = j0 % P.dj;
+    for (var v4 = 0u; v4 < RUN / 4u; v4++) {
+        let jv = j0 + v4 * 4u;
+        if (jv >= P.width) {
             break;
         }
-        let oy = u32(ty) / s;
-        if (oy >= P.ho) {
-            continue;
-        }
-        for (var kx = (x + P.pad) % s; kx < P.kw; kx += s) {
-            let tx = i32(x + P.pad) - i32(kx);
-            if (tx < 0) {
-                break;
+        var v = vec4<f32>(0.0);
+        for (var t = 0u; t < 4u; t++) {
+            if (jv + t < P.cols) {
+                v[t] = src[ibase + jq * P.sj1 + jr * P.sj0];
             }
-            let ox = u32(tx) / s;
-            if (ox >= P.wo) {
-                continue;
+            jr += 1u;
+            if (jr == P.dj) {
+                jr = 0u;
+                jq += 1u;
             }
-            let k = (ci * P.kh + ky) * P.kw + kx;
-            acc += src[k * P.width + img * plane + oy * P.wo + ox];
         }
+        dst[(i * P.width + jv) / 4u] = v;
     }
+}
+
+// x (+ z): a run of 16 columns x of one image-side row (img, ci, y); src is colgrad.
+// The taps of (y, x) are ky = (y + p) % s + t·s with oy = (y + p) / s − t (x alike), so
+// the x phase and quotient step with a carry instead of dividing per element.
+@compute @workgroup_size(64, 1, 1)
+fn col2im(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let q = gid.x + gid.z * P.groups_x * 64u;
+    let runs = (P.w + RUN - 1u) / RUN;
+    let row = q / runs;
+    if (row >= P.n * P.c_in * P.h) {
+        return;
+    }
+    let x0 = (q % runs) * RUN;
+    let y = row % P.h;
+    let ci = (row / P.h) % P.c_in;
+    let img = row / (P.h * P.c_in);
+    let s = P.stride;
+    let plane = P.ho * P.wo;
+    let ky0 = (y + P.pad) % s;
+    let oy0 = (y + P.pad) / s;
+    var kx0 = (x0 + P.pad) % s;
+    var ox0 = (x0 + P.pad) / s;
+    var add = 0.0;
     if (P.has_bias != 0u) {
-        acc += bias[ci];
+        add = bias[ci];
     }
-    out[e] = acc;
+    let x1 = min(P.w, x0 + RUN);
+    for (var x = x0; x < x1; x++) {
+        var acc = 0.0;
+        var ky = ky0;
+        for (var ty = 0u; ty <= oy0 && ky < P.kh; ty++) {
+            let oy = oy0 - ty;
+            if (oy < P.ho) {
+                let rbase = ((ci * P.kh + ky) * P.kw) * P.width + img * plane + oy * P.wo;
+                var kx = kx0;
+                for (var tx = 0u; tx <= ox0 && kx < P.kw; tx++) {
+                    let ox = ox0 - tx;
+                    if (ox < P.wo) {
+                        acc += src[rbase + kx * P.width + ox];
+                    }
+                    kx += s;
+                }
+            }
+            ky += s;
+        }
+        out[row * P.w + x] = acc + add;
+        kx0 += 1u;
+        if (kx0 == s) {
+            kx0 = 0u;
+            ox0 += 1u;
+        }
+    }
 }

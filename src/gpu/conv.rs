@@ -212,6 +212,9 @@ impl LayoutParams {
     }
 }
 
+/// Columns each im2col / relayout / col2im thread writes (`RUN` in im2col.wgsl).
+const RUN: usize = 16;
+
 /// Launches a 64-wide 1-D layout kernel over `items` threads.
 fn launch_layout(ctx: &GpuContext, k: &Kernel, mut p: LayoutParams, items: usize, bindings: &[(u32, &GpuBuffer)]) {
     let (gx, gz) = split_groups(items.div_ceil(64));
@@ -228,7 +231,7 @@ fn im2col(ctx: &GpuContext, g: &ConvGeom, image: &GpuBuffer, k_major: bool, alig
     let col = ctx.scratch(rows * width);
     let mut p = LayoutParams::new(g, false, (rows, cols, width));
     p.k_major = k_major as u32;
-    launch_layout(ctx, &IM2COL, p, rows * width / 4, &[(1, image), (2, &col)]);
+    launch_layout(ctx, &IM2COL, p, rows * width.div_ceil(RUN), &[(1, image), (2, &col)]);
     (col, width)
 }
 
@@ -247,7 +250,7 @@ fn relayout(
     let mut p = LayoutParams::new(g, false, (rows, cols, width));
     (p.di, p.si1, p.si0) = (u(i.0), u(i.1), u(i.2));
     (p.dj, p.sj1, p.sj0) = (u(j.0), u(j.1), u(j.2));
-    launch_layout(ctx, &RELAYOUT, p, rows * width / 4, &[(1, src), (2, &dst)]);
+    launch_layout(ctx, &RELAYOUT, p, rows * width.div_ceil(RUN), &[(1, src), (2, &dst)]);
     dst
 }
 
@@ -303,7 +306,7 @@ fn gemm_backward_data(
     let dst = ctx.alloc(g.n * g.c_in * g.h * g.w);
     let p = LayoutParams::new(g, bias.is_some(), (0, 0, pp));
     let b = bias.unwrap_or(&colgrad);
-    launch_layout(ctx, &COL2IM, p, dst.len(), &[(1, &colgrad), (3, b), (4, &dst)]);
+    launch_layout(ctx, &COL2IM, p, g.n * g.c_in * g.h * g.w.div_ceil(RUN), &[(1, &colgrad), (3, b), (4, &dst)]);
     dst
 }
 
