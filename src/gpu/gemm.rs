@@ -120,7 +120,8 @@ pub fn gemm_into(
     (splits, chunk): (usize, usize),
     out: &GpuBuffer,
 ) {
-    assert!(d.mp % block.m_align() == 0 && d.np % block.n_align() == 0 && d.mp >= d.m && d.np >= d.n);
+    assert!(d.mp.is_multiple_of(block.m_align()) && d.np.is_multiple_of(block.n_align()));
+    assert!(d.mp >= d.m && d.np >= d.n);
     assert!(a.len() >= d.r * d.mp && b.len() >= d.r * d.np && splits * chunk >= d.r);
     let (np4, mp4) = (d.np / 4, d.mp / 4);
     let (gx, zt) = split_groups((d.np / block.n_align()).div_ceil(16));
