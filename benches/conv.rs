@@ -1,7 +1,10 @@
 //! Conv GFLOP/s on both backends, side by side in one run, at the model's layers
 //! (batch 64, base 64, 3×64×64): forward, input gradient, weight gradient.
-//! `cargo bench --bench conv [-- LAYER…]` (layer names: enc1 … enc4; default enc3,
-//! the 128→256 layer). GPU timings wait for the device before the clock stops.
+//! `cargo bench --bench conv [-- LAYER… [--direct]]` (layer names: enc1 … enc4; default
+//! enc3, the 128→256 layer). `--direct` adds rows for the implicit-GEMM / gather kernels
+//! (`gpu::conv::direct_*`, one timed run each) next to the default explicit-GEMM ones, so
+//! both are measured in the same conditions. GPU timings wait for the device before the
+//! clock stops.
 
 use loopgan::shape::{Conv2d, ConvGeom};
 use loopgan::{gpu, ops, Backend, Tensor};
@@ -42,6 +45,7 @@ fn time(backend: Backend, reps: usize, mut f: impl FnMut()) -> f64 {
 fn main() {
     let names: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     let names = if names.is_empty() { vec!["enc3".to_string()] } else { names };
+    let with_direct = std::env::args().any(|a| a == "--direct");
     let mut backends = vec![Backend::Cpu];
     match gpu::context() {
         Ok(ctx) => {
@@ -51,7 +55,7 @@ fn main() {
         Err(e) => println!("GPU skipped: {e}"),
     }
     println!("CPU: {} rayon threads", rayon::current_num_threads());
-    println!("{:<6} {:<4} {:<16} {:>10} {:>10}", "layer", "on", "direction", "ms", "GFLOP/s");
+    println!("{:<6} {:<10} {:<16} {:>10} {:>10}", "layer", "on", "direction", "ms", "GFLOP/s");
     for name in &names {
         let Some((xs, ws)) = layer(name) else {
             eprintln!("unknown layer {name}; use enc1..enc4");
@@ -71,9 +75,19 @@ fn main() {
             let dgrad = time(b, reps, || drop(ops::conv2d_grad_input(&xs, &w, &dy, &p).unwrap()));
             let wgrad = time(b, reps, || drop(ops::conv2d_grad_weight(&x, &dy, &ws, &p).unwrap()));
             for (dir, s) in [("forward", fwd), ("input grad", dgrad), ("weight grad", wgrad)] {
-                println!("{name:<6} {b:<4} {dir:<16} {:>10.2} {:>10.2}", s * 1e3, flops / s / 1e9);
+                println!("{name:<6} {b:<10} {dir:<16} {:>10.2} {:>10.2}", s * 1e3, flops / s / 1e9);
             }
             rates.push((b, flops / fwd / 1e9));
+            if b == Backend::Gpu && with_direct {
+                let ctx = gpu::context().unwrap();
+                let (xb, wb, dyb) = (x.gpu_buffer().unwrap(), w.gpu_buffer().unwrap(), dy.gpu_buffer().unwrap());
+                let fwd = time(b, 1, || drop(gpu::conv::direct_forward(ctx, &g, xb, wb, None)));
+                let dgrad = time(b, 1, || drop(gpu::conv::direct_backward_data(ctx, &g, dyb, wb, None)));
+                let wgrad = time(b, 1, || drop(gpu::conv::direct_backward_filter(ctx, &g, xb, dyb)));
+                for (dir, s) in [("forward", fwd), ("input grad", dgrad), ("weight grad", wgrad)] {
+                    println!("{name:<6} {:<10} {dir:<16} {:>10.2} {:>10.2}", "gpu-direct", s * 1e3, flops / s / 1e9);
+                }
+            }
         }
         if let [(_, c), (_, g)] = rates[..] {
             println!("{name}: forward GPU/CPU rate ratio {:.3}", g / c);

@@ -158,6 +158,70 @@ fn gemm_variants_match_direct_sum() {
     }
 }
 
+/// The implicit-GEMM / gather kernels (`LOOPGAN_CONV=direct`) agree with the default
+/// explicit-GEMM ones, which the tests above check against the CPU reference, on every
+/// primitive at awkward geometries (batch 1, odd sizes and channels, stride 2 padding 0,
+/// 1×1 spatial, stride 3) — both variants pass the same checks.
+#[test]
+fn direct_conv_kernels_match_gemm_ones() {
+    use loopgan::gpu::conv;
+    use loopgan::shape::ConvGeom;
+    if !gpu_available() {
+        return;
+    }
+    let ctx = loopgan::gpu::context().unwrap();
+    // (x shape, c_out, k, stride, padding)
+    let cases = [
+        ([1, 5, 9, 11], 7, 3, 2, 0),
+        ([2, 13, 9, 7], 19, 4, 2, 1),
+        ([3, 6, 1, 1], 9, 1, 1, 0),
+        ([2, 3, 11, 13], 6, 5, 3, 2),
+        ([2, 16, 8, 8], 32, 4, 2, 1),
+    ];
+    for (xs, c_out, k, s, p) in cases {
+        let g = ConvGeom::conv2d(&xs, &[c_out, xs[1], k, k], None, &Conv2d::new(s, p)).unwrap();
+        let vals = |n: usize, seed: usize| -> Vec<f32> {
+            (0..n).map(|i| ((i * 7919 + seed) % 97) as f32 / 48.0 - 1.0).collect()
+        };
+        let x = ctx.upload(&vals(g.image_shape().iter().product(), 1));
+        let w = ctx.upload(&vals(g.weight_shape().iter().product(), 2));
+        let dy = ctx.upload(&vals(g.out_shape().iter().product(), 3));
+        let bo = ctx.upload(&vals(g.c_out, 4));
+        let bi = ctx.upload(&vals(g.c_in, 5));
+        let pairs = [
+            ("forward", conv::forward(ctx, &g, &x, &w, Some(&bo)), conv::direct_forward(ctx, &g, &x, &w, Some(&bo))),
+            (
+                "backward_data",
+                conv::backward_data(ctx, &g, &dy, &w, Some(&bi)),
+                conv::direct_backward_data(ctx, &g, &dy, &w, Some(&bi)),
+            ),
+            (
+                "backward_filter",
+                conv::backward_filter(ctx, &g, &x, &dy),
+                conv::direct_backward_filter(ctx, &g, &x, &dy),
+            ),
+        ];
+        for (what, a, b) in pairs {
+            let (a, b) = (ctx.download(&a).unwrap(), ctx.download(&b).unwrap());
+            assert_eq!(a.len(), b.len());
+            let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let (i, err) = a.iter().zip(&b).map(|(p, q)| (p - q).abs()).enumerate().fold((0, 0.0f32), |w, (i, e)| {
+                if e > w.1 || e.is_nan() {
+                    (i, e)
+                } else {
+                    w
+                }
+            });
+            assert!(
+                err <= 1e-5 + 1e-4 * scale,
+                "{what} {g:?}: worst element {i}: {} vs {} (max |ref| {scale})",
+                a[i],
+                b[i]
+            );
+        }
+    }
+}
+
 fn bits(t: &Tensor) -> Vec<u32> {
     t.to_vec().unwrap().iter().map(|v| v.to_bits()).collect()
 }
