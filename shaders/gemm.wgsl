@@ -14,6 +14,7 @@
 // shared 2-core AVX2 host (benches/gemm.rs, GFLOP/s): linear.wgsl's scalar-load 4×4 0.37,
 // gemm_4x4 0.39, 8×4 0.46, 8×8 0.76, 16×8 1.0, 32×8 1.24, gemm_16x16 1.51; variants with
 // one column per invocation and rows shared by the workgroup (uniform loads) 0.17.
+// A 32×16 tile measured 1.31 against 16×16's 1.21 in another run: not worth padding m to 32.
 // So lavapipe gets gemm_16x16; gemm_4x4 (few registers) is for real GPUs, where a
 // workgroup-tiled variant would do better still. Entry names give m×n per thread.
 //
