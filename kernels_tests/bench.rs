@@ -7,17 +7,9 @@
 
 mod common;
 
+use common::{loopgan, text};
 use serde_json::Value;
 use std::collections::HashSet;
-use std::process::{Command, Output};
-
-fn loopgan(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_loopgan")).args(args).output().unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
-}
 
 /// A short growth check: lavapipe takes ~0.2 s for even this tiny model's step.
 const MEMORY_WARMUP: u64 = 2;

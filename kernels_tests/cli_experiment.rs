@@ -1,18 +1,12 @@
 //! `loopgan experiment` and `loopgan demo` end to end through the binary: the split,
 //! training, the evaluation of every method into one run folder, and their errors.
 
+mod common;
+
+use common::{loopgan, text};
 use loopgan::data::synth::{write, SynthConfig};
 use loopgan::place::report::Report;
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn loopgan(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_loopgan")).args(args).output().unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
-}
 
 fn p(path: &Path) -> &str {
     path.to_str().unwrap()

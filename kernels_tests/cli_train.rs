@@ -1,17 +1,12 @@
 //! `loopgan train / translate / features` end to end through the binary: the run
 //! folder, resuming, guardrails and their messages, and the inference outputs.
 
+mod common;
+
+use common::{loopgan, text};
 use loopgan::data::synth::{write, SynthConfig};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-
-fn loopgan(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_loopgan")).args(args).output().unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
-}
 
 fn p(path: &Path) -> &str {
     path.to_str().unwrap()

@@ -48,3 +48,13 @@ pub fn check_cases(cases: &[(String, OpCase)], backend: Backend) -> Vec<Row> {
 pub fn cases_of(op: &str, batch: usize) -> Vec<(String, OpCase)> {
     audit::kernel_cases(batch).into_iter().filter(|(_, c)| c.op_name() == op).collect()
 }
+
+/// Runs the `loopgan` binary with `args` and waits for it.
+pub fn loopgan(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_loopgan")).args(args).output().unwrap()
+}
+
+/// A finished command's stdout and stderr together, for assertion messages.
+pub fn text(o: &std::process::Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
