@@ -215,7 +215,7 @@ fn batch_norm2d_large_mean_keeps_variance() {
 
 #[test]
 fn conv_results_do_not_depend_on_the_thread_count() {
-    // 100 images of 3×19×13 (two groups of images, 86 + 14), stride 2, padding 0
+    // 100 images of 3×19×13 (ten groups of images, the last short), stride 2, padding 0
     let g = ConvGeom::conv2d(&[100, 3, 19, 13], &[5, 3, 4, 3], None, &loopgan::shape::Conv2d::new(2, 0)).unwrap();
     let fill = |len: usize, seed: usize| -> Vec<f32> {
         (0..len).map(|i| ((i * 7919 + seed) % 101) as f32 / 50.0 - 1.0).collect()

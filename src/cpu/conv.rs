@@ -5,15 +5,17 @@
 //! (`group · ho · wo`) are laid side by side, so each primitive is a few large GEMMs
 //! instead of one small GEMM per image: the deep layers have only 4×4 or 8×8 output
 //! pixels, where per-image GEMMs are memory-bound (the weights are repacked for every
-//! image). The group size depends only on the geometry, and each output element's
-//! sum runs in a fixed order, so results do not depend on the thread count.
+//! image), while large layers run groups in parallel with one thread per GEMM. The
+//! group size depends only on the geometry, and each output element's sum runs in a
+//! fixed order, so results do not depend on the thread count.
 
 use super::gemm::{sgemm, Mat};
 use crate::shape::ConvGeom;
 use rayon::prelude::*;
 
-/// Columns per GEMM the group size aims for.
-const TARGET_COLUMNS: usize = 4096;
+/// Columns per GEMM the group size aims for: enough for the gemm crate to run at speed,
+/// few enough that a group's im2col buffer stays near the caches.
+const TARGET_COLUMNS: usize = 512;
 /// Largest im2col buffer, in floats (64 MiB).
 const MAX_COL_FLOATS: usize = 16 << 20;
 
@@ -23,6 +25,20 @@ fn group_size(g: &ConvGeom) -> usize {
     let by_columns = TARGET_COLUMNS.div_ceil(p);
     let by_memory = (MAX_COL_FLOATS / (g.k() * p).max(1)).max(1);
     by_columns.min(by_memory).clamp(1, g.n.max(1))
+}
+
+/// Runs `f(first_image, count, out_chunk, gemm_threads)` for each group of `size` images,
+/// whose results fill `per_image` values each of `out`: groups in parallel with
+/// single-threaded GEMMs when there are enough of them, else one after the other with
+/// multi-threaded GEMMs.
+fn for_groups(size: usize, out: &mut [f32], per_image: usize, f: impl Fn(usize, usize, &mut [f32], usize) + Sync) {
+    let threads = rayon::current_num_threads();
+    let chunk = size * per_image;
+    if out.len().div_ceil(chunk.max(1)) >= threads {
+        out.par_chunks_mut(chunk).enumerate().for_each(|(i, o)| f(i * size, o.len() / per_image, o, 1));
+    } else {
+        out.chunks_mut(chunk).enumerate().for_each(|(i, o)| f(i * size, o.len() / per_image, o, threads));
+    }
 }
 
 /// Unrolls images `[count, c_in, h, w]` into `col: [c_in·kh·kw, count·ho·wo]` (zeros at
@@ -98,13 +114,6 @@ fn to_image_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]) 
     });
 }
 
-/// The groups of images: `(first image, count)`.
-fn groups(g: &ConvGeom) -> impl Iterator<Item = (usize, usize)> {
-    let size = group_size(g);
-    let n = g.n;
-    (0..n).step_by(size).map(move |s| (s, size.min(n - s)))
-}
-
 /// Adds `bias[c]` to every `[.., c, plane]` of `x: [n, c, plane]`.
 fn add_bias(x: &mut [f32], bias: &[f32], plane: usize) {
     let c = bias.len();
@@ -118,16 +127,17 @@ fn add_bias(x: &mut [f32], bias: &[f32], plane: usize) {
 /// bias `[c_out]` → out `[n, c_out, ho, wo]`.
 pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let (k, p, img_len) = (g.k(), g.ho * g.wo, g.c_in * g.h * g.w);
-    let threads = rayon::current_num_threads();
     let mut out = vec![0.0f32; g.n * g.c_out * p];
-    let size = group_size(g);
-    let (mut col, mut y) = (vec![0.0f32; k * size * p], vec![0.0f32; g.c_out * size * p]);
-    for (start, count) in groups(g) {
-        let cols = count * p;
-        im2col(g, &image[start * img_len..][..count * img_len], count, &mut col[..k * cols]);
-        sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col[..k * cols]), &mut y[..g.c_out * cols], false, threads);
-        to_image_major(&y[..g.c_out * cols], count, g.c_out, p, &mut out[start * g.c_out * p..][..count * g.c_out * p]);
+    if out.is_empty() {
+        return out;
     }
+    for_groups(group_size(g), &mut out, g.c_out * p, |start, count, o, threads| {
+        let cols = count * p;
+        let (mut col, mut y) = (vec![0.0f32; k * cols], vec![0.0f32; g.c_out * cols]);
+        im2col(g, &image[start * img_len..][..count * img_len], count, &mut col);
+        sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col), &mut y, false, threads);
+        to_image_major(&y, count, g.c_out, p, o);
+    });
     if let Some(b) = bias {
         add_bias(&mut out, b, p);
     }
@@ -139,17 +149,17 @@ pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>
 /// `[c_in]` → image-side tensor `[n, c_in, h, w]`.
 pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let (k, p, plane) = (g.k(), g.ho * g.wo, g.h * g.w);
-    let threads = rayon::current_num_threads();
     let mut image = vec![0.0f32; g.n * g.c_in * plane];
-    let size = group_size(g);
-    let (mut col, mut y) = (vec![0.0f32; k * size * p], vec![0.0f32; g.c_out * size * p]);
-    for (start, count) in groups(g) {
-        let cols = count * p;
-        let src = &out[start * g.c_out * p..][..count * g.c_out * p];
-        to_channel_major(src, count, g.c_out, p, &mut y[..g.c_out * cols]);
-        sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(&y[..g.c_out * cols]), &mut col[..k * cols], false, threads);
-        col2im(g, &col[..k * cols], count, &mut image[start * g.c_in * plane..][..count * g.c_in * plane]);
+    if image.is_empty() {
+        return image;
     }
+    for_groups(group_size(g), &mut image, g.c_in * plane, |start, count, img, threads| {
+        let cols = count * p;
+        let (mut col, mut y) = (vec![0.0f32; k * cols], vec![0.0f32; g.c_out * cols]);
+        to_channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p, &mut y);
+        sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(&y), &mut col, false, threads);
+        col2im(g, &col, count, img);
+    });
     if let Some(b) = bias {
         add_bias(&mut image, b, plane);
     }
@@ -161,18 +171,29 @@ pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f
 /// into the result in order.
 pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
     let (k, p, img_len) = (g.k(), g.ho * g.wo, g.c_in * g.h * g.w);
-    let threads = rayon::current_num_threads();
-    let mut dw = vec![0.0f32; g.c_out * k];
     let size = group_size(g);
-    let (mut col, mut y) = (vec![0.0f32; k * size * p], vec![0.0f32; g.c_out * size * p]);
-    for (start, count) in groups(g) {
+    let starts: Vec<usize> = (0..g.n).step_by(size).collect();
+    let threads = rayon::current_num_threads();
+    let gemm_threads = if starts.len() >= threads { 1 } else { threads };
+    let partial = |&start: &usize| {
+        let count = size.min(g.n - start);
         let cols = count * p;
-        im2col(g, &image[start * img_len..][..count * img_len], count, &mut col[..k * cols]);
-        let src = &out[start * g.c_out * p..][..count * g.c_out * p];
-        to_channel_major(src, count, g.c_out, p, &mut y[..g.c_out * cols]);
-        sgemm((g.c_out, k, cols), Mat::n(&y[..g.c_out * cols]), Mat::t(&col[..k * cols]), &mut dw, true, threads);
+        let (mut col, mut y) = (vec![0.0f32; k * cols], vec![0.0f32; g.c_out * cols]);
+        im2col(g, &image[start * img_len..][..count * img_len], count, &mut col);
+        to_channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p, &mut y);
+        let mut dw = vec![0.0f32; g.c_out * k];
+        sgemm((g.c_out, k, cols), Mat::n(&y), Mat::t(&col), &mut dw, false, gemm_threads);
+        dw
+    };
+    let partials: Vec<Vec<f32>> =
+        if gemm_threads == 1 { starts.par_iter().map(partial).collect() } else { starts.iter().map(partial).collect() };
+    // the groups' partial sums are added in order, whatever ran them
+    let mut iter = partials.into_iter();
+    let mut total = iter.next().unwrap_or_else(|| vec![0.0; g.c_out * k]);
+    for part in iter {
+        total.iter_mut().zip(&part).for_each(|(t, v)| *t += v);
     }
-    dw
+    total
 }
 
 /// Per-channel sums of `x: [n, c, plane]` → `[c]` (bias gradients), accumulated in f64.
