@@ -94,6 +94,8 @@ fn demo_runs_end_to_end_on_the_synthetic_route() {
         assert!(out.join(f).exists(), "{f} missing");
     }
     assert!(text(&o).contains("R@1 by sequence length"), "{}", text(&o));
+    // 0.05 nominal minutes at 250 steps a minute
+    assert!(text(&o).contains("trained steps 0..13 "), "{}", text(&o));
     // a second demo into the same folder refuses instead of overwriting the run
     let o = loopgan(&["demo", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
     assert!(!o.status.success() && text(&o).contains("already holds a demo run"), "{}", text(&o));

@@ -198,7 +198,8 @@ enum Cmd {
         out: PathBuf,
         #[arg(long, value_enum, default_value = "auto")]
         backend: PlaceBackend,
-        /// Minutes of training (the whole demo takes about a minute more).
+        /// Length of training in nominal minutes: 250 steps each, about a minute on a busy
+        /// 2-core machine (a fixed step count, so the CPU backend's report is the same everywhere).
         #[arg(long, default_value_t = loopgan::experiment::demo::MINUTES)]
         minutes: f64,
     },
@@ -556,8 +557,8 @@ fn run_experiment(e: &experiment::Experiment) -> anyhow::Result<()> {
     let t = std::time::Instant::now();
     eprintln!("evaluating every method on the test frames {}:{}", e.split.test.first, e.split.test.last);
     let o = experiment::evaluate(e)?;
-    print_outcome(&o.eval, t);
-    println!("\n{}", experiment::headline(&o.eval.report));
+    print_outcome(&o, t);
+    println!("\n{}", experiment::headline(&o.report));
     println!("report: {}", e.train.out.join("report.md").display());
     Ok(())
 }
@@ -579,7 +580,7 @@ fn main() -> anyhow::Result<()> {
         }
         Cmd::Demo { out, backend, minutes } => {
             let backend = resolve(backend)?;
-            let e = experiment::demo::prepare(&out, backend, minutes_to_duration(minutes)?)?;
+            let e = experiment::demo::prepare(&out, backend, minutes)?;
             eprintln!("synthetic route in {}; split: {}", out.join("route").display(), e.split.describe());
             run_experiment(&e)
         }

@@ -9,10 +9,15 @@ use crate::error::{Error, Result};
 use crate::tensor::Backend;
 use crate::train::session::{Settings, TrainSpec};
 use std::path::Path;
-use std::time::Duration;
 
-/// Default minutes of training.
-pub const MINUTES: f64 = 7.0;
+/// Default length of training, in nominal minutes (see [`STEPS_PER_MINUTE`]).
+pub const MINUTES: f64 = 6.0;
+
+/// Training steps per nominal minute. The demo trains a fixed number of steps, not for a
+/// wall-clock time, so on the CPU backend (which is deterministic) every machine gets the
+/// same model and the same report; 250 steps take about a minute on a busy 2-core machine
+/// and about 40 s on an idle one.
+pub const STEPS_PER_MINUTE: f64 = 250.0;
 
 /// The route: 500 test frames, then 1000 summer and 1000 winter training frames.
 pub const ROUTE: SynthConfig = SynthConfig { frames: 2500, width: 64, height: 32, channels: 1, seed: 1 };
@@ -25,8 +30,12 @@ pub const SPLIT: Split = Split {
 };
 
 /// Renders the route into `out/route` and describes the experiment: a base-16 model
-/// (features 256) at the route's 64×32 grey, trained for `minutes` on `backend`.
-pub fn prepare(out: &Path, backend: Backend, minutes: Duration) -> Result<Experiment> {
+/// (features 256) at the route's 64×32 grey, trained for `minutes` × [`STEPS_PER_MINUTE`]
+/// steps on `backend`.
+pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment> {
+    if !(minutes.is_finite() && minutes > 0.0) {
+        return Err(Error::Invalid(format!("--minutes must be a positive number of minutes, got {minutes}")));
+    }
     if out.join("checkpoint.safetensors").exists() {
         return Err(Error::File {
             path: out.display().to_string(),
@@ -43,7 +52,7 @@ pub fn prepare(out: &Path, backend: Backend, minutes: Duration) -> Result<Experi
         channels: Some(ROUTE.channels),
         base_channels: 16,
         feature_dim: 256,
-        steps: u64::MAX,
+        steps: (minutes * STEPS_PER_MINUTE).round().max(1.0) as u64,
         settings: Settings { batch: Some(16), cycle_weight: Some(10.0), ..Settings::default() },
         init: None,
         resume: false,
@@ -53,7 +62,7 @@ pub fn prepare(out: &Path, backend: Backend, minutes: Duration) -> Result<Experi
         skip_bad: false,
         sample_every: 250,
         checkpoint_every: 250,
-        time_limit: Some(minutes),
+        time_limit: None,
     };
     Ok(Experiment { train, split: SPLIT, seqs: vec![1, 5, 10, 20], ds: vec![5, 10, 20], tolerance: 1 })
 }

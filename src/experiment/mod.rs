@@ -72,18 +72,12 @@ impl Experiment {
     }
 }
 
-/// What [`evaluate`] produced.
-pub struct Evaluated {
-    pub eval: Outcome,
-}
-
 /// Evaluates every method with the run's checkpoint (after training) and writes the
 /// report, the figures and `translations.png` into the run folder.
-pub fn evaluate(e: &Experiment) -> Result<Evaluated> {
+pub fn evaluate(e: &Experiment) -> Result<Outcome> {
     let mut eval = crate::place::gan::run(&e.checkpoint(), &e.eval_config())?;
-    let grid = figures::translation_grid(e)?;
-    eval.files.push(grid);
-    Ok(Evaluated { eval })
+    eval.files.push(figures::translation_grid(e)?);
+    Ok(eval)
 }
 
 fn r1(report: &Report, method: &str, seq: usize) -> Option<f64> {
