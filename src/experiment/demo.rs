@@ -14,9 +14,9 @@ use std::path::Path;
 pub const MINUTES: f64 = 6.0;
 
 /// Training steps per nominal minute. The demo trains a fixed number of steps, not for a
-/// wall-clock time, so on the CPU backend (which is deterministic) every machine gets the
-/// same model and the same report; 250 steps take about a minute on a busy 2-core machine
-/// and about 40 s on an idle one.
+/// wall-clock time, so the CPU backend (deterministic) gives the same model and report on
+/// every run, however busy the machine; 250 steps take about a minute on a busy 2-core
+/// machine and about 40 s on an idle one.
 pub const STEPS_PER_MINUTE: f64 = 250.0;
 
 /// The route: 500 test frames, then 1000 summer and 1000 winter training frames.
