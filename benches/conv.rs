@@ -8,7 +8,6 @@
 
 use loopgan::shape::{Conv2d, ConvGeom};
 use loopgan::{gpu, ops, Backend, Tensor};
-use std::time::Instant;
 
 fn layer(name: &str) -> Option<(Vec<usize>, Vec<usize>)> {
     let (ci, co, h) = match name {
@@ -21,25 +20,13 @@ fn layer(name: &str) -> Option<(Vec<usize>, Vec<usize>)> {
     Some((vec![64, ci, h, h], vec![co, ci, 4, 4]))
 }
 
-/// Median seconds of `reps` runs of `f` after one warm-up.
+/// Median seconds of `reps` runs of `f` after one warm-up, waiting for the device.
 fn time(backend: Backend, reps: usize, mut f: impl FnMut()) -> f64 {
-    let sync = || {
-        if backend == Backend::Gpu {
-            gpu::context().unwrap().sync().unwrap();
-        }
-    };
-    f();
-    sync();
-    let mut v: Vec<f64> = (0..reps)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            sync();
-            t.elapsed().as_secs_f64()
-        })
-        .collect();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    loopgan::bench::timing::median_seconds(backend, reps, || {
+        f();
+        Ok(())
+    })
+    .unwrap()
 }
 
 fn main() {

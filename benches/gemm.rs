@@ -4,22 +4,15 @@
 //! Timings wait for the device before the clock stops.
 
 use loopgan::gpu::{self, gemm};
-use std::time::Instant;
+use loopgan::Backend;
 
-/// Median seconds of `reps` runs of `f` after one warm-up.
-fn time(ctx: &gpu::GpuContext, reps: usize, mut f: impl FnMut()) -> f64 {
-    f();
-    ctx.sync().unwrap();
-    let mut v: Vec<f64> = (0..reps)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            ctx.sync().unwrap();
-            t.elapsed().as_secs_f64()
-        })
-        .collect();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+/// Median seconds of `reps` runs of `f` after one warm-up, waiting for the device.
+fn time(reps: usize, mut f: impl FnMut()) -> f64 {
+    loopgan::bench::timing::median_seconds(Backend::Gpu, reps, || {
+        f();
+        Ok(())
+    })
+    .unwrap()
 }
 
 fn main() {
@@ -42,9 +35,9 @@ fn main() {
         ("gemm.wgsl 16x16 vec4", gemm::Block::B16x16),
     ];
     for (name, block) in blocks {
-        let s = time(ctx, 3, || drop(gemm::gemm(ctx, block, d, &a, &b)));
+        let s = time(3, || drop(gemm::gemm(ctx, block, d, &a, &b)));
         println!("{name:<28} {n}^3 {:>9.2} ms {:>8.2} GFLOP/s", s * 1e3, flops / s / 1e9);
     }
-    let s = time(ctx, 3, || drop(gpu::linear::forward(ctx, &a, &b, None, n, n, n)));
+    let s = time(3, || drop(gpu::linear::forward(ctx, &a, &b, None, n, n, n)));
     println!("{:<28} {n}^3 {:>9.2} ms {:>8.2} GFLOP/s", "linear.wgsl 4x4 scalar", s * 1e3, flops / s / 1e9);
 }

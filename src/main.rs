@@ -539,12 +539,9 @@ fn train(spec: TrainSpec) -> anyhow::Result<session::Summary> {
     Ok(summary)
 }
 
-/// `--minutes M` as a duration; refuses what is not a positive finite number.
+/// `--minutes M` as a duration (checked by [`experiment::check_minutes`]).
 fn minutes_to_duration(minutes: f64) -> anyhow::Result<std::time::Duration> {
-    if !(minutes.is_finite() && minutes > 0.0) {
-        bail!("--minutes must be a positive number of minutes, got {minutes}");
-    }
-    Ok(std::time::Duration::from_secs_f64(minutes * 60.0))
+    Ok(std::time::Duration::from_secs_f64(experiment::check_minutes(minutes)? * 60.0))
 }
 
 /// Trains, then (unless interrupted) evaluates every method and prints the headline table.

@@ -171,29 +171,28 @@ pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f
 /// into the result in order.
 pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
     let (k, p, img_len) = (g.k(), g.ho * g.wo, g.c_in * g.h * g.w);
-    let size = group_size(g);
-    let starts: Vec<usize> = (0..g.n).step_by(size).collect();
-    let threads = rayon::current_num_threads();
-    let gemm_threads = if starts.len() >= threads { 1 } else { threads };
-    let partial = |&start: &usize| {
+    let (size, dw_len) = (group_size(g), g.c_out * k);
+    // one partial weight gradient per group, each group run as a "group" of one partial
+    let mut partials = vec![0.0f32; g.n.div_ceil(size) * dw_len];
+    if partials.is_empty() {
+        return vec![0.0; dw_len];
+    }
+    for_groups(1, &mut partials, dw_len, |group, _, dw, threads| {
+        let start = group * size;
         let count = size.min(g.n - start);
         let cols = count * p;
         let (mut col, mut y) = (vec![0.0f32; k * cols], vec![0.0f32; g.c_out * cols]);
         im2col(g, &image[start * img_len..][..count * img_len], count, &mut col);
         to_channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p, &mut y);
-        let mut dw = vec![0.0f32; g.c_out * k];
-        sgemm((g.c_out, k, cols), Mat::n(&y), Mat::t(&col), &mut dw, false, gemm_threads);
-        dw
-    };
-    let partials: Vec<Vec<f32>> =
-        if gemm_threads == 1 { starts.par_iter().map(partial).collect() } else { starts.iter().map(partial).collect() };
+        sgemm((g.c_out, k, cols), Mat::n(&y), Mat::t(&col), dw, false, threads);
+    });
     // the groups' partial sums are added in order, whatever ran them
-    let mut iter = partials.into_iter();
-    let mut total = iter.next().unwrap_or_else(|| vec![0.0; g.c_out * k]);
-    for part in iter {
-        total.iter_mut().zip(&part).for_each(|(t, v)| *t += v);
+    let (total, rest) = partials.split_at_mut(dw_len);
+    for part in rest.chunks(dw_len) {
+        total.iter_mut().zip(part).for_each(|(t, v)| *t += v);
     }
-    total
+    partials.truncate(dw_len);
+    partials
 }
 
 /// Per-channel sums of `x: [n, c, plane]` → `[c]` (bias gradients), accumulated in f64.

@@ -33,9 +33,7 @@ pub const SPLIT: Split = Split {
 /// (features 256) at the route's 64×32 grey, trained for `minutes` × [`STEPS_PER_MINUTE`]
 /// steps on `backend`.
 pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment> {
-    if !(minutes.is_finite() && minutes > 0.0) {
-        return Err(Error::Invalid(format!("--minutes must be a positive number of minutes, got {minutes}")));
-    }
+    let minutes = super::check_minutes(minutes)?;
     if out.join("checkpoint.safetensors").exists() {
         return Err(Error::File {
             path: out.display().to_string(),

@@ -49,6 +49,15 @@ pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 3
     Ok(split)
 }
 
+/// A `--minutes` value: refuses what is not a positive, finite number of minutes.
+pub fn check_minutes(minutes: f64) -> Result<f64> {
+    if minutes.is_finite() && minutes > 0.0 {
+        Ok(minutes)
+    } else {
+        Err(Error::Invalid(format!("--minutes must be a positive number of minutes, got {minutes}")))
+    }
+}
+
 impl Experiment {
     /// The evaluation's settings: winter queries against summer references on the test frames,
     /// written into the run folder.
