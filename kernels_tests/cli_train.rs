@@ -211,3 +211,89 @@ fn ctrl_c_writes_a_checkpoint() {
     let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
     assert_eq!(ck.step as usize, rows(), "the checkpoint holds every step in losses.csv");
 }
+
+#[test]
+fn training_options_are_recorded_resumed_and_validated() {
+    let tmp = tempfile::tempdir().unwrap();
+    write(&SynthConfig { frames: 40, width: 64, height: 32, channels: 1, seed: 3 }, tmp.path()).unwrap();
+    let (a, b) = (tmp.path().join("summer"), tmp.path().join("winter"));
+    let run = tmp.path().join("run");
+    let opts = [
+        "--recipe",
+        "paper",
+        "--base-channels",
+        "4",
+        "--feature-dim",
+        "8",
+        "--batch",
+        "4",
+        "--gan-loss",
+        "lsgan",
+        "--d-lr",
+        "1e-4",
+        "--identity-weight",
+        "0.5",
+        "--pool",
+        "3",
+        "--val",
+        "1:40",
+        "--eval-every",
+        "2",
+        "--steps",
+        "4",
+    ];
+    let o = train(&a, &b, &run, &opts);
+    assert!(o.status.success(), "{}", text(&o));
+    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
+    // no --size or --channels: the model follows the frames (64×32 grey)
+    assert_eq!((ck.config["image_channels"].as_u64(), ck.config["image_width"].as_u64()), (Some(1), Some(64)));
+    assert_eq!(ck.config["image_height"], 32);
+    for (k, v) in [("recipe", "paper"), ("gan_loss", "lsgan"), ("recon", "mse"), ("val", "1:40")] {
+        assert_eq!(ck.config[k], v, "config key {k}: {}", ck.config);
+    }
+    assert!((ck.config["d_lr"].as_f64().unwrap() - 1e-4).abs() < 1e-9 && ck.config["lr"].as_f64() != Some(1e-4));
+    assert_eq!((ck.config["identity_weight"].as_f64(), ck.config["pool"].as_u64()), (Some(0.5), Some(3)));
+    let losses = std::fs::read_to_string(run.join("losses.csv")).unwrap();
+    let last: Vec<f64> = losses.lines().last().unwrap().split(',').map(|c| c.parse().unwrap()).collect();
+    assert!(losses.starts_with("step,") && losses.lines().next().unwrap().ends_with(",identity"), "{losses}");
+    assert!(last[9] > 0.0, "the identity term is logged: {losses}");
+
+    // val.csv: one row per evaluation; best.safetensors holds the best of them
+    let val = |run: &Path| -> Vec<(u64, f64)> {
+        let t = std::fs::read_to_string(run.join("val.csv")).unwrap();
+        assert!(t.starts_with("step,score,pixel-generated@1,"), "{t}");
+        t.lines()
+            .skip(1)
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .map(|c| (c[0].parse().unwrap(), c[1].parse().unwrap()))
+            .collect()
+    };
+    let rows = val(&run);
+    assert_eq!(rows.iter().map(|r| r.0).collect::<Vec<_>>(), [2, 4]);
+    assert!(run.join("val.png").exists());
+    let best = loopgan::nn::checkpoint::load(&run.join("best.safetensors")).unwrap();
+    let top = rows.iter().cloned().fold((0, -1.0), |m, r| if r.1 > m.1 { r } else { m });
+    assert_eq!(best.step, top.0, "best.safetensors is the first row with the best score: {rows:?}");
+    assert!((best.config["val_score"].as_f64().unwrap() - top.1).abs() < 1e-4);
+    assert_eq!(best.config["val_step"].as_u64(), Some(top.0));
+
+    // resuming keeps every setting; a different --val is refused
+    let o = train(&a, &b, &run, &["--resume", "--steps", "6", "--val", "1:30"]);
+    assert!(!o.status.success() && text(&o).contains("--val 1:40"), "{}", text(&o));
+    let o = train(&a, &b, &run, &["--resume", "--steps", "6", "--val", "1:40", "--eval-every", "2"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
+    assert_eq!((ck.step, ck.config["gan_loss"].as_str(), ck.config["pool"].as_u64()), (6, Some("lsgan"), Some(3)));
+    assert_eq!(val(&run).iter().map(|r| r.0).collect::<Vec<_>>(), [2, 4, 6]);
+
+    // unknown names are refused by the CLI with the valid ones
+    let o = train(&a, &b, &tmp.path().join("r2"), &["--gan-loss", "wgan", "--steps", "1"]);
+    assert!(!o.status.success() && text(&o).contains("lsgan"), "{}", text(&o));
+    let o = train(
+        &a,
+        &b,
+        &tmp.path().join("r3"),
+        &["--val", "1:8", "--steps", "1", "--batch", "4", "--base-channels", "4"],
+    );
+    assert!(!o.status.success() && text(&o).contains("at least 12"), "{}", text(&o));
+}

@@ -152,6 +152,10 @@ enum Cmd {
         /// Frames of B only (overrides --frames).
         #[arg(long)]
         frames_b: Option<FrameRange>,
+        /// Validation frame pairs FIRST:LAST (A and B must then be frame-aligned): evaluated every
+        /// --eval-every steps into val.csv, the best kept as best.safetensors.
+        #[arg(long)]
+        val: Option<FrameRange>,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -172,6 +176,10 @@ enum Cmd {
         /// Winter frames to train on (default: the last three eighths).
         #[arg(long)]
         train_b: Option<FrameRange>,
+        /// Frame pairs the checkpoint is chosen on, disjoint from the test (default: the first
+        /// third of --train-a, whose winter frames are never trained on).
+        #[arg(long)]
+        val: Option<FrameRange>,
         /// Total steps of the run (a resumed run continues up to this count).
         #[arg(long, default_value_t = 1000)]
         steps: u64,
@@ -311,31 +319,52 @@ impl PlaceArgs {
 /// The model and training settings `train` and `experiment` share.
 #[derive(clap::Args)]
 struct RunArgs {
-    /// Model image size WIDTHxHEIGHT, multiples of 16 (default 64x64, or the checkpoint's).
+    /// A named set of defaults for every setting below: loopgan (the project's best on real
+    /// frames) or paper (Latif et al.'s DiscoGAN recipe); flags override it.
+    #[arg(long, value_enum)]
+    recipe: Option<RecipeArg>,
+    /// Model image size WIDTHxHEIGHT, multiples of 16 (default: the frames' size, or the checkpoint's).
     #[arg(long, value_parser = parse_size)]
     size: Option<(usize, usize)>,
-    /// 1 (grey) or 3 (colour) (default 3, or the checkpoint's).
+    /// 1 (grey) or 3 (colour) (default: grey for grey frames, or the checkpoint's).
     #[arg(long)]
     channels: Option<usize>,
-    #[arg(long, default_value_t = 64)]
-    base_channels: usize,
-    #[arg(long, default_value_t = 512)]
-    feature_dim: usize,
-    /// Images per domain per step (default 64, or the resumed run's).
+    /// w: channel counts w, 2w, 4w, 8w (default: the recipe's, or the checkpoint's).
+    #[arg(long)]
+    base_channels: Option<usize>,
+    /// F: the descriptor length (default: the recipe's, or the checkpoint's).
+    #[arg(long)]
+    feature_dim: Option<usize>,
+    /// Images per domain per step (default: the recipe's, or the resumed run's).
     #[arg(long)]
     batch: Option<usize>,
-    /// Learning rate (default 2e-4, or the resumed run's).
+    /// Learning rate (of both networks unless --d-lr is given; default 2e-4, or the resumed run's).
     #[arg(long)]
     lr: Option<f32>,
+    /// The discriminators' learning rate (default: --lr).
+    #[arg(long)]
+    d_lr: Option<f32>,
     /// adam (β 0.5/0.999, ε 1e-8) or sgd (default adam, or the resumed run's).
     #[arg(long, value_enum)]
     optimizer: Option<OptimizerArg>,
     /// L2 weight decay added to the gradients (default 0, or the resumed run's).
     #[arg(long)]
     weight_decay: Option<f32>,
-    /// λ, the weight of the cycle-consistency terms (default 1, or the resumed run's).
+    /// The adversarial loss: bce (the paper's) or lsgan (least squares).
+    #[arg(long, value_enum)]
+    gan_loss: Option<GanLossArg>,
+    /// λ, the weight of the cycle-consistency terms (default: the recipe's, or the resumed run's).
     #[arg(long)]
     cycle_weight: Option<f32>,
+    /// The distance of the cycle (and identity) terms: mse (the paper's) or l1.
+    #[arg(long, value_enum)]
+    cycle_loss: Option<ReconArg>,
+    /// Weight of the identity terms |g_ab(b) − b| + |g_ba(a) − a| (0: off).
+    #[arg(long)]
+    identity_weight: Option<f32>,
+    /// Past fakes the discriminators also see (CycleGAN's image pool uses 50; 0: off).
+    #[arg(long)]
+    pool: Option<usize>,
     /// Start from this checkpoint's weights (its config decides the model).
     #[arg(long)]
     init: Option<PathBuf>,
@@ -355,6 +384,9 @@ struct RunArgs {
     /// The checkpoint and losses.png every this many steps (0: only at the end).
     #[arg(long, default_value_t = 100)]
     checkpoint_every: u64,
+    /// Evaluate on the validation frames every this many steps (and at the end; 0: only at the end).
+    #[arg(long, default_value_t = 250)]
+    eval_every: u64,
 }
 
 impl RunArgs {
@@ -364,17 +396,24 @@ impl RunArgs {
         (a, b, out): (PathBuf, PathBuf, PathBuf),
         steps: u64,
         frames: [Option<FrameRange>; 2],
+        val: Option<FrameRange>,
     ) -> anyhow::Result<TrainSpec> {
         let RunArgs {
+            recipe,
             size,
             channels,
             base_channels,
             feature_dim,
             batch,
             lr,
+            d_lr,
             optimizer,
             weight_decay,
+            gan_loss,
             cycle_weight,
+            cycle_loss,
+            identity_weight,
+            pool,
             init,
             resume,
             backend,
@@ -382,14 +421,37 @@ impl RunArgs {
             skip_bad,
             sample_every,
             checkpoint_every,
+            eval_every,
         } = self;
         if init.is_some() && resume {
             bail!("--init and --resume exclude each other: --resume continues the run in --out");
         }
-        let optimizer = optimizer.map(|o| match o {
-            OptimizerArg::Adam => "adam",
-            OptimizerArg::Sgd => "sgd",
-        });
+        let settings = Settings {
+            recipe: recipe.map(|r| match r {
+                RecipeArg::Loopgan => "loopgan",
+                RecipeArg::Paper => "paper",
+            }),
+            batch,
+            optimizer: optimizer.map(|o| match o {
+                OptimizerArg::Adam => "adam",
+                OptimizerArg::Sgd => "sgd",
+            }),
+            lr,
+            d_lr,
+            weight_decay,
+            gan_loss: gan_loss.map(|g| match g {
+                GanLossArg::Bce => "bce",
+                GanLossArg::Lsgan => "lsgan",
+            }),
+            cycle_weight,
+            recon: cycle_loss.map(|r| match r {
+                ReconArg::Mse => "mse",
+                ReconArg::L1 => "l1",
+            }),
+            identity_weight,
+            pool,
+            seed,
+        };
         Ok(TrainSpec {
             a,
             b,
@@ -399,7 +461,7 @@ impl RunArgs {
             base_channels,
             feature_dim,
             steps,
-            settings: Settings { batch, optimizer, lr, weight_decay, cycle_weight, seed },
+            settings,
             init,
             resume,
             backend: resolve(backend)?,
@@ -408,6 +470,8 @@ impl RunArgs {
             skip_bad,
             sample_every,
             checkpoint_every,
+            val,
+            eval_every,
             time_limit: None,
         })
     }
@@ -436,6 +500,24 @@ impl InferArgs {
         let (d, names, skipped) = session::load_for_model(&self.input, &gan.config, self.frames, self.skip_bad)?;
         Ok((gan, d, names, skipped))
     }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum RecipeArg {
+    Loopgan,
+    Paper,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum GanLossArg {
+    Bce,
+    Lsgan,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ReconArg {
+    Mse,
+    L1,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -552,7 +634,22 @@ fn run_experiment(e: &experiment::Experiment) -> anyhow::Result<()> {
         return Ok(());
     }
     let t = std::time::Instant::now();
-    eprintln!("evaluating every method on the test frames {}:{}", e.split.test.first, e.split.test.last);
+    if let Some(b) = &summary.best {
+        println!(
+            "validation (frames {}:{}, score = mean R@1 of {}): best {:.3} at step {} -> best.safetensors",
+            e.split.val.first,
+            e.split.val.last,
+            loopgan::train::validate::COLUMNS.iter().map(|(m, n)| format!("{m}@{n}")).collect::<Vec<_>>().join(", "),
+            b.score,
+            b.step
+        );
+    }
+    eprintln!(
+        "evaluating every method on the test frames {}:{} with {}",
+        e.split.test.first,
+        e.split.test.last,
+        e.checkpoint().display()
+    );
     let o = experiment::evaluate(e)?;
     print_outcome(&o, t);
     println!("\n{}", experiment::headline(&o.report));
@@ -562,14 +659,15 @@ fn run_experiment(e: &experiment::Experiment) -> anyhow::Result<()> {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
-        Cmd::Train { a, b, out, steps, frames, frames_a, frames_b, run } => {
-            train(run.spec((a, b, out), steps, [frames_a.or(frames), frames_b.or(frames)])?).map(|_| ())
+        Cmd::Train { a, b, out, steps, frames, frames_a, frames_b, val, run } => {
+            train(run.spec((a, b, out), steps, [frames_a.or(frames), frames_b.or(frames)], val)?).map(|_| ())
         }
-        Cmd::Experiment { data, out, test, train_a, train_b, steps, minutes, seq, ds, tolerance, run } => {
+        Cmd::Experiment { data, out, test, train_a, train_b, val, steps, minutes, seq, ds, tolerance, run } => {
             let (summer, winter) = (data.join("summer"), data.join("winter"));
-            let split = experiment::resolve_split(&summer, &winter, [test, train_a, train_b])?;
+            let split = experiment::resolve_split(&summer, &winter, [test, train_a, train_b, val])?;
             eprintln!("split: {}", split.describe());
-            let mut spec = run.spec((summer, winter, out), steps, [Some(split.train_a), Some(split.train_b)])?;
+            let frames = [Some(split.train_a), Some(split.train_b)];
+            let mut spec = run.spec((summer, winter, out), steps, frames, Some(split.val))?;
             spec.time_limit = minutes.map(minutes_to_duration).transpose()?;
             let ds = ds.unwrap_or_else(|| seq.iter().copied().filter(|&n| n > 1).collect());
             let e = experiment::Experiment { train: spec, split, seqs: seq, ds, tolerance };

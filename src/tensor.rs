@@ -179,6 +179,52 @@ impl Tensor {
     }
 }
 
+impl Tensor {
+    /// Values per row (per item of the outermost dimension).
+    fn row_len(&self) -> usize {
+        self.shape.get(1..).map_or(1, |s| s.iter().product())
+    }
+
+    /// Concatenates rows along the outermost dimension: each part is (tensor, first row,
+    /// rows); every tensor has the same inner shape and backend. `[Σ rows, …]`, a copy
+    /// (on the GPU, buffer-to-buffer copies in the open encoder: nothing is read back).
+    pub fn gather_rows(parts: &[(&Tensor, usize, usize)]) -> Result<Tensor> {
+        let Some(&(first, _, _)) = parts.first() else {
+            return shape_err("gather_rows", "no parts");
+        };
+        let inner = first.shape.get(1..).unwrap_or(&[]).to_vec();
+        let named: Vec<(&str, &Tensor)> = parts.iter().map(|p| ("part", p.0)).collect();
+        let backend = common_backend("gather_rows", &named)?;
+        for &(t, r0, n) in parts {
+            if t.shape.get(1..).unwrap_or(&[]) != inner.as_slice() || r0 + n > t.shape.first().copied().unwrap_or(1) {
+                return shape_err(
+                    "gather_rows",
+                    format!("rows {r0}..{} of {:?} do not fit rows of {inner:?}", r0 + n, t.shape),
+                );
+            }
+        }
+        let rows: usize = parts.iter().map(|p| p.2).sum();
+        let len = first.row_len();
+        let mut shape = vec![rows];
+        shape.extend(&inner);
+        let storage = match backend {
+            Backend::Cpu => {
+                let mut v = Vec::with_capacity(rows * len);
+                for &(t, r0, n) in parts {
+                    v.extend_from_slice(&t.cpu_data().expect("cpu")[r0 * len..(r0 + n) * len]);
+                }
+                Storage::Cpu(v)
+            }
+            Backend::Gpu => {
+                let spans: Vec<(&GpuBuffer, usize, usize)> =
+                    parts.iter().map(|&(t, r0, n)| (t.gpu_buffer().expect("gpu"), r0 * len, n * len)).collect();
+                Storage::Gpu(gpu::context()?.gather(&spans))
+            }
+        };
+        Ok(Tensor { shape, storage })
+    }
+}
+
 /// The one backend all `tensors` share, or [`Error::BackendMismatch`] naming them.
 pub fn common_backend(op: &'static str, tensors: &[(&str, &Tensor)]) -> Result<Backend> {
     let first = tensors.first().map_or(Backend::Cpu, |t| t.1.backend());

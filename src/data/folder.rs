@@ -196,6 +196,21 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// What the first frame of a folder (or of `frames` in it) looks like: its native
+/// (width, height) and whether it is grey (a one-channel format, or colour channels that
+/// are equal everywhere, as in Nordland's trimmed PNGs).
+pub fn probe(dir: &Path, frames: Option<FrameRange>) -> Result<(usize, usize, bool)> {
+    let files = list_images(dir)?;
+    let path = &files[frames.map_or(0, |r| r.first - 1).min(files.len() - 1)];
+    let img = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?
+        .decode()
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("not a readable image ({e})") })?;
+    let grey = img.color().channel_count() <= 2 || img.to_rgb8().pixels().all(|p| p[0] == p[1] && p[1] == p[2]);
+    Ok((img.width() as usize, img.height() as usize, grey))
+}
+
 fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
     let img = image::ImageReader::open(path)
         .and_then(|r| r.with_guessed_format())

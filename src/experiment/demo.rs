@@ -27,6 +27,7 @@ pub const SPLIT: Split = Split {
     test: FrameRange { first: 1, last: 500 },
     train_a: FrameRange { first: 501, last: 1500 },
     train_b: FrameRange { first: 1501, last: 2500 },
+    val: FrameRange { first: 501, last: 834 },
 };
 
 /// Renders the route into `out/route` and describes the experiment: a base-16 model
@@ -48,8 +49,8 @@ pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment>
         out: out.to_path_buf(),
         size: Some((ROUTE.width, ROUTE.height)),
         channels: Some(ROUTE.channels),
-        base_channels: 16,
-        feature_dim: 256,
+        base_channels: Some(16),
+        feature_dim: Some(256),
         steps: (minutes * STEPS_PER_MINUTE).round().max(1.0) as u64,
         settings: Settings { batch: Some(16), cycle_weight: Some(10.0), ..Settings::default() },
         init: None,
@@ -60,6 +61,8 @@ pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment>
         skip_bad: false,
         sample_every: 250,
         checkpoint_every: 250,
+        val: Some(SPLIT.val),
+        eval_every: 250,
         time_limit: None,
     };
     Ok(Experiment { train, split: SPLIT, seqs: vec![1, 5, 10, 20], ds: vec![5, 10, 20], tolerance: 1 })

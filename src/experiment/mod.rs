@@ -31,8 +31,8 @@ pub struct Experiment {
 }
 
 /// Counts the frames of both folders (which must match) and fills the parts of the split
-/// not given (`[test, train_a, train_b]`) from [`Split::default_for`], then validates it.
-pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 3]) -> Result<Split> {
+/// not given (`[test, train_a, train_b, val]`) from [`Split::default_for`], then validates it.
+pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 4]) -> Result<Split> {
     let (ns, nw) = (list_images(summer)?.len(), list_images(winter)?.len());
     if ns != nw {
         return Err(Error::Invalid(format!(
@@ -42,9 +42,14 @@ pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 3
         )));
     }
     let d = Split::default_for(ns)?;
-    let [test, a, b] = given;
-    let split =
-        Split { test: test.unwrap_or(d.test), train_a: a.unwrap_or(d.train_a), train_b: b.unwrap_or(d.train_b) };
+    let [test, a, b, val] = given;
+    let train_a = a.unwrap_or(d.train_a);
+    let split = Split {
+        test: test.unwrap_or(d.test),
+        train_a,
+        train_b: b.unwrap_or(d.train_b),
+        val: val.unwrap_or(Split::val_for(train_a)),
+    };
     split.validate(ns)?;
     Ok(split)
 }
@@ -75,14 +80,20 @@ impl Experiment {
         }
     }
 
-    /// The run folder's checkpoint.
+    /// The checkpoint the test is evaluated on: `best.safetensors` (chosen on the validation
+    /// frames) when the run validated, else the latest `checkpoint.safetensors`.
     pub fn checkpoint(&self) -> PathBuf {
-        self.train.out.join("checkpoint.safetensors")
+        let best = self.train.out.join("best.safetensors");
+        if self.train.val.is_some() && best.exists() {
+            best
+        } else {
+            self.train.out.join("checkpoint.safetensors")
+        }
     }
 }
 
-/// Evaluates every method with the run's checkpoint (after training) and writes the
-/// report, the figures and `translations.png` into the run folder.
+/// Evaluates every method with the run's chosen checkpoint (after training) and writes
+/// the report, the figures and `translations.png` into the run folder.
 pub fn evaluate(e: &Experiment) -> Result<Outcome> {
     let mut eval = crate::place::gan::run(&e.checkpoint(), &e.eval_config())?;
     eval.files.push(figures::translation_grid(e)?);

@@ -14,6 +14,9 @@ pub struct Split {
     pub train_a: FrameRange,
     /// Winter frames trained on.
     pub train_b: FrameRange,
+    /// Frame pairs the checkpoint is chosen on (`--val`): disjoint from the test; by default
+    /// the first third of the summer training part, whose winter frames are never trained on.
+    pub val: FrameRange,
 }
 
 fn overlaps(x: FrameRange, y: FrameRange) -> bool {
@@ -38,16 +41,26 @@ impl Split {
         }
         let test_last = frames / 4;
         let a_last = test_last + (frames - test_last) / 2;
+        let train_a = FrameRange { first: test_last + 1, last: a_last };
         Ok(Split {
             test: FrameRange { first: 1, last: test_last },
-            train_a: FrameRange { first: test_last + 1, last: a_last },
+            train_a,
             train_b: FrameRange { first: a_last + 1, last: frames },
+            val: Split::val_for(train_a),
         })
+    }
+
+    /// The default validation frames for a summer training part: its first third.
+    pub fn val_for(train_a: FrameRange) -> FrameRange {
+        let len = (train_a.last + 1 - train_a.first).div_ceil(3);
+        FrameRange { first: train_a.first, last: train_a.first + len - 1 }
     }
 
     /// Checks that every part lies within `frames` and that the parts are pairwise disjoint.
     pub fn validate(&self, frames: usize) -> Result<()> {
-        for (name, r) in [("--test", self.test), ("--train-a", self.train_a), ("--train-b", self.train_b)] {
+        for (name, r) in
+            [("--test", self.test), ("--train-a", self.train_a), ("--train-b", self.train_b), ("--val", self.val)]
+        {
             if r.last > frames {
                 return Err(Error::Invalid(format!(
                     "{name} {} reaches past the route's {frames} frames; choose frames within 1:{frames}",
@@ -60,6 +73,13 @@ impl Split {
             ("--test", self.test, "--train-b", self.train_b),
             ("--train-a", self.train_a, "--train-b", self.train_b),
         ];
+        if overlaps(self.val, self.test) {
+            return Err(Error::Invalid(format!(
+                "--val {} and --test {} overlap; the checkpoint must be chosen on frames the test never sees",
+                show(self.val),
+                show(self.test)
+            )));
+        }
         for (n1, r1, n2, r2) in pairs {
             if overlaps(r1, r2) {
                 return Err(Error::Invalid(format!(
@@ -73,9 +93,15 @@ impl Split {
         Ok(())
     }
 
-    /// `test 1:600, summer 601:1500, winter 1501:2400`.
+    /// `test 1:600, summer 601:1500, winter 1501:2400, validation 601:900`.
     pub fn describe(&self) -> String {
-        format!("test {}, summer {}, winter {}", show(self.test), show(self.train_a), show(self.train_b))
+        format!(
+            "test {}, summer {}, winter {}, validation {}",
+            show(self.test),
+            show(self.train_a),
+            show(self.train_b),
+            show(self.val)
+        )
     }
 }
 
@@ -86,7 +112,7 @@ mod tests {
     #[test]
     fn default_matches_the_nordland_readme() {
         let s = Split::default_for(2400).unwrap();
-        assert_eq!(s.describe(), "test 1:600, summer 601:1500, winter 1501:2400");
+        assert_eq!(s.describe(), "test 1:600, summer 601:1500, winter 1501:2400, validation 601:900");
         s.validate(2400).unwrap();
         let odd = Split::default_for(1001).unwrap();
         odd.validate(1001).unwrap();
@@ -97,12 +123,19 @@ mod tests {
     #[test]
     fn overlapping_or_out_of_range_parts_are_refused() {
         let r = |first, last| FrameRange { first, last };
-        let s = Split { test: r(1, 10), train_a: r(10, 20), train_b: r(21, 30) };
+        let v = r(11, 14);
+        let s = Split { test: r(1, 10), train_a: r(10, 20), train_b: r(21, 30), val: v };
         let e = s.validate(30).unwrap_err().to_string();
         assert!(e.contains("--test 1:10 and --train-a 10:20 overlap"), "{e}");
-        let s = Split { test: r(1, 10), train_a: r(11, 20), train_b: r(15, 30) };
+        let s = Split { test: r(1, 10), train_a: r(11, 20), train_b: r(15, 30), val: v };
         assert!(s.validate(30).unwrap_err().to_string().contains("--train-a 11:20 and --train-b 15:30"));
-        let s = Split { test: r(1, 10), train_a: r(11, 20), train_b: r(21, 31) };
+        let s = Split { test: r(1, 10), train_a: r(11, 20), train_b: r(21, 31), val: v };
         assert!(s.validate(30).unwrap_err().to_string().contains("reaches past the route's 30 frames"));
+        let s = Split { test: r(1, 10), train_a: r(11, 20), train_b: r(21, 30), val: r(5, 12) };
+        let e = s.validate(30).unwrap_err().to_string();
+        assert!(e.contains("--val 5:12 and --test 1:10 overlap"), "{e}");
+        // validation may overlap a training part: its pairs are never trained on as pairs
+        Split { val: r(21, 24), ..s }.validate(30).unwrap();
+        assert_eq!(Split::val_for(r(501, 1500)), r(501, 834));
     }
 }

@@ -262,6 +262,22 @@ impl GpuContext {
         dst
     }
 
+    /// A new buffer holding the spans `(buffer, first value, values)` one after another
+    /// (buffer-to-buffer copies recorded in the open encoder).
+    pub fn gather(&self, spans: &[(&GpuBuffer, usize, usize)]) -> GpuBuffer {
+        let dst = self.alloc(spans.iter().map(|s| s.2).sum());
+        let mut at = 0u64;
+        self.with_encoder(|enc| {
+            for &(src, first, len) in spans {
+                if len > 0 {
+                    enc.copy_buffer_to_buffer(src.raw(), first as u64 * 4, dst.raw(), at, len as u64 * 4);
+                }
+                at += len as u64 * 4;
+            }
+        });
+        dst
+    }
+
     /// Submits everything recorded, then reads `buf` back.
     pub fn download(&self, buf: &GpuBuffer) -> Result<Vec<f32>> {
         Ok(self.download_many(&[buf])?.pop().unwrap_or_default())

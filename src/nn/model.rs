@@ -45,6 +45,19 @@ impl ModelConfig {
         Ok(())
     }
 
+    /// The model size that fits frames of native `(width, height)`: the frames' own size when
+    /// both sides are multiples of 16 and neither exceeds 128 (Nordland's trimmed 64×32
+    /// trains at 64×32); otherwise the longer side scaled to 64 and both rounded to the
+    /// nearest multiple of 16 (at least 16), keeping the aspect ratio.
+    pub fn size_for_frames(width: usize, height: usize) -> (usize, usize) {
+        if width.is_multiple_of(16) && height.is_multiple_of(16) && width.max(height) <= 128 && width.min(height) > 0 {
+            return (width, height);
+        }
+        let long = width.max(height).max(1) as f64;
+        let side = |v: usize| (((v as f64 * 64.0 / long) / 16.0).round() as usize).max(1) * 16;
+        (side(width), side(height))
+    }
+
     /// The image shape `[C, H, W]`.
     pub fn image_shape(&self) -> [usize; 3] {
         [self.image_channels, self.image_height, self.image_width]
@@ -150,6 +163,20 @@ impl Generator {
 
     fn bns_mut(&mut self) -> Vec<&mut BatchNorm> {
         self.enc.bns.iter_mut().chain(self.dec_bns.iter_mut()).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ModelConfig;
+
+    #[test]
+    fn model_size_follows_the_frames() {
+        assert_eq!(ModelConfig::size_for_frames(64, 32), (64, 32));
+        assert_eq!(ModelConfig::size_for_frames(128, 128), (128, 128));
+        assert_eq!(ModelConfig::size_for_frames(1920, 1080), (64, 32));
+        assert_eq!(ModelConfig::size_for_frames(70, 30), (64, 32));
+        assert_eq!(ModelConfig::size_for_frames(10, 200), (16, 64));
     }
 }
 

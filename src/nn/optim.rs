@@ -56,6 +56,16 @@ impl OptimizerKind {
         }
     }
 
+    /// The same rule at learning rate `lr`.
+    pub fn with_lr(self, lr: f32) -> Self {
+        match self {
+            OptimizerKind::Adam { beta1, beta2, eps, weight_decay, .. } => {
+                OptimizerKind::Adam { lr, beta1, beta2, eps, weight_decay }
+            }
+            OptimizerKind::Sgd { weight_decay, .. } => OptimizerKind::Sgd { lr, weight_decay },
+        }
+    }
+
     /// The same rule with an L2 penalty `wd·w` added to every gradient.
     pub fn with_weight_decay(self, wd: f32) -> Self {
         match self {

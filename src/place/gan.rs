@@ -5,48 +5,68 @@
 //! `seqslam-generated` (SeqSLAM on the translated queries) — reported beside the
 //! baselines on the same frames.
 
-use super::baseline::{self, Config, Outcome};
+use super::baseline::{self, Config, MethodResult, Outcome};
 use super::Descriptors;
 use crate::error::Result;
 use crate::infer::{self, Direction};
 use crate::nn::model::Gan;
-use crate::train::session;
+use crate::train::{session, Domain};
 use std::path::Path;
+
+/// Frame-aligned queries and references at a model's size and channels, in [−1, 1]:
+/// the frames `f` kept (after the motion filter).
+pub fn load_domains(gan: &Gan, cfg: &Config, f: &baseline::Frames) -> Result<(Domain, Domain)> {
+    let load = |dir: &Path| -> Result<Domain> {
+        let (d, _, _) = session::load_for_model(dir, &gan.config, cfg.frames, cfg.skip_bad)?;
+        Ok(d.select(&f.kept))
+    };
+    Ok((load(&cfg.query)?, load(&cfg.reference)?))
+}
+
+/// The methods that need the model, on frame-aligned `queries` (winter, translated by
+/// `g_ba`) and `refs` (summer), at the sequence lengths `seqs` (cosine methods) and `ds`
+/// (SeqSLAM).
+pub fn methods(
+    gan: &mut Gan,
+    queries: &Domain,
+    refs: &Domain,
+    (seqs, ds): (&[usize], &[usize]),
+    tolerance: usize,
+    backend: crate::Backend,
+) -> Result<Vec<MethodResult>> {
+    let mut translated = queries.clone();
+    translated.data = infer::translate_all(gan, Direction::BToA, queries)?;
+    let [_, h, w] = gan.config.image_shape();
+    let grey = |d: &Domain| Descriptors { dim: h * w, data: d.grey_pixels() };
+    let (tq, tr) = (grey(&translated), grey(refs));
+    let mut results = baseline::cosine_method("pixel-generated", &tq, &tr, seqs, tolerance, backend)?;
+    let dim = gan.config.feature_dim;
+    let fq = Descriptors { dim, data: infer::describe_all(gan, true, &translated)? };
+    let fr = Descriptors { dim, data: infer::describe_all(gan, true, refs)? };
+    results.extend(baseline::cosine_method("gan-features", &fq, &fr, seqs, tolerance, backend)?);
+    results.extend(baseline::seqslam_method("seqslam-generated", &tq, &tr, (h, w), ds, tolerance, backend)?);
+    Ok(results)
+}
 
 /// All six methods on the frame pair of `cfg` with the model of `checkpoint`.
 pub fn run(checkpoint: &Path, cfg: &Config) -> Result<Outcome> {
     let f = baseline::load_checked(cfg)?;
     let mut results = baseline::methods(&f, cfg)?;
-    let (mut gan, _) = Gan::load(checkpoint, cfg.backend)?;
-    let load = |dir: &Path, gan: &Gan| -> Result<crate::train::Domain> {
-        let (d, _, _) = session::load_for_model(dir, &gan.config, cfg.frames, cfg.skip_bad)?;
-        Ok(d.select(&f.kept))
-    };
-    let (queries, refs) = (load(&cfg.query, &gan)?, load(&cfg.reference, &gan)?);
-    let mut translated = queries.clone();
-    translated.data = infer::translate_all(&mut gan, Direction::BToA, &queries)?;
-
+    let (mut gan, ckpt) = Gan::load(checkpoint, cfg.backend)?;
+    let (queries, refs) = load_domains(&gan, cfg, &f)?;
+    results.extend(methods(&mut gan, &queries, &refs, (&cfg.seqs, &cfg.ds), cfg.tolerance, cfg.backend)?);
     let [_, h, w] = gan.config.image_shape();
-    let grey = |d: &crate::train::Domain| Descriptors { dim: h * w, data: d.grey_pixels() };
-    let (tq, tr) = (grey(&translated), grey(&refs));
-    results.extend(baseline::cosine_method("pixel-generated", &tq, &tr, &cfg.seqs, cfg.tolerance, cfg.backend)?);
     let dim = gan.config.feature_dim;
-    let fq = Descriptors { dim, data: infer::describe_all(&mut gan, true, &translated)? };
-    let fr = Descriptors { dim, data: infer::describe_all(&mut gan, true, &refs)? };
-    results.extend(baseline::cosine_method("gan-features", &fq, &fr, &cfg.seqs, cfg.tolerance, cfg.backend)?);
-    results.extend(baseline::seqslam_method(
-        "seqslam-generated",
-        &tq,
-        &tr,
-        (h, w),
-        &cfg.ds,
-        cfg.tolerance,
-        cfg.backend,
-    )?);
 
     let setting = format!(
-        "Checkpoint `{}` ({}x{}x{}, base {}, features {}); queries `{}` translated by g_ba, references `{}`{}; backend {}",
+        "Checkpoint `{}` (step {}{}; {}x{}x{}, base {}, features {}); queries `{}` translated by g_ba, references `{}`{}; backend {}",
         checkpoint.display(),
+        ckpt.step,
+        ckpt.config
+            .get("val_score")
+            .and_then(|v| v.as_f64())
+            .map(|v| format!(", chosen on validation frames {} with score {v:.3}", ckpt.config["val"].as_str().unwrap_or("?")))
+            .unwrap_or_default(),
         gan.config.image_channels,
         h,
         w,

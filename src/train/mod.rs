@@ -8,32 +8,112 @@
 //! gradients taken at the same parameters.
 
 pub mod plot;
+pub mod pool;
+pub mod recipe;
 pub mod run;
 pub mod sampler;
 pub mod session;
+pub mod validate;
 
 use crate::error::{Error, Result};
 use crate::nn::model::Gan;
 use crate::nn::optim::{Optimizer, OptimizerKind};
 use crate::shape::Mode;
-use crate::tape::Tape;
+use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
 use sampler::Sampler;
+
+/// The adversarial loss: DiscoGAN's binary cross-entropy on logits, or least squares
+/// (LSGAN, Mao et al. 2017: `mean((D − target)²)`), which does not saturate when the
+/// discriminator wins.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GanLoss {
+    Bce,
+    Lsgan,
+}
+
+impl GanLoss {
+    /// `bce` or `lsgan`.
+    pub fn name(self) -> &'static str {
+        match self {
+            GanLoss::Bce => "bce",
+            GanLoss::Lsgan => "lsgan",
+        }
+    }
+
+    /// The loss called `name`.
+    pub fn from_name(name: &str) -> Result<Self> {
+        match name {
+            "bce" => Ok(GanLoss::Bce),
+            "lsgan" => Ok(GanLoss::Lsgan),
+            other => Err(Error::Invalid(format!("unknown GAN loss {other:?}: use bce or lsgan"))),
+        }
+    }
+}
+
+/// How a reconstruction is compared with its original (the cycle and identity terms).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Recon {
+    /// Mean squared error (the paper's).
+    Mse,
+    /// Mean absolute error (CycleGAN's).
+    L1,
+}
+
+impl Recon {
+    /// `mse` or `l1`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Recon::Mse => "mse",
+            Recon::L1 => "l1",
+        }
+    }
+
+    /// The distance called `name`.
+    pub fn from_name(name: &str) -> Result<Self> {
+        match name {
+            "mse" => Ok(Recon::Mse),
+            "l1" => Ok(Recon::L1),
+            other => Err(Error::Invalid(format!("unknown reconstruction loss {other:?}: use mse or l1"))),
+        }
+    }
+}
 
 /// Hyper-parameters of a run.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrainOptions {
     pub batch: usize,
+    /// The generators' optimizer (and, with [`TrainOptions::d_lr`], the discriminators').
     pub optimizer: OptimizerKind,
+    /// The discriminators' learning rate (the same rule as the generators').
+    pub d_lr: f32,
+    pub gan_loss: GanLoss,
     /// λ, the weight of the cycle terms.
     pub cycle_weight: f32,
+    /// The distance of the cycle and identity terms.
+    pub recon: Recon,
+    /// Weight of the identity terms `|g_ab(b) − b| + |g_ba(a) − a|` (0: off).
+    pub identity_weight: f32,
+    /// Past fakes kept for the discriminators ([`pool::ImagePool`]; 0: off).
+    pub pool: usize,
     /// Seeds the batch order (the weights are seeded when the model is built).
     pub seed: u64,
 }
 
 impl Default for TrainOptions {
+    /// DESIGN.md §5's recipe (the paper's).
     fn default() -> Self {
-        TrainOptions { batch: 64, optimizer: OptimizerKind::adam(2e-4), cycle_weight: 1.0, seed: 1 }
+        TrainOptions {
+            batch: 64,
+            optimizer: OptimizerKind::adam(2e-4),
+            d_lr: 2e-4,
+            gan_loss: GanLoss::Bce,
+            cycle_weight: 1.0,
+            recon: Recon::Mse,
+            identity_weight: 0.0,
+            pool: 0,
+            seed: 1,
+        }
     }
 }
 
@@ -54,14 +134,30 @@ pub struct Losses {
     /// BCE(d_b(b), 1) + BCE(d_b(g_ab(a)), 0).
     pub d_b: f32,
     pub d_total: f32,
+    /// The identity terms, unweighted (0 when off).
+    pub identity: f32,
 }
 
 /// Column names of `losses.csv` after `step`; the cycle terms' names contain `cycle`.
-pub const LOSS_COLUMNS: [&str; 8] = ["g_adv_ab", "g_adv_ba", "cycle_a", "cycle_b", "g_total", "d_a", "d_b", "d_total"];
+pub const LOSS_COLUMNS: [&str; 9] =
+    ["g_adv_ab", "g_adv_ba", "cycle_a", "cycle_b", "g_total", "d_a", "d_b", "d_total", "identity"];
+
+/// Columns of `losses.csv` files written before the later terms existed (they read as 0).
+pub const FIRST_LOSS_COLUMNS: usize = 8;
 
 impl Losses {
-    pub fn values(&self) -> [f32; 8] {
-        [self.g_adv_ab, self.g_adv_ba, self.cycle_a, self.cycle_b, self.g_total, self.d_a, self.d_b, self.d_total]
+    pub fn values(&self) -> [f32; 9] {
+        [
+            self.g_adv_ab,
+            self.g_adv_ba,
+            self.cycle_a,
+            self.cycle_b,
+            self.g_total,
+            self.d_a,
+            self.d_b,
+            self.d_total,
+            self.identity,
+        ]
     }
 
     fn from_values(v: &[f32]) -> Self {
@@ -74,6 +170,7 @@ impl Losses {
             d_a: v[5],
             d_b: v[6],
             d_total: v[7],
+            identity: v[8],
         }
     }
 
@@ -150,6 +247,8 @@ pub struct Trainer {
     b: Domain,
     sampler_a: Sampler,
     sampler_b: Sampler,
+    pool_a: pool::ImagePool,
+    pool_b: pool::ImagePool,
 }
 
 impl Trainer {
@@ -171,9 +270,13 @@ impl Trainer {
             }
         }
         let opt_g = Optimizer::new(options.optimizer, gan.generator_params());
-        let opt_d = Optimizer::new(options.optimizer, gan.discriminator_params());
+        let opt_d = Optimizer::new(options.optimizer.with_lr(options.d_lr), gan.discriminator_params());
         let (sampler_a, sampler_b) = (Sampler::new(a.n, options.seed), Sampler::new(b.n, options.seed ^ 0xB));
-        Ok(Trainer { gan, opt_g, opt_d, step: 0, options, a, b, sampler_a, sampler_b })
+        let (pool_a, pool_b) = (
+            pool::ImagePool::new(options.pool, options.seed ^ 0xA1),
+            pool::ImagePool::new(options.pool, options.seed ^ 0xB1),
+        );
+        Ok(Trainer { gan, opt_g, opt_d, step: 0, options, a, b, sampler_a, sampler_b, pool_a, pool_b })
     }
 
     /// Writes the model, both optimizers' state and the step count to `path` atomically.
@@ -193,8 +296,9 @@ impl Trainer {
     /// the caller must not save the (already updated) weights.
     pub fn train_step(&mut self) -> Result<Losses> {
         let backend = self.gan.backend;
-        let ia = self.sampler_a.batch(self.step, self.options.batch);
-        let ib = self.sampler_b.batch(self.step, self.options.batch);
+        let o = self.options;
+        let ia = self.sampler_a.batch(self.step, o.batch);
+        let ib = self.sampler_b.batch(self.step, o.batch);
         let (xa, xb) = (self.a.batch(&ia, backend)?, self.b.batch(&ib, backend)?);
         let gan = &mut self.gan;
         let mut t = Tape::new(backend);
@@ -208,20 +312,40 @@ impl Trainer {
         let d_real_a = gan.d_a.forward(&mut t, a, Mode::Train)?.logit;
         let d_real_b = gan.d_b.forward(&mut t, b, Mode::Train)?.logit;
 
-        let g_adv_ab = t.bce_with_logits(d_fake_b, 1.0)?;
-        let g_adv_ba = t.bce_with_logits(d_fake_a, 1.0)?;
-        let cycle_a = t.mse(rec_a, a)?;
-        let cycle_b = t.mse(rec_b, b)?;
+        let g_adv_ab = adversarial(&mut t, o.gan_loss, d_fake_b, 1.0)?;
+        let g_adv_ba = adversarial(&mut t, o.gan_loss, d_fake_a, 1.0)?;
+        let cycle_a = recon(&mut t, o.recon, rec_a, a)?;
+        let cycle_b = recon(&mut t, o.recon, rec_b, b)?;
         let adv = t.add(g_adv_ab, g_adv_ba)?;
         let cycle = t.add(cycle_a, cycle_b)?;
-        let cycle = t.scale(cycle, self.options.cycle_weight)?;
-        let g_total = t.add(adv, cycle)?;
+        let cycle = t.scale(cycle, o.cycle_weight)?;
+        let mut g_total = t.add(adv, cycle)?;
+        let mut identity = None;
+        if o.identity_weight > 0.0 {
+            let same_a = gan.g_ba.forward(&mut t, a, Mode::Train)?;
+            let same_b = gan.g_ab.forward(&mut t, b, Mode::Train)?;
+            let ia = recon(&mut t, o.recon, same_a, a)?;
+            let ib = recon(&mut t, o.recon, same_b, b)?;
+            let idt = t.add(ia, ib)?;
+            let weighted = t.scale(idt, o.identity_weight)?;
+            g_total = t.add(g_total, weighted)?;
+            identity = Some(idt);
+        }
 
-        let ra = t.bce_with_logits(d_real_a, 1.0)?;
-        let fa = t.bce_with_logits(d_fake_a, 0.0)?;
+        // with a pool, the discriminators judge a mix of this step's fakes and earlier ones
+        let (d_fake_a, d_fake_b) = if o.pool > 0 {
+            let pa = self.pool_a.query(&t.value(fake_a), self.step)?;
+            let pb = self.pool_b.query(&t.value(fake_b), self.step)?;
+            let (pa, pb) = (t.input(pa), t.input(pb));
+            (gan.d_a.forward(&mut t, pa, Mode::Train)?.logit, gan.d_b.forward(&mut t, pb, Mode::Train)?.logit)
+        } else {
+            (d_fake_a, d_fake_b)
+        };
+        let ra = adversarial(&mut t, o.gan_loss, d_real_a, 1.0)?;
+        let fa = adversarial(&mut t, o.gan_loss, d_fake_a, 0.0)?;
         let d_a = t.add(ra, fa)?;
-        let rb = t.bce_with_logits(d_real_b, 1.0)?;
-        let fb = t.bce_with_logits(d_fake_b, 0.0)?;
+        let rb = adversarial(&mut t, o.gan_loss, d_real_b, 1.0)?;
+        let fb = adversarial(&mut t, o.gan_loss, d_fake_b, 0.0)?;
         let d_b = t.add(rb, fb)?;
         let d_total = t.add(d_a, d_b)?;
 
@@ -233,15 +357,40 @@ impl Trainer {
         self.opt_g.step()?;
         self.opt_d.step()?;
 
-        let vars = [g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total];
+        let mut vars = vec![g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total];
+        vars.extend(identity);
         let values: Vec<_> = vars.iter().map(|&v| t.value(v)).collect();
         let refs: Vec<&Tensor> = values.iter().map(|v| &**v).collect();
-        let scalars: Vec<f32> = Tensor::to_vec_many(&refs)?.into_iter().map(|v| v[0]).collect();
+        let mut scalars: Vec<f32> = Tensor::to_vec_many(&refs)?.into_iter().map(|v| v[0]).collect();
+        scalars.resize(LOSS_COLUMNS.len(), 0.0);
         let losses = Losses::from_values(&scalars);
         self.step += 1;
         if let Some((name, v)) = losses.non_finite() {
             return Err(Error::Diverged { step: self.step, term: name, value: v });
         }
         Ok(losses)
+    }
+}
+
+/// The adversarial term of `logits` against the constant `target` (1 real, 0 fake).
+fn adversarial(t: &mut Tape, kind: GanLoss, logits: Var, target: f32) -> Result<Var> {
+    match kind {
+        GanLoss::Bce => t.bce_with_logits(logits, target),
+        GanLoss::Lsgan => {
+            let c = {
+                let v = t.value(logits);
+                Tensor::new(v.shape(), vec![target; v.numel()], v.backend())?
+            };
+            let c = t.input(c);
+            t.mse(logits, c)
+        }
+    }
+}
+
+/// The reconstruction distance between `x` and its original `target`.
+fn recon(t: &mut Tape, kind: Recon, x: Var, target: Var) -> Result<Var> {
+    match kind {
+        Recon::Mse => t.mse(x, target),
+        Recon::L1 => Err(Error::Invalid("the L1 reconstruction loss needs the l1 op".into())),
     }
 }

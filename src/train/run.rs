@@ -1,7 +1,7 @@
 //! The run folder (DESIGN.md §5): `checkpoint.safetensors`, `losses.csv`,
 //! `samples/` translation grids and `losses.png`.
 
-use super::{Losses, LOSS_COLUMNS};
+use super::{Losses, FIRST_LOSS_COLUMNS, LOSS_COLUMNS};
 use crate::data::image_io;
 use crate::error::{Error, Result};
 use crate::infer;
@@ -63,10 +63,12 @@ impl RunFolder {
             let mut cells = line.split(',');
             let bad = || ferr(&path, format!("line {} is not `step,{}`", i + 1, LOSS_COLUMNS.join(",")));
             let step = cells.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
-            let vals: Vec<f32> = cells.map(|c| c.parse().map_err(|_| bad())).collect::<Result<_>>()?;
-            if vals.len() != LOSS_COLUMNS.len() {
+            let mut vals: Vec<f32> = cells.map(|c| c.parse().map_err(|_| bad())).collect::<Result<_>>()?;
+            if vals.len() != LOSS_COLUMNS.len() && vals.len() != FIRST_LOSS_COLUMNS {
                 return Err(bad());
             }
+            // files from before the later terms existed: those terms were 0
+            vals.resize(LOSS_COLUMNS.len(), 0.0);
             rows.push((step, vals));
         }
         Ok(rows)

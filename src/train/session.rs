@@ -3,8 +3,10 @@
 //! keep the run folder up to date. Ctrl-C (the `stop` flag) ends the run with a
 //! checkpoint; a diverging run ends with an error and keeps the last good one.
 
+use super::recipe::{self, Recipe};
 use super::run::RunFolder;
-use super::{plot, Domain, Losses, TrainOptions, Trainer};
+use super::validate::{self, ValRow, Validation};
+use super::{plot, Domain, GanLoss, Losses, Recon, TrainOptions, Trainer};
 use crate::data::{load_folder, Channels, FrameRange, LoadOptions};
 use crate::error::{Error, Result};
 use crate::nn::checkpoint::{self, Checkpoint};
@@ -21,11 +23,13 @@ pub struct TrainSpec {
     pub a: PathBuf,
     pub b: PathBuf,
     pub out: PathBuf,
-    /// (width, height) and channels; None: from the checkpoint, else 64×64 and 3.
+    /// (width, height) and channels; None: from the checkpoint, else from the frames of A
+    /// ([`ModelConfig::size_for_frames`]; grey frames train a grey model).
     pub size: Option<(usize, usize)>,
     pub channels: Option<usize>,
-    pub base_channels: usize,
-    pub feature_dim: usize,
+    /// None: the checkpoint's, else the recipe's.
+    pub base_channels: Option<usize>,
+    pub feature_dim: Option<usize>,
     /// Total steps of the run (a resumed run continues up to this count).
     pub steps: u64,
     /// Training settings; those left None come from the checkpoint when resuming,
@@ -42,51 +46,88 @@ pub struct TrainSpec {
     pub sample_every: u64,
     /// Write the checkpoint (and losses.png) every this many steps (0: only at the end).
     pub checkpoint_every: u64,
+    /// Validation frame pairs (`--val`): queries from `b`, references from `a`.
+    pub val: Option<FrameRange>,
+    /// Evaluate on the validation frames every this many steps (and at the end).
+    pub eval_every: u64,
     /// Stop after the step that passes this much training time (this invocation's), as if
     /// `steps` were reached: `loopgan demo --minutes`.
     pub time_limit: Option<std::time::Duration>,
 }
 
-/// Training settings as given on the command line.
+/// Training settings as given on the command line; None: from the resumed run's
+/// checkpoint, else from the recipe.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Settings {
+    /// `loopgan` (the default) or `paper` ([`Recipe`]).
+    pub recipe: Option<&'static str>,
     pub batch: Option<usize>,
     /// `adam` or `sgd`.
     pub optimizer: Option<&'static str>,
     pub lr: Option<f32>,
+    /// The discriminators' learning rate (default: the generators').
+    pub d_lr: Option<f32>,
     pub weight_decay: Option<f32>,
+    /// `bce` or `lsgan`.
+    pub gan_loss: Option<&'static str>,
     pub cycle_weight: Option<f32>,
+    /// `mse` or `l1`: the cycle and identity distance.
+    pub recon: Option<&'static str>,
+    pub identity_weight: Option<f32>,
+    pub pool: Option<usize>,
     pub seed: Option<u64>,
 }
 
 impl Settings {
-    /// Fills what is None from `saved` (a resumed run's checkpoint config), then from the defaults.
+    /// The recipe: the flag's, else the resumed run's, else `paper` for a resumed run that
+    /// predates recipes (its settings were the paper's), else the default.
+    pub fn recipe(&self, saved: Option<&serde_json::Value>) -> Result<Recipe> {
+        let saved_name = saved.map(|v| v.get("recipe").and_then(|r| r.as_str()).unwrap_or("paper"));
+        Recipe::from_name(self.recipe.or(saved_name).unwrap_or(recipe::NAMES[0]))
+    }
+
+    /// Fills what is None from `saved` (a resumed run's checkpoint config), then from the recipe.
     pub fn resolve(&self, saved: Option<&serde_json::Value>) -> Result<TrainOptions> {
-        let d = TrainOptions::default();
+        let d = self.recipe(saved)?.options;
         let get = |k: &str| saved.and_then(|v| v.get(k));
         let f = |k: &str| get(k).and_then(|v| v.as_f64()).map(|v| v as f32);
         let u = |k: &str| get(k).and_then(|v| v.as_u64());
-        let name =
-            self.optimizer.map(str::to_string).or_else(|| get("optimizer").and_then(|v| v.as_str()).map(String::from));
+        let name = |k: &str| get(k).and_then(|v| v.as_str()).map(String::from);
+        let opt = self.optimizer.map(str::to_string).or_else(|| name("optimizer"));
         let lr = self.lr.or(f("lr")).unwrap_or(d.optimizer.lr());
-        let wd = self.weight_decay.or(f("weight_decay")).unwrap_or(0.0);
+        let wd = self.weight_decay.or(f("weight_decay")).unwrap_or(d.optimizer.weight_decay());
+        let gan_loss = self.gan_loss.map(str::to_string).or_else(|| name("gan_loss"));
+        let recon = self.recon.map(str::to_string).or_else(|| name("recon"));
         Ok(TrainOptions {
             batch: self.batch.or(u("batch").map(|v| v as usize)).unwrap_or(d.batch),
-            optimizer: OptimizerKind::from_name(name.as_deref().unwrap_or("adam"), lr, wd)?,
+            optimizer: OptimizerKind::from_name(opt.as_deref().unwrap_or(d.optimizer.name()), lr, wd)?,
+            // a run saved before d_lr existed trained both at lr
+            // `--lr` alone sets both; a run saved before d_lr existed trained both at lr
+            d_lr: self.d_lr.or(f("d_lr")).unwrap_or(if self.lr.is_some() || saved.is_some() { lr } else { d.d_lr }),
+            gan_loss: gan_loss.as_deref().map_or(Ok(d.gan_loss), GanLoss::from_name)?,
             cycle_weight: self.cycle_weight.or(f("cycle_weight")).unwrap_or(d.cycle_weight),
+            recon: recon.as_deref().map_or(Ok(d.recon), Recon::from_name)?,
+            identity_weight: self.identity_weight.or(f("identity_weight")).unwrap_or(d.identity_weight),
+            pool: self.pool.or(u("pool").map(|v| v as usize)).unwrap_or(d.pool),
             seed: self.seed.or(u("seed")).unwrap_or(d.seed),
         })
     }
 
     /// The resolved settings as checkpoint config keys.
-    fn to_json(o: &TrainOptions) -> serde_json::Value {
+    pub fn to_json(recipe: &Recipe, o: &TrainOptions) -> serde_json::Value {
         serde_json::json!({
+            "recipe": recipe.name,
             "seed": o.seed,
             "batch": o.batch,
             "optimizer": o.optimizer.name(),
             "lr": o.optimizer.lr(),
+            "d_lr": o.d_lr,
             "weight_decay": o.optimizer.weight_decay(),
+            "gan_loss": o.gan_loss.name(),
             "cycle_weight": o.cycle_weight,
+            "recon": o.recon.name(),
+            "identity_weight": o.identity_weight,
+            "pool": o.pool,
         })
     }
 }
@@ -112,6 +153,8 @@ pub struct Summary {
     pub skipped: usize,
     pub config: ModelConfig,
     pub options: TrainOptions,
+    /// The best validation row so far (the one `best.safetensors` holds), if validated.
+    pub best: Option<ValRow>,
 }
 
 fn conflict(ck: &Path, what: &str, theirs: String, ours: String) -> Error {
@@ -121,15 +164,16 @@ fn conflict(ck: &Path, what: &str, theirs: String, ours: String) -> Error {
     ))
 }
 
-fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>) -> Result<ModelConfig> {
+fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>, recipe: &Recipe) -> Result<ModelConfig> {
     let Some(ck) = ckpt else {
-        let (w, h) = spec.size.unwrap_or((64, 64));
+        let (w, h, grey) = crate::data::probe(&spec.a, spec.frames_a)?;
+        let (w, h) = spec.size.unwrap_or(ModelConfig::size_for_frames(w, h));
         return Ok(ModelConfig {
-            image_channels: spec.channels.unwrap_or(3),
+            image_channels: spec.channels.unwrap_or(if grey { 1 } else { 3 }),
             image_height: h,
             image_width: w,
-            base_channels: spec.base_channels,
-            feature_dim: spec.feature_dim,
+            base_channels: spec.base_channels.unwrap_or(recipe.base_channels),
+            feature_dim: spec.feature_dim.unwrap_or(recipe.feature_dim),
         });
     };
     let cfg: ModelConfig = serde_json::from_value(ck.config.clone()).map_err(|e| Error::File {
@@ -147,6 +191,12 @@ fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>) -> Result<ModelConf
     if let Some(c) = spec.channels.filter(|&c| c != cfg.image_channels) {
         return Err(conflict(&ck.path, "channels", cfg.image_channels.to_string(), c.to_string()));
     }
+    if let Some(w) = spec.base_channels.filter(|&w| w != cfg.base_channels) {
+        return Err(conflict(&ck.path, "base channels", cfg.base_channels.to_string(), w.to_string()));
+    }
+    if let Some(f) = spec.feature_dim.filter(|&f| f != cfg.feature_dim) {
+        return Err(conflict(&ck.path, "feature dim", cfg.feature_dim.to_string(), f.to_string()));
+    }
     Ok(cfg)
 }
 
@@ -163,8 +213,10 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     } else {
         spec.init.as_deref().map(checkpoint::load).transpose()?
     };
-    let config = model_config(spec, ckpt.as_ref())?;
-    let options = spec.settings.resolve(ckpt.as_ref().filter(|_| spec.resume).map(|c| &c.config))?;
+    let saved = ckpt.as_ref().filter(|_| spec.resume).map(|c| &c.config);
+    let recipe = spec.settings.recipe(saved)?;
+    let config = model_config(spec, ckpt.as_ref(), &recipe)?;
+    let options = spec.settings.resolve(saved)?;
     config.validate()?;
     let (a, skipped_a) = load_domain(&spec.a, &config, spec.frames_a, spec.skip_bad)?;
     let (b, skipped_b) = load_domain(&spec.b, &config, spec.frames_b, spec.skip_bad)?;
@@ -184,9 +236,40 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         // a run that died before its first checkpoint may have left rows behind
         folder.reset_losses()?;
     }
-    let mut extra = Settings::to_json(&options);
+    let mut extra = Settings::to_json(&recipe, &options);
     extra["a"] = serde_json::json!(spec.a.display().to_string());
     extra["b"] = serde_json::json!(spec.b.display().to_string());
+    let val = match spec.val {
+        Some(frames) => {
+            if let Some(saved) = saved.and_then(|c| c.get("val")).and_then(|v| v.as_str()) {
+                let given = format!("{}:{}", frames.first, frames.last);
+                if saved != given {
+                    return Err(Error::Invalid(format!(
+                        "--val {given} differs from the resumed run's {saved}: their scores would not compare; \
+                         pass --val {saved}"
+                    )));
+                }
+            }
+            extra["val"] = serde_json::json!(format!("{}:{}", frames.first, frames.last));
+            Some(Validation::load(&trainer.gan, &spec.b, &spec.a, frames, spec.skip_bad)?)
+        }
+        None => None,
+    };
+    let mut best: Option<ValRow> = None;
+    let mut val_rows = if spec.resume { folder.truncate_val(trainer.step)? } else { Vec::new() };
+    if val.is_some() {
+        if !spec.resume {
+            folder.reset_val()?;
+        }
+        best = val_rows.iter().cloned().max_by(|x, y| x.score.total_cmp(&y.score));
+        // best.safetensors may come from steps after the checkpoint (a crash): it still
+        // holds the best model known, at the score it recorded
+        if let Some(b) = folder.best_row()? {
+            if best.as_ref().is_none_or(|r| b.score > r.score) {
+                best = Some(b);
+            }
+        }
+    }
     let first_step = trainer.step;
     let started = Instant::now();
     let mut last_losses = None;
@@ -198,6 +281,24 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     let samples = |t: &mut Trainer| -> Result<()> {
         let (xa, xb) = (sample_a.batch(&show_a, spec.backend)?, sample_b.batch(&show_b, spec.backend)?);
         folder.write_samples(&mut t.gan, &xa, &xb, t.step).map(|_| ())
+    };
+    let mut validate = |t: &mut Trainer, best: &mut Option<ValRow>| -> Result<()> {
+        let Some(v) = &val else { return Ok(()) };
+        if val_rows.last().is_some_and(|r| r.step == t.step) {
+            return Ok(());
+        }
+        let row = v.evaluate(&mut t.gan, t.step)?;
+        folder.append_val(&row)?;
+        val_rows.push(row.clone());
+        validate::val_png(&folder.val_png(), &val_rows)?;
+        if best.as_ref().is_none_or(|b| row.score > b.score) {
+            let mut e = extra.clone();
+            e["val_step"] = serde_json::json!(row.step);
+            e["val_score"] = serde_json::json!(row.score);
+            t.gan.save(&folder.best(), t.step, None, &e)?;
+            *best = Some(row);
+        }
+        Ok(())
     };
     while trainer.step < spec.steps && spec.time_limit.is_none_or(|limit| started.elapsed() < limit) {
         if stop.load(Ordering::SeqCst) {
@@ -216,9 +317,15 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         if spec.checkpoint_every > 0 && trainer.step % spec.checkpoint_every == 0 {
             save(&mut trainer)?;
         }
+        if spec.eval_every > 0 && trainer.step % spec.eval_every == 0 {
+            validate(&mut trainer, &mut best)?;
+        }
     }
     save(&mut trainer)?;
     samples(&mut trainer)?;
+    if trainer.step > 0 {
+        validate(&mut trainer, &mut best)?;
+    }
     Ok(Summary {
         first_step,
         last_step: trainer.step,
@@ -228,6 +335,7 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         skipped: skipped_a + skipped_b,
         config,
         options,
+        best,
     })
 }
 

@@ -1,0 +1,73 @@
+//! Recipes: named sets of training settings and model sizes. `paper` is the paper's
+//! (DESIGN.md §5: DiscoGAN's BCE, MSE cycle terms with λ = 1, Adam 2e-4, batch 64,
+//! base 64); `loopgan` is the project's default, the recipe that measured best on the
+//! dev split of real Nordland frames with checkpoints chosen on validation frames
+//! (README "Training recipe"). Every setting a flag gives overrides the recipe's.
+
+use super::{GanLoss, Recon, TrainOptions};
+use crate::error::{Error, Result};
+use crate::nn::optim::OptimizerKind;
+
+/// A recipe: training options and model sizes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Recipe {
+    pub name: &'static str,
+    pub options: TrainOptions,
+    /// w: channel counts w, 2w, 4w, 8w.
+    pub base_channels: usize,
+    /// F: the descriptor length.
+    pub feature_dim: usize,
+}
+
+/// The recipe names, the default first.
+pub const NAMES: [&str; 2] = ["loopgan", "paper"];
+
+impl Recipe {
+    /// The paper's recipe (DESIGN.md §5).
+    pub fn paper() -> Recipe {
+        Recipe { name: "paper", options: TrainOptions::default(), base_channels: 64, feature_dim: 512 }
+    }
+
+    /// The project's default recipe.
+    pub fn loopgan() -> Recipe {
+        let paper = TrainOptions::default();
+        Recipe {
+            name: "loopgan",
+            options: TrainOptions {
+                batch: 32,
+                optimizer: OptimizerKind::adam(2e-4),
+                d_lr: 2e-4,
+                gan_loss: GanLoss::Bce,
+                cycle_weight: 1.0,
+                recon: Recon::Mse,
+                ..paper
+            },
+            base_channels: 32,
+            feature_dim: 512,
+        }
+    }
+
+    /// The recipe called `name`.
+    pub fn from_name(name: &str) -> Result<Recipe> {
+        match name {
+            "paper" => Ok(Recipe::paper()),
+            "loopgan" => Ok(Recipe::loopgan()),
+            other => Err(Error::Invalid(format!("unknown recipe {other:?}: use {}", NAMES.join(" or ")))),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_unknown_names_are_refused() {
+        for n in NAMES {
+            assert_eq!(Recipe::from_name(n).unwrap().name, n);
+        }
+        let e = Recipe::from_name("cyclegan").unwrap_err().to_string();
+        assert!(e.contains("loopgan or paper"), "{e}");
+        assert_eq!(Recipe::paper().options, TrainOptions::default());
+    }
+}

@@ -1,0 +1,212 @@
+//! Choosing the checkpoint without the test (`--val F:L`): every `--eval-every` steps
+//! the model is evaluated on validation frame pairs disjoint from the test, one row per
+//! evaluation goes to `val.csv` (and `val.png`), and the checkpoint with the best
+//! validation score is kept as `best.safetensors` beside `checkpoint.safetensors`.
+//!
+//! **The score** is the mean R@1 (±tolerance frames) over the GAN methods at the
+//! columns of [`COLUMNS`]: translated pixels and d_a.fc1 features at n = 1 and 10, SeqSLAM on
+//! translated queries at ds = 10. Single frames are where checkpoints differ most;
+//! sequences and SeqSLAM say whether that carries over.
+
+use super::run::RunFolder;
+use super::Domain;
+use crate::data::FrameRange;
+use crate::error::{Error, Result};
+use crate::nn::model::Gan;
+use crate::place::baseline::{self, Config};
+use crate::place::gan;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The validated (method, sequence length) pairs, in `val.csv` column order.
+pub const COLUMNS: [(&str, usize); 5] = [
+    ("pixel-generated", 1),
+    ("pixel-generated", 10),
+    ("gan-features", 1),
+    ("gan-features", 10),
+    ("seqslam-generated", 10),
+];
+
+/// Validation frames, loaded once at the model's size (after the motion filter).
+pub struct Validation {
+    pub frames: FrameRange,
+    pub tolerance: usize,
+    queries: Domain,
+    references: Domain,
+}
+
+/// One evaluation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ValRow {
+    pub step: u64,
+    /// R@1 per [`COLUMNS`] entry.
+    pub recalls: Vec<f64>,
+    /// Their mean.
+    pub score: f64,
+}
+
+/// `val.csv`'s header.
+pub fn header() -> String {
+    let cols: Vec<String> = COLUMNS.iter().map(|(m, n)| format!("{m}@{n}")).collect();
+    format!("step,score,{}", cols.join(","))
+}
+
+impl ValRow {
+    /// Its `val.csv` line.
+    fn line(&self) -> String {
+        let cells: Vec<String> = self.recalls.iter().map(|v| format!("{v:.4}")).collect();
+        format!("{},{:.4},{}\n", self.step, self.score, cells.join(","))
+    }
+}
+
+impl Validation {
+    /// The frame pairs `frames` of `query_dir` (winter) and `reference_dir` (summer).
+    pub fn load(gan: &Gan, query_dir: &Path, reference_dir: &Path, frames: FrameRange, skip_bad: bool) -> Result<Self> {
+        let cfg = Config {
+            query: query_dir.to_path_buf(),
+            reference: reference_dir.to_path_buf(),
+            seqs: vec![1],
+            ds: vec![10],
+            tolerance: 1,
+            frames: Some(frames),
+            skip_bad,
+            backend: gan.backend,
+            out: PathBuf::new(),
+        };
+        let f = baseline::load_pair(&cfg.query, &cfg.reference, cfg.frames, skip_bad)?;
+        if f.kept.len() < 12 {
+            return Err(Error::Invalid(format!(
+                "--val {}:{} keeps {} frame pairs after the motion filter; validation needs at least 12 \
+                 (SeqSLAM's ds 10 window); choose a longer range",
+                frames.first,
+                frames.last,
+                f.kept.len()
+            )));
+        }
+        let (queries, references) = gan::load_domains(gan, &cfg, &f)?;
+        Ok(Validation { frames, tolerance: 1, queries, references })
+    }
+
+    /// Frame pairs kept.
+    pub fn len(&self) -> usize {
+        self.queries.n
+    }
+
+    /// Whether no pairs are kept.
+    pub fn is_empty(&self) -> bool {
+        self.queries.n == 0
+    }
+
+    /// Evaluates `gan` (batch norm on running statistics).
+    pub fn evaluate(&self, gan: &mut Gan, step: u64) -> Result<ValRow> {
+        let backend = gan.backend;
+        let results = gan::methods(gan, &self.queries, &self.references, (&[1, 10], &[10]), self.tolerance, backend)?;
+        let recalls: Vec<f64> = COLUMNS
+            .iter()
+            .map(|&(m, n)| {
+                results
+                    .iter()
+                    .find(|r| r.method == m && r.seq == n)
+                    .map(|r| r.metrics.recall_at_1)
+                    .ok_or_else(|| Error::Invalid(format!("validation: method {m} at {n} was not evaluated")))
+            })
+            .collect::<Result<_>>()?;
+        let score = recalls.iter().sum::<f64>() / recalls.len() as f64;
+        Ok(ValRow { step, recalls, score })
+    }
+}
+
+impl RunFolder {
+    pub fn val_csv(&self) -> PathBuf {
+        self.dir.join("val.csv")
+    }
+
+    pub fn val_png(&self) -> PathBuf {
+        self.dir.join("val.png")
+    }
+
+    pub fn best(&self) -> PathBuf {
+        self.dir.join("best.safetensors")
+    }
+
+    /// Starts `val.csv` afresh: the header only.
+    pub fn reset_val(&self) -> Result<()> {
+        crate::nn::checkpoint::write_atomic(&self.val_csv(), (header() + "\n").as_bytes())
+    }
+
+    /// The validation row `best.safetensors` recorded (its step and score; no recalls), if
+    /// the file exists.
+    pub fn best_row(&self) -> Result<Option<ValRow>> {
+        if !self.best().exists() {
+            return Ok(None);
+        }
+        let ck = crate::nn::checkpoint::load(&self.best())?;
+        let score = ck.config.get("val_score").and_then(|v| v.as_f64());
+        Ok(score.map(|score| ValRow { step: ck.step, recalls: Vec::new(), score }))
+    }
+
+    /// The rows of `val.csv` (none if it does not exist).
+    pub fn read_val(&self) -> Result<Vec<ValRow>> {
+        let path = self.val_csv();
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(Error::File { path: path.display().to_string(), msg: format!("cannot read: {e}") }),
+        };
+        let bad = |i: usize| Error::File {
+            path: path.display().to_string(),
+            msg: format!("line {} is not `{}`; move the file away to start validation afresh", i + 1, header()),
+        };
+        let mut rows = Vec::new();
+        for (i, line) in text.lines().enumerate() {
+            if i == 0 {
+                if line != header() {
+                    return Err(bad(0));
+                }
+                continue;
+            }
+            let cells: Vec<&str> = line.split(',').collect();
+            if cells.len() != 2 + COLUMNS.len() {
+                return Err(bad(i));
+            }
+            let step = cells[0].parse().map_err(|_| bad(i))?;
+            let nums: Vec<f64> = cells[1..].iter().map(|c| c.parse().map_err(|_| bad(i))).collect::<Result<_>>()?;
+            rows.push(ValRow { step, score: nums[0], recalls: nums[1..].to_vec() });
+        }
+        Ok(rows)
+    }
+
+    /// Keeps only the rows up to `step` (a resumed run continues from its checkpoint),
+    /// rewriting the file atomically; returns them.
+    pub fn truncate_val(&self, step: u64) -> Result<Vec<ValRow>> {
+        let rows: Vec<ValRow> = self.read_val()?.into_iter().filter(|r| r.step <= step).collect();
+        let text: String = std::iter::once(header() + "\n").chain(rows.iter().map(ValRow::line)).collect();
+        crate::nn::checkpoint::write_atomic(&self.val_csv(), text.as_bytes())?;
+        Ok(rows)
+    }
+
+    /// Appends one row (writing the header first when the file is new).
+    pub fn append_val(&self, r: &ValRow) -> Result<()> {
+        let path = self.val_csv();
+        let new = !path.exists();
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?;
+        let line = if new { header() + "\n" } else { String::new() } + &r.line();
+        f.write_all(line.as_bytes())
+            .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot write: {e}") })
+    }
+}
+
+/// `val.png`: the score and every column against the step.
+pub fn val_png(path: &Path, rows: &[ValRow]) -> Result<()> {
+    let last = rows.last().map_or(1, |r| r.step).max(1) as f64;
+    let mut series: Vec<(String, Vec<(f64, f64)>)> =
+        vec![("score (mean)".into(), rows.iter().map(|r| (r.step as f64, r.score)).collect())];
+    for (k, (m, n)) in COLUMNS.iter().enumerate() {
+        series.push((format!("{m} n={n}"), rows.iter().map(|r| (r.step as f64, r.recalls[k])).collect()));
+    }
+    crate::plot::lines(path, (900, 560), "Validation R@1", ("step", "R@1"), (0.0..last, 0.0..1.0), &series)
+}
