@@ -23,7 +23,7 @@ fn report(dir: &Path) -> Report {
 fn experiment_splits_trains_and_evaluates() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("route");
-    write(&SynthConfig { frames: 80, width: 32, height: 16, channels: 1, seed: 3 }, &data).unwrap();
+    write(&SynthConfig { frames: 160, width: 32, height: 16, channels: 1, seed: 3 }, &data).unwrap();
     let run = tmp.path().join("run");
     let tiny = ["--size", "32x16", "--channels", "1", "--base-channels", "4", "--feature-dim", "8", "--batch", "4"];
     let mut args = vec!["experiment", "--data", p(&data), "--out", p(&run), "--steps", "2", "--backend", "cpu"];
@@ -32,8 +32,12 @@ fn experiment_splits_trains_and_evaluates() {
     let o = loopgan(&args);
     assert!(o.status.success(), "{}", text(&o));
     let out = text(&o);
-    // the default split of 80 frames: a quarter for the test, three eighths per season
-    assert!(out.contains("split: test 1:20, summer 21:50, winter 51:80"), "{out}");
+    // the default split of 160 frames: a quarter for the test, three eighths per season, and
+    // validation pairs from the summer part's first third
+    assert!(out.contains("split: test 1:40, summer 41:100, winter 101:160, validation 41:60"), "{out}");
+    // the test is evaluated on the checkpoint chosen on the validation frames
+    assert!(out.contains("best.safetensors") && out.contains("validation (frames 41:60"), "{out}");
+    assert!(run.join("best.safetensors").exists() && run.join("val.csv").exists());
     assert!(out.contains("gan-features") && (out.contains("ahead") || out.contains("behind")), "{out}");
     let r = report(&run);
     for m in METHODS {
@@ -41,12 +45,16 @@ fn experiment_splits_trains_and_evaluates() {
         let want = if m.starts_with("seqslam") { vec![5] } else { vec![1, 5] };
         assert_eq!(seqs, want, "{m}: ds defaults to the sequence lengths above 1");
     }
-    assert!(r.queries <= 20 && r.queries > 0, "only the test frames are evaluated: {}", r.queries);
+    assert!(r.queries <= 40 && r.queries > 0, "only the test frames are evaluated: {}", r.queries);
     for f in ["checkpoint.safetensors", "losses.csv", "report.md", "pr_curves.png", "pr_seq1.png", "pr_seq5.png"] {
         assert!(run.join(f).exists(), "{f} missing");
     }
     let grid = image::open(run.join("translations.png")).unwrap();
-    assert_eq!((grid.width(), grid.height()), (3 * 32, 8 * 16), "8 rows of query | translated | reference");
+    assert_eq!(
+        (grid.width(), grid.height()),
+        (3 * 32 * 8, 8 * 16 * 8),
+        "8 rows of query | translated | reference, 32-wide frames drawn 8× (at least 256 wide)"
+    );
 
     // resuming continues the same run and evaluates again
     args[6] = "4";
@@ -63,12 +71,12 @@ fn experiment_splits_trains_and_evaluates() {
         "--out",
         p(&tmp.path().join("bad")),
         "--test",
-        "1:30",
+        "1:50",
         "--backend",
         "cpu",
     ]);
     assert!(!o.status.success());
-    assert!(text(&o).contains("--test 1:30 and --train-a 21:50 overlap"), "{}", text(&o));
+    assert!(text(&o).contains("--test 1:50 and --train-a 41:100 overlap"), "{}", text(&o));
     assert!(!tmp.path().join("bad").join("checkpoint.safetensors").exists());
 
     // folders that are not frame-aligned

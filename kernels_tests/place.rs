@@ -64,6 +64,7 @@ fn metrics_tolerance_ties_and_direction() {
 fn set(frames: &[Vec<f32>], h: usize, w: usize) -> ImageSet {
     ImageSet {
         names: (0..frames.len()).map(|i| format!("{i:03}.png")).collect(),
+        positions: (0..frames.len()).collect(),
         channels: 1,
         height: h,
         width: w,
@@ -366,6 +367,7 @@ fn folder_errors_name_what_is_wrong() {
         (ok.names.clone(), ok.skipped.clone()),
         (vec!["001.png".into(), "003.png".into()], vec!["002.png".into()])
     );
+    assert_eq!(ok.positions, [0, 2], "positions count the skipped file");
 
     let e =
         load_folder(&frames, &LoadOptions { frames: Some("2:9".parse().unwrap()), ..Default::default() }).unwrap_err();
@@ -385,4 +387,26 @@ fn frame_ranges_parse_with_clear_errors() {
         let e = bad.parse::<FrameRange>().unwrap_err();
         assert!(e.to_string().contains(why), "{bad}: {e}");
     }
+}
+
+#[test]
+fn skip_bad_on_frame_aligned_folders_drops_the_pair() {
+    let dir = tempfile::tempdir().unwrap();
+    let (q, r) = (dir.path().join("winter"), dir.path().join("summer"));
+    std::fs::create_dir_all(&q).unwrap();
+    std::fs::create_dir_all(&r).unwrap();
+    for i in 0..6u8 {
+        write_png(&r.join(format!("{i:03}.png")), 8, 8, 40 * i);
+        write_png(&q.join(format!("{i:03}.png")), 8, 8, 40 * i + 5);
+    }
+    std::fs::write(q.join("002.png"), b"\x89PNG broken").unwrap();
+    std::fs::write(r.join("004.png"), b"\x89PNG broken").unwrap();
+    let f = loopgan::place::baseline::load_pair(&q, &r, None, true).unwrap();
+    assert_eq!(f.kept, [0, 1, 3, 5], "pairs 2 and 4 dropped, the rest stay aligned");
+    assert_eq!(f.loaded, 6);
+    let firsts = |s: &ImageSet| (0..s.len()).map(|i| s.frame(i)[0]).collect::<Vec<f32>>();
+    assert_eq!(firsts(&f.reference), [0.0, 40.0, 120.0, 200.0]);
+    assert_eq!(firsts(&f.query), [5.0, 45.0, 125.0, 205.0]);
+    let e = loopgan::place::baseline::load_pair(&q, &r, None, false).map(|_| ()).unwrap_err();
+    assert!(e.to_string().contains("--skip-bad"), "{e}");
 }

@@ -76,6 +76,10 @@ impl Default for LoadOptions {
 pub struct ImageSet {
     /// File names (no folder), in load order.
     pub names: Vec<String>,
+    /// Each frame's position among the folder's images (0-based, counted from the start
+    /// of `--frames`): frame-aligned folders pair frames by position, so a file skipped
+    /// in one folder (`--skip-bad`) drops the pair.
+    pub positions: Vec<usize>,
     pub channels: usize,
     pub height: usize,
     pub width: usize,
@@ -110,6 +114,7 @@ impl ImageSet {
         }
         ImageSet {
             names: idx.iter().map(|&i| self.names[i].clone()).collect(),
+            positions: idx.iter().map(|&i| self.positions[i]).collect(),
             channels: self.channels,
             height: self.height,
             width: self.width,
@@ -196,6 +201,26 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// The indices into `a` and into `b` of the positions both hold (frame-aligned folders
+/// after `--skip-bad`), in order.
+pub fn common_positions(a: &[usize], b: &[usize]) -> (Vec<usize>, Vec<usize>) {
+    let (mut ia, mut ib) = (Vec::new(), Vec::new());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        match a[i].cmp(&b[j]) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => {
+                ia.push(i);
+                ib.push(j);
+                i += 1;
+                j += 1;
+            }
+        }
+    }
+    (ia, ib)
+}
+
 /// What the first frame of a folder (or of `frames` in it) looks like: its native
 /// (width, height) and whether it is grey (a one-channel format, or colour channels that
 /// are equal everywhere, as in Nordland's trimmed PNGs).
@@ -273,6 +298,7 @@ pub fn load_folder(dir: &Path, opts: &LoadOptions) -> Result<ImageSet> {
     }
     let mut set = ImageSet {
         names: Vec::new(),
+        positions: Vec::new(),
         channels: opts.channels.count(),
         height: 0,
         width: 0,
@@ -281,7 +307,7 @@ pub fn load_folder(dir: &Path, opts: &LoadOptions) -> Result<ImageSet> {
     };
     // decoding dominates loading large folders: decode in parallel, then assemble in order
     let decoded: Vec<Result<(u32, u32, Vec<f32>)>> = files.par_iter().map(|p| decode(p, opts)).collect();
-    for (path, d) in files.iter().zip(decoded) {
+    for (pos, (path, d)) in files.iter().zip(decoded).enumerate() {
         // relative to the folder, so nested layouts keep their sections apart
         let name = path.strip_prefix(dir).unwrap_or(path).to_string_lossy().into_owned();
         let (w, h, v) = match d {
@@ -304,6 +330,7 @@ pub fn load_folder(dir: &Path, opts: &LoadOptions) -> Result<ImageSet> {
             });
         }
         set.names.push(name);
+        set.positions.push(pos);
         set.data.extend(v);
     }
     if set.names.is_empty() {

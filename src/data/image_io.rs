@@ -5,15 +5,24 @@ use std::path::Path;
 
 /// Saves one frame `[C, H, W]` (C = 1 or 3) of 0–255 values as an 8-bit PNG.
 pub fn save_png(path: &Path, chw: &[f32], c: usize, h: usize, w: usize) -> Result<()> {
+    save_png_scaled(path, chw, c, h, w, 1)
+}
+
+/// [`save_png`] with every pixel drawn as a `scale × scale` block (nearest neighbour), so
+/// that 64×32 frames are big enough to see.
+pub fn save_png_scaled(path: &Path, chw: &[f32], c: usize, h: usize, w: usize, scale: u32) -> Result<()> {
     let px = |v: f32| v.round().clamp(0.0, 255.0) as u8;
     let plane = h * w;
+    let (sw, sh) = (w as u32 * scale, h as u32 * scale);
+    let nearest = image::imageops::FilterType::Nearest;
     let res = if c == 1 {
-        image::GrayImage::from_raw(w as u32, h as u32, chw[..plane].iter().map(|&v| px(v)).collect())
-            .expect("buffer size matches")
-            .save(path)
+        let img = image::GrayImage::from_raw(w as u32, h as u32, chw[..plane].iter().map(|&v| px(v)).collect())
+            .expect("buffer size matches");
+        image::imageops::resize(&img, sw, sh, nearest).save(path)
     } else {
         let data = (0..plane).flat_map(|p| (0..3).map(move |k| px(chw[k * plane + p]))).collect();
-        image::RgbImage::from_raw(w as u32, h as u32, data).expect("buffer size matches").save(path)
+        let img = image::RgbImage::from_raw(w as u32, h as u32, data).expect("buffer size matches");
+        image::imageops::resize(&img, sw, sh, nearest).save(path)
     };
     res.map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot write PNG: {e}") })
 }

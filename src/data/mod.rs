@@ -4,4 +4,4 @@ pub mod folder;
 pub mod image_io;
 pub mod synth;
 
-pub use folder::{list_images, load_folder, probe, Channels, FrameRange, ImageSet, LoadOptions};
+pub use folder::{common_positions, list_images, load_folder, probe, Channels, FrameRange, ImageSet, LoadOptions};

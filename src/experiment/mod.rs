@@ -104,8 +104,23 @@ fn r1(report: &Report, method: &str, seq: usize) -> Option<f64> {
     report.results.iter().find(|r| r.method == method && r.seq == seq).map(|r| r.recall_at_1)
 }
 
-/// The paper's two comparisons at each sequence length, R@1: `gan-features` against
-/// `pixel`, and `seqslam-generated` against `seqslam-raw` (ds = n).
+/// The methods that need no checkpoint; every other method of a report is a GAN method.
+pub const BASELINES: [&str; 3] = ["pixel", "patchnorm", "seqslam-raw"];
+
+/// The method of `names` with the highest R@1 at `seq` (the first on ties).
+fn best_of<'a>(report: &'a Report, seq: usize, gan: bool) -> Option<(&'a str, f64)> {
+    report.results.iter().filter(|r| r.seq == seq && BASELINES.contains(&r.method.as_str()) != gan).fold(
+        None,
+        |best: Option<(&str, f64)>, r| match best {
+            Some((_, v)) if v >= r.recall_at_1 => best,
+            _ => Some((r.method.as_str(), r.recall_at_1)),
+        },
+    )
+}
+
+/// The headline at each sequence length (R@1): the best GAN method against the strongest
+/// baseline, then the paper's two comparisons — `gan-features` against `pixel`, and
+/// `seqslam-generated` against `seqslam-raw` (ds = n).
 pub fn headline(report: &Report) -> String {
     let mut seqs: Vec<usize> = report.results.iter().map(|r| r.seq).collect();
     seqs.sort_unstable();
@@ -113,11 +128,28 @@ pub fn headline(report: &Report) -> String {
     let cell = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.3}"));
     let mark = |ours: Option<f64>, base: Option<f64>| match (ours, base) {
         (Some(o), Some(b)) if o > b => "ahead",
+        (Some(o), Some(b)) if o == b => "level",
         (Some(_), Some(_)) => "behind",
         _ => "",
     };
     let mut s = format!(
-        "R@1 by sequence length n (SeqSLAM: ds = n)\n{:>4} {:>8} {:>13} {:>7} {:>12} {:>18} {:>7}\n",
+        "R@1 by sequence length n (SeqSLAM: ds = n): the best GAN method against the strongest baseline\n\
+         {:>4} {:>20} {:>6} {:>26} {:>6} {:>7}\n",
+        "n", "strongest baseline", "R@1", "best GAN method", "R@1", ""
+    );
+    for &n in &seqs {
+        let (b, g) = (best_of(report, n, false), best_of(report, n, true));
+        s += &format!(
+            "{n:>4} {:>20} {:>6} {:>26} {:>6} {:>7}\n",
+            b.map_or("—", |x| x.0),
+            cell(b.map(|x| x.1)),
+            g.map_or("—", |x| x.0),
+            cell(g.map(|x| x.1)),
+            mark(g.map(|x| x.1), b.map(|x| x.1)),
+        );
+    }
+    s += &format!(
+        "\nThe paper's comparisons\n{:>4} {:>8} {:>13} {:>7} {:>12} {:>18} {:>7}\n",
         "n", "pixel", "gan-features", "", "seqslam-raw", "seqslam-generated", ""
     );
     for n in seqs {
@@ -134,4 +166,50 @@ pub fn headline(report: &Report) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::place::report::ResultRow;
+
+    fn row(method: &str, seq: usize, r1: f64) -> ResultRow {
+        ResultRow {
+            method: method.into(),
+            seq,
+            recall_at_1: r1,
+            recall_at_5: r1,
+            auc_pr: 0.0,
+            recall_at_100_precision: 0.0,
+        }
+    }
+
+    #[test]
+    fn headline_sets_the_best_gan_method_against_the_strongest_baseline() {
+        let report = Report {
+            queries: 10,
+            references: 10,
+            tolerance: 1,
+            results: vec![
+                row("pixel", 1, 0.1),
+                row("patchnorm", 1, 0.3),
+                row("pixel-generated", 1, 0.2),
+                row("gan-features", 1, 0.25),
+                row("pixel", 10, 0.4),
+                row("patchnorm", 10, 0.7),
+                row("seqslam-raw", 10, 0.9),
+                row("gan-features", 10, 0.5),
+                row("seqslam-generated", 10, 0.95),
+            ],
+        };
+        let h = headline(&report);
+        let line = |n: &str| h.lines().find(|l| l.trim_start().starts_with(n)).unwrap().to_string();
+        let first = line("1 ");
+        assert!(first.contains("patchnorm") && first.contains("gan-features") && first.ends_with("behind"), "{h}");
+        let ten = line("10 ");
+        assert!(ten.contains("seqslam-raw") && ten.contains("seqslam-generated") && ten.ends_with("ahead"), "{h}");
+        // the paper's comparisons follow: gan-features against pixel at n = 1 is ahead
+        let paper = &h[h.find("The paper's comparisons").expect("second table")..];
+        assert!(paper.lines().nth(2).unwrap().contains("ahead"), "{h}");
+    }
 }

@@ -118,29 +118,35 @@ pub struct Config {
 pub struct Frames {
     pub query: ImageSet,
     pub reference: ImageSet,
-    /// Positions (in the loaded folders) of the frames kept.
+    /// Positions (among the folders' images, from the start of `--frames`) of the pairs kept.
     pub kept: Vec<usize>,
     /// Frames loaded per folder, before the filter.
     pub loaded: usize,
 }
 
 /// Loads both folders grey (queries resized to the references' size) and applies the
-/// motion filter of the reference frames to both.
+/// motion filter of the reference frames to both. With `skip_bad`, a frame unreadable in
+/// either folder drops the pair.
 pub fn load_pair(query: &Path, reference: &Path, frames: Option<FrameRange>, skip_bad: bool) -> Result<Frames> {
     let opts = LoadOptions { channels: Channels::Grey, size: None, frames, skip_bad };
     let r = data::load_folder(reference, &opts)?;
     let q = data::load_folder(query, &LoadOptions { size: Some((r.width as u32, r.height as u32)), ..opts })?;
-    if q.len() != r.len() {
+    let listed = |d: &ImageSet| d.len() + d.skipped.len();
+    if listed(&q) != listed(&r) {
         return Err(Error::Invalid(format!(
             "frame-aligned folders must hold as many frames: {} has {}, {} has {}",
             query.display(),
-            q.len(),
+            listed(&q),
             reference.display(),
-            r.len()
+            listed(&r)
         )));
     }
+    let loaded = listed(&r);
+    let (iq, ir) = data::common_positions(&q.positions, &r.positions);
+    let (q, r) = (q.select(&iq), r.select(&ir));
     let kept = metrics::motion_filter(&r, MOTION_THRESHOLD);
-    Ok(Frames { query: q.select(&kept), reference: r.select(&kept), kept, loaded: r.len() })
+    let positions = kept.iter().map(|&i| r.positions[i]).collect();
+    Ok(Frames { query: q.select(&kept), reference: r.select(&kept), kept: positions, loaded })
 }
 
 /// What [`run`] produced.

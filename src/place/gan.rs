@@ -16,10 +16,7 @@ use std::path::Path;
 /// Frame-aligned queries and references at a model's size and channels, in [−1, 1]:
 /// the frames `f` kept (after the motion filter).
 pub fn load_domains(gan: &Gan, cfg: &Config, f: &baseline::Frames) -> Result<(Domain, Domain)> {
-    let load = |dir: &Path| -> Result<Domain> {
-        let (d, _, _) = session::load_for_model(dir, &gan.config, cfg.frames, cfg.skip_bad)?;
-        Ok(d.select(&f.kept))
-    };
+    let load = |dir: &Path| session::load_at(dir, &gan.config, cfg.frames, cfg.skip_bad, &f.kept);
     Ok((load(&cfg.query)?, load(&cfg.reference)?))
 }
 
