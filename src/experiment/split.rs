@@ -73,13 +73,6 @@ impl Split {
             ("--test", self.test, "--train-b", self.train_b),
             ("--train-a", self.train_a, "--train-b", self.train_b),
         ];
-        if overlaps(self.val, self.test) {
-            return Err(Error::Invalid(format!(
-                "--val {} and --test {} overlap; the checkpoint must be chosen on frames the test never sees",
-                show(self.val),
-                show(self.test)
-            )));
-        }
         for (n1, r1, n2, r2) in pairs {
             if overlaps(r1, r2) {
                 return Err(Error::Invalid(format!(
@@ -89,6 +82,13 @@ impl Split {
                     show(r2)
                 )));
             }
+        }
+        if overlaps(self.val, self.test) {
+            return Err(Error::Invalid(format!(
+                "--val {} and --test {} overlap; the checkpoint must be chosen on frames the test never sees",
+                show(self.val),
+                show(self.test)
+            )));
         }
         Ok(())
     }
