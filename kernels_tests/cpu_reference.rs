@@ -247,3 +247,74 @@ fn conv_results_do_not_depend_on_the_thread_count() {
         assert!(c.pass, "{name}: max |err| {} > bound {} at {}", c.max_abs_err, c.bound, c.worst_index);
     }
 }
+
+/// Every sgemm path this CPU can run (scalar, AVX2+FMA, AVX-512F), forced one at a time,
+/// against the f64 loops: awkward sizes (1, odd, not multiples of any register tile, a k
+/// longer than one cache block), both operand layouts, accumulation, one and two threads.
+#[test]
+fn every_available_sgemm_path_matches_the_f64_loops() {
+    use loopgan::cpu::gemm::{sgemm_isa, Isa, Mat};
+    fn mat(d: &[f32], t: bool) -> Mat<'_> {
+        if t {
+            Mat::t(d)
+        } else {
+            Mat::n(d)
+        }
+    }
+    let fill = |len: usize, seed: usize| -> Vec<f32> {
+        (0..len).map(|i| ((i * 7919 + seed * 131) % 211) as f32 / 105.0 - 1.0).collect()
+    };
+    let shapes = [(1, 1, 1), (1, 37, 5), (19, 1, 33), (7, 5, 3), (33, 17, 65), (48, 64, 129), (97, 131, 600)];
+    let paths = Isa::available();
+    eprintln!("sgemm paths on this CPU: {:?}", paths);
+    assert!(paths.contains(&Isa::Scalar));
+    for &isa in &paths {
+        for (si, &(m, n, k)) in shapes.iter().enumerate() {
+            for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
+                let (a, b, c0) = (fill(m * k, si), fill(k * n, si + 7), fill(m * n, si + 13));
+                let prod = direct::matmul(&widen(&a), &widen(&b), (m, n, k), ta, tb);
+                for accumulate in [false, true] {
+                    let want: Vec<f64> =
+                        prod.iter().zip(&c0).map(|(p, &c)| p + if accumulate { c as f64 } else { 0.0 }).collect();
+                    let mut results = Vec::new();
+                    for threads in [1, 2] {
+                        let mut c = c0.clone();
+                        sgemm_isa(isa, (m, n, k), mat(&a, ta), mat(&b, tb), &mut c, accumulate, threads);
+                        let cmp = compare::compare(&widen(&c), &want, Tol::new(1e-5, 1e-4));
+                        assert!(
+                            cmp.pass,
+                            "{} path, {m}x{n}x{k} ta {ta} tb {tb} accumulate {accumulate} {threads} threads: \
+                             max |err| {} > bound {} at {}",
+                            isa.name(),
+                            cmp.max_abs_err,
+                            cmp.bound,
+                            cmp.worst_index
+                        );
+                        results.push(c);
+                    }
+                    assert!(results[0] == results[1], "{} path, {m}x{n}x{k}: 1 and 2 threads differ", isa.name());
+                }
+            }
+        }
+    }
+}
+
+/// The whole CPU backend on each forced sgemm path (`LOOPGAN_SGEMM_ISA`) against the direct
+/// f64 loops, through `loopgan audit --backend cpu` at every model and awkward shape.
+#[test]
+fn the_cpu_audit_passes_on_every_forced_sgemm_path() {
+    use loopgan::cpu::gemm::Isa;
+    for isa in Isa::available() {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_loopgan"))
+            .args(["audit", "--backend", "cpu", "--batch", "1"])
+            .env("LOOPGAN_SGEMM_ISA", isa.name())
+            .output()
+            .unwrap();
+        let text = common::text(&out);
+        assert!(out.status.success(), "audit on the {} path failed:\n{text}", isa.name());
+        assert!(
+            text.contains(&format!("sgemm path: {}", isa.describe())),
+            "the audit must name its sgemm path:\n{text}"
+        );
+    }
+}

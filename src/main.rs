@@ -475,7 +475,11 @@ fn resolve(backend: PlaceBackend) -> anyhow::Result<Backend> {
     if backend == Backend::Gpu {
         eprintln!("backend: gpu ({})", gpu::context()?.adapter_name());
     } else {
-        eprintln!("backend: cpu ({} threads)", rayon::current_num_threads());
+        eprintln!(
+            "backend: cpu ({} threads, sgemm path {})",
+            rayon::current_num_threads(),
+            loopgan::cpu::gemm::active_isa().describe()
+        );
     }
     Ok(backend)
 }
@@ -561,7 +565,10 @@ fn run_experiment(e: &experiment::Experiment) -> anyhow::Result<()> {
 }
 
 fn main() -> anyhow::Result<()> {
-    match Cli::parse().cmd {
+    let cli = Cli::parse();
+    // a forced sgemm path that does not exist here is an error, not a silent fallback
+    loopgan::cpu::gemm::isa_from_env()?;
+    match cli.cmd {
         Cmd::Train { a, b, out, steps, frames, frames_a, frames_b, run } => {
             train(run.spec((a, b, out), steps, [frames_a.or(frames), frames_b.or(frames)])?).map(|_| ())
         }
@@ -729,6 +736,9 @@ fn main() -> anyhow::Result<()> {
                     .context("auditing the GPU backend (use --backend cpu to audit only the CPU reference)")?;
                 report.adapter = Some(ctx.adapter_name());
                 eprintln!("adapter: {}", ctx.adapter_name());
+            }
+            if backends.contains(&Backend::Cpu) {
+                eprintln!("sgemm path: {}", loopgan::cpu::gemm::active_isa().describe());
             }
             let cases = if golden_only { Vec::new() } else { audit::kernel_cases(batch) };
             for &b in &backends {

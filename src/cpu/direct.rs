@@ -173,6 +173,20 @@ pub fn channel_stats(g: &BnGeom, x: &[f64]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Matrix product `c[m, n] = a[m, k]·b[k, n]`, row-major; `ta` / `tb` read `a` / `b` as
+/// stored transposed (`[k, m]` / `[n, k]`), as `cpu::gemm::Mat::t` does.
+pub fn matmul(a: &[f64], b: &[f64], (m, n, k): (usize, usize, usize), ta: bool, tb: bool) -> Vec<f64> {
+    let at = |i: usize, p: usize| if ta { a[p * m + i] } else { a[i * k + p] };
+    let bt = |p: usize, j: usize| if tb { b[j * k + p] } else { b[p * n + j] };
+    let mut c = vec![0.0; m * n];
+    for i in 0..m {
+        for j in 0..n {
+            c[i * n + j] = (0..k).map(|p| at(i, p) * bt(p, j)).sum();
+        }
+    }
+    c
+}
+
 /// Linear forward `y = x·Wᵀ + b`; x: `[n, i]`, w: `[o, i]`.
 pub fn linear(x: &[f64], w: &[f64], b: Option<&[f64]>, n: usize, i: usize, o: usize) -> Vec<f64> {
     let mut y = vec![0.0; n * o];
