@@ -62,3 +62,32 @@ pub fn describe_all(gan: &mut crate::nn::model::Gan, domain_a: bool, d: &crate::
     }
     Ok(out)
 }
+
+/// Encoder activations of `d_a` (`domain_a`) or `d_b` at encoder layer `layer` (1..=4) for
+/// every frame of `d`, in batches, with batch norm on running statistics: `[N, C_l, H_l, W_l]`
+/// on the host, and that shape `[C_l, H_l, W_l]` (enc3 of a base-w model on H×W frames:
+/// `[4w, H/8, W/8]`).
+pub fn activations_all(
+    gan: &mut crate::nn::model::Gan,
+    domain_a: bool,
+    layer: usize,
+    d: &crate::train::Domain,
+) -> Result<(Vec<f32>, [usize; 3])> {
+    if !(1..=4).contains(&layer) {
+        return Err(crate::error::Error::Invalid(format!("encoder layer must be 1..=4 (enc1..enc4), got {layer}")));
+    }
+    let mut out = Vec::new();
+    let mut shape = [0; 3];
+    for start in (0..d.n).step_by(BATCH) {
+        let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
+        let x = d.batch(&idx, gan.backend)?;
+        let disc = if domain_a { &mut gan.d_a } else { &mut gan.d_b };
+        let mut t = Tape::new(x.backend());
+        let v = t.input(x);
+        let e = disc.encode(&mut t, v, Mode::Eval)?;
+        let a = t.into_value(e[layer - 1]);
+        shape.copy_from_slice(&a.shape()[1..]);
+        out.extend(a.to_vec()?);
+    }
+    Ok((out, shape))
+}

@@ -121,13 +121,16 @@ enum Cmd {
         #[command(flatten)]
         place: PlaceArgs,
     },
-    /// All six place-recognition methods with a checkpoint: report.json, report.md, figures.
+    /// Every place-recognition method with a checkpoint: report.json, report.md, figures.
     Eval {
         #[arg(long)]
         checkpoint: PathBuf,
-        /// Sequence lengths n for the cosine methods (pixel, patchnorm, pixel-generated, gan-features).
+        /// Sequence lengths n for the cosine methods (pixel, patchnorm, pixel-generated, gan-features, ...).
         #[arg(long, default_value = "1,5,10,20", value_delimiter = ',')]
         seq: Vec<usize>,
+        /// These methods (comma-separated names, or `all`; default: the README's default set).
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
         #[command(flatten)]
         place: PlaceArgs,
     },
@@ -640,10 +643,15 @@ fn main() -> anyhow::Result<()> {
             print_outcome(&baseline::run(&cfg)?, t);
             Ok(())
         }
-        Cmd::Eval { checkpoint, seq, place } => {
+        Cmd::Eval { checkpoint, seq, methods, place } => {
             let cfg = place.config(seq)?;
             let t = std::time::Instant::now();
-            print_outcome(&place::gan::run(&checkpoint, &cfg)?, t);
+            let names: Vec<&str> = match methods.as_deref() {
+                None => place::gan::DEFAULT_METHODS.to_vec(),
+                Some([all]) if all == "all" => place::gan::METHODS.to_vec(),
+                Some(m) => m.iter().map(String::as_str).collect(),
+            };
+            print_outcome(&place::gan::run_methods(&checkpoint, &cfg, &names)?, t);
             Ok(())
         }
         Cmd::Adapters => {

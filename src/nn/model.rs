@@ -188,6 +188,13 @@ impl Discriminator {
         Ok(DiscOut { features, logit })
     }
 
+    /// The encoder's four outputs for x: `[N, C, H, W]`: enc1 `[N, w, H/2, W/2]`, enc2
+    /// `[N, 2w, H/4, W/4]`, enc3 `[N, 4w, H/8, W/8]`, enc4 `[N, 8w, H/16, W/16]` (after
+    /// their activations); the convolutional descriptors of `place::descriptor` read them.
+    pub fn encode(&mut self, tape: &mut Tape, x: Var, mode: Mode) -> Result<[Var; 4]> {
+        self.enc.forward(tape, x, mode)
+    }
+
     pub fn params(&self) -> Vec<Param> {
         let mut v = self.enc.params();
         v.extend(self.fc1.params());

@@ -1,17 +1,26 @@
-//! The methods that need no checkpoint (`loopgan seqslam`): `pixel`, `patchnorm`
-//! and `seqslam-raw` on frame-aligned query and reference folders, with the
-//! motion filter, report and figures. The building blocks ([`cosine_method`],
-//! [`seqslam_method`]) take descriptor matrices and frames, so methods on GAN
-//! features or translated queries reuse them.
+//! The methods that need no checkpoint (`loopgan seqslam`): `pixel`, `patchnorm`,
+//! `patchnorm-std` and `seqslam-raw` on frame-aligned query and reference folders, with
+//! the motion filter, report and figures. The building blocks ([`cosine_method`],
+//! [`sequence_method`], [`seqslam_method`]) take descriptor matrices and frames, so methods
+//! on GAN features or translated queries ([`super::gan`]) reuse them.
 
 use super::distance::{self, Grid};
 use super::metrics::{self, Metrics, QueryMatch};
 use super::report::{Report, ResultRow};
-use super::{plots, seqslam, Descriptors};
+use super::{descriptor, plots, seqslam, Descriptors};
 use crate::data::{self, Channels, FrameRange, ImageSet, LoadOptions};
 use crate::error::{Error, Result};
 use crate::Backend;
 use std::path::{Path, PathBuf};
+
+/// Raw grey pixels, cosine.
+pub const PIXEL: &str = "pixel";
+/// Patch-normalised grey pixels, cosine.
+pub const PATCHNORM: &str = "patchnorm";
+/// Patch-normalised grey pixels, standardised per dimension over each set, cosine.
+pub const PATCHNORM_STD: &str = "patchnorm-std";
+/// SeqSLAM on the raw queries.
+pub const SEQSLAM_RAW: &str = "seqslam-raw";
 
 /// The motion filter's threshold (mean absolute grey difference, 0–255 scale).
 pub const MOTION_THRESHOLD: f64 = 2.0;
@@ -80,6 +89,45 @@ pub fn seqslam_method(
             let p = seqslam::Params { ds, ..Default::default() };
             let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
             let out = seqslam::seqslam(q, r, hw, &p, backend, Some(&mut grid))?;
+            Ok(MethodResult {
+                method: method.into(),
+                seq: ds,
+                metrics: metrics::evaluate(&out.matches, tolerance),
+                grid,
+            })
+        })
+        .collect()
+}
+
+/// SeqSLAM's trajectory search ([`seqslam::sequence_search`]) over the single-frame cosine
+/// distance matrix of `q: [Nq, F]` against `r: [Nr, F]`, for each ds in `ds_list`, with or
+/// without the contrast enhancement (SeqCNNSLAM's idea: sequences over a descriptor's
+/// distances instead of concatenated descriptors).
+pub fn sequence_method(
+    method: &str,
+    q: &Descriptors,
+    r: &Descriptors,
+    ds_list: &[usize],
+    enhance: bool,
+    tolerance: usize,
+    backend: Backend,
+) -> Result<Vec<MethodResult>> {
+    if q.dim != r.dim || q.is_empty() || r.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{method}: {} query descriptors of {} values and {} reference descriptors of {}",
+            q.len(),
+            q.dim,
+            r.len(),
+            r.dim
+        )));
+    }
+    ds_list
+        .iter()
+        .map(|&ds| {
+            let p = seqslam::Params { ds, ..Default::default() };
+            let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
+            let rows = |q0, q1| distance::distance_rows(q, r, q0, q1, backend);
+            let out = seqslam::sequence_search(q.len(), r.len(), &p, enhance, rows, Some(&mut grid))?;
             Ok(MethodResult {
                 method: method.into(),
                 seq: ds,
@@ -160,7 +208,7 @@ fn check_lengths(what: &str, v: &[usize]) -> Result<()> {
     Ok(())
 }
 
-/// Runs `pixel` and `patchnorm` at each sequence length and `seqslam-raw` at each ds,
+/// Runs `pixel`, `patchnorm` and `patchnorm-std` at each sequence length and `seqslam-raw` at each ds,
 /// writes `report.json`, `report.md`, `pr_curves.png` and one heatmap per result into `cfg.out`.
 pub fn run(cfg: &Config) -> Result<Outcome> {
     let f = load_checked(cfg)?;
@@ -184,14 +232,30 @@ pub fn load_checked(cfg: &Config) -> Result<Frames> {
     load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)
 }
 
-/// `pixel` and `patchnorm` at each sequence length and `seqslam-raw` at each ds.
+/// `pixel`, `patchnorm` and `patchnorm-std` at each sequence length and `seqslam-raw` at each ds.
 pub fn methods(f: &Frames, cfg: &Config) -> Result<Vec<MethodResult>> {
+    methods_named(f, cfg, &[PIXEL, PATCHNORM, PATCHNORM_STD, SEQSLAM_RAW])
+}
+
+/// Those of `pixel`, `patchnorm`, `patchnorm-std` and `seqslam-raw` named in `names`, in that order.
+pub fn methods_named(f: &Frames, cfg: &Config, names: &[&str]) -> Result<Vec<MethodResult>> {
     let hw = (f.reference.height, f.reference.width);
     let (q, r) = (pixels(&f.query), pixels(&f.reference));
     let pn = |d: &Descriptors| Descriptors { dim: d.dim, data: seqslam::patch_normalise(&d.data, hw.0, hw.1, 8) };
-    let mut results = cosine_method("pixel", &q, &r, &cfg.seqs, cfg.tolerance, cfg.backend)?;
-    results.extend(cosine_method("patchnorm", &pn(&q), &pn(&r), &cfg.seqs, cfg.tolerance, cfg.backend)?);
-    results.extend(seqslam_method("seqslam-raw", &q, &r, hw, &cfg.ds, cfg.tolerance, cfg.backend)?);
+    let mut results = Vec::new();
+    if names.contains(&PIXEL) {
+        results.extend(cosine_method(PIXEL, &q, &r, &cfg.seqs, cfg.tolerance, cfg.backend)?);
+    }
+    if names.contains(&PATCHNORM) {
+        results.extend(cosine_method(PATCHNORM, &pn(&q), &pn(&r), &cfg.seqs, cfg.tolerance, cfg.backend)?);
+    }
+    if names.contains(&PATCHNORM_STD) {
+        let (sq, sr) = (descriptor::standardise(&pn(&q)), descriptor::standardise(&pn(&r)));
+        results.extend(cosine_method(PATCHNORM_STD, &sq, &sr, &cfg.seqs, cfg.tolerance, cfg.backend)?);
+    }
+    if names.contains(&SEQSLAM_RAW) {
+        results.extend(seqslam_method(SEQSLAM_RAW, &q, &r, hw, &cfg.ds, cfg.tolerance, cfg.backend)?);
+    }
     Ok(results)
 }
 
@@ -235,7 +299,7 @@ pub fn write_outputs(
         let (name, title) = if m.method.starts_with("seqslam") {
             (
                 format!("difference_{}_ds{}.png", m.method, m.seq),
-                format!("{}: enhanced difference matrix (ds {})", m.method, m.seq),
+                format!("{}: the matrix the trajectories search (ds {})", m.method, m.seq),
             )
         } else {
             (

@@ -264,6 +264,15 @@ pub fn matrix(q: &Descriptors, r: &Descriptors, n: usize, backend: Backend) -> R
     Ok(blocks.into_iter().flat_map(|(_, rows)| rows).collect())
 }
 
+/// The single-frame (n = 1) distance rows of queries `q0..q1`: `[q1 − q0, Nr]`, query-major
+/// (the blocks [`super::seqslam::sequence_search`] streams over).
+pub fn distance_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, backend: Backend) -> Result<Vec<f32>> {
+    if q0 >= q1 || q1 > q.len() {
+        return Err(Error::Invalid(format!("distance rows {q0}..{q1} of {} queries", q.len())));
+    }
+    matrix(&Descriptors { dim: q.dim, data: q.rows(q0..q1).to_vec() }, r, 1, backend)
+}
+
 /// The paper's display normalisation of a distance matrix `m: [nq, nr]`: entry (i, j)
 /// divided by √m[i, i]·√m[j, j] (each row and column by the square root of its diagonal
 /// entry). Rows or columns without a positive diagonal entry are left as they are.

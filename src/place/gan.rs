@@ -1,57 +1,307 @@
-//! The methods that need a checkpoint (`loopgan eval`, DESIGN.md §6): winter
-//! queries translated into summer by `g_ba`, then `pixel-generated` (their pixels
-//! against the references'), `gan-features` (`d_a.fc1` descriptors of translated
-//! queries against those of the references, at each sequence length) and
-//! `seqslam-generated` (SeqSLAM on the translated queries) — reported beside the
-//! baselines on the same frames.
+//! The methods that need a checkpoint (`loopgan eval`, DESIGN.md §6 and beyond): winter
+//! queries translated into summer by `g_ba`, then descriptors of the translated queries
+//! and of the references, matched by cosine distance (at each sequence length n) or by
+//! SeqSLAM's trajectory search — reported beside the baselines on the same frames.
+//!
+//! [`evaluate`] runs any named set of methods on a frame pair with a loaded [`Gan`] and
+//! writes nothing, so training can validate with it; [`run`] / [`run_methods`] are
+//! `loopgan eval`: load the frames, evaluate, write the report and the figures.
 
-use super::baseline::{self, Config, Outcome};
-use super::Descriptors;
-use crate::error::Result;
+use super::baseline::{self, Config, MethodResult, Outcome};
+use super::descriptor::{self, Pool};
+use super::{seqslam, Descriptors};
+use crate::error::{Error, Result};
 use crate::infer::{self, Direction};
 use crate::nn::model::Gan;
-use crate::train::session;
+use crate::train::{session, Domain};
 use std::path::Path;
 
-/// All six methods on the frame pair of `cfg` with the model of `checkpoint`.
+/// The paper's: cosine of the translated queries' grey pixels against the references'.
+pub const PIXEL_GENERATED: &str = "pixel-generated";
+/// The paper's: cosine of `d_a.fc1` descriptors (before the activation).
+pub const GAN_FEATURES: &str = "gan-features";
+/// The paper's: SeqSLAM on the translated queries.
+pub const SEQSLAM_GENERATED: &str = "seqslam-generated";
+/// SeqSLAM's patch normalisation of the translated queries and of the references, cosine.
+pub const PATCHNORM_GENERATED: &str = "patchnorm-generated";
+/// [`PATCHNORM_GENERATED`], standardised per dimension over each set.
+pub const PATCHNORM_GENERATED_STD: &str = "patchnorm-generated-std";
+/// `d_a.fc1` descriptors, standardised per dimension over each set.
+pub const GAN_FEATURES_STD: &str = "gan-features-std";
+/// A descriptor from `d_a`'s convolutional layers ([`CONV_LAYER`], [`CONV_POOL`]), as it is.
+pub const GAN_CONV: &str = "gan-conv";
+/// [`GAN_CONV`], standardised per dimension over each set.
+pub const GAN_CONV_STD: &str = "gan-conv-std";
+/// SeqSLAM's trajectory search (with its contrast enhancement) over the single-frame cosine
+/// distances of [`GAN_CONV_STD`], the best GAN descriptor on validation frames.
+pub const SEQSLAM_GAN_CONV_STD: &str = "seqslam-gan-conv-std";
+/// [`GAN_CONV_STD`] of the translated queries fused with `patchnorm-std` of the raw queries:
+/// the mean of the two cosines (each part's rows to unit length, concatenated).
+pub const FUSED_STD: &str = "fused-std";
+/// SeqSLAM's trajectory search (with its contrast enhancement) over [`FUSED_STD`]'s distances.
+pub const SEQSLAM_FUSED_STD: &str = "seqslam-fused-std";
+
+/// The encoder layer of `d_a` that [`GAN_CONV`] reads (1..=4): enc4, chosen on validation
+/// frames (Nordland 601:900) among enc1..enc4 flattened and pooled (README).
+pub const CONV_LAYER: usize = 4;
+/// How [`GAN_CONV`] pools that layer: flattened, chosen with [`CONV_LAYER`].
+pub const CONV_POOL: Pool = Pool::Flatten;
+
+/// The baselines (no checkpoint needed), in report order.
+pub const BASELINES: [&str; 4] = [baseline::PIXEL, baseline::PATCHNORM, baseline::PATCHNORM_STD, baseline::SEQSLAM_RAW];
+/// The paper's three GAN methods.
+pub const PAPER: [&str; 3] = [PIXEL_GENERATED, GAN_FEATURES, SEQSLAM_GENERATED];
+
+/// Every method [`evaluate`] knows, in report order: the baselines first, as `loopgan seqslam`
+/// reports them, then the GAN methods (`loopgan eval --methods all`).
+pub const METHODS: [&str; 15] = [
+    baseline::PIXEL,
+    baseline::PATCHNORM,
+    baseline::PATCHNORM_STD,
+    baseline::SEQSLAM_RAW,
+    PIXEL_GENERATED,
+    PATCHNORM_GENERATED,
+    PATCHNORM_GENERATED_STD,
+    GAN_FEATURES,
+    GAN_FEATURES_STD,
+    GAN_CONV,
+    GAN_CONV_STD,
+    FUSED_STD,
+    SEQSLAM_GENERATED,
+    SEQSLAM_GAN_CONV_STD,
+    SEQSLAM_FUSED_STD,
+];
+
+/// The methods `loopgan eval`, `experiment` and `demo` report by default: the paper's six and
+/// the new ones that measured better than their variants on validation frames (README);
+/// [`GAN_CONV`] and [`PATCHNORM_GENERATED_STD`] lost to theirs and are left out.
+pub const DEFAULT_METHODS: [&str; 13] = [
+    baseline::PIXEL,
+    baseline::PATCHNORM,
+    baseline::PATCHNORM_STD,
+    baseline::SEQSLAM_RAW,
+    PIXEL_GENERATED,
+    PATCHNORM_GENERATED,
+    GAN_FEATURES,
+    GAN_FEATURES_STD,
+    GAN_CONV_STD,
+    FUSED_STD,
+    SEQSLAM_GENERATED,
+    SEQSLAM_GAN_CONV_STD,
+    SEQSLAM_FUSED_STD,
+];
+
+/// Where a descriptor comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Source {
+    /// Grey pixels, 0–255.
+    Pixels,
+    /// Grey pixels after SeqSLAM's patch normalisation (8×8).
+    Patchnorm,
+    /// `d_a.fc1` before its activation.
+    Fc1,
+    /// `d_a`'s encoder layer `layer` (1..=4), pooled.
+    Conv { layer: usize, pool: Pool },
+}
+
+/// A descriptor: its source, on translated or raw queries (references are always real),
+/// optionally standardised per dimension over each set.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Recipe {
+    pub source: Source,
+    /// Queries translated into summer by `g_ba` (else the raw winter frames).
+    pub translated: bool,
+    pub standardise: bool,
+}
+
+/// How a method matches its descriptors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Matcher {
+    /// Nearest neighbour by cosine distance of sequences of n concatenated descriptors.
+    Cosine,
+    /// SeqSLAM's trajectory search over the single-frame cosine distance matrix, with or
+    /// without its contrast enhancement, at each ds.
+    Sequence { enhance: bool },
+    /// SeqSLAM proper (mean absolute differences of patch-normalised grey frames) at each ds.
+    SeqSlam,
+}
+
+/// What a method name stands for: the parts of its descriptor and its matcher. A descriptor
+/// of one part is that part as it is; of several, each part's rows scaled to unit length and
+/// concatenated, so the cosine is the mean of the parts' cosines (equal weights).
+pub fn method(name: &str) -> Result<(Vec<Recipe>, Matcher)> {
+    let raw = |source, standardise| Recipe { source, translated: false, standardise };
+    let gen = |source, standardise| Recipe { source, translated: true, standardise };
+    let conv = Source::Conv { layer: CONV_LAYER, pool: CONV_POOL };
+    let fused = vec![raw(Source::Patchnorm, true), gen(conv, true)];
+    let (parts, matcher) = match name {
+        baseline::PIXEL => (vec![raw(Source::Pixels, false)], Matcher::Cosine),
+        baseline::PATCHNORM => (vec![raw(Source::Patchnorm, false)], Matcher::Cosine),
+        baseline::PATCHNORM_STD => (vec![raw(Source::Patchnorm, true)], Matcher::Cosine),
+        baseline::SEQSLAM_RAW => (vec![raw(Source::Pixels, false)], Matcher::SeqSlam),
+        PIXEL_GENERATED => (vec![gen(Source::Pixels, false)], Matcher::Cosine),
+        PATCHNORM_GENERATED => (vec![gen(Source::Patchnorm, false)], Matcher::Cosine),
+        PATCHNORM_GENERATED_STD => (vec![gen(Source::Patchnorm, true)], Matcher::Cosine),
+        GAN_FEATURES => (vec![gen(Source::Fc1, false)], Matcher::Cosine),
+        GAN_FEATURES_STD => (vec![gen(Source::Fc1, true)], Matcher::Cosine),
+        GAN_CONV => (vec![gen(conv, false)], Matcher::Cosine),
+        GAN_CONV_STD => (vec![gen(conv, true)], Matcher::Cosine),
+        FUSED_STD => (fused, Matcher::Cosine),
+        SEQSLAM_GENERATED => (vec![gen(Source::Pixels, false)], Matcher::SeqSlam),
+        SEQSLAM_GAN_CONV_STD => (vec![gen(conv, true)], Matcher::Sequence { enhance: true }),
+        SEQSLAM_FUSED_STD => (fused, Matcher::Sequence { enhance: true }),
+        _ => {
+            return Err(Error::Invalid(format!(
+                "unknown method {name:?}; the methods are {} (or `all`)",
+                METHODS.join(", ")
+            )))
+        }
+    };
+    Ok((parts, matcher))
+}
+
+/// The sequence lengths and trajectory lengths to evaluate at, and the tolerance.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Lengths {
+    /// Sequence lengths n of the cosine methods.
+    pub seqs: Vec<usize>,
+    /// Trajectory lengths ds of the sequence-search methods.
+    pub ds: Vec<usize>,
+    /// A match is correct within ± this many frames.
+    pub tolerance: usize,
+}
+
+/// Descriptors of `queries` (already translated or raw, as `recipe` says) and of `references`
+/// by `recipe`'s source, each `[N, D]`; standardisation uses each set's own statistics.
+pub fn describe_pair(
+    gan: &mut Gan,
+    queries: &Domain,
+    references: &Domain,
+    recipe: Recipe,
+) -> Result<(Descriptors, Descriptors)> {
+    let [_, h, w] = gan.config.image_shape();
+    let mut one = |d: &Domain| -> Result<Descriptors> {
+        let raw = match recipe.source {
+            Source::Pixels => Descriptors::new(h * w, d.grey_pixels())?,
+            Source::Patchnorm => Descriptors::new(h * w, seqslam::patch_normalise(&d.grey_pixels(), h, w, 8))?,
+            Source::Fc1 => Descriptors::new(gan.config.feature_dim, infer::describe_all(gan, true, d)?)?,
+            Source::Conv { layer, pool } => {
+                let (act, shape) = infer::activations_all(gan, true, layer, d)?;
+                descriptor::pool(&act, shape, pool)?
+            }
+        };
+        Ok(if recipe.standardise { descriptor::standardise(&raw) } else { raw })
+    };
+    Ok((one(queries)?, one(references)?))
+}
+
+/// Evaluates the methods named in `methods` (any of [`METHODS`]; the result follows the order
+/// of [`METHODS`]) on winter `queries` against summer `references`, frame-aligned (query i
+/// shows the place of reference i), both `[N, C, H, W]` in [−1, 1] at the model's size — e.g.
+/// validation frames after the motion filter. Translation, descriptors and distances run on
+/// the model's backend; nothing is written. The baselines here see the frames at the model's
+/// size (`loopgan eval` runs them at the folder's size).
+pub fn evaluate(
+    gan: &mut Gan,
+    queries: &Domain,
+    references: &Domain,
+    methods: &[&str],
+    lengths: &Lengths,
+) -> Result<Vec<MethodResult>> {
+    if queries.n != references.n || queries.shape != references.shape {
+        return Err(Error::Invalid(format!(
+            "evaluate: {} queries of {:?} and {} references of {:?}; frame-aligned sets of the same shape are needed",
+            queries.n, queries.shape, references.n, references.shape
+        )));
+    }
+    if queries.shape != gan.config.image_shape() {
+        return Err(Error::Invalid(format!(
+            "evaluate: frames of {:?}, the model takes {:?}",
+            queries.shape,
+            gan.config.image_shape()
+        )));
+    }
+    let parsed: Vec<(&str, (Vec<Recipe>, Matcher))> =
+        methods.iter().map(|&m| method(m).map(|p| (m, p))).collect::<Result<_>>()?;
+    let translated = if parsed.iter().any(|(_, (parts, _))| parts.iter().any(|p| p.translated)) {
+        Some(Domain { data: infer::translate_all(gan, Direction::BToA, queries)?, ..queries.clone() })
+    } else {
+        None
+    };
+    let [_, h, w] = gan.config.image_shape();
+    let backend = gan.backend;
+    let tol = lengths.tolerance;
+    // descriptors shared by several methods are computed once
+    let mut cache: Vec<(Recipe, (Descriptors, Descriptors))> = Vec::new();
+    let mut results = Vec::new();
+    for name in METHODS {
+        let Some((_, (parts, matcher))) = parsed.iter().find(|(m, _)| *m == name) else {
+            continue;
+        };
+        for &part in parts {
+            if !cache.iter().any(|(k, _)| *k == part) {
+                let q = if part.translated { translated.as_ref().expect("translated above") } else { queries };
+                let pair = describe_pair(gan, q, references, part)?;
+                cache.push((part, pair));
+            }
+        }
+        let get = |part: &Recipe| &cache.iter().find(|(k, _)| k == part).expect("cached above").1;
+        let fused;
+        let (q, r) = if let [one] = parts.as_slice() {
+            let (q, r) = get(one);
+            (q, r)
+        } else {
+            let qs: Vec<&Descriptors> = parts.iter().map(|p| &get(p).0).collect();
+            let rs: Vec<&Descriptors> = parts.iter().map(|p| &get(p).1).collect();
+            fused = (descriptor::fuse(&qs)?, descriptor::fuse(&rs)?);
+            (&fused.0, &fused.1)
+        };
+        results.extend(match *matcher {
+            Matcher::Cosine => baseline::cosine_method(name, q, r, &lengths.seqs, tol, backend)?,
+            Matcher::Sequence { enhance } => baseline::sequence_method(name, q, r, &lengths.ds, enhance, tol, backend)?,
+            Matcher::SeqSlam => baseline::seqslam_method(name, q, r, (h, w), &lengths.ds, tol, backend)?,
+        });
+    }
+    Ok(results)
+}
+
+/// The methods of [`DEFAULT_METHODS`] on the frame pair of `cfg` with the model of `checkpoint`.
 pub fn run(checkpoint: &Path, cfg: &Config) -> Result<Outcome> {
+    run_methods(checkpoint, cfg, &DEFAULT_METHODS)
+}
+
+/// The methods named in `methods` on the frame pair of `cfg` with the model of `checkpoint`:
+/// the baselines on the frames at the folder's size (as `loopgan seqslam`), the rest through
+/// [`evaluate`]; writes the report and the figures into `cfg.out`.
+pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<Outcome> {
+    for m in methods {
+        method(m)?;
+    }
     let f = baseline::load_checked(cfg)?;
-    let mut results = baseline::methods(&f, cfg)?;
+    let base: Vec<&str> = methods.iter().copied().filter(|m| BASELINES.contains(m)).collect();
+    let mut results = baseline::methods_named(&f, cfg, &base)?;
     let (mut gan, _) = Gan::load(checkpoint, cfg.backend)?;
-    let load = |dir: &Path, gan: &Gan| -> Result<crate::train::Domain> {
+    let load = |dir: &Path, gan: &Gan| -> Result<Domain> {
         let (d, _, _) = session::load_for_model(dir, &gan.config, cfg.frames, cfg.skip_bad)?;
         Ok(d.select(&f.kept))
     };
     let (queries, refs) = (load(&cfg.query, &gan)?, load(&cfg.reference, &gan)?);
-    let mut translated = queries.clone();
-    translated.data = infer::translate_all(&mut gan, Direction::BToA, &queries)?;
+    let rest: Vec<&str> = methods.iter().copied().filter(|m| !BASELINES.contains(m)).collect();
+    let lengths = Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance };
+    results.extend(evaluate(&mut gan, &queries, &refs, &rest, &lengths)?);
+    // report order: the order of METHODS
+    results.sort_by_key(|m| METHODS.iter().position(|&n| n == m.method).unwrap_or(usize::MAX));
 
     let [_, h, w] = gan.config.image_shape();
-    let grey = |d: &crate::train::Domain| Descriptors { dim: h * w, data: d.grey_pixels() };
-    let (tq, tr) = (grey(&translated), grey(&refs));
-    results.extend(baseline::cosine_method("pixel-generated", &tq, &tr, &cfg.seqs, cfg.tolerance, cfg.backend)?);
-    let dim = gan.config.feature_dim;
-    let fq = Descriptors { dim, data: infer::describe_all(&mut gan, true, &translated)? };
-    let fr = Descriptors { dim, data: infer::describe_all(&mut gan, true, &refs)? };
-    results.extend(baseline::cosine_method("gan-features", &fq, &fr, &cfg.seqs, cfg.tolerance, cfg.backend)?);
-    results.extend(baseline::seqslam_method(
-        "seqslam-generated",
-        &tq,
-        &tr,
-        (h, w),
-        &cfg.ds,
-        cfg.tolerance,
-        cfg.backend,
-    )?);
-
     let setting = format!(
-        "Checkpoint `{}` ({}x{}x{}, base {}, features {}); queries `{}` translated by g_ba, references `{}`{}; backend {}",
+        "Checkpoint `{}` ({}x{}x{}, base {}, features {}); queries `{}` translated by g_ba, references `{}`{}; backend {}; \
+         {GAN_CONV} = d_a.enc{CONV_LAYER} ({CONV_POOL})",
         checkpoint.display(),
         gan.config.image_channels,
         h,
         w,
         gan.config.base_channels,
-        dim,
+        gan.config.feature_dim,
         cfg.query.display(),
         cfg.reference.display(),
         cfg.frames.map(|r| format!(", frames {}:{}", r.first, r.last)).unwrap_or_default(),

@@ -6,6 +6,7 @@
 //! later (GAN features, translated queries) plug into the same metrics and report.
 
 pub mod baseline;
+pub mod descriptor;
 pub mod distance;
 pub mod gan;
 pub mod metrics;

@@ -47,10 +47,10 @@ impl Report {
     /// The results as an aligned text table.
     pub fn table(&self) -> String {
         let mut s =
-            format!("{:<20} {:>4} {:>7} {:>7} {:>7} {:>9}\n", "method", "seq", "R@1", "R@5", "AUC-PR", "R@100%P");
+            format!("{:<24} {:>4} {:>7} {:>7} {:>7} {:>9}\n", "method", "seq", "R@1", "R@5", "AUC-PR", "R@100%P");
         for r in &self.results {
             s += &format!(
-                "{:<20} {:>4} {:>7.3} {:>7.3} {:>7.3} {:>9.3}\n",
+                "{:<24} {:>4} {:>7.3} {:>7.3} {:>7.3} {:>9.3}\n",
                 r.method, r.seq, r.recall_at_1, r.recall_at_5, r.auc_pr, r.recall_at_100_precision
             );
         }

@@ -17,6 +17,10 @@
 //!    trajectory passes at q, s + ⌊ds/2·v⌋); its score is best cost / best cost of the
 //!    starts outside s ± R/2 (lower is better); confidence = 1 − score.
 //!
+//! Steps 3–5 are [`sequence_search`], which takes any difference or distance matrix
+//! block by block: the `seqslam-*` methods of descriptors run it on their cosine
+//! distances (SeqCNNSLAM's idea), with or without the enhancement.
+//!
 //! It scales by streaming over blocks of queries: only a block's columns of D (plus
 //! the ds-frame halo) are ever in memory, D is computed tile by tile (on the GPU when
 //! that backend is chosen), and the global shift of step 3 is applied at the end (a
@@ -237,7 +241,27 @@ pub fn seqslam(
     }
     let qn = Descriptors { dim: q.dim, data: patch_normalise(&q.data, h, w, p.patch) };
     let rn = Descriptors { dim: r.dim, data: patch_normalise(&r.data, h, w, p.patch) };
-    let (nq, nr) = (q.len(), r.len());
+    sequence_search(q.len(), r.len(), p, true, |c0, c1| difference_rows(&qn, &rn, c0, c1, backend), grid)
+}
+
+/// SeqSLAM's steps 3–5 on any `nq × nr` difference or distance matrix (lower = more alike):
+/// `rows(q0, q1)` gives the rows of queries `q0..q1`, `[q1 − q0, nr]` query-major, and is
+/// called once per block of queries (with its halo), so the matrix is never whole in memory.
+/// With `enhance`, each row is contrast-enhanced ([`enhance_column`]) and the matrix shifted to
+/// a minimum of 0, as in OpenSeqSLAM; without, the trajectories sum the matrix as it is.
+/// `seqslam` runs it on mean absolute differences of patch-normalised frames; the
+/// `seqslam-*` methods of descriptors on their cosine distances (as SeqCNNSLAM does).
+pub fn sequence_search(
+    nq: usize,
+    nr: usize,
+    p: &Params,
+    enhance: bool,
+    mut rows: impl FnMut(usize, usize) -> Result<Vec<f32>>,
+    grid: Option<&mut Grid>,
+) -> Result<Output> {
+    if p.ds == 0 || p.velocities.is_empty() {
+        return Err(Error::Invalid("sequence search: ds and velocities must be positive".into()));
+    }
     let c = p.ds / 2;
     let mut raw: Vec<Option<Found>> = vec![None; nq];
     let mut gmin = f64::INFINITY;
@@ -246,8 +270,19 @@ pub fn seqslam(
         let b1 = (b0 + BLOCK_Q).min(nq);
         // columns needed: every query whose window overlaps a query of this block
         let (c0, c1) = (b0.saturating_sub(c), (b1 + p.ds - c).min(nq));
-        let d = difference_rows(&qn, &rn, c0, c1, backend)?;
-        let enh: Vec<Vec<f32>> = d.par_chunks(nr).map(|col| enhance_column(col, p.enhance_window)).collect();
+        let d = rows(c0, c1)?;
+        if d.len() != (c1 - c0) * nr {
+            return Err(Error::Invalid(format!(
+                "sequence search: rows {c0}..{c1} came as {} values, expected {} × {nr}",
+                d.len(),
+                c1 - c0
+            )));
+        }
+        let enh: Vec<Vec<f32>> = if enhance {
+            d.par_chunks(nr).map(|col| enhance_column(col, p.enhance_window)).collect()
+        } else {
+            d.chunks(nr).map(<[f32]>::to_vec).collect()
+        };
         gmin = enh.iter().flatten().fold(gmin, |m, &v| m.min(v as f64));
         if let Some(g) = grid.as_deref() {
             for (row, &qi) in g.queries.iter().enumerate().filter(|(_, &qi)| qi >= b0 && qi < b1) {
@@ -268,7 +303,9 @@ pub fn seqslam(
             raw[qi] = Some(f);
         }
     }
-    let shift = -gmin;
+    // without enhancement the costs are the distances themselves (≥ 0), and the score
+    // best / second-best keeps its meaning as a ratio of distances
+    let shift = if enhance { -gmin } else { 0.0 };
     if let Some(g) = grid {
         let nc = g.references.len();
         for (row, col, v) in grid_raw {
