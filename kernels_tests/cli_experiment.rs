@@ -12,8 +12,8 @@ fn p(path: &Path) -> &str {
     path.to_str().unwrap()
 }
 
-const METHODS: [&str; 6] =
-    ["pixel", "patchnorm", "pixel-generated", "gan-features", "seqslam-raw", "seqslam-generated"];
+/// What `experiment` and `demo` report: the default methods of `loopgan eval`.
+const METHODS: [&str; 13] = loopgan::place::gan::DEFAULT_METHODS;
 
 fn report(dir: &Path) -> Report {
     serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()

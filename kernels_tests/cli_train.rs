@@ -114,7 +114,7 @@ fn a_run_writes_its_folder_and_resumes() {
     let names: Vec<String> = serde_json::from_str(&meta.metadata().as_ref().unwrap()["names"]).unwrap();
     assert_eq!(names.len(), 12);
 
-    // eval: all six methods on the same frames, with their figures
+    // eval: the default methods on the same frames, with their figures
     let rep = tmp.path().join("report");
     let o = loopgan(&[
         "eval",
@@ -146,17 +146,52 @@ fn a_run_writes_its_folder_and_resumes() {
     for (m, seqs) in [
         ("pixel", &[1, 3][..]),
         ("patchnorm", &[1, 3]),
+        ("patchnorm-std", &[1, 3]),
         ("seqslam-raw", &[4]),
         ("pixel-generated", &[1, 3]),
+        ("patchnorm-generated", &[1, 3]),
         ("gan-features", &[1, 3]),
+        ("gan-features-std", &[1, 3]),
+        ("gan-conv-std", &[1, 3]),
+        ("fused-std", &[1, 3]),
         ("seqslam-generated", &[4]),
+        ("seqslam-gan-conv-std", &[4]),
+        ("seqslam-fused-std", &[4]),
     ] {
         want.extend(seqs.iter().map(|&n| (m.to_string(), n as u64)));
     }
     assert_eq!(got, want);
-    for f in ["report.md", "pr_curves.png", "distance_pixel_seq1.png", "distance_gan-features_seq1.png"] {
+    for f in [
+        "report.md",
+        "pr_curves.png",
+        "distance_pixel_seq1.png",
+        "distance_gan-features_seq1.png",
+        "distance_fused-std_seq3.png",
+        "difference_seqslam-fused-std_ds4.png",
+    ] {
         assert!(rep.join(f).exists(), "{f} missing");
     }
+    // --methods: a chosen few, or all; an unknown name says which there are
+    let eval = |methods: &str, out: &str| {
+        let out = tmp.path().join(out);
+        let args =
+            ["eval", "--checkpoint", p(&ckpt), "--query", p(&b), "--reference", p(&a), "--seq", "1", "--ds", "4"];
+        let o = loopgan(&[&args[..], &["--out", p(&out), "--backend", "cpu", "--methods", methods]].concat());
+        (o, out)
+    };
+    let (o, out) = eval("seqslam-gan-conv-std,gan-conv", "some");
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let names: Vec<&str> = v["results"].as_array().unwrap().iter().map(|r| r["method"].as_str().unwrap()).collect();
+    assert_eq!(names, ["gan-conv", "seqslam-gan-conv-std"]);
+    let (o, out) = eval("all", "all");
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(v["results"].as_array().unwrap().len(), loopgan::place::gan::METHODS.len());
+    let (o, _) = eval("gan-features,gan-vibes", "bad");
+    assert!(!o.status.success() && text(&o).contains("gan-vibes") && text(&o).contains("fused-std"), "{}", text(&o));
 }
 
 #[test]
