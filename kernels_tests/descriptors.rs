@@ -286,6 +286,13 @@ fn evaluate_runs_every_method_from_a_saved_checkpoint() {
         assert!((m.metrics.recall_at_1 - want).abs() < 1e-9, "{} {}: {}", m.method, m.seq, m.metrics.recall_at_1);
     }
 
+    // the same route from folders, as validation loads it: the motion filter, the model's size
+    let dir = tmp.path().join("route");
+    synth::write(&SynthConfig { frames: 24, width: 64, height: 32, channels: 1, seed: 9 }, &dir).unwrap();
+    let (q, r) = gan::load_frame_pair(&dir.join("winter"), &dir.join("summer"), &TINY, None, false).unwrap();
+    assert!(q.n == r.n && q.n > 0 && q.n <= 24 && q.shape == TINY.image_shape(), "{} {} {:?}", q.n, r.n, q.shape);
+    assert_eq!(gan::evaluate(&mut g, &q, &r, &[gan::FUSED_STD], &lengths()).unwrap().len(), 2);
+
     // one method recomputed from its parts gives evaluate's metrics
     let m = res.iter().find(|m| m.method == gan::GAN_CONV_STD && m.seq == 3).unwrap();
     let t = Domain {

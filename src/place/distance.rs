@@ -270,7 +270,21 @@ pub fn distance_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, bac
     if q0 >= q1 || q1 > q.len() {
         return Err(Error::Invalid(format!("distance rows {q0}..{q1} of {} queries", q.len())));
     }
-    matrix(&Descriptors { dim: q.dim, data: q.rows(q0..q1).to_vec() }, r, 1, backend)
+    let sub = |a: usize, b: usize| Descriptors { dim: q.dim, data: q.rows(a..b).to_vec() };
+    match backend {
+        Backend::Gpu => matrix(&sub(q0, q1), r, 1, backend),
+        // [`matrix`] runs its query tiles in parallel, and one block is about one tile: split
+        // it finer so every core has rows to do
+        Backend::Cpu => {
+            const ROWS: usize = 32;
+            let starts: Vec<usize> = (q0..q1).step_by(ROWS).collect();
+            let parts: Vec<Vec<f32>> = starts
+                .par_iter()
+                .map(|&a| matrix(&sub(a, (a + ROWS).min(q1)), r, 1, backend))
+                .collect::<Result<_>>()?;
+            Ok(parts.concat())
+        }
+    }
 }
 
 /// The paper's display normalisation of a distance matrix `m: [nq, nr]`: entry (i, j)

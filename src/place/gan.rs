@@ -10,9 +10,10 @@
 use super::baseline::{self, Config, MethodResult, Outcome};
 use super::descriptor::{self, Pool};
 use super::{seqslam, Descriptors};
+use crate::data::FrameRange;
 use crate::error::{Error, Result};
 use crate::infer::{self, Direction};
-use crate::nn::model::Gan;
+use crate::nn::model::{Gan, ModelConfig};
 use crate::train::{session, Domain};
 use std::path::Path;
 
@@ -265,6 +266,37 @@ pub fn evaluate(
     Ok(results)
 }
 
+/// The frames of `f` (a frame pair after the motion filter, [`baseline::load_pair`]) from the
+/// same folders at the model's size and channels: (winter queries, summer references), each
+/// `[N, C, H, W]` in [−1, 1], ready for [`evaluate`].
+pub fn model_frames(
+    f: &baseline::Frames,
+    query: &Path,
+    reference: &Path,
+    model: &ModelConfig,
+    frames: Option<FrameRange>,
+    skip_bad: bool,
+) -> Result<(Domain, Domain)> {
+    let load = |dir: &Path| -> Result<Domain> {
+        let (d, _, _) = session::load_for_model(dir, model, frames, skip_bad)?;
+        Ok(d.select(&f.kept))
+    };
+    Ok((load(query)?, load(reference)?))
+}
+
+/// A frame pair for [`evaluate`] (e.g. validation frames): `frames` of both folders, the motion
+/// filter of the references applied to both, at the model's size: (queries, references).
+pub fn load_frame_pair(
+    query: &Path,
+    reference: &Path,
+    model: &ModelConfig,
+    frames: Option<FrameRange>,
+    skip_bad: bool,
+) -> Result<(Domain, Domain)> {
+    let f = baseline::load_pair(query, reference, frames, skip_bad)?;
+    model_frames(&f, query, reference, model, frames, skip_bad)
+}
+
 /// The methods of [`DEFAULT_METHODS`] on the frame pair of `cfg` with the model of `checkpoint`.
 pub fn run(checkpoint: &Path, cfg: &Config) -> Result<Outcome> {
     run_methods(checkpoint, cfg, &DEFAULT_METHODS)
@@ -281,11 +313,7 @@ pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<
     let base: Vec<&str> = methods.iter().copied().filter(|m| BASELINES.contains(m)).collect();
     let mut results = baseline::methods_named(&f, cfg, &base)?;
     let (mut gan, _) = Gan::load(checkpoint, cfg.backend)?;
-    let load = |dir: &Path, gan: &Gan| -> Result<Domain> {
-        let (d, _, _) = session::load_for_model(dir, &gan.config, cfg.frames, cfg.skip_bad)?;
-        Ok(d.select(&f.kept))
-    };
-    let (queries, refs) = (load(&cfg.query, &gan)?, load(&cfg.reference, &gan)?);
+    let (queries, refs) = model_frames(&f, &cfg.query, &cfg.reference, &gan.config, cfg.frames, cfg.skip_bad)?;
     let rest: Vec<&str> = methods.iter().copied().filter(|m| !BASELINES.contains(m)).collect();
     let lengths = Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance };
     results.extend(evaluate(&mut gan, &queries, &refs, &rest, &lengths)?);
