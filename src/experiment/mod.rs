@@ -104,18 +104,17 @@ fn r1(report: &Report, method: &str, seq: usize) -> Option<f64> {
     report.results.iter().find(|r| r.method == method && r.seq == seq).map(|r| r.recall_at_1)
 }
 
-/// The methods that need no checkpoint; every other method of a report is a GAN method.
-pub const BASELINES: [&str; 3] = ["pixel", "patchnorm", "seqslam-raw"];
-
-/// The method of `names` with the highest R@1 at `seq` (the first on ties).
-fn best_of<'a>(report: &'a Report, seq: usize, gan: bool) -> Option<(&'a str, f64)> {
-    report.results.iter().filter(|r| r.seq == seq && BASELINES.contains(&r.method.as_str()) != gan).fold(
-        None,
-        |best: Option<(&str, f64)>, r| match best {
+/// The GAN method (`gan`) or baseline ([`crate::place::gan::BASELINES`], the methods that
+/// need no checkpoint) with the highest R@1 at `seq` (the first on ties).
+fn best_of(report: &Report, seq: usize, gan: bool) -> Option<(&str, f64)> {
+    report
+        .results
+        .iter()
+        .filter(|r| r.seq == seq && crate::place::gan::BASELINES.contains(&r.method.as_str()) != gan)
+        .fold(None, |best: Option<(&str, f64)>, r| match best {
             Some((_, v)) if v >= r.recall_at_1 => best,
             _ => Some((r.method.as_str(), r.recall_at_1)),
-        },
-    )
+        })
 }
 
 /// The headline at each sequence length (R@1): the best GAN method against the strongest

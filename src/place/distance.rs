@@ -264,6 +264,29 @@ pub fn matrix(q: &Descriptors, r: &Descriptors, n: usize, backend: Backend) -> R
     Ok(blocks.into_iter().flat_map(|(_, rows)| rows).collect())
 }
 
+/// The single-frame (n = 1) distance rows of queries `q0..q1`: `[q1 − q0, Nr]`, query-major
+/// (the blocks [`super::seqslam::sequence_search`] streams over).
+pub fn distance_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, backend: Backend) -> Result<Vec<f32>> {
+    if q0 >= q1 || q1 > q.len() {
+        return Err(Error::Invalid(format!("distance rows {q0}..{q1} of {} queries", q.len())));
+    }
+    let sub = |a: usize, b: usize| Descriptors { dim: q.dim, data: q.rows(a..b).to_vec() };
+    match backend {
+        Backend::Gpu => matrix(&sub(q0, q1), r, 1, backend),
+        // [`matrix`] runs its query tiles in parallel, and one block is about one tile: split
+        // it finer so every core has rows to do
+        Backend::Cpu => {
+            const ROWS: usize = 32;
+            let starts: Vec<usize> = (q0..q1).step_by(ROWS).collect();
+            let parts: Vec<Vec<f32>> = starts
+                .par_iter()
+                .map(|&a| matrix(&sub(a, (a + ROWS).min(q1)), r, 1, backend))
+                .collect::<Result<_>>()?;
+            Ok(parts.concat())
+        }
+    }
+}
+
 /// The paper's display normalisation of a distance matrix `m: [nq, nr]`: entry (i, j)
 /// divided by √m[i, i]·√m[j, j] (each row and column by the square root of its diagonal
 /// entry). Rows or columns without a positive diagonal entry are left as they are.

@@ -4,28 +4,34 @@
 //! validation score is kept as `best.safetensors` beside `checkpoint.safetensors`.
 //!
 //! **The score** is the mean R@1 (±tolerance frames) over the GAN methods at the
-//! columns of [`COLUMNS`]: translated pixels and d_a.fc1 features at n = 1 and 10, SeqSLAM on
-//! translated queries at ds = 10. Single frames are where checkpoints differ most;
-//! sequences and SeqSLAM say whether that carries over.
+//! columns of [`COLUMNS`]: translated pixels, d_a.fc1 features (the paper's) and d_a.enc4
+//! standardised (the best GAN descriptor on validation, `gan-conv-std`) at n = 1 and 10, and
+//! SeqSLAM on translated queries at ds = 10. Single frames are where checkpoints differ
+//! most; sequences and SeqSLAM say whether that carries over. Only methods that depend on
+//! the model count: a baseline would add the same to every checkpoint.
 
 use super::run::RunFolder;
 use super::Domain;
 use crate::data::FrameRange;
 use crate::error::{Error, Result};
 use crate::nn::model::Gan;
-use crate::place::baseline::{self, Config};
 use crate::place::gan;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The validated (method, sequence length) pairs, in `val.csv` column order.
-pub const COLUMNS: [(&str, usize); 5] = [
-    ("pixel-generated", 1),
-    ("pixel-generated", 10),
-    ("gan-features", 1),
-    ("gan-features", 10),
-    ("seqslam-generated", 10),
+pub const COLUMNS: [(&str, usize); 7] = [
+    (gan::PIXEL_GENERATED, 1),
+    (gan::PIXEL_GENERATED, 10),
+    (gan::GAN_FEATURES, 1),
+    (gan::GAN_FEATURES, 10),
+    (gan::GAN_CONV_STD, 1),
+    (gan::GAN_CONV_STD, 10),
+    (gan::SEQSLAM_GENERATED, 10),
 ];
+
+/// The methods [`COLUMNS`] names, once each.
+const METHODS: [&str; 4] = [gan::PIXEL_GENERATED, gan::GAN_FEATURES, gan::GAN_CONV_STD, gan::SEQSLAM_GENERATED];
 
 /// Validation frames, loaded once at the model's size (after the motion filter).
 pub struct Validation {
@@ -62,28 +68,15 @@ impl ValRow {
 impl Validation {
     /// The frame pairs `frames` of `query_dir` (winter) and `reference_dir` (summer).
     pub fn load(gan: &Gan, query_dir: &Path, reference_dir: &Path, frames: FrameRange, skip_bad: bool) -> Result<Self> {
-        let cfg = Config {
-            query: query_dir.to_path_buf(),
-            reference: reference_dir.to_path_buf(),
-            seqs: vec![1],
-            ds: vec![10],
-            tolerance: 1,
-            frames: Some(frames),
-            skip_bad,
-            backend: gan.backend,
-            out: PathBuf::new(),
-        };
-        let f = baseline::load_pair(&cfg.query, &cfg.reference, cfg.frames, skip_bad)?;
-        if f.kept.len() < 12 {
+        let (queries, references) =
+            gan::load_frame_pair(query_dir, reference_dir, &gan.config, Some(frames), skip_bad)?;
+        if queries.n < 12 {
             return Err(Error::Invalid(format!(
                 "--val {}:{} keeps {} frame pairs after the motion filter; validation needs at least 12 \
                  (SeqSLAM's ds 10 window); choose a longer range",
-                frames.first,
-                frames.last,
-                f.kept.len()
+                frames.first, frames.last, queries.n
             )));
         }
-        let (queries, references) = gan::load_domains(gan, &cfg, &f)?;
         Ok(Validation { frames, tolerance: 1, queries, references })
     }
 
@@ -99,8 +92,8 @@ impl Validation {
 
     /// Evaluates `gan` (batch norm on running statistics).
     pub fn evaluate(&self, gan: &mut Gan, step: u64) -> Result<ValRow> {
-        let backend = gan.backend;
-        let results = gan::methods(gan, &self.queries, &self.references, (&[1, 10], &[10]), self.tolerance, backend)?;
+        let lengths = gan::Lengths { seqs: vec![1, 10], ds: vec![10], tolerance: self.tolerance };
+        let results = gan::evaluate(gan, &self.queries, &self.references, &METHODS, &lengths)?;
         let recalls: Vec<f64> = COLUMNS
             .iter()
             .map(|&(m, n)| {
