@@ -54,8 +54,10 @@ fn loss(case: &OpCase, inp: &Inputs64) -> f64 {
             ReduceKind::Mean => inp.x.iter().sum::<f64>() / inp.x.len() as f64,
             ReduceKind::Mse => direct::mse(&inp.x, &inp.target, 1.0).0,
             ReduceKind::BceWithLogits => direct::bce_with_logits(&inp.x, &inp.target, 1.0).0,
+            ReduceKind::L1 => loopgan::cpu::direct_image::l1(&inp.x, &inp.target, 1.0).0,
         }],
         OpCase::Optimizer { .. } => unreachable!("optimizers have no gradient"),
+        OpCase::Image(c) => loopgan::audit::image::direct_forward(c, &inp.x),
     };
     y.iter().zip(&inp.dy).map(|(a, b)| a * b).sum()
 }

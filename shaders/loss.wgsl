@@ -1,6 +1,7 @@
 // Losses and reductions to a scalar, deterministic: each workgroup sums a fixed
 // chunk in a fixed order and a tree; one workgroup then sums the partials in order.
-// op 0: Σ a; 1: Σ (a − b)² (MSE); 2: Σ bce(a, b) with logits a and targets b.
+// op 0: Σ a; 1: Σ (a − b)² (MSE); 2: Σ bce(a, b) with logits a and targets b;
+// 3: Σ |a − b| (L1).
 
 struct Params {
     len: u32, chunk: u32, op: u32, parts: u32,
@@ -42,6 +43,9 @@ fn term(i: u32) -> f32 {
     if (P.op == 2u) {
         return bce(a[i], b[i]);
     }
+    if (P.op == 3u) {
+        return abs(a[i] - b[i]);
+    }
     return a[i];
 }
 
@@ -74,7 +78,7 @@ fn final_sum(@builtin(local_invocation_index) lid: u32) {
 }
 
 // Gradient with respect to a, times the upstream scalar g[0] and `scale` (1/N):
-// op 1: 2(a − b); op 2: σ(a) − b.
+// op 1: 2(a − b); op 2: σ(a) − b; op 3: sign(a − b), 0 where a = b.
 @compute @workgroup_size(256, 1, 1)
 fn backward(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x + gid.y * P.groups_x * 256u;
@@ -84,6 +88,8 @@ fn backward(@builtin(global_invocation_id) gid: vec3<u32>) {
     let k = g[0] * P.scale;
     if (P.op == 1u) {
         out[i] = k * 2.0 * (a[i] - b[i]);
+    } else if (P.op == 3u) {
+        out[i] = k * sign(a[i] - b[i]);
     } else {
         let e = exp(-abs(a[i]));
         let s = select(e / (1.0 + e), 1.0 / (1.0 + e), a[i] >= 0.0);

@@ -27,6 +27,8 @@ pub enum OpCase {
     Reduce { x: Vec<usize>, f: ReduceKind },
     /// `steps` optimizer steps on a parameter of `len` values with a fixed gradient.
     Optimizer { len: usize, adam: bool, steps: i32 },
+    /// Augmentation, patch normalisation and upsampling (see [`super::image`]).
+    Image(super::image::ImageCase),
 }
 
 /// Elementwise functions audited through [`OpCase::Unary`].
@@ -43,6 +45,7 @@ pub enum ReduceKind {
     Mean,
     Mse,
     BceWithLogits,
+    L1,
 }
 
 /// Hyper-parameters of the audited optimizer steps.
@@ -64,6 +67,8 @@ impl OpCase {
             OpCase::Reduce { f: ReduceKind::Mean, .. } => "mean",
             OpCase::Reduce { f: ReduceKind::Mse, .. } => "mse",
             OpCase::Reduce { f: ReduceKind::BceWithLogits, .. } => "bce_with_logits",
+            OpCase::Reduce { f: ReduceKind::L1, .. } => "l1",
+            OpCase::Image(c) => c.op_name(),
             OpCase::Optimizer { adam: true, .. } => "adam",
             OpCase::Optimizer { adam: false, .. } => "sgd",
         }
@@ -95,6 +100,7 @@ impl OpCase {
             OpCase::Optimizer { len, steps, .. } => {
                 format!("{len} values, {steps} steps, lr {OPT_LR}, weight decay {OPT_WEIGHT_DECAY}")
             }
+            OpCase::Image(c) => c.describe(),
         }
     }
 }
@@ -178,16 +184,19 @@ pub fn make_inputs(case: &OpCase, seed: u64) -> crate::Result<Inputs> {
             }
             // logits up to ±30 exercise the stable form
             let scale = if *f == ReduceKind::BceWithLogits { 30.0 } else { 1.0 };
-            Inputs {
-                x: uniform(&mut rng, numel(x), scale),
-                grad_y: vec![rng.gen_range(0.5f32..2.0)],
-                target,
-                ..Default::default()
+            let xv = uniform(&mut rng, numel(x), scale);
+            if *f == ReduceKind::L1 {
+                // exact ties pin the gradient at a = b to 0
+                for i in (0..numel(x)).step_by(7) {
+                    target[i] = xv[i];
+                }
             }
+            Inputs { x: xv, grad_y: vec![rng.gen_range(0.5f32..2.0)], target, ..Default::default() }
         }
         OpCase::Optimizer { len, .. } => {
             Inputs { x: uniform(&mut rng, *len, 1.0), grad_y: uniform(&mut rng, *len, 1.0), ..Default::default() }
         }
+        OpCase::Image(c) => c.make_inputs(&mut rng),
     })
 }
 
@@ -255,6 +264,7 @@ pub fn model_cases(n: usize) -> Vec<(String, OpCase)> {
             v.push((format!("tanh out {tag}"), OpCase::Unary { x: vec![n, c, h, wd], f: Unary::Tanh }));
             v.push((format!("mse cycle {tag}"), OpCase::Reduce { x: vec![n, c, h, wd], f: ReduceKind::Mse }));
             v.push((format!("bce logit {tag}"), OpCase::Reduce { x: vec![n, 1], f: ReduceKind::BceWithLogits }));
+            v.push((format!("l1 {tag}"), OpCase::Reduce { x: vec![n, c, h, wd], f: ReduceKind::L1 }));
         }
         let flat = 8 * w * (h / 16) * (wd / 16);
         v.push((format!("fc1 {tag}"), OpCase::Linear { x: vec![n, flat], weight: vec![512, flat], bias: true }));
@@ -294,6 +304,7 @@ pub fn awkward_cases() -> Vec<(String, OpCase)> {
         ("mean many".into(), OpCase::Reduce { x: vec![5, 4099], f: ReduceKind::Mean }),
         ("mse odd".into(), OpCase::Reduce { x: vec![2, 3, 9, 7], f: ReduceKind::Mse }),
         ("bce logits ±30".into(), OpCase::Reduce { x: vec![37], f: ReduceKind::BceWithLogits }),
+        ("l1 odd ties".into(), OpCase::Reduce { x: vec![3, 5, 7, 11], f: ReduceKind::L1 }),
         ("adam 3 steps".into(), OpCase::Optimizer { len: 1037, adam: true, steps: 3 }),
         ("sgd 2 steps".into(), OpCase::Optimizer { len: 301, adam: false, steps: 2 }),
     ]

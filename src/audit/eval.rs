@@ -110,6 +110,10 @@ pub fn on_backend(case: &OpCase, inp: &Inputs, backend: Backend) -> Result<Outpu
                     let tt = t(x, &inp.target, backend)?;
                     (ops::bce_with_logits(&xt, &tt)?, ops::bce_with_logits_backward(&xt, &tt, &g)?)
                 }
+                ReduceKind::L1 => {
+                    let tt = t(x, &inp.target, backend)?;
+                    (ops::l1(&xt, &tt)?, ops::l1_backward(&xt, &tt, &g)?)
+                }
             };
             out.push(("y", y.to_vec()?));
             out.push(("grad_x", dx.to_vec()?));
@@ -130,6 +134,7 @@ pub fn on_backend(case: &OpCase, inp: &Inputs, backend: Backend) -> Result<Outpu
                 out.push((if *name == "m" { "adam_m" } else { "adam_v" }, st.to_vec()?));
             }
         }
+        OpCase::Image(c) => out = super::image::on_backend(c, inp, backend)?,
     }
     Ok(out)
 }
@@ -228,6 +233,7 @@ pub fn direct(case: &OpCase, inp: &Inputs) -> Result<Outputs<f64>> {
                 ReduceKind::Mean => (xv.iter().sum::<f64>() / n, vec![g / n; xv.len()]),
                 ReduceKind::Mse => direct::mse(&xv, &tv, g),
                 ReduceKind::BceWithLogits => direct::bce_with_logits(&xv, &tv, g),
+                ReduceKind::L1 => crate::cpu::direct_image::l1(&xv, &tv, g),
             };
             out.push(("y", vec![y]));
             out.push(("grad_x", dx));
@@ -249,6 +255,7 @@ pub fn direct(case: &OpCase, inp: &Inputs) -> Result<Outputs<f64>> {
                 out.push(("weight_update", update(&wn)));
             }
         }
+        OpCase::Image(c) => out = super::image::direct(c, inp),
     }
     Ok(out)
 }

@@ -10,6 +10,7 @@ pub mod cases;
 pub mod compare;
 pub mod eval;
 pub mod golden;
+pub mod image;
 
 use crate::tensor::Backend;
 use crate::Result;
@@ -107,6 +108,7 @@ pub fn check_case(name: &str, case: &cases::OpCase, seed: u64, backend: Backend)
 pub fn kernel_cases(batch: usize) -> Vec<(String, cases::OpCase)> {
     let mut v = cases::model_cases(batch);
     v.extend(cases::awkward_cases());
+    v.extend(image::cases(batch).into_iter().map(|(name, c)| (name, cases::OpCase::Image(c))));
     v
 }
 
@@ -164,14 +166,14 @@ impl Report {
                 continue;
             }
             s += &format!(
-                "{title}\n{:<28} {:<17} {:<16} {:<3} {:<10} {:>10} {:>10} {:>10}  result\n",
+                "{title}\n{:<28} {:<19} {:<16} {:<3} {:<10} {:>10} {:>10} {:>10}  result\n",
                 "case", "op", "tensor", "on", "vs", "max|err|", "bound", "max|ref|"
             );
             for r in rows {
                 match (&r.cmp, &r.error) {
                     (Some(c), _) => {
                         s += &format!(
-                            "{:<28} {:<17} {:<16} {:<3} {:<10} {:>10.3e} {:>10.3e} {:>10.3e}  {}\n",
+                            "{:<28} {:<19} {:<16} {:<3} {:<10} {:>10.3e} {:>10.3e} {:>10.3e}  {}\n",
                             r.case,
                             r.op,
                             r.tensor,
@@ -185,7 +187,7 @@ impl Report {
                     }
                     (None, e) => {
                         s += &format!(
-                            "{:<28} {:<17} {:<16} {:<3} {:<10} FAIL {}\n",
+                            "{:<28} {:<19} {:<16} {:<3} {:<10} FAIL {}\n",
                             r.case,
                             r.op,
                             r.tensor,

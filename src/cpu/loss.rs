@@ -47,3 +47,24 @@ pub fn bce_with_logits_backward(x: &[f32], t: &[f32], g: f32) -> Vec<f32> {
     let k = g / x.len() as f32;
     super::elementwise::zip(x, t, |x, t| k * (sigmoid_scalar(x) - t))
 }
+
+/// `mean(|a − b|)`.
+pub fn l1(a: &[f32], b: &[f32]) -> f32 {
+    (sum_by(a.len(), |i| (a[i] - b[i]).abs() as f64) / a.len() as f64) as f32
+}
+
+/// Gradient of [`l1`] with respect to `a`, scaled by `g`: `g·sign(a − b)/N`, 0 where a = b
+/// (the subgradient PyTorch takes, and what central differences give there).
+pub fn l1_backward(a: &[f32], b: &[f32], g: f32) -> Vec<f32> {
+    let k = g / a.len() as f32;
+    super::elementwise::zip(a, b, |a, b| {
+        let d = a - b;
+        if d > 0.0 {
+            k
+        } else if d < 0.0 {
+            -k
+        } else {
+            0.0
+        }
+    })
+}

@@ -4,12 +4,16 @@
 //! against them, and they are in turn tested against the direct f64 loops of
 //! [`direct`] and finite differences.
 
+pub mod augment;
 pub mod batch_norm;
 pub mod conv;
 pub mod direct;
+pub mod direct_image;
 pub mod elementwise;
 pub mod gemm;
 pub mod leaky_relu;
 pub mod linear;
 pub mod loss;
 pub mod optim;
+pub mod patch_norm;
+pub mod upsample;

@@ -30,6 +30,8 @@ pub enum Reduce {
     SquaredError = 1,
     /// `Σ bce(a, b)`, logits a, targets b.
     Bce = 2,
+    /// `Σ |a − b|`.
+    AbsError = 3,
 }
 
 /// Values per workgroup in the first pass; fixed so the summation order is too.

@@ -1,6 +1,7 @@
 //! The wgpu backend: one context per process (adapter choice, pipeline cache,
 //! buffer pool, the open command encoder) and one launcher per shader family.
 
+pub mod augment;
 pub mod batch_norm;
 pub mod context;
 pub mod conv;
@@ -12,6 +13,8 @@ pub mod leaky_relu;
 pub mod linear;
 pub mod loss;
 pub mod optim;
+pub mod patch_norm;
 pub mod reduce;
+pub mod upsample;
 
 pub use context::{adapters, context, GpuBuffer, GpuContext, Kernel};

@@ -1,5 +1,5 @@
-//! Reductions to a scalar (shape `[]`) and the losses: mean-squared error and
-//! binary cross-entropy with logits, each with its gradient.
+//! Reductions to a scalar (shape `[]`) and the losses: mean-squared error, mean
+//! absolute error (L1) and binary cross-entropy with logits, each with its gradient.
 
 use super::{expect_shape, views, Views};
 use crate::cpu;
@@ -25,6 +25,7 @@ fn reduce(op: &'static str, kind: Reduce, a: &Tensor, b: Option<&Tensor>, scale:
             Reduce::Sum => cpu::loss::sum(v[0]) * scale,
             Reduce::SquaredError => cpu::loss::mse(v[0], v[1]),
             Reduce::Bce => cpu::loss::bce_with_logits(v[0], v[1]),
+            Reduce::AbsError => cpu::loss::l1(v[0], v[1]),
         }),
         Views::Gpu(v) => {
             Tensor::from_gpu(vec![], gpu::loss::reduce(gpu::context()?, kind, v[0], v.get(1).copied(), scale))
@@ -73,6 +74,7 @@ fn loss_backward(op: &'static str, kind: Reduce, a: &Tensor, b: &Tensor, g: &Ten
             a.shape().to_vec(),
             match kind {
                 Reduce::SquaredError => cpu::loss::mse_backward(v[0], v[1], v[2][0]),
+                Reduce::AbsError => cpu::loss::l1_backward(v[0], v[1], v[2][0]),
                 _ => cpu::loss::bce_with_logits_backward(v[0], v[1], v[2][0]),
             },
         ),
@@ -91,4 +93,15 @@ pub fn mse_backward(a: &Tensor, b: &Tensor, g: &Tensor) -> Result<Tensor> {
 /// Gradient of [`bce_with_logits`] with respect to the logits, times `g: []`.
 pub fn bce_with_logits_backward(x: &Tensor, t: &Tensor, g: &Tensor) -> Result<Tensor> {
     loss_backward("bce_with_logits backward", Reduce::Bce, x, t, g)
+}
+
+/// `mean(|a − b|)` over all elements → `[]`.
+pub fn l1(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    reduce("l1", Reduce::AbsError, a, Some(b), 1.0 / a.numel().max(1) as f32)
+}
+
+/// Gradient of [`l1`] with respect to `a` times the upstream `g: []`: `g·sign(a − b)/N`,
+/// 0 where a = b (with respect to `b` it is the negative).
+pub fn l1_backward(a: &Tensor, b: &Tensor, g: &Tensor) -> Result<Tensor> {
+    loss_backward("l1 backward", Reduce::AbsError, a, b, g)
 }

@@ -4,18 +4,24 @@
 //! an op on tensors from two backends is an error.
 
 mod activation;
+mod augment;
 mod batch_norm;
 mod conv;
 mod linear;
 mod loss;
 mod optim;
+mod patch_norm;
+mod upsample;
 
 pub use activation::*;
+pub use augment::*;
 pub use batch_norm::*;
 pub use conv::*;
 pub use linear::*;
 pub use loss::*;
 pub use optim::*;
+pub use patch_norm::*;
+pub use upsample::*;
 
 use crate::error::{shape_err, Result};
 use crate::gpu::GpuBuffer;

@@ -142,6 +142,11 @@ impl Tape {
                     let shape = self.value(*x).shape().to_vec();
                     accumulate(&mut grads[x.0], g.reshape(&shape)?)?;
                 }
+                Op::Image(op) => {
+                    for (v, t) in op.backward(self, g, &need)? {
+                        accumulate(&mut grads[v.0], t)?;
+                    }
+                }
             }
         }
         Ok(())

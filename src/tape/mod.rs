@@ -7,6 +7,7 @@
 //! lead to a parameter that wants a gradient, so nothing else is computed.
 
 mod backward;
+mod image;
 
 use crate::error::{shape_err, Result};
 use crate::nn::param::{Param, ParamData};
@@ -84,6 +85,8 @@ pub(crate) enum Op {
     Reshape {
         x: Var,
     },
+    /// Augmentation, patch normalisation, upsampling and L1 (tape/image.rs).
+    Image(image::ImageOp),
 }
 
 impl Op {
@@ -103,6 +106,7 @@ impl Op {
             | Op::Bce { x, .. }
             | Op::Sum { x, .. }
             | Op::Reshape { x } => vec![*x],
+            Op::Image(op) => op.inputs(),
         }
     }
 }

@@ -7,6 +7,7 @@
 //! same as detaching the fakes — and both are then updated together, from
 //! gradients taken at the same parameters.
 
+pub mod augment;
 pub mod plot;
 pub mod run;
 pub mod sampler;
