@@ -111,7 +111,13 @@ fn cell_of(d: Dims, patch: usize, i: usize, j: usize) -> (usize, usize, usize, u
 }
 
 /// (mean, 1/sqrt(σ² + eps), count) of the cell holding `(n, c, i, j)`.
-fn cell_stats(x: &[f64], d: Dims, patch: usize, eps: f64, n: usize, c: usize, i: usize, j: usize) -> (f64, f64, f64) {
+fn cell_stats(
+    x: &[f64],
+    d: Dims,
+    patch: usize,
+    eps: f64,
+    (n, c, i, j): (usize, usize, usize, usize),
+) -> (f64, f64, f64) {
     let (y0, y1, x0, x1) = cell_of(d, patch, i, j);
     let vals: Vec<f64> =
         (y0..y1).flat_map(|a| (x0..x1).map(move |b| (a, b))).map(|(a, b)| x[at(d, n, c, a, b)]).collect();
@@ -125,7 +131,7 @@ fn cell_stats(x: &[f64], d: Dims, patch: usize, eps: f64, n: usize, c: usize, i:
 pub fn patch_norm(x: &[f64], d: Dims, patch: usize, eps: f64) -> Vec<f64> {
     let mut y = vec![0.0; x.len()];
     for (n, c, i, j) in each(d) {
-        let (mean, inv, _) = cell_stats(x, d, patch, eps, n, c, i, j);
+        let (mean, inv, _) = cell_stats(x, d, patch, eps, (n, c, i, j));
         y[at(d, n, c, i, j)] = (x[at(d, n, c, i, j)] - mean) * inv;
     }
     y
@@ -136,7 +142,7 @@ pub fn patch_norm(x: &[f64], d: Dims, patch: usize, eps: f64) -> Vec<f64> {
 pub fn patch_norm_backward(x: &[f64], g: &[f64], d: Dims, patch: usize, eps: f64) -> Vec<f64> {
     let mut gx = vec![0.0; x.len()];
     for (n, c, i, j) in each(d) {
-        let (mean, inv, m) = cell_stats(x, d, patch, eps, n, c, i, j);
+        let (mean, inv, m) = cell_stats(x, d, patch, eps, (n, c, i, j));
         let (y0, y1, x0, x1) = cell_of(d, patch, i, j);
         let l = at(d, n, c, i, j);
         let xl = (x[l] - mean) * inv;
