@@ -290,7 +290,7 @@ fn training_options_are_recorded_resumed_and_validated() {
     assert_eq!((ck.config["identity_weight"].as_f64(), ck.config["pool"].as_u64()), (Some(0.5), Some(3)));
     let losses = std::fs::read_to_string(run.join("losses.csv")).unwrap();
     let last: Vec<f64> = losses.lines().last().unwrap().split(',').map(|c| c.parse().unwrap()).collect();
-    assert!(losses.starts_with("step,") && losses.lines().next().unwrap().ends_with(",identity"), "{losses}");
+    assert!(losses.starts_with("step,") && losses.lines().next().unwrap().ends_with(",identity,structure"), "{losses}");
     assert!(last[9] > 0.0, "the identity term is logged: {losses}");
 
     // val.csv: one row per evaluation; best.safetensors holds the best of them
@@ -331,4 +331,29 @@ fn training_options_are_recorded_resumed_and_validated() {
         &["--val", "1:8", "--steps", "1", "--batch", "4", "--base-channels", "4"],
     );
     assert!(!o.status.success() && text(&o).contains("at least 12"), "{}", text(&o));
+}
+
+#[test]
+fn augmented_structure_runs_resume_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let opts = [&TINY[..], &["--augment", "color,translation,cutout", "--structure-weight", "2", "--cycle-loss", "l1"]]
+        .concat();
+    let straight = tmp.path().join("straight");
+    let o = train(&a, &b, &straight, &[&opts[..], &["--steps", "4"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let ck = loopgan::nn::checkpoint::load(&straight.join("checkpoint.safetensors")).unwrap();
+    assert_eq!(ck.config["augment"], "color,translation,cutout");
+    assert_eq!((ck.config["structure_weight"].as_f64(), ck.config["recon"].as_str()), (Some(2.0), Some("l1")));
+    // the same run in two invocations: augmentation draws are a function of (seed, step)
+    let halves = tmp.path().join("halves");
+    assert!(train(&a, &b, &halves, &[&opts[..], &["--steps", "2"]].concat()).status.success());
+    let o = train(&a, &b, &halves, &["--resume", "--steps", "4"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let rows = |run: &Path| std::fs::read_to_string(run.join("losses.csv")).unwrap();
+    assert_eq!(rows(&straight), rows(&halves), "a resumed augmented run matches the uninterrupted one");
+    let last: Vec<f64> = rows(&straight).lines().last().unwrap().split(',').map(|c| c.parse().unwrap()).collect();
+    assert!(last[10] > 0.0, "the structure term is logged: {}", rows(&straight));
+    let o = train(&a, &b, &tmp.path().join("bad"), &["--augment", "colour", "--steps", "1"]);
+    assert!(!o.status.success() && text(&o).contains("color, translation, cutout"), "{}", text(&o));
 }

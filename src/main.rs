@@ -10,6 +10,7 @@ use loopgan::data::FrameRange;
 use loopgan::experiment;
 use loopgan::infer;
 use loopgan::place::{self, baseline, BackendChoice};
+use loopgan::train::augment::Policy;
 use loopgan::train::session::{self, Settings, TrainSpec};
 use loopgan::{gpu, Backend};
 use std::path::PathBuf;
@@ -58,6 +59,11 @@ enum AuditBackend {
     Gpu,
     Cpu,
     All,
+}
+
+/// A DiffAugment policy, e.g. `color,translation,cutout`.
+fn parse_policy(s: &str) -> Result<Policy, String> {
+    Policy::parse(s).map_err(|e| e.to_string())
 }
 
 /// `WIDTHxHEIGHT`, e.g. `64x32`.
@@ -368,6 +374,14 @@ struct RunArgs {
     /// Past fakes the discriminators also see (CycleGAN's image pool uses 50; 0: off).
     #[arg(long)]
     pool: Option<usize>,
+    /// Differentiable augmentation of every discriminator input (DiffAugment): `none` or a
+    /// comma-separated list of color, translation, cutout.
+    #[arg(long, value_parser = parse_policy)]
+    augment: Option<Policy>,
+    /// Weight of the structure terms: the cycle distance between the patch-normalised
+    /// translation and its input, both directions (0: off).
+    #[arg(long)]
+    structure_weight: Option<f32>,
     /// Start from this checkpoint's weights (its config decides the model).
     #[arg(long)]
     init: Option<PathBuf>,
@@ -417,6 +431,8 @@ impl RunArgs {
             cycle_loss,
             identity_weight,
             pool,
+            augment,
+            structure_weight,
             init,
             resume,
             backend,
@@ -453,6 +469,8 @@ impl RunArgs {
             }),
             identity_weight,
             pool,
+            augment,
+            structure_weight,
             seed,
         };
         Ok(TrainSpec {

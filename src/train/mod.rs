@@ -22,6 +22,8 @@ use crate::nn::optim::{Optimizer, OptimizerKind};
 use crate::shape::Mode;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use sampler::Sampler;
 
 /// The adversarial loss: DiscoGAN's binary cross-entropy on logits, or least squares
@@ -97,6 +99,12 @@ pub struct TrainOptions {
     pub identity_weight: f32,
     /// Past fakes kept for the discriminators ([`pool::ImagePool`]; 0: off).
     pub pool: usize,
+    /// Differentiable augmentation of every discriminator input, real and fake, in both
+    /// losses (DiffAugment; [`augment::Policy::NONE`]: off).
+    pub augment: augment::Policy,
+    /// Weight of the structure terms `d(pn(g_ab(a)), pn(a)) + d(pn(g_ba(b)), pn(b))`, pn =
+    /// SeqSLAM's patch normalisation (8×8, [`STRUCTURE_EPS`]), d the cycle distance (0: off).
+    pub structure_weight: f32,
     /// Seeds the batch order (the weights are seeded when the model is built).
     pub seed: u64,
 }
@@ -113,6 +121,8 @@ impl Default for TrainOptions {
             recon: Recon::Mse,
             identity_weight: 0.0,
             pool: 0,
+            augment: augment::Policy::NONE,
+            structure_weight: 0.0,
             seed: 1,
         }
     }
@@ -137,17 +147,26 @@ pub struct Losses {
     pub d_total: f32,
     /// The identity terms, unweighted (0 when off).
     pub identity: f32,
+    /// The structure terms, unweighted (0 when off).
+    pub structure: f32,
 }
 
+/// Patch side of the structure terms: SeqSLAM's.
+pub const STRUCTURE_PATCH: usize = 8;
+/// ε of the structure terms' patch normalisation, on the model's [−1, 1] scale: a cell
+/// whose standard deviation is below ~0.03 (4 grey levels) is damped rather than blown up,
+/// so flat sky and snow do not dominate the gradient.
+pub const STRUCTURE_EPS: f32 = 1e-3;
+
 /// Column names of `losses.csv` after `step`; the cycle terms' names contain `cycle`.
-pub const LOSS_COLUMNS: [&str; 9] =
-    ["g_adv_ab", "g_adv_ba", "cycle_a", "cycle_b", "g_total", "d_a", "d_b", "d_total", "identity"];
+pub const LOSS_COLUMNS: [&str; 10] =
+    ["g_adv_ab", "g_adv_ba", "cycle_a", "cycle_b", "g_total", "d_a", "d_b", "d_total", "identity", "structure"];
 
 /// Columns of `losses.csv` files written before the later terms existed (they read as 0).
 pub const FIRST_LOSS_COLUMNS: usize = 8;
 
 impl Losses {
-    pub fn values(&self) -> [f32; 9] {
+    pub fn values(&self) -> [f32; 10] {
         [
             self.g_adv_ab,
             self.g_adv_ba,
@@ -158,6 +177,7 @@ impl Losses {
             self.d_b,
             self.d_total,
             self.identity,
+            self.structure,
         ]
     }
 
@@ -172,6 +192,7 @@ impl Losses {
             d_b: v[6],
             d_total: v[7],
             identity: v[8],
+            structure: v[9],
         }
     }
 
@@ -308,10 +329,16 @@ impl Trainer {
         let rec_a = gan.g_ba.forward(&mut t, fake_b, Mode::Train)?;
         let fake_a = gan.g_ba.forward(&mut t, b, Mode::Train)?;
         let rec_b = gan.g_ab.forward(&mut t, fake_a, Mode::Train)?;
-        let d_fake_b = gan.d_b.forward(&mut t, fake_b, Mode::Train)?.logit;
-        let d_fake_a = gan.d_a.forward(&mut t, fake_a, Mode::Train)?.logit;
-        let d_real_a = gan.d_a.forward(&mut t, a, Mode::Train)?.logit;
-        let d_real_b = gan.d_b.forward(&mut t, b, Mode::Train)?.logit;
+        // every discriminator input is augmented afresh, real and fake alike; the draws are
+        // a pure function of (seed, step), so a resumed run draws what it would have
+        let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ self.step.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0xA6);
+        let mut aug = |t: &mut Tape, x: Var| augment::apply(t, x, &o.augment, &mut rng);
+        let (xb, xa) = (aug(&mut t, fake_b)?, aug(&mut t, fake_a)?);
+        let d_fake_b = gan.d_b.forward(&mut t, xb, Mode::Train)?.logit;
+        let d_fake_a = gan.d_a.forward(&mut t, xa, Mode::Train)?.logit;
+        let (xa, xb) = (aug(&mut t, a)?, aug(&mut t, b)?);
+        let d_real_a = gan.d_a.forward(&mut t, xa, Mode::Train)?.logit;
+        let d_real_b = gan.d_b.forward(&mut t, xb, Mode::Train)?.logit;
 
         let g_adv_ab = adversarial(&mut t, o.gan_loss, d_fake_b, 1.0)?;
         let g_adv_ba = adversarial(&mut t, o.gan_loss, d_fake_a, 1.0)?;
@@ -332,12 +359,25 @@ impl Trainer {
             g_total = t.add(g_total, weighted)?;
             identity = Some(idt);
         }
+        let mut structure = None;
+        if o.structure_weight > 0.0 {
+            let pn = |t: &mut Tape, x: Var| t.patch_norm(x, STRUCTURE_PATCH, STRUCTURE_EPS);
+            let (pa, pfb) = (pn(&mut t, a)?, pn(&mut t, fake_b)?);
+            let (pb, pfa) = (pn(&mut t, b)?, pn(&mut t, fake_a)?);
+            let sa = recon(&mut t, o.recon, pfb, pa)?;
+            let sb = recon(&mut t, o.recon, pfa, pb)?;
+            let st = t.add(sa, sb)?;
+            let weighted = t.scale(st, o.structure_weight)?;
+            g_total = t.add(g_total, weighted)?;
+            structure = Some(st);
+        }
 
         // with a pool, the discriminators judge a mix of this step's fakes and earlier ones
         let (d_fake_a, d_fake_b) = if o.pool > 0 {
             let pa = self.pool_a.query(&t.value(fake_a), self.step)?;
             let pb = self.pool_b.query(&t.value(fake_b), self.step)?;
             let (pa, pb) = (t.input(pa), t.input(pb));
+            let (pa, pb) = (aug(&mut t, pa)?, aug(&mut t, pb)?);
             (gan.d_a.forward(&mut t, pa, Mode::Train)?.logit, gan.d_b.forward(&mut t, pb, Mode::Train)?.logit)
         } else {
             (d_fake_a, d_fake_b)
@@ -358,12 +398,13 @@ impl Trainer {
         self.opt_g.step()?;
         self.opt_d.step()?;
 
-        let mut vars = vec![g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total];
-        vars.extend(identity);
-        let values: Vec<_> = vars.iter().map(|&v| t.value(v)).collect();
+        let vars = [g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total];
+        let optional = [identity, structure];
+        let values: Vec<_> = vars.iter().chain(optional.iter().flatten()).map(|&v| t.value(v)).collect();
         let refs: Vec<&Tensor> = values.iter().map(|v| &**v).collect();
-        let mut scalars: Vec<f32> = Tensor::to_vec_many(&refs)?.into_iter().map(|v| v[0]).collect();
-        scalars.resize(LOSS_COLUMNS.len(), 0.0);
+        let mut got = Tensor::to_vec_many(&refs)?.into_iter().map(|v| v[0]);
+        let mut scalars: Vec<f32> = got.by_ref().take(vars.len()).collect();
+        scalars.extend(optional.iter().map(|v| if v.is_some() { got.next().unwrap_or(0.0) } else { 0.0 }));
         let losses = Losses::from_values(&scalars);
         self.step += 1;
         if let Some((name, v)) = losses.non_finite() {
@@ -392,6 +433,6 @@ fn adversarial(t: &mut Tape, kind: GanLoss, logits: Var, target: f32) -> Result<
 fn recon(t: &mut Tape, kind: Recon, x: Var, target: Var) -> Result<Var> {
     match kind {
         Recon::Mse => t.mse(x, target),
-        Recon::L1 => Err(Error::Invalid("the L1 reconstruction loss needs the l1 op".into())),
+        Recon::L1 => t.l1(x, target),
     }
 }

@@ -3,6 +3,7 @@
 //! keep the run folder up to date. Ctrl-C (the `stop` flag) ends the run with a
 //! checkpoint; a diverging run ends with an error and keeps the last good one.
 
+use super::augment::Policy;
 use super::recipe::{self, Recipe};
 use super::run::RunFolder;
 use super::validate::{self, ValRow, Validation};
@@ -75,6 +76,8 @@ pub struct Settings {
     pub recon: Option<&'static str>,
     pub identity_weight: Option<f32>,
     pub pool: Option<usize>,
+    pub augment: Option<Policy>,
+    pub structure_weight: Option<f32>,
     pub seed: Option<u64>,
 }
 
@@ -109,6 +112,12 @@ impl Settings {
             recon: recon.as_deref().map_or(Ok(d.recon), Recon::from_name)?,
             identity_weight: self.identity_weight.or(f("identity_weight")).unwrap_or(d.identity_weight),
             pool: self.pool.or(u("pool").map(|v| v as usize)).unwrap_or(d.pool),
+            augment: match (self.augment, name("augment")) {
+                (Some(p), _) => p,
+                (None, Some(saved)) => Policy::parse(&saved)?,
+                (None, None) => d.augment,
+            },
+            structure_weight: self.structure_weight.or(f("structure_weight")).unwrap_or(d.structure_weight),
             seed: self.seed.or(u("seed")).unwrap_or(d.seed),
         })
     }
@@ -128,6 +137,8 @@ impl Settings {
             "recon": o.recon.name(),
             "identity_weight": o.identity_weight,
             "pool": o.pool,
+            "augment": o.augment.to_string(),
+            "structure_weight": o.structure_weight,
         })
     }
 }
