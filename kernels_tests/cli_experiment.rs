@@ -32,11 +32,11 @@ fn experiment_splits_trains_and_evaluates() {
     let o = loopgan(&args);
     assert!(o.status.success(), "{}", text(&o));
     let out = text(&o);
-    // the default split of 160 frames: a quarter for the test, three eighths per season, and
-    // validation pairs from the summer part's first third
-    assert!(out.contains("split: test 1:40, summer 41:100, winter 101:160, validation 41:60"), "{out}");
+    // the default split of 160 frames: a quarter for the test, a tenth for validation, the
+    // rest halved between the seasons
+    assert!(out.contains("split: test 1:40, summer 57:108, winter 109:160, validation 41:56"), "{out}");
     // the test is evaluated on the checkpoint chosen on the validation frames
-    assert!(out.contains("best.safetensors") && out.contains("validation (frames 41:60"), "{out}");
+    assert!(out.contains("best.safetensors") && out.contains("validation (frames 41:56"), "{out}");
     assert!(run.join("best.safetensors").exists() && run.join("val.csv").exists());
     assert!(out.contains("gan-features") && (out.contains("ahead") || out.contains("behind")), "{out}");
     let r = report(&run);
@@ -71,12 +71,12 @@ fn experiment_splits_trains_and_evaluates() {
         "--out",
         p(&tmp.path().join("bad")),
         "--test",
-        "1:50",
+        "1:60",
         "--backend",
         "cpu",
     ]);
     assert!(!o.status.success());
-    assert!(text(&o).contains("--test 1:50 and --train-a 41:100 overlap"), "{}", text(&o));
+    assert!(text(&o).contains("--test 1:60 and --train-a 57:108 overlap"), "{}", text(&o));
     assert!(!tmp.path().join("bad").join("checkpoint.safetensors").exists());
 
     // folders that are not frame-aligned

@@ -19,15 +19,16 @@ pub const MINUTES: f64 = 6.0;
 /// machine and about 40 s on an idle one.
 pub const STEPS_PER_MINUTE: f64 = 250.0;
 
-/// The route: 500 test frames, then 1000 summer and 1000 winter training frames.
-pub const ROUTE: SynthConfig = SynthConfig { frames: 2500, width: 64, height: 32, channels: 1, seed: 1 };
+/// The route: 500 test frames, 300 validation frames, then 1000 summer and 1000 winter
+/// training frames.
+pub const ROUTE: SynthConfig = SynthConfig { frames: 2800, width: 64, height: 32, channels: 1, seed: 1 };
 
 /// The split of [`ROUTE`].
 pub const SPLIT: Split = Split {
     test: FrameRange { first: 1, last: 500 },
-    train_a: FrameRange { first: 501, last: 1500 },
-    train_b: FrameRange { first: 1501, last: 2500 },
-    val: FrameRange { first: 501, last: 834 },
+    val: FrameRange { first: 501, last: 800 },
+    train_a: FrameRange { first: 801, last: 1800 },
+    train_b: FrameRange { first: 1801, last: 2800 },
 };
 
 /// Renders the route into `out/route` and describes the experiment: a base-16 model

@@ -43,12 +43,11 @@ pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 4
     }
     let d = Split::default_for(ns)?;
     let [test, a, b, val] = given;
-    let train_a = a.unwrap_or(d.train_a);
     let split = Split {
         test: test.unwrap_or(d.test),
-        train_a,
+        train_a: a.unwrap_or(d.train_a),
         train_b: b.unwrap_or(d.train_b),
-        val: val.unwrap_or(Split::val_for(train_a)),
+        val: val.unwrap_or(d.val),
     };
     split.validate(ns)?;
     Ok(split)

@@ -14,8 +14,8 @@ pub struct Split {
     pub train_a: FrameRange,
     /// Winter frames trained on.
     pub train_b: FrameRange,
-    /// Frame pairs the checkpoint is chosen on (`--val`): disjoint from the test; by default
-    /// the first third of the summer training part, whose winter frames are never trained on.
+    /// Frame pairs the checkpoint is chosen on (`--val`): disjoint from the test, and by
+    /// default from both training parts too.
     pub val: FrameRange,
 }
 
@@ -28,32 +28,27 @@ fn show(r: FrameRange) -> String {
 }
 
 impl Split {
-    /// The proportions of `../shared/data/nordland_trimmed/README.md` for a route of
-    /// `frames` frames: the first quarter is the test, the next three eighths train
-    /// summer, the last three eighths train winter (2400 frames: 1:600, 601:1500,
-    /// 1501:2400).
+    /// The default split of a route of `frames` frames: the first quarter is the test (the
+    /// proportion of `../shared/data/nordland_trimmed/README.md`), the next tenth the
+    /// validation pairs, and the rest is halved: summer trains on the first half, winter on
+    /// the second (2400 frames: test 1:600, validation 601:840, summer 841:1620, winter
+    /// 1621:2400). No frame of the validation pairs is trained on, in either season.
     pub fn default_for(frames: usize) -> Result<Split> {
-        if frames < 8 {
+        if frames < 10 {
             return Err(Error::Invalid(format!(
-                "a route of {frames} frames is too short to split into a test part and two training parts; \
-                 it needs at least 8 frames"
+                "a route of {frames} frames is too short to split into test, validation and two training parts; \
+                 it needs at least 10 frames"
             )));
         }
         let test_last = frames / 4;
-        let a_last = test_last + (frames - test_last) / 2;
-        let train_a = FrameRange { first: test_last + 1, last: a_last };
+        let val_last = test_last + (frames / 10).max(1);
+        let a_last = val_last + (frames - val_last) / 2;
         Ok(Split {
             test: FrameRange { first: 1, last: test_last },
-            train_a,
+            val: FrameRange { first: test_last + 1, last: val_last },
+            train_a: FrameRange { first: val_last + 1, last: a_last },
             train_b: FrameRange { first: a_last + 1, last: frames },
-            val: Split::val_for(train_a),
         })
-    }
-
-    /// The default validation frames for a summer training part: its first third.
-    pub fn val_for(train_a: FrameRange) -> FrameRange {
-        let len = (train_a.last + 1 - train_a.first).div_ceil(3);
-        FrameRange { first: train_a.first, last: train_a.first + len - 1 }
     }
 
     /// Checks that every part lies within `frames` and that the parts are pairwise disjoint.
@@ -93,7 +88,7 @@ impl Split {
         Ok(())
     }
 
-    /// `test 1:600, summer 601:1500, winter 1501:2400, validation 601:900`.
+    /// `test 1:600, summer 841:1620, winter 1621:2400, validation 601:840`.
     pub fn describe(&self) -> String {
         format!(
             "test {}, summer {}, winter {}, validation {}",
@@ -112,12 +107,14 @@ mod tests {
     #[test]
     fn default_matches_the_nordland_readme() {
         let s = Split::default_for(2400).unwrap();
-        assert_eq!(s.describe(), "test 1:600, summer 601:1500, winter 1501:2400, validation 601:900");
+        assert_eq!(s.describe(), "test 1:600, summer 841:1620, winter 1621:2400, validation 601:840");
         s.validate(2400).unwrap();
         let odd = Split::default_for(1001).unwrap();
         odd.validate(1001).unwrap();
         assert_eq!(odd.train_b.last, 1001);
-        assert!(Split::default_for(7).is_err());
+        assert_eq!(odd.val.first, odd.test.last + 1);
+        assert_eq!(odd.train_a.first, odd.val.last + 1);
+        assert!(Split::default_for(9).is_err());
     }
 
     #[test]
@@ -136,6 +133,5 @@ mod tests {
         assert!(e.contains("--val 5:12 and --test 1:10 overlap"), "{e}");
         // validation may overlap a training part: its pairs are never trained on as pairs
         Split { val: r(21, 24), ..s }.validate(30).unwrap();
-        assert_eq!(Split::val_for(r(501, 1500)), r(501, 834));
     }
 }
