@@ -149,9 +149,10 @@ enum Cmd {
         /// The run folder: checkpoint.safetensors, losses.csv, samples/, losses.png.
         #[arg(long)]
         out: PathBuf,
-        /// Total steps of the run (a resumed run continues up to this count).
-        #[arg(long, default_value_t = 1000)]
-        steps: u64,
+        /// Total steps of the run (a resumed run continues up to this count; default: the
+        /// recipe's, or no limit with --minutes).
+        #[arg(long)]
+        steps: Option<u64>,
         /// Only frames FIRST..=LAST (1-based, sorted order) of each folder.
         #[arg(long)]
         frames: Option<FrameRange>,
@@ -189,9 +190,10 @@ enum Cmd {
         /// third of --train-a, whose winter frames are never trained on).
         #[arg(long)]
         val: Option<FrameRange>,
-        /// Total steps of the run (a resumed run continues up to this count).
-        #[arg(long, default_value_t = 1000)]
-        steps: u64,
+        /// Total steps of the run (a resumed run continues up to this count; default: the
+        /// recipe's, or no limit with --minutes).
+        #[arg(long)]
+        steps: Option<u64>,
         /// Also stop after this many minutes of training (in this invocation).
         #[arg(long)]
         minutes: Option<f64>,
@@ -411,7 +413,7 @@ impl RunArgs {
     fn spec(
         self,
         (a, b, out): (PathBuf, PathBuf, PathBuf),
-        steps: u64,
+        steps: Option<u64>,
         frames: [Option<FrameRange>; 2],
         val: Option<FrameRange>,
     ) -> anyhow::Result<TrainSpec> {
@@ -603,13 +605,16 @@ fn train(spec: TrainSpec) -> anyhow::Result<session::Summary> {
         Some(limit) => ProgressBar::new(limit.as_secs().max(1)).with_style(
             ProgressStyle::with_template("{bar:30} {msg}  [{elapsed_precise} of {len} s]").expect("valid template"),
         ),
-        None => ProgressBar::new(spec.steps).with_style(
+        None => ProgressBar::new(spec.steps.unwrap_or(0)).with_style(
             ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
                 .expect("valid template"),
         ),
     };
     let started = std::time::Instant::now();
     let summary = session::run(&spec, &STOP, |r| {
+        if spec.time_limit.is_none() {
+            bar.set_length(r.total);
+        }
         bar.set_position(if spec.time_limit.is_some() { started.elapsed().as_secs() } else { r.step });
         let l = &r.losses;
         bar.set_message(format!(

@@ -52,7 +52,7 @@ pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment>
         channels: Some(ROUTE.channels),
         base_channels: Some(16),
         feature_dim: Some(256),
-        steps: (minutes * STEPS_PER_MINUTE).round().max(1.0) as u64,
+        steps: Some((minutes * STEPS_PER_MINUTE).round().max(1.0) as u64),
         settings: Settings { batch: Some(16), cycle_weight: Some(10.0), ..Settings::default() },
         init: None,
         resume: false,

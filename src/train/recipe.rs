@@ -17,6 +17,8 @@ pub struct Recipe {
     pub base_channels: usize,
     /// F: the descriptor length.
     pub feature_dim: usize,
+    /// Steps of a run that gives neither `--steps` nor `--minutes`.
+    pub steps: u64,
 }
 
 /// The recipe names, the default first.
@@ -25,7 +27,7 @@ pub const NAMES: [&str; 2] = ["loopgan", "paper"];
 impl Recipe {
     /// The paper's recipe (DESIGN.md §5).
     pub fn paper() -> Recipe {
-        Recipe { name: "paper", options: TrainOptions::default(), base_channels: 64, feature_dim: 512 }
+        Recipe { name: "paper", options: TrainOptions::default(), base_channels: 64, feature_dim: 512, steps: 1000 }
     }
 
     /// The project's default recipe.
@@ -44,6 +46,7 @@ impl Recipe {
             },
             base_channels: 32,
             feature_dim: 512,
+            steps: 3000,
         }
     }
 

@@ -31,8 +31,9 @@ pub struct TrainSpec {
     /// None: the checkpoint's, else the recipe's.
     pub base_channels: Option<usize>,
     pub feature_dim: Option<usize>,
-    /// Total steps of the run (a resumed run continues up to this count).
-    pub steps: u64,
+    /// Total steps of the run (a resumed run continues up to this count); None: the recipe's
+    /// steps, or no step limit when `time_limit` is set.
+    pub steps: Option<u64>,
     /// Training settings; those left None come from the checkpoint when resuming,
     /// else from DESIGN.md's defaults.
     pub settings: Settings,
@@ -311,7 +312,8 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         }
         Ok(())
     };
-    while trainer.step < spec.steps && spec.time_limit.is_none_or(|limit| started.elapsed() < limit) {
+    let total = spec.steps.unwrap_or(if spec.time_limit.is_some() { u64::MAX } else { recipe.steps });
+    while trainer.step < total && spec.time_limit.is_none_or(|limit| started.elapsed() < limit) {
         if stop.load(Ordering::SeqCst) {
             interrupted = true;
             break;
@@ -321,7 +323,7 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         folder.append_losses(trainer.step, &losses)?;
         last_losses = Some(losses);
         let images_per_s = (2 * options.batch) as f64 / t0.elapsed().as_secs_f64();
-        on_step(&StepReport { step: trainer.step, total: spec.steps, losses, images_per_s });
+        on_step(&StepReport { step: trainer.step, total, losses, images_per_s });
         if spec.sample_every > 0 && trainer.step % spec.sample_every == 0 {
             samples(&mut trainer)?;
         }
