@@ -318,3 +318,30 @@ fn the_cpu_audit_passes_on_every_forced_sgemm_path() {
         );
     }
 }
+
+/// The fused batch norm + leaky ReLU gives the same bits as batch norm then leaky ReLU
+/// (tolerance 0), forward, backward and the running statistics.
+#[test]
+fn fused_batch_norm_activation_is_the_two_ops_bit_for_bit() {
+    for (shape, slope, mode) in common::BN_ACT_CASES {
+        let fused = common::bn_act(Backend::Cpu, shape, slope, mode, true);
+        let two = common::bn_act(Backend::Cpu, shape, slope, mode, false);
+        for (name, (a, b)) in
+            ["y", "dx", "dgamma", "dbeta", "running_mean", "running_var"].iter().zip(fused.iter().zip(&two))
+        {
+            let bad = a.iter().zip(b).position(|(a, b)| a.to_bits() != b.to_bits());
+            assert!(bad.is_none(), "{shape:?} slope {slope} {mode:?}: {name} differs at {bad:?}");
+        }
+    }
+    let e = loopgan::ops::batch_norm2d_act_backward(
+        &loopgan::Tensor::from_vec(&[1, 1, 1, 2], vec![0.0, 1.0]).unwrap(),
+        &loopgan::Tensor::from_vec(&[1, 1, 1, 2], vec![0.0, 1.0]).unwrap(),
+        &loopgan::Tensor::from_vec(&[1, 1, 1, 2], vec![0.0, 1.0]).unwrap(),
+        &loopgan::Tensor::from_vec(&[1], vec![1.0]).unwrap(),
+        &loopgan::ops::BnSaved(loopgan::Tensor::from_vec(&[2], vec![0.0, 1.0]).unwrap()),
+        Mode::Train,
+        -0.1,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("slope -0.1"), "{e}");
+}

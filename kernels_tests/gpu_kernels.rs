@@ -253,3 +253,25 @@ fn reductions_are_deterministic() {
     };
     assert_eq!(run(), run());
 }
+
+/// The fused batch norm + leaky ReLU on the GPU against the CPU backend:
+/// max|gpu − cpu| ≤ 1e-5 + 1e-4·max|cpu| (the gradients: rtol 1e-3).
+#[test]
+fn fused_batch_norm_activation_matches_cpu() {
+    if !gpu_available() {
+        return;
+    }
+    for (shape, slope, mode) in common::BN_ACT_CASES {
+        let gpu = common::bn_act(Backend::Gpu, shape, slope, mode, true);
+        let cpu = common::bn_act(Backend::Cpu, shape, slope, mode, true);
+        for (i, name) in ["y", "dx", "dgamma", "dbeta", "running_mean", "running_var"].iter().enumerate() {
+            let rtol = if (1..4).contains(&i) { 1e-3 } else { 1e-4 };
+            let c = loopgan::audit::compare::compare(
+                &loopgan::audit::compare::widen(&gpu[i]),
+                &loopgan::audit::compare::widen(&cpu[i]),
+                loopgan::audit::Tol::new(1e-5, rtol),
+            );
+            assert!(c.pass, "{shape:?} slope {slope} {mode:?}: {name}: {c}");
+        }
+    }
+}

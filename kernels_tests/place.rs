@@ -4,6 +4,8 @@
 //! Nothing here reads `../shared`.
 
 mod common;
+#[path = "common/seqslam_today.rs"]
+mod seqslam_today;
 
 use loopgan::audit::{compare, compare::widen, Tol};
 use loopgan::data::{load_folder, Channels, FrameRange, ImageSet, LoadOptions};
@@ -384,5 +386,59 @@ fn frame_ranges_parse_with_clear_errors() {
     {
         let e = bad.parse::<FrameRange>().unwrap_err();
         assert!(e.to_string().contains(why), "{bad}: {e}");
+    }
+}
+
+/// Every difference-matrix path (scalar, AVX2, AVX-512, as this CPU has them) gives the
+/// same bits as the per-pair scalar sum (tolerance 0): awkward sizes — a dimension with a
+/// tail past the 16-lane groups, query and reference counts that are not multiples of the
+/// register blocks, more references than one parallel tile.
+#[test]
+fn difference_matrix_paths_give_the_same_bits() {
+    use loopgan::cpu::{difference, gemm::Isa};
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    for (nq, nr, dim) in [(1, 1, 1), (7, 131, 37), (13, 300, 256), (5, 9, 2048)] {
+        let (q, r) = (random(&mut rng, nq, dim, -3.0, 3.0), random(&mut rng, nr, dim, -3.0, 3.0));
+        let want: Vec<f32> = (0..nq)
+            .flat_map(|i| (0..nr).map(|j| difference::mean_abs_diff(q.row(i), r.row(j))).collect::<Vec<_>>())
+            .collect();
+        for isa in Isa::available() {
+            let got = difference::matrix_isa(isa, &q.data, &r.data, dim);
+            let bad = got.iter().zip(&want).position(|(a, b)| a.to_bits() != b.to_bits());
+            assert!(bad.is_none(), "{} path, {nq}x{nr}x{dim}: element {bad:?} differs", isa.name());
+        }
+    }
+}
+
+/// SeqSLAM against the implementation before issue 12 (frozen in common/seqslam_today.rs):
+/// the same candidates, and confidences, global minimum and heatmap within 1e-12 (they are
+/// the same arithmetic, so in practice equal), over more queries than one streamed block.
+#[test]
+fn seqslam_matches_the_implementation_before_issue_12() {
+    for (speed, ds, nq) in [(1.0, 10, 600), (0.8, 4, 90), (1.2, 7, 75)] {
+        let (q, r, _) = route(21, (nq as f64 * speed) as usize + 12, nq, speed);
+        let p = seqslam::Params { ds, ..Default::default() };
+        let (mut g_new, mut g_old) = (Grid::even(q.len(), r.len(), 50), Grid::even(q.len(), r.len(), 50));
+        let new = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Cpu, Some(&mut g_new)).unwrap();
+        let old = seqslam_today::seqslam(&q, &r, (16, 16), &p, Some(&mut g_old));
+        assert!((new.min_enhanced - old.min_enhanced).abs() <= 1e-12, "{} vs {}", new.min_enhanced, old.min_enhanced);
+        assert_eq!(new.matches.len(), old.matches.len());
+        for (i, (a, b)) in new.matches.iter().zip(&old.matches).enumerate() {
+            match (a, b) {
+                (Some(a), Some(b)) => {
+                    assert_eq!(a.candidates, b.candidates, "speed {speed} ds {ds}: query {i}");
+                    assert!(
+                        (a.confidence - b.confidence).abs() <= 1e-12,
+                        "query {i}: {} vs {}",
+                        a.confidence,
+                        b.confidence
+                    );
+                }
+                (None, None) => {}
+                _ => panic!("speed {speed} ds {ds}: query {i} matched in one implementation only"),
+            }
+        }
+        let worst = g_new.values.iter().zip(&g_old.values).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-12, "heatmap differs by {worst}");
     }
 }

@@ -20,6 +20,7 @@ pub mod nn;
 pub mod ops;
 pub mod place;
 pub mod plot;
+pub mod profile;
 pub mod shape;
 pub mod tape;
 pub mod tensor;

@@ -28,6 +28,8 @@ fn print_outcome(o: &baseline::Outcome, started: std::time::Instant) {
         started.elapsed().as_secs_f64()
     );
     print!("{}", o.report.table());
+    let times: Vec<String> = o.results.iter().map(|m| format!("{} {} {:.1} s", m.method, m.seq, m.seconds)).collect();
+    eprintln!("time per method and length: {}", times.join(", "));
     println!("wrote:");
     for f in &o.files {
         println!("  {}", f.display());

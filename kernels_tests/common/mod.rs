@@ -58,3 +58,44 @@ pub fn loopgan(args: &[&str]) -> std::process::Output {
 pub fn text(o: &std::process::Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
 }
+
+/// Batch norm + leaky ReLU on `backend` for x of `shape` (deterministic values with a mean
+/// of 3, γ around 1, β around 0.1, upstream gradient in ±1), fused
+/// (`ops::batch_norm2d_act`) or as the two ops in turn. Returns, on the host: y, dx, dγ,
+/// dβ, the new running mean and variance.
+pub fn bn_act(backend: Backend, shape: &[usize], slope: f32, mode: loopgan::shape::Mode, fused: bool) -> Vec<Vec<f32>> {
+    use loopgan::{ops, Tensor};
+    let n: usize = shape.iter().product();
+    let c = shape[1];
+    let vals = |len: usize, seed: usize, scale: f32, offset: f32| -> Vec<f32> {
+        (0..len).map(|i| ((i * 7919 + seed * 104729) % 997) as f32 / 997.0 * 2.0 * scale - scale + offset).collect()
+    };
+    let t = |v: Vec<f32>, s: &[usize]| Tensor::new(s, v, backend).unwrap();
+    let x = t(vals(n, 1, 2.0, 3.0), shape);
+    let dy = t(vals(n, 2, 1.0, 0.0), shape);
+    let gamma = t(vals(c, 3, 0.3, 1.0), &[c]);
+    let beta = t(vals(c, 4, 0.5, 0.1), &[c]);
+    let mut rm = t(vals(c, 5, 0.5, 0.0), &[c]);
+    let mut rv = t(vals(c, 6, 0.5, 1.0), &[c]);
+    let p = loopgan::shape::BatchNorm2d::default();
+    let (y, g) = if fused {
+        let (y, saved) = ops::batch_norm2d_act(&x, &gamma, &beta, &mut rm, &mut rv, &p, mode, slope).unwrap();
+        let g = ops::batch_norm2d_act_backward(&x, &y, &dy, &gamma, &saved, mode, slope).unwrap();
+        (y, g)
+    } else {
+        let (h, saved) = ops::batch_norm2d(&x, &gamma, &beta, &mut rm, &mut rv, &p, mode).unwrap();
+        let y = ops::leaky_relu(&h, slope).unwrap();
+        let dh = ops::leaky_relu_backward(&h, &dy, slope).unwrap();
+        (y, ops::batch_norm2d_backward(&x, &dh, &gamma, &saved, mode).unwrap())
+    };
+    [&y, &g.x, &g.weight, &g.bias, &rm, &rv].iter().map(|t| t.to_vec().unwrap()).collect()
+}
+
+/// The shapes and settings the fused batch norm + activation is checked at: awkward sizes,
+/// batch 1, ReLU and leaky ReLU, train and eval.
+pub const BN_ACT_CASES: [(&[usize], f32, loopgan::shape::Mode); 4] = [
+    (&[3, 5, 7, 9], 0.2, loopgan::shape::Mode::Train),
+    (&[1, 4, 1, 3], 0.0, loopgan::shape::Mode::Train),
+    (&[2, 3, 4, 4], 0.2, loopgan::shape::Mode::Eval),
+    (&[16, 8, 8, 8], 0.0, loopgan::shape::Mode::Train),
+];

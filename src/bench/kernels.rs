@@ -9,7 +9,7 @@
 
 use super::shapes::{KernelShape, Op};
 use super::timing::median_seconds;
-use crate::cpu::gemm::{sgemm, Mat};
+use crate::cpu::gemm::{sgemm_isa, Mat};
 use crate::error::Result;
 use crate::ops;
 use crate::shape::{BatchNorm2d, Conv2d, ConvGeom, ConvTranspose2d, Mode};
@@ -158,18 +158,23 @@ pub const SGEMM_SIZE: usize = 1024;
 /// The CPU backend's sgemm wrapper ([`crate::cpu::gemm::sgemm`]) on `SGEMM_SIZE`³ with all
 /// rayon threads: the rate the conv GEMMs can be compared with in the same run.
 pub fn time_sgemm(reps: usize) -> Result<KernelTiming> {
+    time_sgemm_isa(crate::cpu::gemm::active_isa(), reps)
+}
+
+/// [`time_sgemm`] on the sgemm path `isa` (which this CPU must have).
+pub fn time_sgemm_isa(isa: crate::cpu::gemm::Isa, reps: usize) -> Result<KernelTiming> {
     let n = SGEMM_SIZE;
     let (a, b) = (values(n * n, 1.0), values(n * n, 0.5));
     let mut c = vec![0.0f32; n * n];
     let threads = rayon::current_num_threads();
     let s = median_seconds(Backend::Cpu, reps, || {
-        sgemm((n, n, n), Mat::n(&a), Mat::n(&b), &mut c, false, threads);
+        sgemm_isa(isa, (n, n, n), Mat::n(&a), Mat::n(&b), &mut c, false, threads);
         Ok(())
     })?;
     std::hint::black_box(&c);
     Ok(KernelTiming {
         name: "sgemm".into(),
-        shape: format!("{n}x{n}x{n} (m x n x k), {threads} threads"),
+        shape: format!("{n}x{n}x{n} (m x n x k), {threads} threads, {}", isa.describe()),
         layers: vec!["reference".into()],
         ms: s * 1e3,
         gflops: Some(2.0 * (n * n * n) as f64 / s / 1e9),

@@ -23,7 +23,7 @@ pub mod step;
 pub mod timing;
 
 pub use kernels::KernelTiming;
-pub use step::{Growth, Inference, Memory, TrainStep, GROWTH_WARMUP_STEPS};
+pub use step::{Growth, Inference, Memory, OpShare, TrainStep, GROWTH_WARMUP_STEPS};
 
 use crate::error::{Error, Result};
 use crate::gpu;
@@ -103,6 +103,31 @@ pub struct Run {
     pub train_step: TrainStep,
     pub inference: Inference,
     pub memory: Memory,
+    /// The CPU and its sgemm paths (CPU runs only; `None` on the GPU).
+    pub cpu: Option<CpuInfo>,
+}
+
+/// The machine behind a CPU run: what to name with every figure.
+#[derive(Clone, Debug, Serialize)]
+pub struct CpuInfo {
+    /// `/proc/cpuinfo`'s model name, when there is one.
+    pub model: Option<String>,
+    pub threads: usize,
+    /// The sgemm path the run used (`AVX-512F`, `AVX2+FMA`, `scalar`).
+    pub sgemm_isa: String,
+    /// sgemm 1024³ GFLOP/s on that path, all threads (the `sgemm` kernel row).
+    pub sgemm_gflops: f64,
+    /// sgemm 1024³ GFLOP/s on every SIMD path this CPU has, fastest path last.
+    pub sgemm_by_isa: Vec<IsaRate>,
+    /// The training step's effective GFLOP/s as a fraction of `sgemm_gflops`.
+    pub step_fraction_of_sgemm: f64,
+}
+
+/// One sgemm path's rate.
+#[derive(Clone, Debug, Serialize)]
+pub struct IsaRate {
+    pub isa: String,
+    pub gflops: f64,
 }
 
 /// The `--json` document: one run per backend, in the order they ran.
@@ -125,9 +150,10 @@ pub fn adapter_description(backend: Backend) -> Result<String> {
         Backend::Gpu => gpu::context()?.adapter_name(),
         Backend::Cpu => {
             let threads = rayon::current_num_threads();
+            let isa = crate::cpu::gemm::active_isa().describe();
             match cpu_model() {
-                Some(m) => format!("cpu ({threads} rayon threads, {m})"),
-                None => format!("cpu ({threads} rayon threads)"),
+                Some(m) => format!("cpu ({threads} rayon threads, {m}, sgemm {isa})"),
+                None => format!("cpu ({threads} rayon threads, sgemm {isa})"),
             }
         }
     })
@@ -143,9 +169,31 @@ pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) 
         progress(&format!("kernels: {} ({})", k.op.describe(), k.layers.join(", ")));
         kernels.extend(kernels::time_shape(&k, backend, cfg.reps)?);
     }
+    let mut cpu = None;
     if backend == Backend::Cpu {
+        use crate::cpu::gemm::{active_isa, Isa};
         progress(&format!("sgemm {0}x{0}x{0}", kernels::SGEMM_SIZE));
-        kernels.push(kernels::time_sgemm(cfg.reps)?);
+        let active = kernels::time_sgemm(cfg.reps)?;
+        let sgemm_gflops = active.gflops.unwrap_or(0.0);
+        let mut sgemm_by_isa = Vec::new();
+        for isa in Isa::available().into_iter().filter(|&i| i != Isa::Scalar) {
+            let g = if isa == active_isa() {
+                sgemm_gflops
+            } else {
+                progress(&format!("sgemm {0}x{0}x{0} on the {1} path", kernels::SGEMM_SIZE, isa.describe()));
+                kernels::time_sgemm_isa(isa, cfg.reps)?.gflops.unwrap_or(0.0)
+            };
+            sgemm_by_isa.push(IsaRate { isa: isa.describe().into(), gflops: g });
+        }
+        kernels.push(active);
+        cpu = Some(CpuInfo {
+            model: cpu_model(),
+            threads: rayon::current_num_threads(),
+            sgemm_isa: active_isa().describe().into(),
+            sgemm_gflops,
+            sgemm_by_isa,
+            step_fraction_of_sgemm: m.train_step.effective_gflops / sgemm_gflops,
+        });
     }
     Ok(Run {
         backend: backend.to_string(),
@@ -155,6 +203,7 @@ pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) 
         train_step: m.train_step,
         inference: m.inference,
         memory: m.memory,
+        cpu,
     })
 }
 
@@ -212,9 +261,43 @@ impl Run {
         let t = &self.train_step;
         let _ = writeln!(
             s,
-            "train step: {:.4} s/step, {:.2} images/s (batch {} per domain / s per step)",
-            t.seconds_per_step, t.images_per_s, t.batch
+            "train step: {:.4} s/step, {:.2} images/s (batch {} per domain / s per step); \
+             {:.1} GFLOP/step, effective {:.1} GFLOP/s",
+            t.seconds_per_step, t.images_per_s, t.batch, t.gflop_per_step, t.effective_gflops
         );
+        if let Some(c) = &self.cpu {
+            let paths: Vec<String> = c.sgemm_by_isa.iter().map(|r| format!("{} {:.1}", r.isa, r.gflops)).collect();
+            let _ = writeln!(
+                s,
+                "cpu: {}, {} threads; sgemm 1024^3 on the {} path {:.1} GFLOP/s (paths: {}); \
+                 the step runs at {:.0}% of it",
+                c.model.as_deref().unwrap_or("unknown model"),
+                c.threads,
+                c.sgemm_isa,
+                c.sgemm_gflops,
+                paths.join(", "),
+                100.0 * c.step_fraction_of_sgemm
+            );
+        }
+        let _ = writeln!(
+            s,
+            "step by op ({} profiled steps, {:.4} s/step{}):",
+            c.reps,
+            t.profiled_seconds_per_step,
+            if self.backend == "gpu" { ", every op waiting for the device" } else { "" }
+        );
+        let _ = writeln!(s, "  {:<30} {:>10} {:>7} {:>9} {:>9}", "op", "ms/step", "share", "calls", "GFLOP/s");
+        for o in &t.breakdown {
+            let _ = writeln!(
+                s,
+                "  {:<30} {:>10.2} {:>6.1}% {:>9.0} {:>9}",
+                o.op,
+                o.ms_per_step,
+                100.0 * o.share,
+                o.calls_per_step,
+                rate(o.gflops)
+            );
+        }
         let _ = writeln!(
             s,
             "inference (translate g_ba + describe d_a.fc1, batch {}): {:.3} ms/image",

@@ -29,6 +29,57 @@ pub struct TrainStep {
     pub seconds_per_step: f64,
     /// `batch / seconds_per_step`: images of one domain per second.
     pub images_per_s: f64,
+    /// Floating-point operations of one step's convolutions and linear layers (2 per
+    /// multiply-add), in units of 10⁹, as the ops declared them.
+    pub gflop_per_step: f64,
+    /// `gflop_per_step / seconds_per_step`: the step's effective rate.
+    pub effective_gflops: f64,
+    /// The step op by op, slowest first, over `reps` more steps with [`crate::profile`]
+    /// recording (on the GPU every op waits for the device), then `other` (the tape,
+    /// freeing intermediates, what no op scope covers).
+    pub breakdown: Vec<OpShare>,
+    /// Mean seconds of the profiled steps (the breakdown's total).
+    pub profiled_seconds_per_step: f64,
+}
+
+/// One op's part of a training step.
+#[derive(Clone, Debug, Serialize)]
+pub struct OpShare {
+    /// The op and direction (`conv2d_grad_weight`, `batch_norm2d_forward`, `adam`, …) or `other`.
+    pub op: String,
+    /// Milliseconds per step.
+    pub ms_per_step: f64,
+    /// Fraction of the profiled step.
+    pub share: f64,
+    /// Calls per step.
+    pub calls_per_step: f64,
+    /// GFLOP/s of the op's calls, for the GEMM-like ops; `None` for the others.
+    pub gflops: Option<f64>,
+}
+
+/// The breakdown rows of `totals` recorded over `steps` steps that took `seconds`.
+fn breakdown(totals: &[crate::profile::OpTotal], steps: usize, seconds: f64) -> Vec<OpShare> {
+    let n = steps.max(1) as f64;
+    let mut rows: Vec<OpShare> = totals
+        .iter()
+        .map(|t| OpShare {
+            op: t.op.to_string(),
+            ms_per_step: t.seconds / n * 1e3,
+            share: t.seconds / seconds,
+            calls_per_step: t.calls as f64 / n,
+            gflops: (t.flops > 0.0).then(|| t.flops / t.seconds / 1e9),
+        })
+        .collect();
+    let covered: f64 = totals.iter().map(|t| t.seconds).sum();
+    let rest = (seconds - covered).max(0.0);
+    rows.push(OpShare {
+        op: "other".into(),
+        ms_per_step: rest / n * 1e3,
+        share: rest / seconds,
+        calls_per_step: 0.0,
+        gflops: None,
+    });
+    rows
 }
 
 /// Inference speed.
@@ -117,6 +168,17 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
         times.push(t.elapsed().as_secs_f64());
     }
     let seconds_per_step = median(times);
+    progress(&format!("training step: {reps} more, op by op"));
+    let (profiled, totals) = crate::profile::record(|| -> Result<f64> {
+        let t = Instant::now();
+        for _ in 0..reps.max(1) {
+            trainer.train_step()?;
+        }
+        sync(backend)?;
+        Ok(t.elapsed().as_secs_f64())
+    });
+    let profiled = profiled?;
+    let gflop_per_step = totals.iter().map(|t| t.flops).sum::<f64>() / reps.max(1) as f64 / 1e9;
     let pool = memory::gpu_pool(backend);
     let mut mem = Memory {
         rss_peak_bytes: memory::peak_rss_bytes(),
@@ -160,7 +222,15 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
         infer::describe(&mut gan.d_a, y)?.to_vec().map(drop)
     })?;
     Ok(Measured {
-        train_step: TrainStep { batch, seconds_per_step, images_per_s: batch as f64 / seconds_per_step },
+        train_step: TrainStep {
+            batch,
+            seconds_per_step,
+            images_per_s: batch as f64 / seconds_per_step,
+            gflop_per_step,
+            effective_gflops: gflop_per_step / seconds_per_step,
+            breakdown: breakdown(&totals, reps, profiled),
+            profiled_seconds_per_step: profiled / reps.max(1) as f64,
+        },
         inference: Inference { batch, ms_per_image: s * 1e3 / batch as f64 },
         memory: mem,
     })

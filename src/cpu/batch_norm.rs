@@ -27,9 +27,16 @@ pub fn stats(
             if mode == Mode::Eval {
                 return (running_mean[c] as f64, running_var[c] as f64);
             }
-            let planes = || (0..g.n).flat_map(move |i| x[(i * g.c + c) * g.hw..][..g.hw].iter());
-            let mean = planes().map(|&v| v as f64).sum::<f64>() / m;
-            let var = planes().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / m;
+            // the values of channel c in order, plane by plane, in one sequential f64 sum
+            let (mut sum, mut sq) = (0.0f64, 0.0f64);
+            for i in 0..g.n {
+                sum = x[(i * g.c + c) * g.hw..][..g.hw].iter().fold(sum, |s, &v| s + v as f64);
+            }
+            let mean = sum / m;
+            for i in 0..g.n {
+                sq = x[(i * g.c + c) * g.hw..][..g.hw].iter().fold(sq, |s, &v| s + (v as f64 - mean).powi(2));
+            }
+            let var = sq / m;
             (mean, var)
         })
         .collect();
@@ -49,12 +56,24 @@ pub fn stats(
 
 /// `y = (x − mean)·invstd·γ + β` with `saved` from [`stats`].
 pub fn apply(g: &BnGeom, x: &[f32], saved: &[f32], gamma: &[f32], beta: &[f32]) -> Vec<f32> {
+    apply_act(g, x, saved, gamma, beta, None)
+}
+
+/// [`apply`], then leaky ReLU with `slope` when given, in the same pass: the same f32
+/// operations as the two ops one after the other, so the same bits.
+pub fn apply_act(g: &BnGeom, x: &[f32], saved: &[f32], gamma: &[f32], beta: &[f32], slope: Option<f32>) -> Vec<f32> {
     let mut y = vec![0.0f32; x.len()];
     y.par_chunks_mut(g.hw).zip(x.par_chunks(g.hw)).enumerate().for_each(|(i, (yp, xp))| {
         let c = i % g.c;
         let (mean, inv) = (saved[2 * c], saved[2 * c + 1]);
         let (scale, shift) = (inv * gamma[c], beta[c]);
-        yp.iter_mut().zip(xp).for_each(|(y, &x)| *y = (x - mean) * scale + shift);
+        match slope {
+            None => yp.iter_mut().zip(xp).for_each(|(y, &x)| *y = (x - mean) * scale + shift),
+            Some(a) => yp.iter_mut().zip(xp).for_each(|(y, &x)| {
+                let v = (x - mean) * scale + shift;
+                *y = if v > 0.0 { v } else { a * v };
+            }),
+        }
     });
     y
 }
@@ -71,6 +90,34 @@ pub fn backward(
     gamma: &[f32],
     mode: Mode,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    backward_act(g, x, dy, None, saved, gamma, mode)
+}
+
+/// [`backward`] of batch norm followed by leaky ReLU: with `act = Some((y, slope))`, `y` the
+/// activation's output, the upstream gradient is first `y > 0 ? dy : slope·dy` (the leaky
+/// ReLU backward; for slope ≥ 0, `y > 0` exactly when its input is), computed on the fly
+/// in both passes instead of stored: the same bits as the two backward ops in turn.
+pub fn backward_act(
+    g: &BnGeom,
+    x: &[f32],
+    dy: &[f32],
+    act: Option<(&[f32], f32)>,
+    saved: &[f32],
+    gamma: &[f32],
+    mode: Mode,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let grad = |o: usize| -> f32 {
+        match act {
+            None => dy[o],
+            Some((y, a)) => {
+                if y[o] > 0.0 {
+                    dy[o]
+                } else {
+                    a * dy[o]
+                }
+            }
+        }
+    };
     let sums: Vec<(f64, f64)> = (0..g.c)
         .into_par_iter()
         .map(|c| {
@@ -78,9 +125,10 @@ pub fn backward(
             let (mut sdy, mut sdyxh) = (0.0f64, 0.0f64);
             for i in 0..g.n {
                 let o = (i * g.c + c) * g.hw;
-                for (&xv, &d) in x[o..o + g.hw].iter().zip(&dy[o..o + g.hw]) {
-                    sdy += d as f64;
-                    sdyxh += d as f64 * (xv as f64 - mean) * inv;
+                for (j, &xv) in x[o..o + g.hw].iter().enumerate() {
+                    let d = grad(o + j) as f64;
+                    sdy += d;
+                    sdyxh += d * (xv as f64 - mean) * inv;
                 }
             }
             (sdy, sdyxh)
@@ -99,7 +147,7 @@ pub fn backward(
         let k = gamma[c] * inv;
         for (j, d) in dp.iter_mut().enumerate() {
             let xh = (x[o + j] - mean) * inv;
-            *d = k * (dy[o + j] - mdy - xh * mdyxh);
+            *d = k * (grad(o + j) - mdy - xh * mdyxh);
         }
     });
     let dgamma = sums.iter().map(|s| s.1 as f32).collect();

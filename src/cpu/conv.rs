@@ -105,6 +105,17 @@ fn to_channel_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]
     });
 }
 
+/// `x: [count, c, p]` as `[c, count·p]`: borrowed for one image (already that layout), else copied.
+fn channel_major(x: &[f32], count: usize, c: usize, p: usize) -> std::borrow::Cow<'_, [f32]> {
+    if count == 1 {
+        std::borrow::Cow::Borrowed(x)
+    } else {
+        let mut y = vec![0.0f32; c * count * p];
+        to_channel_major(x, count, c, p, &mut y);
+        std::borrow::Cow::Owned(y)
+    }
+}
+
 /// `[c, count·p]` → `[count, c, p]`, the inverse of [`to_channel_major`].
 fn to_image_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]) {
     out.par_chunks_mut(c * p).enumerate().for_each(|(j, img)| {
@@ -133,10 +144,16 @@ pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>
     }
     for_groups(group_size(g), &mut out, g.c_out * p, |start, count, o, threads| {
         let cols = count * p;
-        let (mut col, mut y) = (vec![0.0f32; k * cols], vec![0.0f32; g.c_out * cols]);
+        let mut col = vec![0.0f32; k * cols];
         im2col(g, &image[start * img_len..][..count * img_len], count, &mut col);
-        sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col), &mut y, false, threads);
-        to_image_major(&y, count, g.c_out, p, o);
+        if count == 1 {
+            // one image's [c_out, ho·wo] is already its slice of the output
+            sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col), o, false, threads);
+        } else {
+            let mut y = vec![0.0f32; g.c_out * cols];
+            sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col), &mut y, false, threads);
+            to_image_major(&y, count, g.c_out, p, o);
+        }
     });
     if let Some(b) = bias {
         add_bias(&mut out, b, p);
@@ -155,8 +172,9 @@ pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f
     }
     for_groups(group_size(g), &mut image, g.c_in * plane, |start, count, img, threads| {
         let cols = count * p;
-        let (mut col, mut y) = (vec![0.0f32; k * cols], vec![0.0f32; g.c_out * cols]);
-        to_channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p, &mut y);
+        let mut col = vec![0.0f32; k * cols];
+        let src = &out[start * g.c_out * p..][..count * g.c_out * p];
+        let y = channel_major(src, count, g.c_out, p);
         sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(&y), &mut col, false, threads);
         col2im(g, &col, count, img);
     });
@@ -181,9 +199,9 @@ pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
         let start = group * size;
         let count = size.min(g.n - start);
         let cols = count * p;
-        let (mut col, mut y) = (vec![0.0f32; k * cols], vec![0.0f32; g.c_out * cols]);
+        let mut col = vec![0.0f32; k * cols];
         im2col(g, &image[start * img_len..][..count * img_len], count, &mut col);
-        to_channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p, &mut y);
+        let y = channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p);
         sgemm((g.c_out, k, cols), Mat::n(&y), Mat::t(&col), dw, false, threads);
     });
     // the groups' partial sums are added in order, whatever ran them

@@ -19,15 +19,30 @@ pub struct AdamStep {
 /// One Adam step: `g' = g + wd·w; m = β1·m + (1−β1)·g'; v = β2·v + (1−β2)·g'²;
 /// w −= lr·(m/bias1) / (√(v/bias2) + ε)`.
 pub fn adam(w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: &AdamStep) {
-    w.par_iter_mut().zip(g).zip(m.par_iter_mut().zip(v.par_iter_mut())).for_each(|((w, &g), (m, v))| {
+    let update = |((w, &g), (m, v)): ((&mut f32, &f32), (&mut f32, &mut f32))| {
         let g = g + s.weight_decay * *w;
         *m = s.beta1 * *m + (1.0 - s.beta1) * g;
         *v = s.beta2 * *v + (1.0 - s.beta2) * g * g;
         let mh = *m / s.bias1;
         let vh = *v / s.bias2;
         *w -= s.lr * mh / (vh.sqrt() + s.eps);
-    });
+    };
+    // one pass over the four arrays; small tensors (biases, batch-norm γ and β) on this
+    // thread, where handing them to rayon costs more than the update
+    if w.len() < SERIAL_BELOW {
+        w.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut())).for_each(update);
+    } else {
+        w.par_chunks_mut(CHUNK)
+            .zip(g.par_chunks(CHUNK))
+            .zip(m.par_chunks_mut(CHUNK).zip(v.par_chunks_mut(CHUNK)))
+            .for_each(|((w, g), (m, v))| w.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut())).for_each(update));
+    }
 }
+
+/// Elements below which an optimizer update runs on the calling thread.
+const SERIAL_BELOW: usize = 1 << 14;
+/// Elements per parallel task of an optimizer update.
+const CHUNK: usize = 1 << 14;
 
 /// Plain SGD: `w −= lr·(g + wd·w)`.
 pub fn sgd(w: &mut [f32], g: &[f32], lr: f32, weight_decay: f32) {

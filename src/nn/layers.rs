@@ -35,6 +35,21 @@ impl BatchNorm {
         tape.batch_norm2d(x, g, b, &mut self.running_mean, &mut self.running_var, BatchNorm2d::default(), mode)
     }
 
+    /// x: `[N, C, H, W]` → leaky ReLU (`slope` ≥ 0; 0: ReLU) of the normalised x, as one op.
+    pub fn forward_act(&mut self, tape: &mut Tape, x: Var, mode: Mode, slope: f32) -> Result<Var> {
+        let (g, b) = (tape.param(&self.gamma), tape.param(&self.beta));
+        tape.batch_norm2d_act(
+            x,
+            g,
+            b,
+            &mut self.running_mean,
+            &mut self.running_var,
+            BatchNorm2d::default(),
+            mode,
+            slope,
+        )
+    }
+
     /// The running statistics by checkpoint name.
     pub fn buffers(&self) -> Vec<(String, &Tensor)> {
         vec![

@@ -84,10 +84,7 @@ impl Encoder {
         let mut h = x;
         for i in 0..4 {
             h = self.convs[i].forward(tape, h)?;
-            if i > 0 {
-                h = self.bns[i - 1].forward(tape, h, mode)?;
-            }
-            h = tape.leaky_relu(h, 0.2)?;
+            h = if i > 0 { self.bns[i - 1].forward_act(tape, h, mode, 0.2)? } else { tape.leaky_relu(h, 0.2)? };
             outs.push(h);
         }
         Ok([outs[0], outs[1], outs[2], outs[3]])
@@ -132,8 +129,7 @@ impl Generator {
         let mut h = e[3];
         for i in 0..3 {
             h = self.decs[i].forward(tape, h)?;
-            h = self.dec_bns[i].forward(tape, h, mode)?;
-            h = tape.relu(h)?;
+            h = self.dec_bns[i].forward_act(tape, h, mode, 0.0)?;
             h = tape.add(h, e[2 - i])?;
         }
         let y = self.out.forward(tape, h)?;

@@ -4,6 +4,7 @@ use super::{expect_shape, views, with_opt, Views};
 use crate::cpu;
 use crate::error::{shape_err, Result};
 use crate::gpu;
+use crate::profile;
 use crate::shape::{Conv2d, ConvGeom, ConvTranspose2d};
 use crate::tensor::{Storage, Tensor};
 
@@ -27,6 +28,15 @@ fn conv_prim(
     b: &Tensor,
     bias: Option<&Tensor>,
 ) -> Result<Tensor> {
+    let name = match (op, prim) {
+        ("conv2d", _) => "conv2d_forward",
+        ("conv_transpose2d", _) => "conv_transpose2d_forward",
+        (_, Prim::BackwardFilter) if op.starts_with("conv2d") => "conv2d_grad_weight",
+        (_, Prim::BackwardFilter) => "conv_transpose2d_grad_weight",
+        _ if op.starts_with("conv2d") => "conv2d_grad_input",
+        _ => "conv_transpose2d_grad_input",
+    };
+    let _p = profile::scope_flops(name, a.backend(), 2.0 * g.macs() as f64);
     let out_shape = match prim {
         Prim::Forward => g.out_shape(),
         Prim::BackwardData => g.image_shape(),
@@ -62,6 +72,7 @@ pub fn channel_sum(x: &Tensor) -> Result<Tensor> {
         return shape_err("channel_sum", format!("input must have at least 2 dimensions, got {s:?}"));
     }
     let (n, c, plane) = (s[0], s[1], s[2..].iter().product());
+    let _p = profile::scope("bias_grad", x.backend());
     Ok(match x.storage() {
         Storage::Cpu(v) => Tensor::from_cpu(vec![c], cpu::conv::channel_sum(v, n, c, plane)),
         Storage::Gpu(b) => Tensor::from_gpu(vec![c], gpu::reduce::channel_sum(gpu::context()?, b, n, c, plane)),

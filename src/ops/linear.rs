@@ -4,6 +4,7 @@ use super::{expect_shape, views, with_opt, Views};
 use crate::cpu;
 use crate::error::{shape_err, Result};
 use crate::gpu;
+use crate::profile;
 use crate::tensor::Tensor;
 
 /// (n, in, out) of x `[N, in]` and weight `[out, in]`.
@@ -21,6 +22,7 @@ pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tens
     if let Some(b) = bias {
         expect_shape(OP, "bias", b, &[o])?;
     }
+    let _p = profile::scope_flops("linear_forward", x.backend(), 2.0 * (n * i * o) as f64);
     Ok(match views(OP, &with_opt(vec![("x", x), ("weight", weight)], "bias", bias))? {
         Views::Cpu(v) => Tensor::from_cpu(vec![n, o], cpu::linear::forward(v[0], v[1], v.get(2).copied(), n, i, o)),
         Views::Gpu(v) => {
@@ -38,6 +40,7 @@ pub fn linear_grad_input(dy: &Tensor, weight: &Tensor) -> Result<Tensor> {
     };
     let n = dy.shape().first().copied().unwrap_or(0);
     expect_shape(OP, "grad_y", dy, &[n, o])?;
+    let _p = profile::scope_flops("linear_grad_input", dy.backend(), 2.0 * (n * i * o) as f64);
     Ok(match views(OP, &[("grad_y", dy), ("weight", weight)])? {
         Views::Cpu(v) => Tensor::from_cpu(vec![n, i], cpu::linear::grad_input(v[0], v[1], n, i, o)),
         Views::Gpu(v) => Tensor::from_gpu(vec![n, i], gpu::linear::grad_input(gpu::context()?, v[0], v[1], n, i, o)),
@@ -52,6 +55,7 @@ pub fn linear_grad_weight(dy: &Tensor, x: &Tensor) -> Result<Tensor> {
         ([n, o], [nx, i]) if n == nx => (*n, *o, *i),
         (d, s) => return shape_err(OP, format!("grad_y {d:?} must be [N, out] and input x {s:?} [N, in]")),
     };
+    let _p = profile::scope_flops("linear_grad_weight", dy.backend(), 2.0 * (n * i * o) as f64);
     Ok(match views(OP, &[("grad_y", dy), ("x", x)])? {
         Views::Cpu(v) => Tensor::from_cpu(vec![o, i], cpu::linear::grad_weight(v[0], v[1], n, i, o)),
         Views::Gpu(v) => Tensor::from_gpu(vec![o, i], gpu::linear::grad_weight(gpu::context()?, v[0], v[1], n, i, o)),

@@ -13,6 +13,7 @@ fn scalar_cpu(v: f32) -> Tensor {
 
 /// `scale·Σ term(a, b)`; the CPU computes the same with its own mean for the losses.
 fn reduce(op: &'static str, kind: Reduce, a: &Tensor, b: Option<&Tensor>, scale: f32) -> Result<Tensor> {
+    let _p = crate::profile::scope("loss", a.backend());
     if a.numel() == 0 {
         return shape_err(op, format!("input {:?} is empty", a.shape()));
     }
@@ -45,6 +46,7 @@ pub fn mean(x: &Tensor) -> Result<Tensor> {
 /// Backward of `alpha·Σ x`: `alpha·g` broadcast to `shape` (g: `[]`).
 pub fn sum_backward(g: &Tensor, shape: &[usize], alpha: f32) -> Result<Tensor> {
     let len = shape.iter().product();
+    let _p = crate::profile::scope("loss", g.backend());
     Ok(match g.storage() {
         Storage::Cpu(v) => Tensor::from_cpu(shape.to_vec(), cpu::elementwise::broadcast(v[0], alpha, len)),
         Storage::Gpu(b) => {
@@ -68,6 +70,7 @@ fn loss_backward(op: &'static str, kind: Reduce, a: &Tensor, b: &Tensor, g: &Ten
     expect_shape(op, "target", b, a.shape())?;
     expect_shape(op, "upstream gradient", g, &[])?;
     let n = a.numel() as f32;
+    let _p = crate::profile::scope("loss", a.backend());
     Ok(match views(op, &[("input", a), ("target", b), ("upstream gradient", g)])? {
         Views::Cpu(v) => Tensor::from_cpu(
             a.shape().to_vec(),

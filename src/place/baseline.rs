@@ -25,6 +25,8 @@ pub struct MethodResult {
     pub seq: usize,
     pub metrics: Metrics,
     pub grid: Grid,
+    /// Wall time of the method at this length, matching through metrics.
+    pub seconds: f64,
 }
 
 impl MethodResult {
@@ -47,6 +49,7 @@ pub fn cosine_method(
 ) -> Result<Vec<MethodResult>> {
     seqs.iter()
         .map(|&n| {
+            let t = std::time::Instant::now();
             let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
             let tops = distance::best_k(q, r, n, 5, backend, Some(&mut grid))?;
             let matches: Vec<Option<QueryMatch>> = tops
@@ -59,7 +62,8 @@ pub fn cosine_method(
             if grid.queries == grid.references {
                 grid.values = distance::normalise_diagonal(&grid.values, grid.queries.len(), grid.references.len());
             }
-            Ok(MethodResult { method: method.into(), seq: n, metrics: metrics::evaluate(&matches, tolerance), grid })
+            let metrics = metrics::evaluate(&matches, tolerance);
+            Ok(MethodResult { method: method.into(), seq: n, metrics, grid, seconds: t.elapsed().as_secs_f64() })
         })
         .collect()
 }
@@ -77,6 +81,7 @@ pub fn seqslam_method(
     ds_list
         .iter()
         .map(|&ds| {
+            let t = std::time::Instant::now();
             let p = seqslam::Params { ds, ..Default::default() };
             let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
             let out = seqslam::seqslam(q, r, hw, &p, backend, Some(&mut grid))?;
@@ -85,6 +90,7 @@ pub fn seqslam_method(
                 seq: ds,
                 metrics: metrics::evaluate(&out.matches, tolerance),
                 grid,
+                seconds: t.elapsed().as_secs_f64(),
             })
         })
         .collect()

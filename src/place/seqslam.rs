@@ -18,14 +18,19 @@
 //!    starts outside s ± R/2 (lower is better); confidence = 1 − score.
 //!
 //! It scales by streaming over blocks of queries: only a block's columns of D (plus
-//! the ds-frame halo) are ever in memory, D is computed tile by tile (on the GPU when
-//! that backend is chosen), and the global shift of step 3 is applied at the end (a
+//! the ds-frame halo) are ever in memory, D is computed tile by tile (on the CPU by
+//! [`crate::cpu::difference`]: AVX-512 or AVX2 register blocks over reference tiles that
+//! stay in cache; on the GPU when that backend is chosen), and the global shift of step 3 is applied at the end (a
 //! constant added to every cell adds (ds + 1)× it to every trajectory and so does not
 //! change which one is cheapest).
+//!
+//! [`enhance_column`] and [`search`] work on any block of a difference (or distance)
+//! matrix, so other sequence matchers can reuse them.
 
 use super::distance::Grid;
 use super::metrics::QueryMatch;
 use super::Descriptors;
+use crate::cpu;
 use crate::error::{Error, Result};
 use crate::gpu;
 use crate::Backend;
@@ -55,7 +60,7 @@ impl Default for Params {
 }
 
 /// Queries per streamed block.
-const BLOCK_Q: usize = 256;
+const BLOCK_Q: usize = 512;
 /// References per GPU tile.
 const TILE_R: usize = 4096;
 
@@ -80,42 +85,13 @@ pub fn patch_normalise(frames: &[f32], h: usize, w: usize, patch: usize) -> Vec<
     out
 }
 
-fn mean_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    // 16 independent partial sums let the compiler vectorise the loop
-    let mut acc = [0.0f32; 16];
-    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for l in 0..16 {
-            acc[l] += (x[l] - y[l]).abs();
-        }
-    }
-    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| (x - y).abs()).sum();
-    (acc.iter().sum::<f32>() + tail) / a.len().max(1) as f32
-}
-
 /// The difference matrix for queries `q0..q1`: `[q1 − q0, Nr]`, query-major.
 pub fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, backend: Backend) -> Result<Vec<f32>> {
     let nr = r.len();
-    let mut out = vec![0.0f32; (q1 - q0) * nr];
     match backend {
-        Backend::Cpu => {
-            // 8 queries per task share each reference row while it is in cache
-            const REFS: usize = 64;
-            out.par_chunks_mut(8 * nr).enumerate().for_each(|(c, rows)| {
-                let qs = q0 + c * 8;
-                let nqs = rows.len() / nr;
-                for r0 in (0..nr).step_by(REFS) {
-                    for j in r0..(r0 + REFS).min(nr) {
-                        let rr = r.row(j);
-                        for i in 0..nqs {
-                            rows[i * nr + j] = mean_abs_diff(q.row(qs + i), rr);
-                        }
-                    }
-                }
-            });
-        }
+        Backend::Cpu => Ok(cpu::difference::matrix(q.rows(q0..q1), r.rows(0..nr), q.dim)),
         Backend::Gpu => {
+            let mut out = vec![0.0f32; (q1 - q0) * nr];
             let ctx = gpu::context()?;
             let qb = ctx.upload(q.rows(q0..q1));
             for r0 in (0..nr).step_by(TILE_R) {
@@ -126,9 +102,9 @@ pub fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, b
                     out[i * nr + r0..i * nr + r1].copy_from_slice(&d[i * (r1 - r0)..(i + 1) * (r1 - r0)]);
                 }
             }
+            Ok(out)
         }
     }
-    Ok(out)
 }
 
 /// Contrast enhancement of one query's column `d: [Nr]` along the reference axis
@@ -159,29 +135,40 @@ pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
         .collect()
 }
 
+/// References per pass of the trajectory search: the f64 sums of a pass stay in L1.
+const SEARCH_CHUNK: usize = 256;
+
 /// One query's trajectory search over enhanced columns `cols` (ds + 1 of them, `[Nr]` each,
-/// unshifted): the `k` cheapest starts as (cost, start, velocity), cheapest first, and the
-/// cheapest cost outside ± match_window/2 of the best (∞ if none).
-fn search(cols: &[&[f32]], p: &Params) -> Found {
+/// unshifted; any block of a difference matrix enhanced along the reference axis): the `k`
+/// cheapest starts as (cost, start, velocity), cheapest first, and the cheapest cost outside
+/// ± match_window/2 of the best (∞ if none).
+///
+/// A trajectory's cost is its ds + 1 cells added in f64 in column order; each chunk of
+/// starts sums all columns in one pass, so the sums stay in cache.
+pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     let nr = cols[0].len();
     let mut best = vec![(f64::INFINITY, 0usize); nr];
-    let mut acc = vec![0.0f64; nr];
+    let mut acc = [0.0f64; SEARCH_CHUNK];
     for &v in &p.velocities {
         let reach = p.ds * v / 100;
         if reach >= nr {
             continue;
         }
         let valid = nr - reach;
-        acc[..valid].fill(0.0);
-        for (k, col) in cols.iter().enumerate() {
-            let off = k * v / 100;
-            for (a, &c) in acc[..valid].iter_mut().zip(&col[off..off + valid]) {
-                *a += c as f64;
+        let offsets: Vec<usize> = (0..cols.len()).map(|k| k * v / 100).collect();
+        for s0 in (0..valid).step_by(SEARCH_CHUNK) {
+            let len = SEARCH_CHUNK.min(valid - s0);
+            let acc = &mut acc[..len];
+            acc.fill(0.0);
+            for (col, &off) in cols.iter().zip(&offsets) {
+                for (a, &c) in acc.iter_mut().zip(&col[off + s0..][..len]) {
+                    *a += c as f64;
+                }
             }
-        }
-        for (b, &a) in best[..valid].iter_mut().zip(&acc[..valid]) {
-            if a < b.0 {
-                *b = (a, v);
+            for (b, &a) in best[s0..s0 + len].iter_mut().zip(acc.iter()) {
+                if a < b.0 {
+                    *b = (a, v);
+                }
             }
         }
     }
@@ -204,7 +191,7 @@ fn search(cols: &[&[f32]], p: &Params) -> Found {
 }
 
 /// A query's search result: the cheapest starts (cost, start, velocity) and the second-best cost.
-type Found = (Vec<(f64, usize, usize)>, f64);
+pub type Found = (Vec<(f64, usize, usize)>, f64);
 
 /// What [`seqslam`] returns.
 #[derive(Clone, Debug)]
@@ -247,8 +234,16 @@ pub fn seqslam(
         // columns needed: every query whose window overlaps a query of this block
         let (c0, c1) = (b0.saturating_sub(c), (b1 + p.ds - c).min(nq));
         let d = difference_rows(&qn, &rn, c0, c1, backend)?;
-        let enh: Vec<Vec<f32>> = d.par_chunks(nr).map(|col| enhance_column(col, p.enhance_window)).collect();
-        gmin = enh.iter().flatten().fold(gmin, |m, &v| m.min(v as f64));
+        let (enh, mins): (Vec<Vec<f32>>, Vec<f64>) = d
+            .par_chunks(nr)
+            .map(|col| {
+                let e = enhance_column(col, p.enhance_window);
+                let m = e.iter().fold(f64::INFINITY, |m, &v| m.min(v as f64));
+                (e, m)
+            })
+            .unzip();
+        drop(d);
+        gmin = mins.into_iter().fold(gmin, f64::min);
         if let Some(g) = grid.as_deref() {
             for (row, &qi) in g.queries.iter().enumerate().filter(|(_, &qi)| qi >= b0 && qi < b1) {
                 for (col, &ri) in g.references.iter().enumerate() {

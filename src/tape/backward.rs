@@ -88,6 +88,22 @@ impl Tape {
                         }
                     }
                 }
+                Op::BatchNorm2dAct { x, gamma, beta, saved, mode, slope } => {
+                    let r = ops::batch_norm2d_act_backward(
+                        &self.value(*x),
+                        &self.value(Var(i)),
+                        &g,
+                        &self.value(*gamma),
+                        saved,
+                        *mode,
+                        *slope,
+                    )?;
+                    for (v, t) in [(x, r.x), (gamma, r.weight), (beta, r.bias)] {
+                        if need(v) {
+                            accumulate(&mut grads[v.0], t)?;
+                        }
+                    }
+                }
                 Op::LeakyRelu { x, slope } => {
                     let dx = ops::leaky_relu_backward(&self.value(*x), &g, *slope)?;
                     accumulate(&mut grads[x.0], dx)?;

@@ -45,6 +45,15 @@ pub(crate) enum Op {
         saved: BnSaved,
         mode: Mode,
     },
+    /// Batch norm then leaky ReLU (slope ≥ 0); backward reads this node's output.
+    BatchNorm2dAct {
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        saved: BnSaved,
+        mode: Mode,
+        slope: f32,
+    },
     LeakyRelu {
         x: Var,
         slope: f32,
@@ -94,7 +103,9 @@ impl Op {
             Op::Conv2d { x, w, b, .. } | Op::ConvTranspose2d { x, w, b, .. } | Op::Linear { x, w, b } => {
                 [Some(*x), Some(*w), *b].into_iter().flatten().collect()
             }
-            Op::BatchNorm2d { x, gamma, beta, .. } => vec![*x, *gamma, *beta],
+            Op::BatchNorm2d { x, gamma, beta, .. } | Op::BatchNorm2dAct { x, gamma, beta, .. } => {
+                vec![*x, *gamma, *beta]
+            }
             Op::Add { a, b } | Op::Mse { a, b } => vec![*a, *b],
             Op::LeakyRelu { x, .. }
             | Op::Tanh { x }
@@ -255,6 +266,34 @@ impl Tape {
             mode,
         )?;
         Ok(self.push(y, Op::BatchNorm2d { x, gamma, beta, saved, mode }))
+    }
+
+    /// Batch norm then leaky ReLU with `slope` ≥ 0 (0: ReLU) as one op
+    /// ([`ops::batch_norm2d_act`]): the same values and gradients as [`Tape::batch_norm2d`]
+    /// followed by [`Tape::leaky_relu`], with one tensor fewer kept and fewer passes.
+    #[allow(clippy::too_many_arguments)]
+    pub fn batch_norm2d_act(
+        &mut self,
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        running_mean: &mut Tensor,
+        running_var: &mut Tensor,
+        p: BatchNorm2d,
+        mode: Mode,
+        slope: f32,
+    ) -> Result<Var> {
+        let (y, saved) = ops::batch_norm2d_act(
+            &self.value(x),
+            &self.value(gamma),
+            &self.value(beta),
+            running_mean,
+            running_var,
+            &p,
+            mode,
+            slope,
+        )?;
+        Ok(self.push(y, Op::BatchNorm2dAct { x, gamma, beta, saved, mode, slope }))
     }
 
     /// Leaky ReLU with `slope` (0: ReLU).

@@ -195,7 +195,10 @@ impl Trainer {
         let backend = self.gan.backend;
         let ia = self.sampler_a.batch(self.step, self.options.batch);
         let ib = self.sampler_b.batch(self.step, self.options.batch);
-        let (xa, xb) = (self.a.batch(&ia, backend)?, self.b.batch(&ib, backend)?);
+        let (xa, xb) = {
+            let _p = crate::profile::scope("batch_upload", backend);
+            (self.a.batch(&ia, backend)?, self.b.batch(&ib, backend)?)
+        };
         let gan = &mut self.gan;
         let mut t = Tape::new(backend);
         let (a, b) = (t.input(xa), t.input(xb));
@@ -225,8 +228,11 @@ impl Trainer {
         let d_b = t.add(rb, fb)?;
         let d_total = t.add(d_a, d_b)?;
 
-        self.opt_g.zero_grad();
-        self.opt_d.zero_grad();
+        {
+            let _p = crate::profile::scope("zero_grad", backend);
+            self.opt_g.zero_grad();
+            self.opt_d.zero_grad();
+        }
         let (gp, dp) = (self.opt_g.params().to_vec(), self.opt_d.params().to_vec());
         t.backward_for(g_total, |p| gp.iter().any(|q| q.same(p)))?;
         t.backward_for(d_total, |p| dp.iter().any(|q| q.same(p)))?;
@@ -236,6 +242,7 @@ impl Trainer {
         let vars = [g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total];
         let values: Vec<_> = vars.iter().map(|&v| t.value(v)).collect();
         let refs: Vec<&Tensor> = values.iter().map(|v| &**v).collect();
+        let _p = crate::profile::scope("loss_readback", backend);
         let scalars: Vec<f32> = Tensor::to_vec_many(&refs)?.into_iter().map(|v| v[0]).collect();
         let losses = Losses::from_values(&scalars);
         self.step += 1;

@@ -1,0 +1,109 @@
+//! Where a piece of work spends its time, op by op: `loopgan bench`'s breakdown of
+//! the real training step.
+//!
+//! Every function of [`crate::ops`] opens a [`scope`] named after its op and direction
+//! (`conv2d_grad_weight`, `batch_norm2d_forward`, `adam`, …). While recording is off
+//! (always, except inside [`record`]) a scope costs one relaxed atomic load. While it is
+//! on, the outermost scope of the calling thread adds its wall time, its call and the
+//! FLOPs it declared to its op's total; a scope inside another one (an op built from
+//! ops) is counted in the outer one only. On the GPU backend a scope waits for the device
+//! before its clock stops, so every op is timed alone (slower than the submitted step,
+//! which overlaps nothing on lavapipe anyway).
+
+use crate::tensor::Backend;
+use serde::Serialize;
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+static RECORDING: AtomicBool = AtomicBool::new(false);
+static TOTALS: Mutex<Vec<OpTotal>> = Mutex::new(Vec::new());
+
+thread_local! {
+    static DEPTH: Cell<usize> = const { Cell::new(0) };
+}
+
+/// One op's totals over the recorded work.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct OpTotal {
+    /// The op and direction, as the `ops` function names it.
+    pub op: &'static str,
+    /// Wall seconds spent in it.
+    pub seconds: f64,
+    /// Calls.
+    pub calls: u64,
+    /// Floating-point operations declared by the calls (2 per multiply-add; 0 for
+    /// memory-bound ops).
+    pub flops: f64,
+}
+
+/// An open scope; it records when dropped.
+pub struct Scope {
+    op: &'static str,
+    backend: Backend,
+    flops: f64,
+    /// Whether this scope raised the thread's depth (recording was on when it opened).
+    counted: bool,
+    /// Set for the outermost scope.
+    start: Option<Instant>,
+}
+
+/// Opens a scope for `op` running on `backend`.
+pub fn scope(op: &'static str, backend: Backend) -> Scope {
+    scope_flops(op, backend, 0.0)
+}
+
+/// Opens a scope for `op` that performs `flops` floating-point operations.
+pub fn scope_flops(op: &'static str, backend: Backend, flops: f64) -> Scope {
+    let counted = RECORDING.load(Ordering::Relaxed);
+    let start = if counted {
+        DEPTH.with(|d| {
+            d.set(d.get() + 1);
+            (d.get() == 1).then(Instant::now)
+        })
+    } else {
+        None
+    };
+    Scope { op, backend, flops, counted, start }
+}
+
+impl Drop for Scope {
+    fn drop(&mut self) {
+        if !self.counted {
+            return;
+        }
+        DEPTH.with(|d| d.set(d.get() - 1));
+        let Some(start) = self.start else { return };
+        if !RECORDING.load(Ordering::Relaxed) {
+            return;
+        }
+        if self.backend == Backend::Gpu {
+            if let Ok(ctx) = crate::gpu::context() {
+                let _ = ctx.sync();
+            }
+        }
+        let s = start.elapsed().as_secs_f64();
+        let mut t = TOTALS.lock().unwrap_or_else(|e| e.into_inner());
+        match t.iter_mut().find(|o| o.op == self.op) {
+            Some(o) => {
+                o.seconds += s;
+                o.calls += 1;
+                o.flops += self.flops;
+            }
+            None => t.push(OpTotal { op: self.op, seconds: s, calls: 1, flops: self.flops }),
+        }
+    }
+}
+
+/// Runs `f` with recording on and returns its result and the ops' totals, slowest first.
+/// Recording is process-wide: other threads' ops during `f` are counted too.
+pub fn record<T>(f: impl FnOnce() -> T) -> (T, Vec<OpTotal>) {
+    TOTALS.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    RECORDING.store(true, Ordering::SeqCst);
+    let out = f();
+    RECORDING.store(false, Ordering::SeqCst);
+    let mut t = std::mem::take(&mut *TOTALS.lock().unwrap_or_else(|e| e.into_inner()));
+    t.sort_by(|a, b| b.seconds.total_cmp(&a.seconds));
+    (out, t)
+}
