@@ -4,7 +4,10 @@ For each batch size, runs `loopgan bench --backend cpu` (the real training step,
 kernels and the sgemm reference) and then `benches/jax_step.py` (the same step in JAX,
 jit-compiled), one after the other on the same machine, and prints seconds per step and
 the ratio. Numpy's sgemm (OpenBLAS) at 1024³ is timed in the same run as the BLAS-class
-reference for the conv rates. The machines are shared and noisy: quote the ratios.
+reference, and the step's effective rate (the GFLOP its convolutions and linear layers
+declare, over its seconds) is printed as a fraction of the better of numpy's and loopgan's
+own sgemm. It also names the CPU and loopgan's sgemm path. The machines are shared and
+noisy: quote the ratios, and the load (`uptime`) printed first.
 
     cargo build --release
     python3 benches/vs_jax.py [--batch 16 64] [--reps 3] [--jax-steps 2] [--json FILE]
@@ -56,8 +59,9 @@ def main():
     args = ap.parse_args()
     tmp = tempfile.mkdtemp()
     rows = []
+    print(f"load: {os.getloadavg()[0]:.2f} (1-minute average, {os.cpu_count()} CPUs)", flush=True)
     blas = numpy_sgemm()
-    print(f"numpy sgemm 1024^3: {blas:.1f} GFLOP/s", flush=True)
+    print(f"numpy/OpenBLAS sgemm 1024^3: {blas:.1f} GFLOP/s", flush=True)
     for b in args.batch:
         ours = run_json(
             [args.loopgan, "bench", "--backend", "cpu", "--batch", str(b), "--reps", str(args.reps),
@@ -73,6 +77,9 @@ def main():
         flops = sum(k["gflops"] * k["ms"] for k in convs) / 1e3  # GFLOP over all conv kernels
         conv_rate = flops / (sum(k["ms"] for k in convs) / 1e3)
         sgemm = next(k["gflops"] for k in ours["kernels"] if k["name"] == "sgemm")
+        cpu = ours.get("cpu") or {}
+        step = ours["train_step"]
+        best = max(blas, sgemm)
         rows.append({
             "batch": b,
             "loopgan_seconds_per_step": ours["train_step"]["seconds_per_step"],
@@ -82,12 +89,24 @@ def main():
             "loopgan_sgemm_gflops": sgemm,
             "numpy_sgemm_gflops": blas,
             "jax_compile_s": jax["compile_s"],
+            "cpu_model": cpu.get("model"),
+            "loopgan_sgemm_isa": cpu.get("sgemm_isa"),
+            "loopgan_gflop_per_step": step.get("gflop_per_step"),
+            "loopgan_effective_gflops": step.get("effective_gflops"),
+            "effective_fraction_of_best_sgemm": step.get("effective_gflops", 0.0) / best,
         })
         r = rows[-1]
         print(
             f"batch {b}: loopgan {r['loopgan_seconds_per_step']:.3f} s/step, JAX {r['jax_seconds_per_step']:.3f} "
             f"s/step -> {r['speedup']:.2f}x; loopgan conv kernels {conv_rate:.1f} GFLOP/s "
-            f"({conv_rate / blas:.0%} of numpy's sgemm), loopgan sgemm {sgemm:.1f}",
+            f"({conv_rate / blas:.0%} of numpy's sgemm), loopgan sgemm {sgemm:.1f} ({cpu.get('sgemm_isa')})",
+            flush=True,
+        )
+        print(
+            f"batch {b}: the step is {r['loopgan_gflop_per_step']:.1f} GFLOP, effective "
+            f"{r['loopgan_effective_gflops']:.1f} GFLOP/s = {r['effective_fraction_of_best_sgemm']:.0%} of the best "
+            f"sgemm 1024^3 of this run ({best:.1f} GFLOP/s: numpy {blas:.1f}, loopgan {sgemm:.1f}); "
+            f"CPU {cpu.get('model')}",
             flush=True,
         )
     blas_after = numpy_sgemm()

@@ -39,7 +39,7 @@ fn positive(v: &Value, what: &str) -> f64 {
 }
 
 fn check_run(run: &Value, backend: &str) {
-    for key in ["backend", "adapter", "config", "kernels", "train_step", "inference", "memory"] {
+    for key in ["backend", "adapter", "config", "kernels", "train_step", "inference", "memory", "cpu"] {
         assert!(run.get(key).is_some(), "{backend} run lacks `{key}`: {run}");
     }
     assert_eq!(run["backend"], backend);
@@ -83,6 +83,31 @@ fn check_run(run: &Value, backend: &str) {
     let ips = positive(&t["images_per_s"], "images_per_s");
     assert!((ips - 2.0 / s).abs() <= 1e-9 * ips, "images_per_s {ips} != batch / {s}");
     positive(&run["inference"]["ms_per_image"], "ms_per_image");
+    positive(&t["gflop_per_step"], "gflop_per_step");
+    positive(&t["effective_gflops"], "effective_gflops");
+    // the breakdown: the ops of a step, their shares adding up to the profiled step
+    let rows = t["breakdown"].as_array().unwrap();
+    let ops: HashSet<&str> = rows.iter().map(|r| r["op"].as_str().unwrap()).collect();
+    for op in [
+        "conv2d_forward",
+        "conv2d_grad_weight",
+        "conv_transpose2d_forward",
+        "batch_norm2d_act_forward",
+        "adam",
+        "other",
+    ] {
+        assert!(ops.contains(op), "{backend} breakdown lacks {op}: {ops:?}");
+    }
+    let share: f64 = rows.iter().map(|r| r["share"].as_f64().unwrap()).sum();
+    assert!((share - 1.0).abs() < 1e-6, "{backend} shares add up to {share}");
+    if backend == "cpu" {
+        let c = &run["cpu"];
+        assert!(["AVX-512F", "AVX2+FMA", "scalar"].contains(&c["sgemm_isa"].as_str().unwrap()), "{c}");
+        positive(&c["sgemm_gflops"], "cpu.sgemm_gflops");
+        positive(&c["step_fraction_of_sgemm"], "cpu.step_fraction_of_sgemm");
+    } else {
+        assert!(run["cpu"].is_null(), "a GPU run has no cpu object");
+    }
 
     let m = &run["memory"];
     for key in ["rss_peak_bytes", "rss_bytes", "gpu_pool_bytes", "gpu_pool_peak_bytes", "growth"] {

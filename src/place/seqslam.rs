@@ -119,36 +119,58 @@ pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
         s1[i + 1] = s1[i] + v as f64;
         s2[i + 1] = s2[i] + v as f64 * v as f64;
     }
-    (0..n)
-        .map(|i| {
-            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
-            let m = (b - a) as f64;
+    let cell = |i: usize| {
+        let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
+        let m = (b - a) as f64;
+        let mean = (s1[b] - s1[a]) / m;
+        let var = if m > 1.0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
+        let sd = var.sqrt();
+        if sd > 0.0 {
+            ((d[i] as f64 - mean) / sd) as f32
+        } else {
+            0.0
+        }
+    };
+    let mut out: Vec<f32> = Vec::with_capacity(n);
+    // the cells whose window is not clipped all have m = window + 1 (or 2·half + 1): the same
+    // arithmetic as `cell`, written without the clipping so that it vectorises
+    let (lo, hi) = (half, n.saturating_sub(half));
+    if lo >= hi {
+        out.extend((0..n).map(cell));
+        return out;
+    }
+    out.extend((0..lo).map(cell));
+    {
+        let m = (2 * half + 1) as f64;
+        out.extend((lo..hi).map(|i| {
+            let (a, b) = (i - half, i + half + 1);
             let mean = (s1[b] - s1[a]) / m;
-            let var = if m > 1.0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
+            let var = if half > 0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
             let sd = var.sqrt();
+            let z = ((d[i] as f64 - mean) / sd) as f32;
             if sd > 0.0 {
-                ((d[i] as f64 - mean) / sd) as f32
+                z
             } else {
                 0.0
             }
-        })
-        .collect()
+        }));
+    }
+    out.extend((hi..n).map(cell));
+    out
 }
-
-/// References per pass of the trajectory search: the f64 sums of a pass stay in L1.
-const SEARCH_CHUNK: usize = 256;
 
 /// One query's trajectory search over enhanced columns `cols` (ds + 1 of them, `[Nr]` each,
 /// unshifted; any block of a difference matrix enhanced along the reference axis): the `k`
 /// cheapest starts as (cost, start, velocity), cheapest first, and the cheapest cost outside
 /// ± match_window/2 of the best (∞ if none).
 ///
-/// A trajectory's cost is its ds + 1 cells added in f64 in column order; each chunk of
-/// starts sums all columns in one pass, so the sums stay in cache.
+/// A trajectory's cost is its ds + 1 cells added in f64 in column order; eight starts at a
+/// time sum all columns in registers.
 pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     let nr = cols[0].len();
-    let mut best = vec![(f64::INFINITY, 0usize); nr];
-    let mut acc = [0.0f64; SEARCH_CHUNK];
+    // each start's cheapest cost and its velocity (two arrays, so the update vectorises)
+    let (mut cost, mut vel) = (vec![f64::INFINITY; nr], vec![0usize; nr]);
+    const LANES: usize = 8;
     for &v in &p.velocities {
         let reach = p.ds * v / 100;
         if reach >= nr {
@@ -156,37 +178,47 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
         }
         let valid = nr - reach;
         let offsets: Vec<usize> = (0..cols.len()).map(|k| k * v / 100).collect();
-        for s0 in (0..valid).step_by(SEARCH_CHUNK) {
-            let len = SEARCH_CHUNK.min(valid - s0);
-            let acc = &mut acc[..len];
-            acc.fill(0.0);
+        // 8 starts at a time, their sums in registers across the ds + 1 columns
+        let mut s0 = 0;
+        while s0 < valid {
+            let len = LANES.min(valid - s0);
+            let mut acc = [0.0f64; LANES];
             for (col, &off) in cols.iter().zip(&offsets) {
-                for (a, &c) in acc.iter_mut().zip(&col[off + s0..][..len]) {
-                    *a += c as f64;
+                let c = &col[off + s0..][..len];
+                if len == LANES {
+                    for l in 0..LANES {
+                        acc[l] += c[l] as f64;
+                    }
+                } else {
+                    acc.iter_mut().zip(c).for_each(|(a, &c)| *a += c as f64);
                 }
             }
-            for (b, &a) in best[s0..s0 + len].iter_mut().zip(acc.iter()) {
-                if a < b.0 {
-                    *b = (a, v);
-                }
+            for ((b, w), &a) in cost[s0..s0 + len].iter_mut().zip(&mut vel[s0..s0 + len]).zip(&acc) {
+                let better = a < *b;
+                *b = if better { a } else { *b };
+                *w = if better { v } else { *w };
             }
+            s0 += len;
         }
     }
-    let mut order: Vec<usize> = (0..nr).filter(|&s| best[s].0.is_finite()).collect();
-    let kk = p.k.max(1).min(order.len());
-    if kk == 0 {
+    // the k cheapest starts by (cost, start), in one pass (starts arrive in order, so a tie
+    // goes after the equal costs already kept)
+    let k = p.k.max(1);
+    let mut top: Vec<(f64, usize, usize)> = Vec::with_capacity(k + 1);
+    for (s, &c) in cost.iter().enumerate() {
+        if !c.is_finite() || (top.len() == k && c.total_cmp(&top[k - 1].0).is_ge()) {
+            continue;
+        }
+        let at = top.partition_point(|t| t.0.total_cmp(&c).is_le());
+        top.insert(at, (c, s, vel[s]));
+        top.truncate(k);
+    }
+    if top.is_empty() {
         return (Vec::new(), f64::INFINITY);
     }
-    let cmp = |a: &usize, b: &usize| best[*a].0.total_cmp(&best[*b].0).then(a.cmp(b));
-    if kk < order.len() {
-        order.select_nth_unstable_by(kk - 1, cmp);
-        order.truncate(kk);
-    }
-    order.sort_by(cmp);
-    let top: Vec<(f64, usize, usize)> = order.iter().map(|&s| (best[s].0, s, best[s].1)).collect();
     let s0 = top[0].1;
     let half = p.match_window / 2;
-    let second = (0..nr).filter(|&s| s + half < s0 || s > s0 + half).map(|s| best[s].0).fold(f64::INFINITY, f64::min);
+    let second = (0..nr).filter(|&s| s + half < s0 || s > s0 + half).map(|s| cost[s]).fold(f64::INFINITY, f64::min);
     (top, second)
 }
 
