@@ -1,11 +1,35 @@
 //! Batch normalisation over `x: [n, c, hw]` on the CPU.
 //!
 //! Statistics are two-pass in f64 (mean, then squared deviations), so an input
-//! with a large mean keeps its variance. `saved` holds per channel the mean and
-//! 1/σ that normalised the input: `[2·c]` as `[mean_0, invstd_0, mean_1, …]`.
+//! with a large mean keeps its variance; each plane's f64 sums run in eight lanes.
+//! `saved` holds per channel the mean and 1/σ that normalised the input: `[2·c]` as
+//! `[mean_0, invstd_0, mean_1, …]`.
 
 use crate::shape::{BatchNorm2d, BnGeom, Mode};
 use rayon::prelude::*;
+
+/// `(Σ f(k).0, Σ f(k).1)` over `k < len`, in f64: eight interleaved partial sums, then the
+/// lanes left to right, then the tail. The order depends on `len` alone (so not on the
+/// thread count), and the adds do not wait on each other.
+#[inline(always)]
+fn sum8(len: usize, f: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
+    let (mut a, mut b) = ([0.0f64; 8], [0.0f64; 8]);
+    let body = len / 8 * 8;
+    for k in (0..body).step_by(8) {
+        for l in 0..8 {
+            let (u, v) = f(k + l);
+            a[l] += u;
+            b[l] += v;
+        }
+    }
+    let (mut sa, mut sb) = (a.iter().sum::<f64>(), b.iter().sum::<f64>());
+    for k in body..len {
+        let (u, v) = f(k);
+        sa += u;
+        sb += v;
+    }
+    (sa, sb)
+}
 
 /// Per-channel (mean, invstd) and the running-statistics update of training mode.
 ///
@@ -27,14 +51,15 @@ pub fn stats(
             if mode == Mode::Eval {
                 return (running_mean[c] as f64, running_var[c] as f64);
             }
-            // the values of channel c in order, plane by plane, in one sequential f64 sum
             let (mut sum, mut sq) = (0.0f64, 0.0f64);
             for i in 0..g.n {
-                sum = x[(i * g.c + c) * g.hw..][..g.hw].iter().fold(sum, |s, &v| s + v as f64);
+                let p = &x[(i * g.c + c) * g.hw..][..g.hw];
+                sum += sum8(g.hw, |j| (p[j] as f64, 0.0)).0;
             }
             let mean = sum / m;
             for i in 0..g.n {
-                sq = x[(i * g.c + c) * g.hw..][..g.hw].iter().fold(sq, |s, &v| s + (v as f64 - mean).powi(2));
+                let p = &x[(i * g.c + c) * g.hw..][..g.hw];
+                sq += sum8(g.hw, |j| ((p[j] as f64 - mean).powi(2), 0.0)).0;
             }
             let var = sq / m;
             (mean, var)
@@ -125,11 +150,12 @@ pub fn backward_act(
             let (mut sdy, mut sdyxh) = (0.0f64, 0.0f64);
             for i in 0..g.n {
                 let o = (i * g.c + c) * g.hw;
-                for (j, &xv) in x[o..o + g.hw].iter().enumerate() {
+                let (a, b) = sum8(g.hw, |j| {
                     let d = grad(o + j) as f64;
-                    sdy += d;
-                    sdyxh += d * (xv as f64 - mean) * inv;
-                }
+                    (d, d * (x[o + j] as f64 - mean) * inv)
+                });
+                sdy += a;
+                sdyxh += b;
             }
             (sdy, sdyxh)
         })
