@@ -1,35 +1,11 @@
 //! Batch normalisation over `x: [n, c, hw]` on the CPU.
 //!
 //! Statistics are two-pass in f64 (mean, then squared deviations), so an input
-//! with a large mean keeps its variance; each plane's f64 sums run in eight lanes.
-//! `saved` holds per channel the mean and 1/σ that normalised the input: `[2·c]` as
+//! with a large mean keeps its variance. `saved` holds per channel the mean and 1/σ that normalised the input: `[2·c]` as
 //! `[mean_0, invstd_0, mean_1, …]`.
 
 use crate::shape::{BatchNorm2d, BnGeom, Mode};
 use rayon::prelude::*;
-
-/// `(Σ f(k).0, Σ f(k).1)` over `k < len`, in f64: eight interleaved partial sums, then the
-/// lanes left to right, then the tail. The order depends on `len` alone (so not on the
-/// thread count), and the adds do not wait on each other.
-#[inline(always)]
-fn sum8(len: usize, f: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
-    let (mut a, mut b) = ([0.0f64; 8], [0.0f64; 8]);
-    let body = len / 8 * 8;
-    for k in (0..body).step_by(8) {
-        for l in 0..8 {
-            let (u, v) = f(k + l);
-            a[l] += u;
-            b[l] += v;
-        }
-    }
-    let (mut sa, mut sb) = (a.iter().sum::<f64>(), b.iter().sum::<f64>());
-    for k in body..len {
-        let (u, v) = f(k);
-        sa += u;
-        sb += v;
-    }
-    (sa, sb)
-}
 
 /// Per-channel (mean, invstd) and the running-statistics update of training mode.
 ///
@@ -51,15 +27,14 @@ pub fn stats(
             if mode == Mode::Eval {
                 return (running_mean[c] as f64, running_var[c] as f64);
             }
+            // the values of channel c in order, plane by plane, in one sequential f64 sum
             let (mut sum, mut sq) = (0.0f64, 0.0f64);
             for i in 0..g.n {
-                let p = &x[(i * g.c + c) * g.hw..][..g.hw];
-                sum += sum8(g.hw, |j| (p[j] as f64, 0.0)).0;
+                sum = x[(i * g.c + c) * g.hw..][..g.hw].iter().fold(sum, |s, &v| s + v as f64);
             }
             let mean = sum / m;
             for i in 0..g.n {
-                let p = &x[(i * g.c + c) * g.hw..][..g.hw];
-                sq += sum8(g.hw, |j| ((p[j] as f64 - mean).powi(2), 0.0)).0;
+                sq = x[(i * g.c + c) * g.hw..][..g.hw].iter().fold(sq, |s, &v| s + (v as f64 - mean).powi(2));
             }
             let var = sq / m;
             (mean, var)
@@ -131,18 +106,22 @@ pub fn backward_act(
     gamma: &[f32],
     mode: Mode,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let grad = |o: usize| -> f32 {
-        match act {
-            None => dy[o],
-            Some((y, a)) => {
-                if y[o] > 0.0 {
-                    dy[o]
-                } else {
-                    a * dy[o]
-                }
-            }
-        }
-    };
+    // one monomorphic copy per case, so the inner loops carry no branch on `act`
+    match act {
+        None => backward_with(g, x, |o| dy[o], saved, gamma, mode),
+        Some((y, a)) => backward_with(g, x, |o| if y[o] > 0.0 { dy[o] } else { a * dy[o] }, saved, gamma, mode),
+    }
+}
+
+/// [`backward_act`] with the upstream gradient of element `o` given by `grad(o)`.
+fn backward_with(
+    g: &BnGeom,
+    x: &[f32],
+    grad: impl Fn(usize) -> f32 + Sync,
+    saved: &[f32],
+    gamma: &[f32],
+    mode: Mode,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let sums: Vec<(f64, f64)> = (0..g.c)
         .into_par_iter()
         .map(|c| {
@@ -150,12 +129,11 @@ pub fn backward_act(
             let (mut sdy, mut sdyxh) = (0.0f64, 0.0f64);
             for i in 0..g.n {
                 let o = (i * g.c + c) * g.hw;
-                let (a, b) = sum8(g.hw, |j| {
+                for (j, &xv) in x[o..o + g.hw].iter().enumerate() {
                     let d = grad(o + j) as f64;
-                    (d, d * (x[o + j] as f64 - mean) * inv)
-                });
-                sdy += a;
-                sdyxh += b;
+                    sdy += d;
+                    sdyxh += d * (xv as f64 - mean) * inv;
+                }
             }
             (sdy, sdyxh)
         })
