@@ -22,14 +22,19 @@
 //! distances (SeqCNNSLAM's idea), with or without the enhancement.
 //!
 //! It scales by streaming over blocks of queries: only a block's columns of D (plus
-//! the ds-frame halo) are ever in memory, D is computed tile by tile (on the GPU when
-//! that backend is chosen), and the global shift of step 3 is applied at the end (a
+//! the ds-frame halo) are ever in memory, D is computed tile by tile (on the CPU by
+//! [`crate::cpu::difference`]: AVX-512 or AVX2 register blocks over reference tiles that
+//! stay in cache; on the GPU when that backend is chosen), and the global shift of step 3 is applied at the end (a
 //! constant added to every cell adds (ds + 1)× it to every trajectory and so does not
 //! change which one is cheapest).
+//!
+//! [`enhance_column`] and [`search`] work on any block of a difference (or distance)
+//! matrix, so other sequence matchers can reuse them.
 
 use super::distance::Grid;
 use super::metrics::QueryMatch;
 use super::Descriptors;
+use crate::cpu;
 use crate::error::{Error, Result};
 use crate::gpu;
 use crate::Backend;
@@ -59,7 +64,7 @@ impl Default for Params {
 }
 
 /// Queries per streamed block.
-const BLOCK_Q: usize = 256;
+const BLOCK_Q: usize = 512;
 /// References per GPU tile.
 const TILE_R: usize = 4096;
 
@@ -84,42 +89,13 @@ pub fn patch_normalise(frames: &[f32], h: usize, w: usize, patch: usize) -> Vec<
     out
 }
 
-fn mean_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    // 16 independent partial sums let the compiler vectorise the loop
-    let mut acc = [0.0f32; 16];
-    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for l in 0..16 {
-            acc[l] += (x[l] - y[l]).abs();
-        }
-    }
-    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| (x - y).abs()).sum();
-    (acc.iter().sum::<f32>() + tail) / a.len().max(1) as f32
-}
-
 /// The difference matrix for queries `q0..q1`: `[q1 − q0, Nr]`, query-major.
 pub fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, backend: Backend) -> Result<Vec<f32>> {
     let nr = r.len();
-    let mut out = vec![0.0f32; (q1 - q0) * nr];
     match backend {
-        Backend::Cpu => {
-            // 8 queries per task share each reference row while it is in cache
-            const REFS: usize = 64;
-            out.par_chunks_mut(8 * nr).enumerate().for_each(|(c, rows)| {
-                let qs = q0 + c * 8;
-                let nqs = rows.len() / nr;
-                for r0 in (0..nr).step_by(REFS) {
-                    for j in r0..(r0 + REFS).min(nr) {
-                        let rr = r.row(j);
-                        for i in 0..nqs {
-                            rows[i * nr + j] = mean_abs_diff(q.row(qs + i), rr);
-                        }
-                    }
-                }
-            });
-        }
+        Backend::Cpu => Ok(cpu::difference::matrix(q.rows(q0..q1), r.rows(0..nr), q.dim)),
         Backend::Gpu => {
+            let mut out = vec![0.0f32; (q1 - q0) * nr];
             let ctx = gpu::context()?;
             let qb = ctx.upload(q.rows(q0..q1));
             for r0 in (0..nr).step_by(TILE_R) {
@@ -130,9 +106,9 @@ pub fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, b
                     out[i * nr + r0..i * nr + r1].copy_from_slice(&d[i * (r1 - r0)..(i + 1) * (r1 - r0)]);
                 }
             }
+            Ok(out)
         }
     }
-    Ok(out)
 }
 
 /// Contrast enhancement of one query's column `d: [Nr]` along the reference axis
@@ -147,68 +123,111 @@ pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
         s1[i + 1] = s1[i] + v as f64;
         s2[i + 1] = s2[i] + v as f64 * v as f64;
     }
-    (0..n)
-        .map(|i| {
-            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
-            let m = (b - a) as f64;
+    let cell = |i: usize| {
+        let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
+        let m = (b - a) as f64;
+        let mean = (s1[b] - s1[a]) / m;
+        let var = if m > 1.0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
+        let sd = var.sqrt();
+        if sd > 0.0 {
+            ((d[i] as f64 - mean) / sd) as f32
+        } else {
+            0.0
+        }
+    };
+    let mut out: Vec<f32> = Vec::with_capacity(n);
+    // the cells whose window is not clipped all have m = window + 1 (or 2·half + 1): the same
+    // arithmetic as `cell`, written without the clipping so that it vectorises
+    let (lo, hi) = (half, n.saturating_sub(half));
+    if lo >= hi {
+        out.extend((0..n).map(cell));
+        return out;
+    }
+    out.extend((0..lo).map(cell));
+    {
+        let m = (2 * half + 1) as f64;
+        out.extend((lo..hi).map(|i| {
+            let (a, b) = (i - half, i + half + 1);
             let mean = (s1[b] - s1[a]) / m;
-            let var = if m > 1.0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
+            let var = if half > 0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
             let sd = var.sqrt();
+            let z = ((d[i] as f64 - mean) / sd) as f32;
             if sd > 0.0 {
-                ((d[i] as f64 - mean) / sd) as f32
+                z
             } else {
                 0.0
             }
-        })
-        .collect()
+        }));
+    }
+    out.extend((hi..n).map(cell));
+    out
 }
 
 /// One query's trajectory search over enhanced columns `cols` (ds + 1 of them, `[Nr]` each,
-/// unshifted): the `k` cheapest starts as (cost, start, velocity), cheapest first, and the
-/// cheapest cost outside ± match_window/2 of the best (∞ if none).
-fn search(cols: &[&[f32]], p: &Params) -> Found {
+/// unshifted; any block of a difference matrix enhanced along the reference axis): the `k`
+/// cheapest starts as (cost, start, velocity), cheapest first, and the cheapest cost outside
+/// ± match_window/2 of the best (∞ if none).
+///
+/// A trajectory's cost is its ds + 1 cells added in f64 in column order; eight starts at a
+/// time sum all columns in registers.
+pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     let nr = cols[0].len();
-    let mut best = vec![(f64::INFINITY, 0usize); nr];
-    let mut acc = vec![0.0f64; nr];
+    // each start's cheapest cost and its velocity (two arrays, so the update vectorises)
+    let (mut cost, mut vel) = (vec![f64::INFINITY; nr], vec![0usize; nr]);
+    const LANES: usize = 8;
     for &v in &p.velocities {
         let reach = p.ds * v / 100;
         if reach >= nr {
             continue;
         }
         let valid = nr - reach;
-        acc[..valid].fill(0.0);
-        for (k, col) in cols.iter().enumerate() {
-            let off = k * v / 100;
-            for (a, &c) in acc[..valid].iter_mut().zip(&col[off..off + valid]) {
-                *a += c as f64;
+        let offsets: Vec<usize> = (0..cols.len()).map(|k| k * v / 100).collect();
+        // 8 starts at a time, their sums in registers across the ds + 1 columns
+        let mut s0 = 0;
+        while s0 < valid {
+            let len = LANES.min(valid - s0);
+            let mut acc = [0.0f64; LANES];
+            for (col, &off) in cols.iter().zip(&offsets) {
+                let c = &col[off + s0..][..len];
+                if len == LANES {
+                    for l in 0..LANES {
+                        acc[l] += c[l] as f64;
+                    }
+                } else {
+                    acc.iter_mut().zip(c).for_each(|(a, &c)| *a += c as f64);
+                }
             }
-        }
-        for (b, &a) in best[..valid].iter_mut().zip(&acc[..valid]) {
-            if a < b.0 {
-                *b = (a, v);
+            for ((b, w), &a) in cost[s0..s0 + len].iter_mut().zip(&mut vel[s0..s0 + len]).zip(&acc) {
+                let better = a < *b;
+                *b = if better { a } else { *b };
+                *w = if better { v } else { *w };
             }
+            s0 += len;
         }
     }
-    let mut order: Vec<usize> = (0..nr).filter(|&s| best[s].0.is_finite()).collect();
-    let kk = p.k.max(1).min(order.len());
-    if kk == 0 {
+    // the k cheapest starts by (cost, start), in one pass (starts arrive in order, so a tie
+    // goes after the equal costs already kept)
+    let k = p.k.max(1);
+    let mut top: Vec<(f64, usize, usize)> = Vec::with_capacity(k + 1);
+    for (s, &c) in cost.iter().enumerate() {
+        if !c.is_finite() || (top.len() == k && c.total_cmp(&top[k - 1].0).is_ge()) {
+            continue;
+        }
+        let at = top.partition_point(|t| t.0.total_cmp(&c).is_le());
+        top.insert(at, (c, s, vel[s]));
+        top.truncate(k);
+    }
+    if top.is_empty() {
         return (Vec::new(), f64::INFINITY);
     }
-    let cmp = |a: &usize, b: &usize| best[*a].0.total_cmp(&best[*b].0).then(a.cmp(b));
-    if kk < order.len() {
-        order.select_nth_unstable_by(kk - 1, cmp);
-        order.truncate(kk);
-    }
-    order.sort_by(cmp);
-    let top: Vec<(f64, usize, usize)> = order.iter().map(|&s| (best[s].0, s, best[s].1)).collect();
     let s0 = top[0].1;
     let half = p.match_window / 2;
-    let second = (0..nr).filter(|&s| s + half < s0 || s > s0 + half).map(|s| best[s].0).fold(f64::INFINITY, f64::min);
+    let second = (0..nr).filter(|&s| s + half < s0 || s > s0 + half).map(|s| cost[s]).fold(f64::INFINITY, f64::min);
     (top, second)
 }
 
 /// A query's search result: the cheapest starts (cost, start, velocity) and the second-best cost.
-type Found = (Vec<(f64, usize, usize)>, f64);
+pub type Found = (Vec<(f64, usize, usize)>, f64);
 
 /// What [`seqslam`] returns.
 #[derive(Clone, Debug)]
@@ -278,12 +297,16 @@ pub fn sequence_search(
                 c1 - c0
             )));
         }
-        let enh: Vec<Vec<f32>> = if enhance {
-            d.par_chunks(nr).map(|col| enhance_column(col, p.enhance_window)).collect()
-        } else {
-            d.chunks(nr).map(<[f32]>::to_vec).collect()
-        };
-        gmin = enh.iter().flatten().fold(gmin, |m, &v| m.min(v as f64));
+        let (enh, mins): (Vec<Vec<f32>>, Vec<f64>) = d
+            .par_chunks(nr)
+            .map(|col| {
+                let e = if enhance { enhance_column(col, p.enhance_window) } else { col.to_vec() };
+                let m = e.iter().fold(f64::INFINITY, |m, &v| m.min(v as f64));
+                (e, m)
+            })
+            .unzip();
+        drop(d);
+        gmin = mins.into_iter().fold(gmin, f64::min);
         if let Some(g) = grid.as_deref() {
             for (row, &qi) in g.queries.iter().enumerate().filter(|(_, &qi)| qi >= b0 && qi < b1) {
                 for (col, &ri) in g.references.iter().enumerate() {

@@ -321,7 +321,10 @@ impl Trainer {
         let o = self.options;
         let ia = self.sampler_a.batch(self.step, o.batch);
         let ib = self.sampler_b.batch(self.step, o.batch);
-        let (xa, xb) = (self.a.batch(&ia, backend)?, self.b.batch(&ib, backend)?);
+        let (xa, xb) = {
+            let _p = crate::profile::scope("batch_upload", backend);
+            (self.a.batch(&ia, backend)?, self.b.batch(&ib, backend)?)
+        };
         let gan = &mut self.gan;
         let mut t = Tape::new(backend);
         let (a, b) = (t.input(xa), t.input(xb));
@@ -390,8 +393,11 @@ impl Trainer {
         let d_b = t.add(rb, fb)?;
         let d_total = t.add(d_a, d_b)?;
 
-        self.opt_g.zero_grad();
-        self.opt_d.zero_grad();
+        {
+            let _p = crate::profile::scope("zero_grad", backend);
+            self.opt_g.zero_grad();
+            self.opt_d.zero_grad();
+        }
         let (gp, dp) = (self.opt_g.params().to_vec(), self.opt_d.params().to_vec());
         t.backward_for(g_total, |p| gp.iter().any(|q| q.same(p)))?;
         t.backward_for(d_total, |p| dp.iter().any(|q| q.same(p)))?;
@@ -402,6 +408,7 @@ impl Trainer {
         let optional = [identity, structure];
         let values: Vec<_> = vars.iter().chain(optional.iter().flatten()).map(|&v| t.value(v)).collect();
         let refs: Vec<&Tensor> = values.iter().map(|v| &**v).collect();
+        let _p = crate::profile::scope("loss_readback", backend);
         let mut got = Tensor::to_vec_many(&refs)?.into_iter().map(|v| v[0]);
         let mut scalars: Vec<f32> = got.by_ref().take(vars.len()).collect();
         scalars.extend(optional.iter().map(|v| if v.is_some() { got.next().unwrap_or(0.0) } else { 0.0 }));
