@@ -116,8 +116,8 @@ fn best_of(report: &Report, seq: usize, gan: bool) -> Option<(&str, f64)> {
         })
 }
 
-/// The headline at each sequence length (R@1): the best GAN method against the strongest
-/// baseline, then the paper's two comparisons — `gan-features` against `pixel`, and
+/// The headline at each sequence length (R@1): the best GAN method against `patchnorm` and
+/// against the strongest baseline, then the paper's two comparisons — `gan-features` against `pixel`, and
 /// `seqslam-generated` against `seqslam-raw` (ds = n).
 pub fn headline(report: &Report) -> String {
     let mut seqs: Vec<usize> = report.results.iter().map(|r| r.seq).collect();
@@ -131,18 +131,21 @@ pub fn headline(report: &Report) -> String {
         _ => "",
     };
     let mut s = format!(
-        "R@1 by sequence length n (SeqSLAM: ds = n): the best GAN method against the strongest baseline\n\
-         {:>4} {:>20} {:>6} {:>26} {:>6} {:>7}\n",
-        "n", "strongest baseline", "R@1", "best GAN method", "R@1", ""
+        "R@1 by sequence length n (SeqSLAM: ds = n): the best GAN method against patchnorm and \
+         against the strongest baseline\n{:>4} {:>24} {:>6} {:>10} {:>7} {:>20} {:>6} {:>7}\n",
+        "n", "best GAN method", "R@1", "patchnorm", "", "strongest baseline", "R@1", ""
     );
     for &n in &seqs {
         let (b, g) = (best_of(report, n, false), best_of(report, n, true));
+        let pn = r1(report, "patchnorm", n);
         s += &format!(
-            "{n:>4} {:>20} {:>6} {:>26} {:>6} {:>7}\n",
-            b.map_or("—", |x| x.0),
-            cell(b.map(|x| x.1)),
+            "{n:>4} {:>24} {:>6} {:>10} {:>7} {:>20} {:>6} {:>7}\n",
             g.map_or("—", |x| x.0),
             cell(g.map(|x| x.1)),
+            cell(pn),
+            mark(g.map(|x| x.1), pn),
+            b.map_or("—", |x| x.0),
+            cell(b.map(|x| x.1)),
             mark(g.map(|x| x.1), b.map(|x| x.1)),
         );
     }
@@ -202,10 +205,10 @@ mod tests {
         };
         let h = headline(&report);
         let line = |n: &str| h.lines().find(|l| l.trim_start().starts_with(n)).unwrap().to_string();
-        let first = line("1 ");
-        assert!(first.contains("patchnorm") && first.contains("gan-features") && first.ends_with("behind"), "{h}");
-        let ten = line("10 ");
-        assert!(ten.contains("seqslam-raw") && ten.contains("seqslam-generated") && ten.ends_with("ahead"), "{h}");
+        let first: Vec<String> = line("1 ").split_whitespace().map(String::from).collect();
+        assert_eq!(first, ["1", "gan-features", "0.250", "0.300", "behind", "patchnorm", "0.300", "behind"], "{h}");
+        let ten: Vec<String> = line("10 ").split_whitespace().map(String::from).collect();
+        assert_eq!(ten, ["10", "seqslam-generated", "0.950", "0.700", "ahead", "seqslam-raw", "0.900", "ahead"], "{h}");
         // the paper's comparisons follow: gan-features against pixel at n = 1 is ahead
         let paper = &h[h.find("The paper's comparisons").expect("second table")..];
         assert!(paper.lines().nth(2).unwrap().contains("ahead"), "{h}");
