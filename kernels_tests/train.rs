@@ -66,6 +66,43 @@ fn backends_agree_on_the_first_steps() {
     }
 }
 
+/// Every training option at once (LSGAN, L1 cycle and identity terms, a pool of past fakes,
+/// DiffAugment on every discriminator input, the structure terms, a slower discriminator):
+/// the backends agree on the losses of the first steps, as for the paper's recipe.
+#[test]
+fn backends_agree_with_every_training_option() {
+    use loopgan::train::{augment::Policy, GanLoss, Recon};
+    if !common::gpu_available() {
+        return;
+    }
+    let opts = TrainOptions {
+        batch: 4,
+        optimizer: OptimizerKind::adam(2e-3),
+        d_lr: 5e-4,
+        gan_loss: GanLoss::Lsgan,
+        cycle_weight: 10.0,
+        recon: Recon::L1,
+        identity_weight: 0.5,
+        pool: 6,
+        augment: Policy::ALL,
+        structure_weight: 1.0,
+        seed: 4,
+    };
+    let make = |backend| {
+        let (a, b) = domains(48);
+        Trainer::new(Gan::new(CFG, 3, backend).unwrap(), a, b, opts).unwrap()
+    };
+    let (mut c, mut g) = (make(Backend::Cpu), make(Backend::Gpu));
+    for step in 0..3 {
+        let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
+        assert!(lc.identity > 0.0 && lc.structure > 0.0, "{lc:?}");
+        let rtol = if step == 0 { 1e-4 } else { 3e-3 };
+        for ((name, a), b) in loopgan::train::LOSS_COLUMNS.iter().zip(lc.values()).zip(lg.values()) {
+            assert!((a - b).abs() <= 1e-5 + rtol * a.abs(), "step {}: {name} cpu {a} vs gpu {b}", step + 1);
+        }
+    }
+}
+
 #[test]
 fn a_resumed_run_continues_exactly() {
     let dir = tempfile::tempdir().unwrap();
