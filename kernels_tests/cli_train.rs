@@ -312,14 +312,36 @@ fn training_options_are_recorded_resumed_and_validated() {
     assert!((best.config["val_score"].as_f64().unwrap() - top.1).abs() < 1e-4);
     assert_eq!(best.config["val_step"].as_u64(), Some(top.0));
 
-    // resuming keeps every setting; a different --val is refused
+    // resuming keeps every setting, the validation frames included (no --val needed); a
+    // different --val or another recipe is refused
     let o = train(&a, &b, &run, &["--resume", "--steps", "6", "--val", "1:30"]);
-    assert!(!o.status.success() && text(&o).contains("--val 1:40"), "{}", text(&o));
-    let o = train(&a, &b, &run, &["--resume", "--steps", "6", "--val", "1:40", "--eval-every", "2"]);
+    assert!(!o.status.success() && text(&o).contains("differ from the resumed run's 1:40"), "{}", text(&o));
+    let o = train(&a, &b, &run, &["--resume", "--steps", "6", "--recipe", "loopgan"]);
+    assert!(!o.status.success() && text(&o).contains("resumed run's recipe paper"), "{}", text(&o));
+    let o = train(&a, &b, &run, &["--resume", "--steps", "6", "--eval-every", "2"]);
     assert!(o.status.success(), "{}", text(&o));
     let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
     assert_eq!((ck.step, ck.config["gan_loss"].as_str(), ck.config["pool"].as_u64()), (6, Some("lsgan"), Some(3)));
+    assert_eq!((ck.config["val"].as_str(), ck.config["steps"].as_u64()), (Some("1:40"), Some(6)));
     assert_eq!(val(&run).iter().map(|r| r.0).collect::<Vec<_>>(), [2, 4, 6]);
+
+    // a fresh run in a folder that holds another run's best.safetensors (a run that died
+    // before its first checkpoint) does not take it for its own
+    let fresh = tmp.path().join("fresh");
+    std::fs::create_dir_all(&fresh).unwrap();
+    std::fs::copy(run.join("best.safetensors"), fresh.join("best.safetensors")).unwrap();
+    let o = train(&a, &b, &fresh, &[&opts[..8], &["--val", "1:40", "--eval-every", "1", "--steps", "1"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let best = loopgan::nn::checkpoint::load(&fresh.join("best.safetensors")).unwrap();
+    assert_eq!((best.step, best.config["val_step"].as_u64()), (1, Some(1)), "{}", best.config);
+    assert_eq!(val(&fresh).iter().map(|r| r.0).collect::<Vec<_>>(), [1]);
+
+    // settings that cannot train are refused with the flag's name
+    for (flag, v) in [("--d-lr", "0"), ("--structure-weight", "-1"), ("--cycle-weight", "nan")] {
+        let arg = format!("{flag}={v}");
+        let o = train(&a, &b, &tmp.path().join("bad"), &[&opts[..8], &[arg.as_str(), "--steps", "1"]].concat());
+        assert!(!o.status.success() && text(&o).contains(&format!("{flag} ")), "{flag}: {}", text(&o));
+    }
 
     // unknown names are refused by the CLI with the valid ones
     let o = train(&a, &b, &tmp.path().join("r2"), &["--gan-loss", "wgan", "--steps", "1"]);
@@ -337,13 +359,14 @@ fn training_options_are_recorded_resumed_and_validated() {
 fn augmented_structure_runs_resume_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = route(tmp.path());
-    let opts = [&TINY[..], &["--augment", "color,translation,cutout", "--structure-weight", "2", "--cycle-loss", "l1"]]
-        .concat();
+    // not the default recipe's policy and weight, so that resuming must restore them
+    let opts =
+        [&TINY[..], &["--augment", "translation,cutout", "--structure-weight", "2", "--cycle-loss", "l1"]].concat();
     let straight = tmp.path().join("straight");
     let o = train(&a, &b, &straight, &[&opts[..], &["--steps", "4"]].concat());
     assert!(o.status.success(), "{}", text(&o));
     let ck = loopgan::nn::checkpoint::load(&straight.join("checkpoint.safetensors")).unwrap();
-    assert_eq!(ck.config["augment"], "color,translation,cutout");
+    assert_eq!(ck.config["augment"], "translation,cutout");
     assert_eq!((ck.config["structure_weight"].as_f64(), ck.config["recon"].as_str()), (Some(2.0), Some("l1")));
     // the same run in two invocations: augmentation draws are a function of (seed, step)
     let halves = tmp.path().join("halves");
@@ -354,6 +377,28 @@ fn augmented_structure_runs_resume_exactly() {
     assert_eq!(rows(&straight), rows(&halves), "a resumed augmented run matches the uninterrupted one");
     let last: Vec<f64> = rows(&straight).lines().last().unwrap().split(',').map(|c| c.parse().unwrap()).collect();
     assert!(last[10] > 0.0, "the structure term is logged: {}", rows(&straight));
+    // augmentation changes what the discriminators see: without it the losses differ
+    let plain = tmp.path().join("plain");
+    let no_aug = [&TINY[..], &["--augment", "none", "--structure-weight", "2", "--cycle-loss", "l1"]].concat();
+    assert!(train(&a, &b, &plain, &[&no_aug[..], &["--steps", "4"]].concat()).status.success());
+    let d_losses = |run: &Path| -> Vec<String> {
+        rows(run).lines().skip(1).map(|l| l.split(',').skip(6).take(2).collect::<Vec<_>>().join(",")).collect()
+    };
+    assert_ne!(d_losses(&straight), d_losses(&plain), "d_a, d_b with and without augmentation");
+
+    // a resumed run keeps its training frames and refuses others
+    let parts = tmp.path().join("parts");
+    let o = train(&a, &b, &parts, &[&TINY[..], &["--frames-a", "1:6", "--frames-b", "7:12", "--steps", "1"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let o = train(&a, &b, &parts, &["--resume", "--steps", "2", "--frames-a", "1:5"]);
+    assert!(!o.status.success() && text(&o).contains("differ from the resumed run's 1:6"), "{}", text(&o));
+    assert!(train(&a, &b, &parts, &["--resume", "--steps", "2"]).status.success());
+    let ck = loopgan::nn::checkpoint::load(&parts.join("checkpoint.safetensors")).unwrap();
+    assert_eq!(
+        (ck.step, ck.config["frames_a"].as_str(), ck.config["frames_b"].as_str()),
+        (2, Some("1:6"), Some("7:12"))
+    );
+
     let o = train(&a, &b, &tmp.path().join("bad"), &["--augment", "colour", "--steps", "1"]);
     assert!(!o.status.success() && text(&o).contains("color, translation, cutout"), "{}", text(&o));
 }

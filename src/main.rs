@@ -182,14 +182,14 @@ enum Cmd {
         /// Test frames (default: the first quarter of the route).
         #[arg(long)]
         test: Option<FrameRange>,
-        /// Summer frames to train on (default: the next three eighths).
+        /// Summer frames to train on (default: the first half of what follows the validation frames).
         #[arg(long)]
         train_a: Option<FrameRange>,
-        /// Winter frames to train on (default: the last three eighths).
+        /// Winter frames to train on (default: the second half of what follows the validation frames).
         #[arg(long)]
         train_b: Option<FrameRange>,
-        /// Frame pairs the checkpoint is chosen on, disjoint from the test (default: the first
-        /// third of --train-a, whose winter frames are never trained on).
+        /// Frame pairs the checkpoint is chosen on, disjoint from the test and from training
+        /// (default: the tenth of the route after the test).
         #[arg(long)]
         val: Option<FrameRange>,
         /// Total steps of the run (a resumed run continues up to this count; default: the
@@ -406,7 +406,7 @@ struct RunArgs {
     #[arg(long, default_value_t = 100)]
     checkpoint_every: u64,
     /// Evaluate on the validation frames every this many steps (and at the end; 0: only at the end).
-    #[arg(long, default_value_t = 250)]
+    #[arg(long, default_value_t = 100)]
     eval_every: u64,
 }
 

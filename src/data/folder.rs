@@ -17,6 +17,13 @@ pub struct FrameRange {
     pub last: usize,
 }
 
+impl std::fmt::Display for FrameRange {
+    /// `FIRST:LAST`, as the flags take it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.first, self.last)
+    }
+}
+
 impl std::str::FromStr for FrameRange {
     type Err = Error;
 

@@ -1,6 +1,7 @@
 //! `loopgan demo`: the experiment on the embedded default — the synthetic two-season
-//! route ([`crate::data::synth`]) — with a model sized to train in a few minutes on a
-//! 2-core machine.
+//! route ([`crate::data::synth`]) — trained with the default recipe
+//! ([`crate::train::recipe::Recipe::loopgan`]), the one `loopgan experiment` uses on real
+//! frames, sized to train in a few minutes on a 2-core machine.
 
 use super::{Experiment, Split};
 use crate::data::synth::{self, SynthConfig};
@@ -31,9 +32,9 @@ pub const SPLIT: Split = Split {
     train_b: FrameRange { first: 1801, last: 2800 },
 };
 
-/// Renders the route into `out/route` and describes the experiment: a base-16 model
-/// (features 256) at the route's 64×32 grey, trained for `minutes` × [`STEPS_PER_MINUTE`]
-/// steps on `backend`.
+/// Renders the route into `out/route` and describes the experiment: the default recipe's
+/// model at the route's 64×32 grey, trained for `minutes` × [`STEPS_PER_MINUTE`] steps on
+/// `backend`, the checkpoint chosen on the validation frames every 100 steps.
 pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment> {
     let minutes = super::check_minutes(minutes)?;
     if out.join("checkpoint.safetensors").exists() {
@@ -50,10 +51,10 @@ pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment>
         out: out.to_path_buf(),
         size: Some((ROUTE.width, ROUTE.height)),
         channels: Some(ROUTE.channels),
-        base_channels: Some(16),
-        feature_dim: Some(256),
+        base_channels: None,
+        feature_dim: None,
         steps: Some((minutes * STEPS_PER_MINUTE).round().max(1.0) as u64),
-        settings: Settings { batch: Some(16), cycle_weight: Some(10.0), ..Settings::default() },
+        settings: Settings::default(),
         init: None,
         resume: false,
         backend,
@@ -63,7 +64,7 @@ pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment>
         sample_every: 250,
         checkpoint_every: 250,
         val: Some(SPLIT.val),
-        eval_every: 250,
+        eval_every: 100,
         time_limit: None,
     };
     Ok(Experiment { train, split: SPLIT, seqs: vec![1, 5, 10, 20], ds: vec![5, 10, 20], tolerance: 1 })

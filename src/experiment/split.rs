@@ -5,7 +5,8 @@
 use crate::data::FrameRange;
 use crate::error::{Error, Result};
 
-/// Three parts of a route of frame-aligned summer/winter folders (1-based positions).
+/// The four parts of a route of frame-aligned summer/winter folders (1-based positions):
+/// test, validation and one training part per season.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Split {
     /// Frames evaluated (queries and references).
@@ -18,6 +19,14 @@ pub struct Split {
     /// default from both training parts too.
     pub val: FrameRange,
 }
+
+/// The default validation part's least length: validation needs 12 pairs after the motion
+/// filter (SeqSLAM's ds 10 window), and the filter drops a few.
+pub const MIN_VAL: usize = 16;
+
+/// The shortest route [`Split::default_for`] splits: a quarter for the test, [`MIN_VAL`]
+/// validation frames and two training parts as long as the test.
+pub const MIN_FRAMES: usize = 64;
 
 fn overlaps(x: FrameRange, y: FrameRange) -> bool {
     x.first <= y.last && y.first <= x.last
@@ -32,16 +41,17 @@ impl Split {
     /// proportion of `../shared/data/nordland_trimmed/README.md`), the next tenth the
     /// validation pairs, and the rest is halved: summer trains on the first half, winter on
     /// the second (2400 frames: test 1:600, validation 601:840, summer 841:1620, winter
-    /// 1621:2400). No frame of the validation pairs is trained on, in either season.
+    /// 1621:2400). No frame of the validation pairs is trained on, in either season. The
+    /// validation part has at least [`MIN_VAL`] frames.
     pub fn default_for(frames: usize) -> Result<Split> {
-        if frames < 10 {
+        if frames < MIN_FRAMES {
             return Err(Error::Invalid(format!(
                 "a route of {frames} frames is too short to split into test, validation and two training parts; \
-                 it needs at least 10 frames"
+                 the default split needs at least {MIN_FRAMES} frames (or give --test, --val, --train-a and --train-b)"
             )));
         }
         let test_last = frames / 4;
-        let val_last = test_last + (frames / 10).max(1);
+        let val_last = test_last + (frames / 10).max(MIN_VAL);
         let a_last = val_last + (frames - val_last) / 2;
         Ok(Split {
             test: FrameRange { first: 1, last: test_last },
@@ -114,7 +124,12 @@ mod tests {
         assert_eq!(odd.train_b.last, 1001);
         assert_eq!(odd.val.first, odd.test.last + 1);
         assert_eq!(odd.train_a.first, odd.val.last + 1);
-        assert!(Split::default_for(9).is_err());
+        assert!(Split::default_for(MIN_FRAMES - 1).unwrap_err().to_string().contains("at least 64 frames"));
+        // a short route still gets a validation part long enough to validate on
+        let short = Split::default_for(MIN_FRAMES).unwrap();
+        short.validate(MIN_FRAMES).unwrap();
+        assert_eq!(short.val.last - short.val.first + 1, MIN_VAL);
+        assert!(short.train_a.last >= short.train_a.first && short.train_b.last == MIN_FRAMES);
     }
 
     #[test]

@@ -128,6 +128,29 @@ impl Default for TrainOptions {
     }
 }
 
+impl TrainOptions {
+    /// Refuses settings that would train nonsense rather than let them mean "off" or
+    /// diverge: learning rates must be positive and finite, loss weights finite and ≥ 0.
+    pub fn check(&self) -> Result<()> {
+        let (lr, wd) = (self.optimizer.lr(), self.optimizer.weight_decay());
+        for (flag, v, positive) in [
+            ("--lr", lr, true),
+            ("--d-lr", self.d_lr, true),
+            ("--weight-decay", wd, false),
+            ("--cycle-weight", self.cycle_weight, false),
+            ("--identity-weight", self.identity_weight, false),
+            ("--structure-weight", self.structure_weight, false),
+        ] {
+            let ok = v.is_finite() && if positive { v > 0.0 } else { v >= 0.0 };
+            if !ok {
+                let want = if positive { "a positive number" } else { "a number ≥ 0 (0 turns it off)" };
+                return Err(Error::Invalid(format!("{flag} {v} is not usable; give {want}")));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The loss terms of one step, as written to `losses.csv`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Losses {
@@ -274,8 +297,10 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// Checks that the data fit the model and the batch fits the data.
+    /// Checks the options ([`TrainOptions::check`]), that the data fit the model and that
+    /// the batch fits the data.
     pub fn new(gan: Gan, a: Domain, b: Domain, options: TrainOptions) -> Result<Self> {
+        options.check()?;
         let want = gan.config.image_shape();
         for (name, d) in [("A", &a), ("B", &b)] {
             if d.shape != want {

@@ -4,9 +4,9 @@
 //! dev split of real Nordland frames with checkpoints chosen on validation frames
 //! (README "Training recipe"). Every setting a flag gives overrides the recipe's.
 
-use super::{GanLoss, Recon, TrainOptions};
+use super::augment::Policy;
+use super::TrainOptions;
 use crate::error::{Error, Result};
-use crate::nn::optim::OptimizerKind;
 
 /// A recipe: training options and model sizes.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -30,23 +30,25 @@ impl Recipe {
         Recipe { name: "paper", options: TrainOptions::default(), base_channels: 64, feature_dim: 512, steps: 1000 }
     }
 
-    /// The project's default recipe.
+    /// The project's default recipe, chosen on the validation frames of the dev split
+    /// (README "Training recipe"): the paper's losses with DiffAugment (colour, translation,
+    /// cutout) on every discriminator input, the structure term at weight 1 and the
+    /// discriminators at a quarter of the generators' learning rate (5e-5), on a small model
+    /// (base 16, F 256, batch 16) that 780–900 frames a season train without the
+    /// discriminators memorising them, for 1500 steps (about 5 minutes on 2 cores).
     pub fn loopgan() -> Recipe {
-        let paper = TrainOptions::default();
         Recipe {
             name: "loopgan",
             options: TrainOptions {
-                batch: 32,
-                optimizer: OptimizerKind::adam(2e-4),
-                d_lr: 2e-4,
-                gan_loss: GanLoss::Bce,
-                cycle_weight: 1.0,
-                recon: Recon::Mse,
-                ..paper
+                batch: 16,
+                d_lr: 5e-5,
+                augment: Policy::ALL,
+                structure_weight: 1.0,
+                ..TrainOptions::default()
             },
-            base_channels: 32,
-            feature_dim: 512,
-            steps: 3000,
+            base_channels: 16,
+            feature_dim: 256,
+            steps: 1500,
         }
     }
 

@@ -35,7 +35,7 @@ pub struct TrainSpec {
     /// steps, or no step limit when `time_limit` is set.
     pub steps: Option<u64>,
     /// Training settings; those left None come from the checkpoint when resuming,
-    /// else from DESIGN.md's defaults.
+    /// else from the recipe.
     pub settings: Settings,
     pub init: Option<PathBuf>,
     pub resume: bool,
@@ -85,14 +85,27 @@ pub struct Settings {
 impl Settings {
     /// The recipe: the flag's, else the resumed run's, else `paper` for a resumed run that
     /// predates recipes (its settings were the paper's), else the default.
+    /// A resumed run keeps its recipe: a `--recipe` that names another is refused.
     pub fn recipe(&self, saved: Option<&serde_json::Value>) -> Result<Recipe> {
         let saved_name = saved.map(|v| v.get("recipe").and_then(|r| r.as_str()).unwrap_or("paper"));
+        if let (Some(given), Some(saved)) = (self.recipe, saved_name) {
+            if given != saved {
+                return Err(Error::Invalid(format!(
+                    "--recipe {given} differs from the resumed run's recipe {saved}; drop --recipe \
+                     (single flags still override single settings) or start a new run in another --out"
+                )));
+            }
+        }
         Recipe::from_name(self.recipe.or(saved_name).unwrap_or(recipe::NAMES[0]))
     }
 
-    /// Fills what is None from `saved` (a resumed run's checkpoint config), then from the recipe.
+    /// Fills what is None from `saved` (a resumed run's checkpoint config), then from the
+    /// recipe; a setting a resumed run's config lacks predates that setting, so it is off.
     pub fn resolve(&self, saved: Option<&serde_json::Value>) -> Result<TrainOptions> {
         let d = self.recipe(saved)?.options;
+        // the recipe's weight, or off for a resumed run saved before the setting existed
+        let resumed = saved.is_some();
+        let weight = |recipe: f32| if resumed { 0.0 } else { recipe };
         let get = |k: &str| saved.and_then(|v| v.get(k));
         let f = |k: &str| get(k).and_then(|v| v.as_f64()).map(|v| v as f32);
         let u = |k: &str| get(k).and_then(|v| v.as_u64());
@@ -105,20 +118,20 @@ impl Settings {
         Ok(TrainOptions {
             batch: self.batch.or(u("batch").map(|v| v as usize)).unwrap_or(d.batch),
             optimizer: OptimizerKind::from_name(opt.as_deref().unwrap_or(d.optimizer.name()), lr, wd)?,
-            // a run saved before d_lr existed trained both at lr
             // `--lr` alone sets both; a run saved before d_lr existed trained both at lr
             d_lr: self.d_lr.or(f("d_lr")).unwrap_or(if self.lr.is_some() || saved.is_some() { lr } else { d.d_lr }),
             gan_loss: gan_loss.as_deref().map_or(Ok(d.gan_loss), GanLoss::from_name)?,
             cycle_weight: self.cycle_weight.or(f("cycle_weight")).unwrap_or(d.cycle_weight),
             recon: recon.as_deref().map_or(Ok(d.recon), Recon::from_name)?,
-            identity_weight: self.identity_weight.or(f("identity_weight")).unwrap_or(d.identity_weight),
-            pool: self.pool.or(u("pool").map(|v| v as usize)).unwrap_or(d.pool),
+            identity_weight: self.identity_weight.or(f("identity_weight")).unwrap_or(weight(d.identity_weight)),
+            pool: self.pool.or(u("pool").map(|v| v as usize)).unwrap_or(if resumed { 0 } else { d.pool }),
             augment: match (self.augment, name("augment")) {
                 (Some(p), _) => p,
                 (None, Some(saved)) => Policy::parse(&saved)?,
+                (None, None) if resumed => Policy::NONE,
                 (None, None) => d.augment,
             },
-            structure_weight: self.structure_weight.or(f("structure_weight")).unwrap_or(d.structure_weight),
+            structure_weight: self.structure_weight.or(f("structure_weight")).unwrap_or(weight(d.structure_weight)),
             seed: self.seed.or(u("seed")).unwrap_or(d.seed),
         })
     }
@@ -176,6 +189,28 @@ fn conflict(ck: &Path, what: &str, theirs: String, ours: String) -> Error {
     ))
 }
 
+/// The frame range a resumed run recorded under `key` (in its checkpoint config), which a
+/// given range must equal (a run that changed its data midway would train, or be scored,
+/// on something else than it says); a fresh run, or one that recorded none, keeps `given`.
+fn keep_range(
+    saved: Option<&serde_json::Value>,
+    key: &str,
+    what: &str,
+    given: Option<FrameRange>,
+) -> Result<Option<FrameRange>> {
+    let Some(recorded) = saved.and_then(|c| c.get(key)).and_then(|v| v.as_str()) else {
+        return Ok(given);
+    };
+    let recorded: FrameRange = recorded.parse()?;
+    match given {
+        Some(g) if g != recorded => Err(Error::Invalid(format!(
+            "{what} {g} differ from the resumed run's {recorded}; give the run's frames ({recorded}) \
+             or start a new run in another --out"
+        ))),
+        _ => Ok(Some(recorded)),
+    }
+}
+
 fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>, recipe: &Recipe) -> Result<ModelConfig> {
     let Some(ck) = ckpt else {
         let (w, h, grey) = crate::data::probe(&spec.a, spec.frames_a)?;
@@ -226,12 +261,16 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         spec.init.as_deref().map(checkpoint::load).transpose()?
     };
     let saved = ckpt.as_ref().filter(|_| spec.resume).map(|c| &c.config);
+    // a resumed run keeps its data: the frames it trained on and validates on
+    let frames_a = keep_range(saved, "frames_a", "A's training frames", spec.frames_a)?;
+    let frames_b = keep_range(saved, "frames_b", "B's training frames", spec.frames_b)?;
+    let val_frames = keep_range(saved, "val", "the validation frames (--val)", spec.val)?;
     let recipe = spec.settings.recipe(saved)?;
     let config = model_config(spec, ckpt.as_ref(), &recipe)?;
     let options = spec.settings.resolve(saved)?;
     config.validate()?;
-    let (a, skipped_a) = load_domain(&spec.a, &config, spec.frames_a, spec.skip_bad)?;
-    let (b, skipped_b) = load_domain(&spec.b, &config, spec.frames_b, spec.skip_bad)?;
+    let (a, skipped_a) = load_domain(&spec.a, &config, frames_a, spec.skip_bad)?;
+    let (b, skipped_b) = load_domain(&spec.b, &config, frames_b, spec.skip_bad)?;
     let mut gan = Gan::new(config, options.seed, spec.backend)?;
     if let (Some(ck), false) = (&ckpt, spec.resume) {
         gan.restore(ck, None)?; // --init: weights only, fresh optimizers, step 0
@@ -251,37 +290,36 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     let mut extra = Settings::to_json(&recipe, &options);
     extra["a"] = serde_json::json!(spec.a.display().to_string());
     extra["b"] = serde_json::json!(spec.b.display().to_string());
-    let val = match spec.val {
-        Some(frames) => {
-            if let Some(saved) = saved.and_then(|c| c.get("val")).and_then(|v| v.as_str()) {
-                let given = format!("{}:{}", frames.first, frames.last);
-                if saved != given {
-                    return Err(Error::Invalid(format!(
-                        "--val {given} differs from the resumed run's {saved}: their scores would not compare; \
-                         pass --val {saved}"
-                    )));
-                }
-            }
-            extra["val"] = serde_json::json!(format!("{}:{}", frames.first, frames.last));
-            Some(Validation::load(&trainer.gan, &spec.b, &spec.a, frames, spec.skip_bad)?)
-        }
-        None => None,
-    };
-    let mut best: Option<ValRow> = None;
-    let mut val_rows = if spec.resume { folder.truncate_val(trainer.step)? } else { Vec::new() };
-    if val.is_some() {
-        if !spec.resume {
-            folder.reset_val()?;
-        }
-        best = val_rows.iter().cloned().max_by(|x, y| x.score.total_cmp(&y.score));
-        // best.safetensors may come from steps after the checkpoint (a crash): it still
-        // holds the best model known, at the score it recorded
-        if let Some(b) = folder.best_row()? {
-            if best.as_ref().is_none_or(|r| b.score > r.score) {
-                best = Some(b);
-            }
+    for (key, r) in [("frames_a", frames_a), ("frames_b", frames_b), ("val", val_frames)] {
+        if let Some(r) = r {
+            extra[key] = serde_json::json!(r.to_string());
         }
     }
+    // a resumed run keeps its step total unless --steps gives a new one
+    let saved_steps = saved.and_then(|c| c.get("steps")).and_then(|v| v.as_u64());
+    let total = spec.steps.or(saved_steps).unwrap_or(if spec.time_limit.is_some() { u64::MAX } else { recipe.steps });
+    if total != u64::MAX {
+        extra["steps"] = serde_json::json!(total);
+    }
+    let val = match val_frames {
+        Some(frames) => Some(Validation::load(&trainer.gan, &spec.b, &spec.a, frames, spec.skip_bad)?),
+        None => None,
+    };
+    if !spec.resume {
+        // a fresh run owns the folder's validation files: a run that died before its
+        // first checkpoint may have left a best.safetensors of another model behind
+        folder.clear_val()?;
+    }
+    let mut val_rows = if spec.resume && val.is_some() { folder.truncate_val(trainer.step)? } else { Vec::new() };
+    // best.safetensors holds the best model known at the score it recorded, even one from
+    // steps after the checkpoint (a crash); without it, the first of the best rows
+    let best_row = if val.is_some() { folder.best_row()? } else { None };
+    let mut best: Option<ValRow> = best_row.or_else(|| {
+        val_rows
+            .iter()
+            .fold(None, |b: Option<&ValRow>, r| if b.is_none_or(|b| r.score > b.score) { Some(r) } else { b })
+            .cloned()
+    });
     let first_step = trainer.step;
     let started = Instant::now();
     let mut last_losses = None;
@@ -312,7 +350,6 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         }
         Ok(())
     };
-    let total = spec.steps.unwrap_or(if spec.time_limit.is_some() { u64::MAX } else { recipe.steps });
     while trainer.step < total && spec.time_limit.is_none_or(|limit| started.elapsed() < limit) {
         if stop.load(Ordering::SeqCst) {
             interrupted = true;

@@ -110,21 +110,34 @@ impl Validation {
 }
 
 impl RunFolder {
+    /// `val.csv`: one row per validation.
     pub fn val_csv(&self) -> PathBuf {
         self.dir.join("val.csv")
     }
 
+    /// `val.png`: the validation curves.
     pub fn val_png(&self) -> PathBuf {
         self.dir.join("val.png")
     }
 
+    /// `best.safetensors`: the model of the best validation score.
     pub fn best(&self) -> PathBuf {
         self.dir.join("best.safetensors")
     }
 
-    /// Starts `val.csv` afresh: the header only.
-    pub fn reset_val(&self) -> Result<()> {
-        crate::nn::checkpoint::write_atomic(&self.val_csv(), (header() + "\n").as_bytes())
+    /// Removes what an earlier run's validation left in the folder (`val.csv`, `val.png`,
+    /// `best.safetensors`): a fresh run starts its own.
+    pub fn clear_val(&self) -> Result<()> {
+        for path in [self.val_csv(), self.val_png(), self.best()] {
+            match std::fs::remove_file(&path) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => {
+                    return Err(Error::File { path: path.display().to_string(), msg: format!("cannot remove: {e}") })
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The validation row `best.safetensors` recorded (its step and score; no recalls), if
@@ -151,20 +164,20 @@ impl RunFolder {
             msg: format!("line {} is not `{}`; move the file away to start validation afresh", i + 1, header()),
         };
         let mut rows = Vec::new();
-        for (i, line) in text.lines().enumerate() {
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, &line) in lines.iter().enumerate() {
+            // a last line without its newline was cut short by a crash mid-write: skip it
+            let partial = i + 1 == lines.len() && i > 0 && !text.ends_with('\n');
+            if partial && parse_row(line).is_none() {
+                break;
+            }
             if i == 0 {
                 if line != header() {
                     return Err(bad(0));
                 }
                 continue;
             }
-            let cells: Vec<&str> = line.split(',').collect();
-            if cells.len() != 2 + COLUMNS.len() {
-                return Err(bad(i));
-            }
-            let step = cells[0].parse().map_err(|_| bad(i))?;
-            let nums: Vec<f64> = cells[1..].iter().map(|c| c.parse().map_err(|_| bad(i))).collect::<Result<_>>()?;
-            rows.push(ValRow { step, score: nums[0], recalls: nums[1..].to_vec() });
+            rows.push(parse_row(line).ok_or_else(|| bad(i))?);
         }
         Ok(rows)
     }
@@ -191,6 +204,17 @@ impl RunFolder {
         f.write_all(line.as_bytes())
             .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot write: {e}") })
     }
+}
+
+/// One `val.csv` row, if it has every column.
+fn parse_row(line: &str) -> Option<ValRow> {
+    let cells: Vec<&str> = line.split(',').collect();
+    if cells.len() != 2 + COLUMNS.len() {
+        return None;
+    }
+    let step = cells[0].parse().ok()?;
+    let nums: Vec<f64> = cells[1..].iter().map(|c| c.parse().ok()).collect::<Option<_>>()?;
+    Some(ValRow { step, score: nums[0], recalls: nums[1..].to_vec() })
 }
 
 /// `val.png`: the score and every column against the step.
