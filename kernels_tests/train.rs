@@ -60,9 +60,16 @@ fn backends_agree_on_the_first_steps() {
     for step in 0..3 {
         let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
         let rtol = if step == 0 { 1e-4 } else { 2e-3 };
-        for ((name, a), b) in loopgan::train::LOSS_COLUMNS.iter().zip(lc.values()).zip(lg.values()) {
-            assert!((a - b).abs() <= 1e-5 + rtol * a.abs(), "step {}: {name} cpu {a} vs gpu {b}", step + 1);
-        }
+        // the worst term relative to its tolerance, reported with every term
+        let terms: Vec<(&str, f32, f32)> = loopgan::train::LOSS_COLUMNS
+            .iter()
+            .zip(lc.values())
+            .zip(lg.values())
+            .map(|((n, a), b)| (*n, a, b))
+            .collect();
+        let ratio = |&(_, a, b): &(&str, f32, f32)| (a - b).abs() / (1e-5 + rtol * a.abs());
+        let worst = terms.iter().max_by(|x, y| ratio(x).total_cmp(&ratio(y))).unwrap();
+        assert!(ratio(worst) <= 1.0, "step {}: worst {worst:?} (cpu, gpu) of {terms:?}", step + 1);
     }
 }
 
@@ -97,9 +104,16 @@ fn backends_agree_with_every_training_option() {
         let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
         assert!(lc.identity > 0.0 && lc.structure > 0.0, "{lc:?}");
         let rtol = if step == 0 { 1e-4 } else { 3e-3 };
-        for ((name, a), b) in loopgan::train::LOSS_COLUMNS.iter().zip(lc.values()).zip(lg.values()) {
-            assert!((a - b).abs() <= 1e-5 + rtol * a.abs(), "step {}: {name} cpu {a} vs gpu {b}", step + 1);
-        }
+        // the worst term relative to its tolerance, reported with every term
+        let terms: Vec<(&str, f32, f32)> = loopgan::train::LOSS_COLUMNS
+            .iter()
+            .zip(lc.values())
+            .zip(lg.values())
+            .map(|((n, a), b)| (*n, a, b))
+            .collect();
+        let ratio = |&(_, a, b): &(&str, f32, f32)| (a - b).abs() / (1e-5 + rtol * a.abs());
+        let worst = terms.iter().max_by(|x, y| ratio(x).total_cmp(&ratio(y))).unwrap();
+        assert!(ratio(worst) <= 1.0, "step {}: worst {worst:?} (cpu, gpu) of {terms:?}", step + 1);
     }
 }
 

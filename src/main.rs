@@ -188,8 +188,8 @@ enum Cmd {
         /// Winter frames to train on (default: the second half of what follows the validation frames).
         #[arg(long)]
         train_b: Option<FrameRange>,
-        /// Frame pairs the checkpoint is chosen on, disjoint from the test and from training
-        /// (default: the tenth of the route after the test).
+        /// Frame pairs the checkpoint is chosen on, disjoint from the test (default: the tenth
+        /// of the route after the test, trained on in neither season).
         #[arg(long)]
         val: Option<FrameRange>,
         /// Total steps of the run (a resumed run continues up to this count; default: the

@@ -1,6 +1,7 @@
 //! The paper's split (DESIGN.md §6): test on one part of a frame-aligned route, train
 //! on disjoint parts — summer from one, winter from another — so no true pair is ever
-//! seen in training.
+//! seen in training; and a validation part, disjoint from the test, that chooses the
+//! checkpoint.
 
 use crate::data::FrameRange;
 use crate::error::{Error, Result};

@@ -8,6 +8,7 @@
 //! gradients taken at the same parameters.
 
 pub mod augment;
+pub mod csv_log;
 pub mod plot;
 pub mod pool;
 pub mod recipe;
@@ -151,22 +152,27 @@ impl TrainOptions {
     }
 }
 
-/// The loss terms of one step, as written to `losses.csv`.
+/// The loss terms of one step, as written to `losses.csv`. L is the adversarial loss
+/// ([`GanLoss`]: BCE on the logits or least squares), d the cycle distance ([`Recon`]:
+/// MSE or L1); with augmentation the discriminators see augmented images.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Losses {
-    /// BCE(d_b(g_ab(a)), 1).
+    /// L(d_b(g_ab(a)), real).
     pub g_adv_ab: f32,
-    /// BCE(d_a(g_ba(b)), 1).
+    /// L(d_a(g_ba(b)), real).
     pub g_adv_ba: f32,
-    /// MSE(g_ba(g_ab(a)), a).
+    /// d(g_ba(g_ab(a)), a).
     pub cycle_a: f32,
-    /// MSE(g_ab(g_ba(b)), b).
+    /// d(g_ab(g_ba(b)), b).
     pub cycle_b: f32,
+    /// The generators' loss: both adversarial terms and the weighted cycle, identity and
+    /// structure terms.
     pub g_total: f32,
-    /// BCE(d_a(a), 1) + BCE(d_a(g_ba(b)), 0).
+    /// L(d_a(a), real) + L(d_a(g_ba(b)), fake).
     pub d_a: f32,
-    /// BCE(d_b(b), 1) + BCE(d_b(g_ab(a)), 0).
+    /// L(d_b(b), real) + L(d_b(g_ab(a)), fake).
     pub d_b: f32,
+    /// d_a + d_b.
     pub d_total: f32,
     /// The identity terms, unweighted (0 when off).
     pub identity: f32,

@@ -1,18 +1,25 @@
 //! The run folder (DESIGN.md §5): `checkpoint.safetensors`, `losses.csv`,
 //! `samples/` translation grids and `losses.png`.
 
-use super::{Losses, FIRST_LOSS_COLUMNS, LOSS_COLUMNS};
+use super::{csv_log, Losses, FIRST_LOSS_COLUMNS, LOSS_COLUMNS};
 use crate::data::image_io;
 use crate::error::{Error, Result};
 use crate::infer;
 use crate::nn::model::Gan;
 use crate::tensor::Tensor;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// A run folder on disk.
 pub struct RunFolder {
     pub dir: PathBuf,
+}
+
+fn losses_header() -> String {
+    format!("step,{}", LOSS_COLUMNS.join(","))
+}
+
+fn losses_line(step: u64, values: &[f32]) -> String {
+    format!("{step},{}", values.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","))
 }
 
 fn ferr(path: &Path, msg: impl std::fmt::Display) -> Error {
@@ -53,15 +60,11 @@ impl RunFolder {
     /// The rows of `losses.csv`: (step, the terms of [`LOSS_COLUMNS`]).
     pub fn read_losses(&self) -> Result<Vec<(u64, Vec<f32>)>> {
         let path = self.losses_csv();
-        let text = match std::fs::read_to_string(&path) {
-            Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-            Err(e) => return Err(ferr(&path, format!("cannot read: {e}"))),
-        };
+        let Some(text) = csv_log::read(&path)? else { return Ok(Vec::new()) };
         let mut rows = Vec::new();
         for (i, line) in text.lines().enumerate().skip(1) {
             let mut cells = line.split(',');
-            let bad = || ferr(&path, format!("line {} is not `step,{}`", i + 1, LOSS_COLUMNS.join(",")));
+            let bad = || ferr(&path, format!("line {} is not `{}`", i + 1, losses_header()));
             let step = cells.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
             let mut vals: Vec<f32> = cells.map(|c| c.parse().map_err(|_| bad())).collect::<Result<_>>()?;
             if vals.len() != LOSS_COLUMNS.len() && vals.len() != FIRST_LOSS_COLUMNS {
@@ -77,35 +80,18 @@ impl RunFolder {
     /// Keeps only the rows up to `step` (a resumed run continues from its checkpoint,
     /// not from steps taken after it), rewriting the file atomically.
     pub fn truncate_losses(&self, step: u64) -> Result<()> {
-        let rows: Vec<_> = self.read_losses()?.into_iter().filter(|r| r.0 <= step).collect();
-        let mut text = format!("step,{}\n", LOSS_COLUMNS.join(","));
-        for (s, v) in rows {
-            text += &format!("{s},{}\n", v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","));
-        }
-        crate::nn::checkpoint::write_atomic(&self.losses_csv(), text.as_bytes())
+        let rows = self.read_losses()?.into_iter().filter(|r| r.0 <= step);
+        csv_log::rewrite(&self.losses_csv(), &losses_header(), rows.map(|(s, v)| losses_line(s, &v)))
     }
 
     /// Starts `losses.csv` afresh: the header only.
     pub fn reset_losses(&self) -> Result<()> {
-        let header = format!("step,{}\n", LOSS_COLUMNS.join(","));
-        crate::nn::checkpoint::write_atomic(&self.losses_csv(), header.as_bytes())
+        csv_log::rewrite(&self.losses_csv(), &losses_header(), [])
     }
 
     /// Appends one row (writing the header first when the file is new).
     pub fn append_losses(&self, step: u64, l: &Losses) -> Result<()> {
-        let path = self.losses_csv();
-        let new = !path.exists();
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .map_err(|e| ferr(&path, format!("cannot open: {e}")))?;
-        let mut line = String::new();
-        if new {
-            line += &format!("step,{}\n", LOSS_COLUMNS.join(","));
-        }
-        line += &format!("{step},{}\n", l.values().iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","));
-        f.write_all(line.as_bytes()).map_err(|e| ferr(&path, format!("cannot write: {e}")))
+        csv_log::append(&self.losses_csv(), &losses_header(), &losses_line(step, &l.values()))
     }
 
     /// Writes `samples/step-NNNNNN.png`: one row per image, a | g_ab(a) | g_ba(g_ab(a)) |

@@ -10,13 +10,13 @@
 //! most; sequences and SeqSLAM say whether that carries over. Only methods that depend on
 //! the model count: a baseline would add the same to every checkpoint.
 
+use super::csv_log;
 use super::run::RunFolder;
 use super::Domain;
 use crate::data::FrameRange;
 use crate::error::{Error, Result};
 use crate::nn::model::Gan;
 use crate::place::gan;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The validated (method, sequence length) pairs, in `val.csv` column order.
@@ -58,10 +58,10 @@ pub fn header() -> String {
 }
 
 impl ValRow {
-    /// Its `val.csv` line.
+    /// Its `val.csv` line (no newline).
     fn line(&self) -> String {
         let cells: Vec<String> = self.recalls.iter().map(|v| format!("{v:.4}")).collect();
-        format!("{},{:.4},{}\n", self.step, self.score, cells.join(","))
+        format!("{},{:.4},{}", self.step, self.score, cells.join(","))
     }
 }
 
@@ -154,11 +154,7 @@ impl RunFolder {
     /// The rows of `val.csv` (none if it does not exist).
     pub fn read_val(&self) -> Result<Vec<ValRow>> {
         let path = self.val_csv();
-        let text = match std::fs::read_to_string(&path) {
-            Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-            Err(e) => return Err(Error::File { path: path.display().to_string(), msg: format!("cannot read: {e}") }),
-        };
+        let Some(text) = csv_log::read(&path)? else { return Ok(Vec::new()) };
         let bad = |i: usize| Error::File {
             path: path.display().to_string(),
             msg: format!("line {} is not `{}`; move the file away to start validation afresh", i + 1, header()),
@@ -186,23 +182,13 @@ impl RunFolder {
     /// rewriting the file atomically; returns them.
     pub fn truncate_val(&self, step: u64) -> Result<Vec<ValRow>> {
         let rows: Vec<ValRow> = self.read_val()?.into_iter().filter(|r| r.step <= step).collect();
-        let text: String = std::iter::once(header() + "\n").chain(rows.iter().map(ValRow::line)).collect();
-        crate::nn::checkpoint::write_atomic(&self.val_csv(), text.as_bytes())?;
+        csv_log::rewrite(&self.val_csv(), &header(), rows.iter().map(ValRow::line))?;
         Ok(rows)
     }
 
     /// Appends one row (writing the header first when the file is new).
     pub fn append_val(&self, r: &ValRow) -> Result<()> {
-        let path = self.val_csv();
-        let new = !path.exists();
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?;
-        let line = if new { header() + "\n" } else { String::new() } + &r.line();
-        f.write_all(line.as_bytes())
-            .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot write: {e}") })
+        csv_log::append(&self.val_csv(), &header(), &r.line())
     }
 }
 
@@ -226,4 +212,37 @@ pub fn val_png(path: &Path, rows: &[ValRow]) -> Result<()> {
         series.push((format!("{m} n={n}"), rows.iter().map(|r| (r.step as f64, r.recalls[k])).collect()));
     }
     crate::plot::lines(path, (900, 560), "Validation R@1", ("step", "R@1"), (0.0..last, 0.0..1.0), &series)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(step: u64, score: f64) -> ValRow {
+        ValRow { step, score, recalls: vec![score; COLUMNS.len()] }
+    }
+
+    #[test]
+    fn val_csv_round_trips_truncates_and_survives_a_cut_last_line() {
+        let tmp = tempfile::tempdir().unwrap();
+        let folder = RunFolder { dir: tmp.path().to_path_buf() };
+        for (s, v) in [(2, 0.25), (4, 0.5), (6, 0.125)] {
+            folder.append_val(&row(s, v)).unwrap();
+        }
+        let steps = |rows: &[ValRow]| rows.iter().map(|r| r.step).collect::<Vec<_>>();
+        assert_eq!(steps(&folder.read_val().unwrap()), [2, 4, 6]);
+        assert_eq!(folder.read_val().unwrap()[1].score, 0.5);
+        assert_eq!(steps(&folder.truncate_val(4).unwrap()), [2, 4]);
+        assert_eq!(steps(&folder.read_val().unwrap()), [2, 4]);
+        // a crash mid-write leaves a last line without its newline: it is dropped
+        let text = std::fs::read_to_string(folder.val_csv()).unwrap() + "6,0.12";
+        std::fs::write(folder.val_csv(), &text).unwrap();
+        assert_eq!(steps(&folder.read_val().unwrap()), [2, 4]);
+        // a damaged complete line is an error naming the file and the line
+        std::fs::write(folder.val_csv(), text + "5\n").unwrap();
+        let e = folder.read_val().unwrap_err().to_string();
+        assert!(e.contains("val.csv") && e.contains("line 4"), "{e}");
+        folder.clear_val().unwrap();
+        assert!(folder.read_val().unwrap().is_empty() && !folder.val_csv().exists());
+    }
 }
