@@ -166,26 +166,59 @@ pub fn sgemm_isa(
     let (a_rs, a_cs) = a.strides(m, k);
     let (b_rs, b_cs) = b.strides(k, n);
     let par = if threads > 1 { Parallelism::Rayon(threads) } else { Parallelism::None };
-    let args = Args {
-        m,
-        n,
-        k,
-        dst: c.as_mut_ptr(),
-        dst_cs: 1,
-        dst_rs: n as isize,
-        read_dst: accumulate,
-        lhs: a.data.as_ptr(),
-        lhs_cs: a_cs,
-        lhs_rs: a_rs,
-        rhs: b.data.as_ptr(),
-        rhs_cs: b_cs,
-        rhs_rs: b_rs,
-        par,
+    let args = if column_major_problem(a, b) {
+        // cᵀ = bᵀ·aᵀ with cᵀ column-major: the driver's microkernels write column-major
+        // tiles and pack the left operand, which they read fastest with unit row stride
+        Args {
+            m: n,
+            n: m,
+            k,
+            dst: c.as_mut_ptr(),
+            dst_cs: n as isize,
+            dst_rs: 1,
+            read_dst: accumulate,
+            lhs: b.data.as_ptr(),
+            lhs_cs: b_rs,
+            lhs_rs: b_cs,
+            rhs: a.data.as_ptr(),
+            rhs_cs: a_rs,
+            rhs_rs: a_cs,
+            par,
+        }
+    } else {
+        Args {
+            m,
+            n,
+            k,
+            dst: c.as_mut_ptr(),
+            dst_cs: 1,
+            dst_rs: n as isize,
+            read_dst: accumulate,
+            lhs: a.data.as_ptr(),
+            lhs_cs: a_cs,
+            lhs_rs: a_rs,
+            rhs: b.data.as_ptr(),
+            rhs_cs: b_cs,
+            rhs_rs: b_rs,
+            par,
+        }
     };
     // SAFETY: the asserts above bound every index the strides can reach
     // ((m-1)·rs + (k-1)·cs < m·k for both layouts), `c` does not alias `a`/`b`, and the
     // path's instructions were checked to exist on this CPU.
     unsafe { args.run(isa) }
+}
+
+/// Whether to hand the driver the transposed problem `cᵀ = bᵀ·aᵀ` (a column-major
+/// destination, as the `gemm` crate's own entry point does for row-major outputs) rather
+/// than `c = a·b` with a row-major destination.
+///
+/// The orientation depends on the layouts alone (never on the thread count). Measured on
+/// the Xeon (AVX-512F, README "The CPU at the machine's limit"), the transposed problem
+/// ran the conv and sgemm 1024³ shapes 1.4–8× faster and fc1's k = 16 weight gradient 11×;
+/// only `a·bᵀ` (fc1's forward, a 16-row product) ran faster as given (80 against 15 GFLOP/s).
+fn column_major_problem(a: Mat, b: Mat) -> bool {
+    !b.t || a.t
 }
 
 /// The driver's raw arguments (column/row strides as gemm-common takes them).
