@@ -66,6 +66,35 @@ fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
     });
 }
 
+/// Unrolls images `[count, c_in, h, w]` into `rows: [count·ho·wo, c_in·kh·kw]`, the
+/// transpose of [`im2col`]'s matrix (zeros at padding): the weight gradient's right-hand
+/// operand in the layout the sgemm reads fastest.
+fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
+    let (k, plane) = (g.k(), g.h * g.w);
+    debug_assert_eq!(rows.len(), count * g.ho * g.wo * k);
+    // one task per output row (image j, output row oy): wo pixels of k values each
+    rows.par_chunks_mut(g.wo * k).enumerate().for_each(|(r, dst)| {
+        let (j, oy) = (r / g.ho, r % g.ho);
+        let img = &images[j * g.c_in * plane..][..g.c_in * plane];
+        for (ox, d) in dst.chunks_exact_mut(k).enumerate() {
+            for (ci, dc) in d.chunks_exact_mut(g.kh * g.kw).enumerate() {
+                for (ky, dk) in dc.chunks_exact_mut(g.kw).enumerate() {
+                    let iy = (oy * g.stride + ky) as isize - g.padding as isize;
+                    if iy < 0 || iy >= g.h as isize {
+                        dk.fill(0.0);
+                        continue;
+                    }
+                    let src = &img[ci * plane + iy as usize * g.w..][..g.w];
+                    for (kx, v) in dk.iter_mut().enumerate() {
+                        let ix = (ox * g.stride + kx) as isize - g.padding as isize;
+                        *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
+                    }
+                }
+            }
+        }
+    });
+}
+
 /// Adds `col: [c_in·kh·kw, count·ho·wo]` back into images `[count, c_in, h, w]` (the
 /// adjoint of [`im2col`]), one image per task.
 fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
@@ -199,10 +228,10 @@ pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
         let start = group * size;
         let count = size.min(g.n - start);
         let cols = count * p;
-        let mut col = vec![0.0f32; k * cols];
-        im2col(g, &image[start * img_len..][..count * img_len], count, &mut col);
+        let mut rows = vec![0.0f32; cols * k];
+        im2row(g, &image[start * img_len..][..count * img_len], count, &mut rows);
         let y = channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p);
-        sgemm((g.c_out, k, cols), Mat::n(&y), Mat::t(&col), dw, false, threads);
+        sgemm((g.c_out, k, cols), Mat::n(&y), Mat::n(&rows), dw, false, threads);
     });
     // the groups' partial sums are added in order, whatever ran them
     let (total, rest) = partials.split_at_mut(dw_len);
