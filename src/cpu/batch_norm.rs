@@ -1,81 +1,135 @@
 //! Batch normalisation over `x: [n, c, hw]` on the CPU.
 //!
-//! Statistics are two-pass in f64 (mean, then squared deviations), so an input
-//! with a large mean keeps its variance. `saved` holds per channel the mean and 1/σ that normalised the input: `[2·c]` as
-//! `[mean_0, invstd_0, mean_1, …]`.
+//! One parallel task per channel does all of that channel's work while its planes are in
+//! the core's cache: forward, the statistics (two passes in f64 — mean, then squared
+//! deviations — so an input with a large mean keeps its variance) and the normalisation
+//! (+ activation); backward, the two sums and the input gradient. The f64 sums run in
+//! eight lanes in a fixed order ([`Sum8`]), compiled for the widest vector path
+//! ([`multiversion!`]): the order depends on the shape alone, so results do not depend
+//! on the thread count. `saved` holds per channel the mean and 1/σ that normalised the
+//! input: `[2·c]` as `[mean_0, invstd_0, mean_1, …]`.
 
+use super::simd::{multiversion, planes_by_channel, Sum8, SUM_LANES};
 use crate::shape::{BatchNorm2d, BnGeom, Mode};
 use rayon::prelude::*;
 
-/// Per-channel (mean, invstd) and the running-statistics update of training mode.
+/// Eight values of `p` from `j` on, widened.
+#[inline(always)]
+fn wide8(p: &[f32], j: usize) -> [f64; SUM_LANES] {
+    let v: &[f32; SUM_LANES] = p[j..j + SUM_LANES].try_into().expect("eight values");
+    v.map(|v| v as f64)
+}
+
+/// The leaky-ReLU gradient at one element: `y > 0 ? dy : slope·dy` (`dy` without activation).
+#[inline(always)]
+fn act_grad(dy: f32, y: f32, slope: Option<f32>) -> f32 {
+    match slope {
+        Some(a) => {
+            if y > 0.0 {
+                dy
+            } else {
+                a * dy
+            }
+        }
+        None => dy,
+    }
+}
+
+multiversion! {
+    /// Channel `ch` of `x: [n, c, hw]`, forward: its batch mean and biased variance in f64
+    /// (`train`; else the given running ones), then its planes of `out` (one slice per image)
+    /// normalised with γ, β and, with `slope`, leaky ReLU. Returns (mean, var) in f64.
+    fn forward_channel / forward_channel_on(
+        x: &[f32],
+        c: usize,
+        ch: usize,
+        hw: usize,
+        train: bool,
+        running: (f64, f64),
+        eps: f64,
+        gamma: f32,
+        beta: f32,
+        slope: Option<f32>,
+        out: &mut [&mut [f32]],
+    ) -> (f64, f64) {
+        let plane = |i: usize| &x[(i * c + ch) * hw..][..hw];
+        let m = (out.len() * hw) as f64;
+        let (mean, var) = if train {
+            let mut s = Sum8::default();
+            for i in 0..out.len() {
+                let p = plane(i);
+                s.add_run(hw, |j| wide8(p, j), |j| p[j] as f64);
+            }
+            let mean = s.total() / m;
+            let mut q = Sum8::default();
+            for i in 0..out.len() {
+                let p = plane(i);
+                q.add_run(hw, |j| wide8(p, j).map(|v| (v - mean) * (v - mean)), |j| (p[j] as f64 - mean).powi(2));
+            }
+            (mean, q.total() / m)
+        } else {
+            running
+        };
+        let (mean32, inv) = (mean as f32, (1.0 / (var + eps).sqrt()) as f32);
+        let (scale, shift) = (inv * gamma, beta);
+        for (i, o) in out.iter_mut().enumerate() {
+            let p = plane(i);
+            match slope {
+                None => o.iter_mut().zip(p).for_each(|(y, &x)| *y = (x - mean32) * scale + shift),
+                Some(a) => o.iter_mut().zip(p).for_each(|(y, &x)| {
+                    let v = (x - mean32) * scale + shift;
+                    *y = if v > 0.0 { v } else { a * v };
+                }),
+            }
+        }
+        (mean, var)
+    }
+}
+
+/// Batch norm forward, then leaky ReLU with `slope` when given: `y: [n, c, hw]` and the
+/// statistics `saved: [2·c]`.
 ///
 /// Train: batch mean and biased variance; `running_*` become
 /// `(1 − momentum)·running + momentum·batch` with the unbiased variance.
-/// Eval: the running statistics, left unchanged.
-pub fn stats(
+/// Eval: the running statistics, left unchanged. `y = (x − mean)·(invstd·γ) + β` in f32,
+/// then `y > 0 ? y : slope·y`: the same operations whether or not the activation is
+/// fused, so the same bits as batch norm and leaky ReLU one after the other.
+#[allow(clippy::too_many_arguments)]
+pub fn forward(
     g: &BnGeom,
     x: &[f32],
     running_mean: &mut [f32],
     running_var: &mut [f32],
     p: &BatchNorm2d,
     mode: Mode,
-) -> Vec<f32> {
-    let m = g.count() as f64;
-    let per_channel: Vec<(f64, f64)> = (0..g.c)
+    gamma: &[f32],
+    beta: &[f32],
+    slope: Option<f32>,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut y = vec![0.0f32; x.len()];
+    let train = mode == Mode::Train;
+    let (rm, rv) = (&*running_mean, &*running_var);
+    let per_channel: Vec<(f64, f64)> = planes_by_channel(&mut y, g.c, g.hw)
         .into_par_iter()
-        .map(|c| {
-            if mode == Mode::Eval {
-                return (running_mean[c] as f64, running_var[c] as f64);
-            }
-            // the values of channel c in order, plane by plane, in one sequential f64 sum
-            let (mut sum, mut sq) = (0.0f64, 0.0f64);
-            for i in 0..g.n {
-                sum = x[(i * g.c + c) * g.hw..][..g.hw].iter().fold(sum, |s, &v| s + v as f64);
-            }
-            let mean = sum / m;
-            for i in 0..g.n {
-                sq = x[(i * g.c + c) * g.hw..][..g.hw].iter().fold(sq, |s, &v| s + (v as f64 - mean).powi(2));
-            }
-            let var = sq / m;
-            (mean, var)
+        .enumerate()
+        .map(|(ch, mut out)| {
+            let running = (rm[ch] as f64, rv[ch] as f64);
+            forward_channel(x, g.c, ch, g.hw, train, running, p.eps as f64, gamma[ch], beta[ch], slope, &mut out)
         })
         .collect();
+    let m = g.count() as f64;
     let mut saved = vec![0.0f32; 2 * g.c];
     for (c, &(mean, var)) in per_channel.iter().enumerate() {
         saved[2 * c] = mean as f32;
         saved[2 * c + 1] = (1.0 / (var + p.eps as f64).sqrt()) as f32;
-        if mode == Mode::Train {
+        if train {
             let mo = p.momentum as f64;
             running_mean[c] = ((1.0 - mo) * running_mean[c] as f64 + mo * mean) as f32;
             let unbiased = var * m / (m - 1.0);
             running_var[c] = ((1.0 - mo) * running_var[c] as f64 + mo * unbiased) as f32;
         }
     }
-    saved
-}
-
-/// `y = (x − mean)·invstd·γ + β` with `saved` from [`stats`].
-pub fn apply(g: &BnGeom, x: &[f32], saved: &[f32], gamma: &[f32], beta: &[f32]) -> Vec<f32> {
-    apply_act(g, x, saved, gamma, beta, None)
-}
-
-/// [`apply`], then leaky ReLU with `slope` when given, in the same pass: the same f32
-/// operations as the two ops one after the other, so the same bits.
-pub fn apply_act(g: &BnGeom, x: &[f32], saved: &[f32], gamma: &[f32], beta: &[f32], slope: Option<f32>) -> Vec<f32> {
-    let mut y = vec![0.0f32; x.len()];
-    y.par_chunks_mut(g.hw).zip(x.par_chunks(g.hw)).enumerate().for_each(|(i, (yp, xp))| {
-        let c = i % g.c;
-        let (mean, inv) = (saved[2 * c], saved[2 * c + 1]);
-        let (scale, shift) = (inv * gamma[c], beta[c]);
-        match slope {
-            None => yp.iter_mut().zip(xp).for_each(|(y, &x)| *y = (x - mean) * scale + shift),
-            Some(a) => yp.iter_mut().zip(xp).for_each(|(y, &x)| {
-                let v = (x - mean) * scale + shift;
-                *y = if v > 0.0 { v } else { a * v };
-            }),
-        }
-    });
-    y
+    (y, saved)
 }
 
 /// Gradients `(dx, dγ, dβ)` of batch norm given upstream `dy`.
@@ -93,6 +147,64 @@ pub fn backward(
     backward_act(g, x, dy, None, saved, gamma, mode)
 }
 
+multiversion! {
+    /// Channel `ch`, backward: Σ dy' and Σ dy'·x̂ in f64 (dy' the upstream gradient through
+    /// the activation when `act` is given), then the channel's planes of `dx`. Returns the
+    /// two sums.
+    fn backward_channel / backward_channel_on(
+        x: &[f32],
+        dy: &[f32],
+        act: Option<(&[f32], f32)>,
+        c: usize,
+        ch: usize,
+        hw: usize,
+        train: bool,
+        saved: (f32, f32),
+        gamma: f32,
+        dx: &mut [&mut [f32]],
+    ) -> (f64, f64) {
+        let (mean, inv) = saved;
+        let (mean64, inv64) = (mean as f64, inv as f64);
+        let (y, slope) = match act {
+            Some((y, a)) => (y, Some(a)),
+            None => (dy, None),
+        };
+        let at = |i: usize| (i * c + ch) * hw;
+        let (mut s_dy, mut s_dyx) = (Sum8::default(), Sum8::default());
+        for i in 0..dx.len() {
+            let o = at(i);
+            let (xp, dp, yp) = (&x[o..][..hw], &dy[o..][..hw], &y[o..][..hw]);
+            let d8 = |j: usize| -> [f64; SUM_LANES] {
+                let (d, yv): (&[f32; SUM_LANES], &[f32; SUM_LANES]) =
+                    (dp[j..j + SUM_LANES].try_into().expect("eight"), yp[j..j + SUM_LANES].try_into().expect("eight"));
+                std::array::from_fn(|l| act_grad(d[l], yv[l], slope) as f64)
+            };
+            s_dy.add_run(hw, d8, |j| act_grad(dp[j], yp[j], slope) as f64);
+            s_dyx.add_run(
+                hw,
+                |j| {
+                    let (d, xv) = (d8(j), wide8(xp, j));
+                    std::array::from_fn(|l| d[l] * (xv[l] - mean64))
+                },
+                |j| act_grad(dp[j], yp[j], slope) as f64 * (xp[j] as f64 - mean64),
+            );
+        }
+        let (sdy, sdyx) = (s_dy.total(), s_dyx.total() * inv64);
+        let m = (dx.len() * hw) as f32;
+        let (mdy, mdyx) = if train { ((sdy as f32) / m, (sdyx as f32) / m) } else { (0.0, 0.0) };
+        let k = gamma * inv;
+        for (i, d) in dx.iter_mut().enumerate() {
+            let o = at(i);
+            let (xp, dp, yp) = (&x[o..][..hw], &dy[o..][..hw], &y[o..][..hw]);
+            for (((d, &xv), &g), &yv) in d.iter_mut().zip(xp).zip(dp).zip(yp) {
+                let xh = (xv - mean) * inv;
+                *d = k * (act_grad(g, yv, slope) - mdy - xh * mdyx);
+            }
+        }
+        (sdy, sdyx)
+    }
+}
+
 /// [`backward`] of batch norm followed by leaky ReLU: with `act = Some((y, slope))`, `y` the
 /// activation's output, the upstream gradient is first `y > 0 ? dy : slope·dy` (the leaky
 /// ReLU backward; for slope ≥ 0, `y > 0` exactly when its input is), computed on the fly
@@ -106,55 +218,68 @@ pub fn backward_act(
     gamma: &[f32],
     mode: Mode,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    // one monomorphic copy per case, so the inner loops carry no branch on `act`
-    match act {
-        None => backward_with(g, x, |o| dy[o], saved, gamma, mode),
-        Some((y, a)) => backward_with(g, x, |o| if y[o] > 0.0 { dy[o] } else { a * dy[o] }, saved, gamma, mode),
-    }
-}
-
-/// [`backward_act`] with the upstream gradient of element `o` given by `grad(o)`.
-fn backward_with(
-    g: &BnGeom,
-    x: &[f32],
-    grad: impl Fn(usize) -> f32 + Sync,
-    saved: &[f32],
-    gamma: &[f32],
-    mode: Mode,
-) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let sums: Vec<(f64, f64)> = (0..g.c)
+    let mut dx = vec![0.0f32; x.len()];
+    let train = mode == Mode::Train;
+    let sums: Vec<(f64, f64)> = planes_by_channel(&mut dx, g.c, g.hw)
         .into_par_iter()
-        .map(|c| {
-            let (mean, inv) = (saved[2 * c] as f64, saved[2 * c + 1] as f64);
-            let (mut sdy, mut sdyxh) = (0.0f64, 0.0f64);
-            for i in 0..g.n {
-                let o = (i * g.c + c) * g.hw;
-                for (j, &xv) in x[o..o + g.hw].iter().enumerate() {
-                    let d = grad(o + j) as f64;
-                    sdy += d;
-                    sdyxh += d * (xv as f64 - mean) * inv;
-                }
-            }
-            (sdy, sdyxh)
+        .enumerate()
+        .map(|(ch, mut d)| {
+            let s = (saved[2 * ch], saved[2 * ch + 1]);
+            backward_channel(x, dy, act, g.c, ch, g.hw, train, s, gamma[ch], &mut d)
         })
         .collect();
-    let m = g.count() as f32;
-    let mut dx = vec![0.0f32; x.len()];
-    dx.par_chunks_mut(g.hw).enumerate().for_each(|(i, dp)| {
-        let c = i % g.c;
-        let (mean, inv) = (saved[2 * c], saved[2 * c + 1]);
-        let o = i * g.hw;
-        let (mdy, mdyxh) = match mode {
-            Mode::Train => ((sums[c].0 as f32) / m, (sums[c].1 as f32) / m),
-            Mode::Eval => (0.0, 0.0),
-        };
-        let k = gamma[c] * inv;
-        for (j, d) in dp.iter_mut().enumerate() {
-            let xh = (x[o + j] - mean) * inv;
-            *d = k * (grad(o + j) - mdy - xh * mdyxh);
-        }
-    });
     let dgamma = sums.iter().map(|s| s.1 as f32).collect();
     let dbeta = sums.iter().map(|s| s.0 as f32).collect();
     (dx, dgamma, dbeta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cpu::gemm::Isa;
+
+    /// Every compiled copy of the per-channel kernels gives the scalar copy's bits (the
+    /// `multiversion!` promise), with and without the activation, in train and eval mode,
+    /// at plane sizes below, at and past the eight-lane width.
+    #[test]
+    fn every_isa_copy_gives_the_same_bits() {
+        for (n, c, hw) in [(1, 1, 1), (3, 2, 7), (2, 3, 8), (5, 2, 37), (4, 1, 64)] {
+            let fill = |seed: usize| -> Vec<f32> {
+                (0..n * c * hw).map(|i| ((i * 7919 + seed * 131) % 211) as f32 / 37.0 - 2.5).collect()
+            };
+            let (x, dy) = (fill(1), fill(2));
+            let y: Vec<f32> = fill(3).iter().map(|v| v - 0.3).collect();
+            for train in [true, false] {
+                for slope in [None, Some(0.2f32)] {
+                    let run = |isa: Isa| {
+                        let mut out = vec![0.0f32; x.len()];
+                        let mut dx = vec![0.0f32; x.len()];
+                        let (mut stats, mut sums) = (Vec::new(), Vec::new());
+                        for (ch, mut o) in planes_by_channel(&mut out, c, hw).into_iter().enumerate() {
+                            let r = (0.25 * ch as f64, 1.5);
+                            stats
+                                .push(forward_channel_on(isa, &x, c, ch, hw, train, r, 1e-5, 1.1, -0.2, slope, &mut o));
+                        }
+                        let act = slope.map(|a| (&y[..], a));
+                        for (ch, mut d) in planes_by_channel(&mut dx, c, hw).into_iter().enumerate() {
+                            let s = (0.1 + ch as f32, 0.7);
+                            sums.push(backward_channel_on(isa, &x, &dy, act, c, ch, hw, train, s, 0.9, &mut d));
+                        }
+                        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                        let bits64 =
+                            |v: &[(f64, f64)]| v.iter().map(|v| (v.0.to_bits(), v.1.to_bits())).collect::<Vec<_>>();
+                        (bits(&out), bits(&dx), bits64(&stats), bits64(&sums))
+                    };
+                    let want = run(Isa::Scalar);
+                    for isa in Isa::available() {
+                        assert!(
+                            run(isa) == want,
+                            "{} path differs from scalar at [{n}, {c}, {hw}] train {train} slope {slope:?}",
+                            isa.name()
+                        );
+                    }
+                }
+            }
+        }
+    }
 }

@@ -17,4 +17,5 @@ pub mod linear;
 pub mod loss;
 pub mod optim;
 pub mod patch_norm;
+pub mod simd;
 pub mod upsample;

@@ -45,8 +45,7 @@ pub fn batch_norm2d(
             let (Storage::Cpu(rm), Storage::Cpu(rv)) = (running_mean.storage_mut(), running_var.storage_mut()) else {
                 unreachable!("checked by common_backend")
             };
-            let saved = cpu::batch_norm::stats(&g, xv, rm, rv, p, mode);
-            let y = cpu::batch_norm::apply(&g, xv, &saved, gv, bv);
+            let (y, saved) = cpu::batch_norm::forward(&g, xv, rm, rv, p, mode, gv, bv, None);
             Ok((Tensor::from_cpu(shape, y), BnSaved(Tensor::from_cpu(vec![2 * g.c], saved))))
         }
         (Storage::Gpu(xb), Storage::Gpu(gb), Storage::Gpu(bb)) => {
@@ -103,8 +102,7 @@ pub fn batch_norm2d_act(
     let (Storage::Cpu(rm), Storage::Cpu(rv)) = (running_mean.storage_mut(), running_var.storage_mut()) else {
         unreachable!("checked by common_backend")
     };
-    let saved = cpu::batch_norm::stats(&g, xv, rm, rv, p, mode);
-    let y = cpu::batch_norm::apply_act(&g, xv, &saved, gv, bv, Some(slope));
+    let (y, saved) = cpu::batch_norm::forward(&g, xv, rm, rv, p, mode, gv, bv, Some(slope));
     Ok((Tensor::from_cpu(x.shape().to_vec(), y), BnSaved(Tensor::from_cpu(vec![2 * g.c], saved))))
 }
 
