@@ -250,6 +250,60 @@ fn conv_results_do_not_depend_on_the_thread_count() {
     }
 }
 
+/// Batch norm (with and without the fused activation, train and eval) and the linear layer
+/// give the same bits on 1 and 3 threads: their f64 sums and GEMMs run in an order fixed
+/// by the shape. Planes of 37 values (not a multiple of the eight sum lanes), 5 images,
+/// 6 channels; fc1-like small batch (k = 5 in the weight gradient).
+#[test]
+fn batch_norm_and_linear_results_do_not_depend_on_the_thread_count() {
+    use loopgan::cpu::{batch_norm, linear};
+    use loopgan::shape::BatchNorm2d;
+    let fill = |len: usize, seed: usize| -> Vec<f32> {
+        (0..len).map(|i| ((i * 7919 + seed) % 101) as f32 / 25.0 - 2.0).collect()
+    };
+    let g = BnGeom { n: 5, c: 6, hw: 37 };
+    let len = g.n * g.c * g.hw;
+    let (x, dy, y) = (fill(len, 1), fill(len, 2), fill(len, 3));
+    let (gamma, beta) = (fill(g.c, 4), fill(g.c, 5));
+    let p = BatchNorm2d { eps: 1e-5, momentum: 0.1 };
+    let (n, i, o) = (5, 301, 70);
+    let (lx, lw, lb, ldy) = (fill(n * i, 6), fill(o * i, 7), fill(o, 8), fill(n * o, 9));
+    let run = || {
+        let mut out = Vec::new();
+        for mode in [Mode::Train, Mode::Eval] {
+            for slope in [None, Some(0.2f32)] {
+                let (mut rm, mut rv) = (fill(g.c, 10), fill(g.c, 11).iter().map(|v| v.abs() + 0.5).collect::<Vec<_>>());
+                let (yf, saved) = batch_norm::forward(&g, &x, &mut rm, &mut rv, &p, mode, &gamma, &beta, slope);
+                let act = slope.map(|a| (&y[..], a));
+                let (dx, dg, db) = batch_norm::backward_act(&g, &x, &dy, act, &saved, &gamma, mode);
+                out.push([yf, saved, rm, rv, dx, dg, db]);
+            }
+        }
+        let lin = [
+            linear::forward(&lx, &lw, Some(&lb), n, i, o),
+            linear::grad_input(&ldy, &lw, n, i, o),
+            linear::grad_weight(&ldy, &lx, n, i, o),
+        ];
+        (out, lin)
+    };
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(run);
+    let three = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap().install(run);
+    let names = ["y", "saved", "running_mean", "running_var", "dx", "dgamma", "dbeta"];
+    for (case, (a, b)) in one.0.iter().zip(&three.0).enumerate() {
+        for (name, (a, b)) in names.iter().zip(a.iter().zip(b)) {
+            let bad = a.iter().zip(b).position(|(a, b)| a.to_bits() != b.to_bits());
+            assert!(bad.is_none(), "batch norm case {case}: {name} differs between 1 and 3 threads at {bad:?}");
+        }
+    }
+    for (name, (a, b)) in ["forward", "grad_input", "grad_weight"].iter().zip(one.1.iter().zip(&three.1)) {
+        assert!(a == b, "linear {name} differs between 1 and 3 threads");
+    }
+    // and the weight gradient is still x-weighted dy, summed over the batch
+    let want = direct::matmul(&widen(&ldy), &widen(&lx), (o, i, n), true, false);
+    let c = compare::compare(&widen(&one.1[2]), &want, Tol::new(1e-5, 1e-4));
+    assert!(c.pass, "linear grad_weight: max |err| {} > bound {} at {}", c.max_abs_err, c.bound, c.worst_index);
+}
+
 /// Every sgemm path this CPU can run (scalar, AVX2+FMA, AVX-512F), forced one at a time,
 /// against the f64 loops: awkward sizes (1, odd, not multiples of any register tile, a k
 /// longer than one cache block), both operand layouts, accumulation, one and two threads.
