@@ -214,9 +214,10 @@ pub fn sgemm_isa(
 /// than `c = a·b` with a row-major destination.
 ///
 /// The orientation depends on the layouts alone (never on the thread count). Measured on
-/// the Xeon (AVX-512F, README "The CPU at the machine's limit"), the transposed problem
-/// ran the conv and sgemm 1024³ shapes 1.4–8× faster and fc1's k = 16 weight gradient 11×;
-/// only `a·bᵀ` (fc1's forward, a 16-row product) ran faster as given (80 against 15 GFLOP/s).
+/// the Xeon (AVX-512F; README, "The CPU at the machine's limit"): sgemm 1024³ 195–315
+/// GFLOP/s transposed against 106–143 as given (the bench's own, quiet machine), fc1's k = 16
+/// weight gradient 1.8 ms against 10 ms for a row-by-row loop; only `a·bᵀ` (fc1's forward, a
+/// 16-row product) runs faster as given (1.9–3.0 ms against 6.1–6.2 transposed).
 fn column_major_problem(a: Mat, b: Mat) -> bool {
     !b.t || a.t
 }
