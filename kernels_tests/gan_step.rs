@@ -57,7 +57,20 @@ fn one_step(backend: &str) -> (tempfile::TempDir, PathBuf) {
         .args(["--b".as_ref(), fx.join("b").as_os_str()])
         .args(["--out".as_ref(), run.as_os_str()])
         .args(["--init".as_ref(), fx.join("init.safetensors").as_os_str()])
-        .args(["--batch", &n.to_string(), "--steps", "1", "--optimizer", "sgd", "--lr", "1", "--backend", backend])
+        .args([
+            "--recipe",
+            "paper",
+            "--batch",
+            &n.to_string(),
+            "--steps",
+            "1",
+            "--optimizer",
+            "sgd",
+            "--lr",
+            "1",
+            "--backend",
+            backend,
+        ])
         .output()
         .unwrap();
     assert!(
@@ -168,8 +181,12 @@ fn check_step(backend: &str) {
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let row: Vec<&str> = lines.next().expect("losses.csv has a row for step 1").split(',').collect();
     for (col, v) in header.iter().zip(&row).skip(1) {
-        let want: f64 =
-            grads.metadata.get(*col).unwrap_or_else(|| panic!("reference lacks loss {col}")).parse().unwrap();
+        // terms the paper's step lacks (identity, structure) are off in it: 0
+        let want: f64 = match grads.metadata.get(*col) {
+            Some(w) => w.parse().unwrap(),
+            None if ["identity", "structure"].contains(col) => 0.0,
+            None => panic!("reference lacks loss {col}"),
+        };
         let got: f64 = v.parse().unwrap();
         if (got - want).abs() > 1e-5 * want.abs().max(1.0) {
             failures.push(format!("loss {col}: losses.csv has {got}, the reference {want}"));
