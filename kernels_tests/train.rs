@@ -51,6 +51,16 @@ fn cycle_loss_falls_on_gpu() {
 /// From the same initial weights the backends compute the same first losses: the
 /// first step's exactly up to f32 summation order (rtol 1e-4), the next two after
 /// Adam updates within rtol 2e-3.
+/// The CPU and GPU losses of one step agree within 1e-5 + rtol·|cpu|, term by term; a
+/// failure names the worst term relative to its tolerance and lists every term.
+fn assert_losses_agree(step: usize, lc: &loopgan::train::Losses, lg: &loopgan::train::Losses, rtol: f32) {
+    let terms: Vec<(&str, f32, f32)> =
+        loopgan::train::LOSS_COLUMNS.iter().zip(lc.values()).zip(lg.values()).map(|((n, a), b)| (*n, a, b)).collect();
+    let ratio = |&(_, a, b): &(&str, f32, f32)| (a - b).abs() / (1e-5 + rtol * a.abs());
+    let worst = terms.iter().max_by(|x, y| ratio(x).total_cmp(&ratio(y))).unwrap();
+    assert!(ratio(worst) <= 1.0, "step {step}: worst {worst:?} (cpu, gpu) of {terms:?}");
+}
+
 #[test]
 fn backends_agree_on_the_first_steps() {
     if !common::gpu_available() {
@@ -60,16 +70,7 @@ fn backends_agree_on_the_first_steps() {
     for step in 0..3 {
         let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
         let rtol = if step == 0 { 1e-4 } else { 2e-3 };
-        // the worst term relative to its tolerance, reported with every term
-        let terms: Vec<(&str, f32, f32)> = loopgan::train::LOSS_COLUMNS
-            .iter()
-            .zip(lc.values())
-            .zip(lg.values())
-            .map(|((n, a), b)| (*n, a, b))
-            .collect();
-        let ratio = |&(_, a, b): &(&str, f32, f32)| (a - b).abs() / (1e-5 + rtol * a.abs());
-        let worst = terms.iter().max_by(|x, y| ratio(x).total_cmp(&ratio(y))).unwrap();
-        assert!(ratio(worst) <= 1.0, "step {}: worst {worst:?} (cpu, gpu) of {terms:?}", step + 1);
+        assert_losses_agree(step + 1, &lc, &lg, rtol);
     }
 }
 
@@ -104,16 +105,7 @@ fn backends_agree_with_every_training_option() {
         let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
         assert!(lc.identity > 0.0 && lc.structure > 0.0, "{lc:?}");
         let rtol = if step == 0 { 1e-4 } else { 3e-3 };
-        // the worst term relative to its tolerance, reported with every term
-        let terms: Vec<(&str, f32, f32)> = loopgan::train::LOSS_COLUMNS
-            .iter()
-            .zip(lc.values())
-            .zip(lg.values())
-            .map(|((n, a), b)| (*n, a, b))
-            .collect();
-        let ratio = |&(_, a, b): &(&str, f32, f32)| (a - b).abs() / (1e-5 + rtol * a.abs());
-        let worst = terms.iter().max_by(|x, y| ratio(x).total_cmp(&ratio(y))).unwrap();
-        assert!(ratio(worst) <= 1.0, "step {}: worst {worst:?} (cpu, gpu) of {terms:?}", step + 1);
+        assert_losses_agree(step + 1, &lc, &lg, rtol);
     }
 }
 
