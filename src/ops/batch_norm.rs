@@ -12,18 +12,17 @@ use crate::tensor::{common_backend, Storage, Tensor};
 #[derive(Debug, Clone)]
 pub struct BnSaved(pub Tensor);
 
-/// Batch norm over x: `[N, C, H, W]` with γ, β, running statistics `[C]`.
-/// Train: batch statistics, `running_*` updated in place; Eval: running statistics.
-pub fn batch_norm2d(
+/// The geometry of a batch norm over x `[N, C, H, W]` with per-channel `[C]` parameters and
+/// running statistics, all on one backend.
+fn check_inputs(
+    op: &'static str,
     x: &Tensor,
     gamma: &Tensor,
     beta: &Tensor,
-    running_mean: &mut Tensor,
-    running_var: &mut Tensor,
-    p: &BatchNorm2d,
+    running_mean: &Tensor,
+    running_var: &Tensor,
     mode: Mode,
-) -> Result<(Tensor, BnSaved)> {
-    const OP: &str = "batch_norm2d";
+) -> Result<BnGeom> {
     let g = BnGeom::new(
         x.shape(),
         &[
@@ -35,9 +34,24 @@ pub fn batch_norm2d(
         mode,
     )?;
     common_backend(
-        OP,
+        op,
         &[("x", x), ("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)],
     )?;
+    Ok(g)
+}
+
+/// Batch norm over x: `[N, C, H, W]` with γ, β, running statistics `[C]`.
+/// Train: batch statistics, `running_*` updated in place; Eval: running statistics.
+pub fn batch_norm2d(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &mut Tensor,
+    running_var: &mut Tensor,
+    p: &BatchNorm2d,
+    mode: Mode,
+) -> Result<(Tensor, BnSaved)> {
+    let g = check_inputs("batch_norm2d", x, gamma, beta, running_mean, running_var, mode)?;
     let shape = x.shape().to_vec();
     let _p = profile::scope("batch_norm2d_forward", x.backend());
     match (x.storage(), gamma.storage(), beta.storage()) {
@@ -80,21 +94,7 @@ pub fn batch_norm2d_act(
         let _p = profile::scope("batch_norm2d_act_forward", x.backend());
         return Ok((super::leaky_relu(&y, slope)?, saved));
     }
-    const OP: &str = "batch_norm2d_act";
-    let g = BnGeom::new(
-        x.shape(),
-        &[
-            ("weight", gamma.shape()),
-            ("bias", beta.shape()),
-            ("running_mean", running_mean.shape()),
-            ("running_var", running_var.shape()),
-        ],
-        mode,
-    )?;
-    common_backend(
-        OP,
-        &[("x", x), ("weight", gamma), ("bias", beta), ("running_mean", running_mean), ("running_var", running_var)],
-    )?;
+    let g = check_inputs("batch_norm2d_act", x, gamma, beta, running_mean, running_var, mode)?;
     let _p = profile::scope("batch_norm2d_act_forward", x.backend());
     let (Storage::Cpu(xv), Storage::Cpu(gv), Storage::Cpu(bv)) = (x.storage(), gamma.storage(), beta.storage()) else {
         unreachable!("checked by common_backend")
