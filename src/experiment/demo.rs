@@ -1,7 +1,7 @@
 //! `loopgan demo`: the experiment on the embedded default — the synthetic two-season
-//! route ([`crate::data::synth`]) — trained with the default recipe
-//! ([`crate::train::recipe::Recipe::loopgan`]), the one `loopgan experiment` uses on real
-//! frames, sized to train in a few minutes on a 2-core machine.
+//! route ([`crate::data::synth`]) — trained with the default recipe's settings
+//! ([`crate::train::recipe::Recipe::loopgan`], what `loopgan experiment` trains on real
+//! frames) on a smaller model, so that it trains in a few minutes on a 2-core machine.
 
 use super::{Experiment, Split};
 use crate::data::synth::{self, SynthConfig};
@@ -33,8 +33,9 @@ pub const SPLIT: Split = Split {
 };
 
 /// Renders the route into `out/route` and describes the experiment: the default recipe's
-/// model at the route's 64×32 grey, trained for `minutes` × [`STEPS_PER_MINUTE`] steps on
-/// `backend`, the checkpoint chosen on the validation frames every 100 steps.
+/// settings on a base-16 model (F 256, batch 16) at the route's 64×32 grey, trained for
+/// `minutes` × [`STEPS_PER_MINUTE`] steps on `backend`, the checkpoint chosen on the
+/// validation frames every 100 steps.
 pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment> {
     let minutes = super::check_minutes(minutes)?;
     if out.join("checkpoint.safetensors").exists() {
@@ -51,10 +52,10 @@ pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment>
         out: out.to_path_buf(),
         size: Some((ROUTE.width, ROUTE.height)),
         channels: Some(ROUTE.channels),
-        base_channels: None,
-        feature_dim: None,
+        base_channels: Some(16),
+        feature_dim: Some(256),
         steps: Some((minutes * STEPS_PER_MINUTE).round().max(1.0) as u64),
-        settings: Settings::default(),
+        settings: Settings { batch: Some(16), ..Settings::default() },
         init: None,
         resume: false,
         backend,

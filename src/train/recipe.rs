@@ -33,21 +33,21 @@ impl Recipe {
     /// The project's default recipe, chosen on the validation frames of the dev split
     /// (README "Training recipe"): the paper's losses with DiffAugment (colour, translation,
     /// cutout) on every discriminator input, the structure term at weight 1 and the
-    /// discriminators at a quarter of the generators' learning rate (5e-5), on a small model
-    /// (base 16, F 256, batch 16) that 780–900 frames a season train without the
-    /// discriminators memorising them, for 1500 steps (about 5 minutes on 2 cores).
+    /// discriminators at a quarter of the generators' learning rate (5e-5), which keep the
+    /// discriminators from memorising 780–900 frames a season; base 32, F 512, batch 32, for
+    /// 1500 steps (about 10 minutes on 2 cores at Nordland's 64×32).
     pub fn loopgan() -> Recipe {
         Recipe {
             name: "loopgan",
             options: TrainOptions {
-                batch: 16,
+                batch: 32,
                 d_lr: 5e-5,
                 augment: Policy::ALL,
                 structure_weight: 1.0,
                 ..TrainOptions::default()
             },
-            base_channels: 16,
-            feature_dim: 256,
+            base_channels: 32,
+            feature_dim: 512,
             steps: 1500,
         }
     }
