@@ -35,7 +35,7 @@ impl Recipe {
     /// cutout) on every discriminator input, the structure term at weight 1 and the
     /// discriminators at a quarter of the generators' learning rate (5e-5), which keep the
     /// discriminators from memorising 780–900 frames a season; base 32, F 512, batch 32, for
-    /// 1500 steps (about 10 minutes on 2 cores at Nordland's 64×32).
+    /// 1500 steps (10–17 minutes on 2 cores at Nordland's 64×32).
     pub fn loopgan() -> Recipe {
         Recipe {
             name: "loopgan",

@@ -35,7 +35,9 @@ const METHODS: [&str; 4] = [gan::PIXEL_GENERATED, gan::GAN_FEATURES, gan::GAN_CO
 
 /// Validation frames, loaded once at the model's size (after the motion filter).
 pub struct Validation {
+    /// The `--val` frame pairs (before the motion filter).
     pub frames: FrameRange,
+    /// A match is correct within ± this many frames (1, as the test's default).
     pub tolerance: usize,
     queries: Domain,
     references: Domain,
@@ -72,9 +74,9 @@ impl Validation {
             gan::load_frame_pair(query_dir, reference_dir, &gan.config, Some(frames), skip_bad)?;
         if queries.n < 12 {
             return Err(Error::Invalid(format!(
-                "--val {}:{} keeps {} frame pairs after the motion filter; validation needs at least 12 \
+                "--val {frames} keeps {} frame pairs after the motion filter; validation needs at least 12 \
                  (SeqSLAM's ds 10 window); choose a longer range",
-                frames.first, frames.last, queries.n
+                queries.n
             )));
         }
         Ok(Validation { frames, tolerance: 1, queries, references })
