@@ -41,25 +41,42 @@ fn for_groups(size: usize, out: &mut [f32], per_image: usize, f: impl Fn(usize, 
     }
 }
 
+/// The outputs `o < n_out` whose input `o·stride + offset` lies in `0..len`: a range
+/// `lo..hi`, so the copies below run their interior without a bounds test per element.
+fn valid(n_out: usize, stride: usize, offset: isize, len: usize) -> std::ops::Range<usize> {
+    let s = stride as isize;
+    let lo = if offset >= 0 { 0 } else { (-offset + s - 1) / s };
+    let hi = if len as isize <= offset { 0 } else { (len as isize - offset + s - 1) / s };
+    let hi = (hi as usize).min(n_out);
+    (lo as usize).min(hi)..hi
+}
+
 /// Unrolls images `[count, c_in, h, w]` into `col: [c_in·kh·kw, count·ho·wo]` (zeros at
 /// padding); image j fills columns `j·ho·wo ..`.
 fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
     let (p, plane) = (g.ho * g.wo, g.h * g.w);
     col.par_chunks_mut(count * p).enumerate().for_each(|(row, dst)| {
         let (ci, ky, kx) = (row / (g.kh * g.kw), row / g.kw % g.kh, row % g.kw);
+        let offset = kx as isize - g.padding as isize;
+        let xs = valid(g.wo, g.stride, offset, g.w);
+        let ys = valid(g.ho, g.stride, ky as isize - g.padding as isize, g.h);
         for (j, dst) in dst.chunks_mut(p).enumerate() {
             let img = &images[(j * g.c_in + ci) * plane..][..plane];
             for oy in 0..g.ho {
-                let iy = (oy * g.stride + ky) as isize - g.padding as isize;
                 let d = &mut dst[oy * g.wo..][..g.wo];
-                if iy < 0 || iy >= g.h as isize {
+                if !ys.contains(&oy) {
                     d.fill(0.0);
                     continue;
                 }
-                let src = &img[iy as usize * g.w..][..g.w];
-                for (ox, v) in d.iter_mut().enumerate() {
-                    let ix = (ox * g.stride + kx) as isize - g.padding as isize;
-                    *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
+                let iy = oy * g.stride + ky - g.padding;
+                let src = &img[iy * g.w..][..g.w];
+                d[..xs.start].fill(0.0);
+                d[xs.end..].fill(0.0);
+                if !xs.is_empty() {
+                    let first = (xs.start as isize * g.stride as isize + offset) as usize;
+                    for (v, &x) in d[xs.clone()].iter_mut().zip(src[first..].iter().step_by(g.stride)) {
+                        *v = x;
+                    }
                 }
             }
         }
@@ -77,6 +94,9 @@ fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
         let (j, oy) = (r / g.ho, r % g.ho);
         let img = &images[j * g.c_in * plane..][..g.c_in * plane];
         for (ox, d) in dst.chunks_exact_mut(k).enumerate() {
+            // the kernel window's columns ox·stride − padding + kx, kx < kw, inside the image
+            let left = ox as isize * g.stride as isize - g.padding as isize;
+            let inside = left >= 0 && left as usize + g.kw <= g.w;
             for (ci, dc) in d.chunks_exact_mut(g.kh * g.kw).enumerate() {
                 for (ky, dk) in dc.chunks_exact_mut(g.kw).enumerate() {
                     let iy = (oy * g.stride + ky) as isize - g.padding as isize;
@@ -85,8 +105,12 @@ fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
                         continue;
                     }
                     let src = &img[ci * plane + iy as usize * g.w..][..g.w];
+                    if inside {
+                        dk.copy_from_slice(&src[left as usize..][..g.kw]);
+                        continue;
+                    }
                     for (kx, v) in dk.iter_mut().enumerate() {
-                        let ix = (ox * g.stride + kx) as isize - g.padding as isize;
+                        let ix = left + kx as isize;
                         *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
                     }
                 }
@@ -106,17 +130,18 @@ fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
             for ky in 0..g.kh {
                 for kx in 0..g.kw {
                     let row = &col[((ci * g.kh + ky) * g.kw + kx) * stride + j * p..][..p];
-                    for oy in 0..g.ho {
-                        let iy = (oy * g.stride + ky) as isize - g.padding as isize;
-                        if iy < 0 || iy >= g.h as isize {
-                            continue;
-                        }
-                        let dst = &mut dst_plane[iy as usize * g.w..][..g.w];
-                        for (ox, v) in row[oy * g.wo..][..g.wo].iter().enumerate() {
-                            let ix = (ox * g.stride + kx) as isize - g.padding as isize;
-                            if ix >= 0 && ix < g.w as isize {
-                                dst[ix as usize] += v;
-                            }
+                    let offset = kx as isize - g.padding as isize;
+                    let xs = valid(g.wo, g.stride, offset, g.w);
+                    if xs.is_empty() {
+                        continue;
+                    }
+                    let first = (xs.start as isize * g.stride as isize + offset) as usize;
+                    for oy in valid(g.ho, g.stride, ky as isize - g.padding as isize, g.h) {
+                        let iy = oy * g.stride + ky - g.padding;
+                        let dst = &mut dst_plane[iy * g.w..][..g.w];
+                        let src = &row[oy * g.wo..][..g.wo][xs.clone()];
+                        for (d, v) in dst[first..].iter_mut().step_by(g.stride).zip(src) {
+                            *d += v;
                         }
                     }
                 }
