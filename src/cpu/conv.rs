@@ -12,12 +12,72 @@
 use super::gemm::{sgemm, Mat};
 use crate::shape::ConvGeom;
 use rayon::prelude::*;
+use std::ops::{Deref, DerefMut};
+use std::sync::Mutex;
 
 /// Columns per GEMM the group size aims for: enough for the gemm crate to run at speed,
 /// few enough that a group's im2col buffer stays near the caches.
 const TARGET_COLUMNS: usize = 512;
 /// Largest im2col buffer, in floats (64 MiB).
 const MAX_COL_FLOATS: usize = 16 << 20;
+
+/// Scratch buffers kept for the next call (at most this many)...
+const SCRATCH_KEEP: usize = 8;
+/// ... each at most this many floats (16 MiB): a larger one is freed after use.
+const SCRATCH_MAX_FLOATS: usize = 4 << 20;
+static SCRATCH: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+
+/// A scratch matrix (an im2col / im2row matrix, a GEMM result, a channel-major copy) that
+/// its user overwrites in full before reading: taken from a pool kept between calls, so a
+/// conv does not zero-fill (or page-fault in) megabytes that it is about to overwrite.
+/// The contents left by an earlier user are never read, so results do not depend on them.
+struct Scratch {
+    buf: Vec<f32>,
+    len: usize,
+}
+
+impl Scratch {
+    /// `len` floats of unspecified (finite, earlier) contents.
+    fn new(len: usize) -> Self {
+        let taken = SCRATCH.lock().ok().and_then(|mut pool| {
+            // the smallest buffer that is large enough, else the largest (grown below)
+            let fits = (0..pool.len()).filter(|&i| pool[i].len() >= len).min_by_key(|&i| pool[i].len());
+            let pick = fits.or_else(|| (0..pool.len()).max_by_key(|&i| pool[i].len()))?;
+            Some(pool.swap_remove(pick))
+        });
+        let mut buf = taken.unwrap_or_default();
+        if buf.len() < len {
+            buf.resize(len, 0.0);
+        }
+        Scratch { buf, len }
+    }
+}
+
+impl Deref for Scratch {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        &self.buf[..self.len]
+    }
+}
+
+impl DerefMut for Scratch {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        &mut self.buf[..self.len]
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if self.buf.len() > SCRATCH_MAX_FLOATS {
+            return;
+        }
+        if let Ok(mut pool) = SCRATCH.lock() {
+            if pool.len() < SCRATCH_KEEP {
+                pool.push(std::mem::take(&mut self.buf));
+            }
+        }
+    }
+}
 
 /// Images per group: about [`TARGET_COLUMNS`] columns, within [`MAX_COL_FLOATS`].
 fn group_size(g: &ConvGeom) -> usize {
@@ -159,14 +219,15 @@ fn to_channel_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]
     });
 }
 
-/// `x: [count, c, p]` as `[c, count·p]`: borrowed for one image (already that layout), else copied.
-fn channel_major(x: &[f32], count: usize, c: usize, p: usize) -> std::borrow::Cow<'_, [f32]> {
+/// `x: [count, c, p]` as `[c, count·p]`: borrowed for one image (already that layout), else
+/// copied into `buf`.
+fn channel_major<'a>(x: &'a [f32], count: usize, c: usize, p: usize, buf: &'a mut Option<Scratch>) -> &'a [f32] {
     if count == 1 {
-        std::borrow::Cow::Borrowed(x)
+        x
     } else {
-        let mut y = vec![0.0f32; c * count * p];
-        to_channel_major(x, count, c, p, &mut y);
-        std::borrow::Cow::Owned(y)
+        let y = buf.insert(Scratch::new(c * count * p));
+        to_channel_major(x, count, c, p, y);
+        y
     }
 }
 
@@ -198,13 +259,13 @@ pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>
     }
     for_groups(group_size(g), &mut out, g.c_out * p, |start, count, o, threads| {
         let cols = count * p;
-        let mut col = vec![0.0f32; k * cols];
+        let mut col = Scratch::new(k * cols);
         im2col(g, &image[start * img_len..][..count * img_len], count, &mut col);
         if count == 1 {
             // one image's [c_out, ho·wo] is already its slice of the output
             sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col), o, false, threads);
         } else {
-            let mut y = vec![0.0f32; g.c_out * cols];
+            let mut y = Scratch::new(g.c_out * cols);
             sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col), &mut y, false, threads);
             to_image_major(&y, count, g.c_out, p, o);
         }
@@ -226,10 +287,11 @@ pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f
     }
     for_groups(group_size(g), &mut image, g.c_in * plane, |start, count, img, threads| {
         let cols = count * p;
-        let mut col = vec![0.0f32; k * cols];
+        let mut col = Scratch::new(k * cols);
         let src = &out[start * g.c_out * p..][..count * g.c_out * p];
-        let y = channel_major(src, count, g.c_out, p);
-        sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(&y), &mut col, false, threads);
+        let mut buf = None;
+        let y = channel_major(src, count, g.c_out, p, &mut buf);
+        sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(y), &mut col, false, threads);
         col2im(g, &col, count, img);
     });
     if let Some(b) = bias {
@@ -253,10 +315,11 @@ pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
         let start = group * size;
         let count = size.min(g.n - start);
         let cols = count * p;
-        let mut rows = vec![0.0f32; cols * k];
+        let mut rows = Scratch::new(cols * k);
         im2row(g, &image[start * img_len..][..count * img_len], count, &mut rows);
-        let y = channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p);
-        sgemm((g.c_out, k, cols), Mat::n(&y), Mat::n(&rows), dw, false, threads);
+        let mut buf = None;
+        let y = channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p, &mut buf);
+        sgemm((g.c_out, k, cols), Mat::n(y), Mat::n(&rows), dw, false, threads);
     });
     // the groups' partial sums are added in order, whatever ran them
     let (total, rest) = partials.split_at_mut(dw_len);
