@@ -10,6 +10,7 @@
 //! fixed order, so results do not depend on the thread count.
 
 use super::gemm::{sgemm, Mat};
+use super::simd::multiversion;
 use crate::shape::ConvGeom;
 use rayon::prelude::*;
 use std::ops::{Deref, DerefMut};
@@ -111,36 +112,127 @@ fn valid(n_out: usize, stride: usize, offset: isize, len: usize) -> std::ops::Ra
     (lo as usize).min(hi)..hi
 }
 
-/// Unrolls images `[count, c_in, h, w]` into `col: [c_in·kh·kw, count·ho·wo]` (zeros at
-/// padding); image j fills columns `j·ho·wo ..`.
-fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
-    let (p, plane) = (g.ho * g.wo, g.h * g.w);
-    col.par_chunks_mut(count * p).enumerate().for_each(|(row, dst)| {
-        let (ci, ky, kx) = (row / (g.kh * g.kw), row / g.kw % g.kh, row % g.kw);
-        let offset = kx as isize - g.padding as isize;
-        let xs = valid(g.wo, g.stride, offset, g.w);
-        let ys = valid(g.ho, g.stride, ky as isize - g.padding as isize, g.h);
-        for (j, dst) in dst.chunks_mut(p).enumerate() {
-            let img = &images[(j * g.c_in + ci) * plane..][..plane];
-            for oy in 0..g.ho {
-                let d = &mut dst[oy * g.wo..][..g.wo];
-                if !ys.contains(&oy) {
-                    d.fill(0.0);
-                    continue;
+/// The stride² phases of a `[h, w]` plane: phase `(ry, rx)` holds the pixels
+/// `(a·s + ry, b·s + rx)` as a `[hp, wp]` plane, `hp = ⌈h/s⌉`, `wp = ⌈w/s⌉` (entries past the
+/// plane's edge are left as they were and never read). Row `oy` of an im2col row
+/// `(ky, kx)` reads input columns `ox·s + kx − padding`: one phase, contiguous in `ox`, so
+/// [`im2col`] and [`col2im`] copy and add whole runs instead of every s-th value.
+#[derive(Clone, Copy)]
+struct Phases {
+    s: usize,
+    hp: usize,
+    wp: usize,
+}
+
+impl Phases {
+    fn of(g: &ConvGeom) -> Self {
+        let s = g.stride.max(1);
+        Phases { s, hp: g.h.div_ceil(s), wp: g.w.div_ceil(s) }
+    }
+    /// Floats per channel: `s² · hp · wp`.
+    fn len(self) -> usize {
+        self.s * self.s * self.hp * self.wp
+    }
+    /// The phase of input row or column `o·s + t` (t = k − padding, may be negative) and its
+    /// offset: index `o + q` of phase `r`.
+    fn split(self, t: isize) -> (usize, isize) {
+        let s = self.s as isize;
+        (t.rem_euclid(s) as usize, t.div_euclid(s))
+    }
+}
+
+multiversion! {
+    /// Splits `src: [h, w]` into its phases `dst: [s, s, hp, wp]` (see [`Phases`]).
+    fn split_phases / split_phases_on(ph: Phases, h: usize, w: usize, src: &[f32], dst: &mut [f32]) {
+        let pp = ph.hp * ph.wp;
+        for (iy, row) in src.chunks_exact(w).take(h).enumerate() {
+            let (ry, a) = (iy % ph.s, iy / ph.s);
+            if ph.s == 2 {
+                let (p0, p1) = dst[ry * 2 * pp..].split_at_mut(pp);
+                let (p0, p1) = (&mut p0[a * ph.wp..][..ph.wp], &mut p1[a * ph.wp..][..ph.wp]);
+                for ((e, o), pair) in p0.iter_mut().zip(p1.iter_mut()).zip(row.chunks_exact(2)) {
+                    *e = pair[0];
+                    *o = pair[1];
                 }
-                let iy = oy * g.stride + ky - g.padding;
-                let src = &img[iy * g.w..][..g.w];
-                d[..xs.start].fill(0.0);
-                d[xs.end..].fill(0.0);
-                if !xs.is_empty() {
-                    let first = (xs.start as isize * g.stride as isize + offset) as usize;
-                    for (v, &x) in d[xs.clone()].iter_mut().zip(src[first..].iter().step_by(g.stride)) {
-                        *v = x;
-                    }
+                if w % 2 == 1 {
+                    p0[w / 2] = row[w - 1];
+                }
+            } else {
+                for (ix, &v) in row.iter().enumerate() {
+                    dst[(ry * ph.s + ix % ph.s) * pp + a * ph.wp + ix / ph.s] = v;
                 }
             }
         }
-    });
+    }
+}
+
+multiversion! {
+    /// The inverse of [`split_phases`]: `src: [s, s, hp, wp]` → `dst: [h, w]`.
+    fn merge_phases / merge_phases_on(ph: Phases, h: usize, w: usize, src: &[f32], dst: &mut [f32]) {
+        let pp = ph.hp * ph.wp;
+        for (iy, row) in dst.chunks_exact_mut(w).take(h).enumerate() {
+            let (ry, a) = (iy % ph.s, iy / ph.s);
+            if ph.s == 2 {
+                let (p0, p1) = src[ry * 2 * pp..].split_at(pp);
+                let (p0, p1) = (&p0[a * ph.wp..][..ph.wp], &p1[a * ph.wp..][..ph.wp]);
+                for ((&e, &o), pair) in p0.iter().zip(p1).zip(row.chunks_exact_mut(2)) {
+                    pair[0] = e;
+                    pair[1] = o;
+                }
+                if w % 2 == 1 {
+                    row[w - 1] = p0[w / 2];
+                }
+            } else {
+                for (ix, v) in row.iter_mut().enumerate() {
+                    *v = src[(ry * ph.s + ix % ph.s) * pp + a * ph.wp + ix / ph.s];
+                }
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Row `row = (ci, ky, kx)` of [`im2col`]'s matrix, `dst: [count·ho·wo]`, from the
+    /// images' phases `phases: [count, c_in, s, s, hp, wp]`.
+    fn im2col_row / im2col_row_on(g: &ConvGeom, ph: Phases, phases: &[f32], row: usize, dst: &mut [f32]) {
+        let (p, pp, pc) = (g.ho * g.wo, ph.hp * ph.wp, ph.len());
+        let (ci, ky, kx) = (row / (g.kh * g.kw), row / g.kw % g.kh, row % g.kw);
+        let xs = valid(g.wo, g.stride, kx as isize - g.padding as isize, g.w);
+        let ys = valid(g.ho, g.stride, ky as isize - g.padding as isize, g.h);
+        let (ry, qy) = ph.split(ky as isize - g.padding as isize);
+        let (rx, qx) = ph.split(kx as isize - g.padding as isize);
+        for (j, dst) in dst.chunks_exact_mut(p).enumerate() {
+            let phase = &phases[(j * g.c_in + ci) * pc + (ry * ph.s + rx) * pp..][..pp];
+            for (oy, d) in dst.chunks_exact_mut(g.wo).enumerate() {
+                if !ys.contains(&oy) || xs.is_empty() {
+                    d.fill(0.0);
+                    continue;
+                }
+                let a = (oy as isize + qy) as usize;
+                let b = (xs.start as isize + qx) as usize;
+                d[..xs.start].fill(0.0);
+                d[xs.end..].fill(0.0);
+                d[xs.clone()].copy_from_slice(&phase[a * ph.wp + b..][..xs.len()]);
+            }
+        }
+    }
+}
+
+/// Unrolls images `[count, c_in, h, w]` into `col: [c_in·kh·kw, count·ho·wo]` (zeros at
+/// padding); image j fills columns `j·ho·wo ..`.
+fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
+    let (p, plane, ph) = (g.ho * g.wo, g.h * g.w, Phases::of(g));
+    let mut split;
+    let phases: &[f32] = if ph.s == 1 {
+        images
+    } else {
+        split = Scratch::new(count * g.c_in * ph.len());
+        split.par_chunks_mut(ph.len()).zip(images.par_chunks(plane)).for_each(|(d, src)| {
+            split_phases(ph, g.h, g.w, src, d);
+        });
+        &split
+    };
+    col.par_chunks_mut(count * p).enumerate().for_each(|(row, dst)| im2col_row(g, ph, phases, row, dst));
 }
 
 /// Unrolls images `[count, c_in, h, w]` into `rows: [count·ho·wo, c_in·kh·kw]`, the
@@ -179,33 +271,50 @@ fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
     });
 }
 
-/// Adds `col: [c_in·kh·kw, count·ho·wo]` back into images `[count, c_in, h, w]` (the
-/// adjoint of [`im2col`]), one image per task.
-fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
-    let (p, plane) = (g.ho * g.wo, g.h * g.w);
-    let stride = count * p;
-    images.par_chunks_mut(g.c_in * plane).enumerate().for_each(|(j, img)| {
-        for ci in 0..g.c_in {
-            let dst_plane = &mut img[ci * plane..][..plane];
-            for ky in 0..g.kh {
-                for kx in 0..g.kw {
-                    let row = &col[((ci * g.kh + ky) * g.kw + kx) * stride + j * p..][..p];
-                    let offset = kx as isize - g.padding as isize;
-                    let xs = valid(g.wo, g.stride, offset, g.w);
-                    if xs.is_empty() {
-                        continue;
-                    }
-                    let first = (xs.start as isize * g.stride as isize + offset) as usize;
-                    for oy in valid(g.ho, g.stride, ky as isize - g.padding as isize, g.h) {
-                        let iy = oy * g.stride + ky - g.padding;
-                        let dst = &mut dst_plane[iy * g.w..][..g.w];
-                        let src = &row[oy * g.wo..][..g.wo][xs.clone()];
-                        for (d, v) in dst[first..].iter_mut().step_by(g.stride).zip(src) {
-                            *d += v;
-                        }
+multiversion! {
+    /// Adds the rows `(ci, ·, ·)` of [`col2im`]'s matrix (`cols` columns), image j's
+    /// columns, into channel ci's phases `q: [s, s, hp, wp]` (zeroed by the caller): each
+    /// value gets its terms in `(ky, kx)` order, as a plain scatter-add would.
+    fn col2im_plane / col2im_plane_on(g: &ConvGeom, ph: Phases, col: &[f32], cols: usize, j: usize, ci: usize, q: &mut [f32]) {
+        let (p, pp) = (g.ho * g.wo, ph.hp * ph.wp);
+        for ky in 0..g.kh {
+            let ys = valid(g.ho, g.stride, ky as isize - g.padding as isize, g.h);
+            let (ry, qy) = ph.split(ky as isize - g.padding as isize);
+            for kx in 0..g.kw {
+                let xs = valid(g.wo, g.stride, kx as isize - g.padding as isize, g.w);
+                if xs.is_empty() {
+                    continue;
+                }
+                let (rx, qx) = ph.split(kx as isize - g.padding as isize);
+                let row = &col[((ci * g.kh + ky) * g.kw + kx) * cols + j * p..][..p];
+                let phase = &mut q[(ry * ph.s + rx) * pp..][..pp];
+                let b = (xs.start as isize + qx) as usize;
+                for oy in ys.clone() {
+                    let a = (oy as isize + qy) as usize;
+                    let src = &row[oy * g.wo..][..g.wo][xs.clone()];
+                    for (d, v) in phase[a * ph.wp + b..][..src.len()].iter_mut().zip(src) {
+                        *d += v;
                     }
                 }
             }
+        }
+    }
+}
+
+/// Adds `col: [c_in·kh·kw, count·ho·wo]` back into images `[count, c_in, h, w]` (the
+/// adjoint of [`im2col`]; `images` is overwritten), one channel of one image per task.
+fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
+    let (plane, ph, cols) = (g.h * g.w, Phases::of(g), count * g.ho * g.wo);
+    images.par_chunks_mut(plane).enumerate().for_each(|(i, dst)| {
+        let (j, ci) = (i / g.c_in, i % g.c_in);
+        if ph.s == 1 {
+            // one phase: the plane itself
+            dst.fill(0.0);
+            col2im_plane(g, ph, col, cols, j, ci, dst);
+        } else {
+            let mut q = vec![0.0f32; ph.len()];
+            col2im_plane(g, ph, col, cols, j, ci, &mut q);
+            merge_phases(ph, g.h, g.w, &q, dst);
         }
     });
 }
