@@ -8,6 +8,11 @@
 //! image), while large layers run groups in parallel with one thread per GEMM. The
 //! group size depends only on the geometry, and each output element's sum runs in a
 //! fixed order, so results do not depend on the thread count.
+//!
+//! The copies around the GEMMs are most of what is not GEMM: im2col and col2im work on
+//! the input's stride² phases ([`Phases`]), so a strided conv copies and adds contiguous
+//! runs, and the scratch matrices come from a pool ([`Scratch`]) instead of a fresh
+//! zero-filled allocation per call.
 
 use super::gemm::{sgemm, Mat};
 use super::simd::multiversion;
