@@ -8,16 +8,82 @@
 //! image), while large layers run groups in parallel with one thread per GEMM. The
 //! group size depends only on the geometry, and each output element's sum runs in a
 //! fixed order, so results do not depend on the thread count.
+//!
+//! The copies around the GEMMs are most of what is not GEMM: im2col and col2im work on
+//! the input's stride² phases ([`Phases`]), so a strided conv copies and adds contiguous
+//! runs, and the scratch matrices come from a pool ([`Scratch`]) instead of a fresh
+//! zero-filled allocation per call.
 
 use super::gemm::{sgemm, Mat};
+use super::simd::multiversion;
 use crate::shape::ConvGeom;
 use rayon::prelude::*;
+use std::ops::{Deref, DerefMut};
+use std::sync::Mutex;
 
 /// Columns per GEMM the group size aims for: enough for the gemm crate to run at speed,
 /// few enough that a group's im2col buffer stays near the caches.
 const TARGET_COLUMNS: usize = 512;
 /// Largest im2col buffer, in floats (64 MiB).
 const MAX_COL_FLOATS: usize = 16 << 20;
+
+/// Scratch buffers kept for the next call (at most this many)...
+const SCRATCH_KEEP: usize = 8;
+/// ... each at most this many floats (16 MiB): a larger one is freed after use.
+const SCRATCH_MAX_FLOATS: usize = 4 << 20;
+static SCRATCH: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+
+/// A scratch matrix (an im2col / im2row matrix, a GEMM result, a channel-major copy) that
+/// its user overwrites in full before reading: taken from a pool kept between calls, so a
+/// conv does not zero-fill (or page-fault in) megabytes that it is about to overwrite.
+/// The contents left by an earlier user are never read, so results do not depend on them.
+struct Scratch {
+    buf: Vec<f32>,
+    len: usize,
+}
+
+impl Scratch {
+    /// `len` floats of unspecified (finite, earlier) contents.
+    fn new(len: usize) -> Self {
+        let taken = SCRATCH.lock().ok().and_then(|mut pool| {
+            // the smallest buffer that is large enough, else the largest (grown below)
+            let fits = (0..pool.len()).filter(|&i| pool[i].len() >= len).min_by_key(|&i| pool[i].len());
+            let pick = fits.or_else(|| (0..pool.len()).max_by_key(|&i| pool[i].len()))?;
+            Some(pool.swap_remove(pick))
+        });
+        let mut buf = taken.unwrap_or_default();
+        if buf.len() < len {
+            buf.resize(len, 0.0);
+        }
+        Scratch { buf, len }
+    }
+}
+
+impl Deref for Scratch {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        &self.buf[..self.len]
+    }
+}
+
+impl DerefMut for Scratch {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        &mut self.buf[..self.len]
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if self.buf.len() > SCRATCH_MAX_FLOATS {
+            return;
+        }
+        if let Ok(mut pool) = SCRATCH.lock() {
+            if pool.len() < SCRATCH_KEEP {
+                pool.push(std::mem::take(&mut self.buf));
+            }
+        }
+    }
+}
 
 /// Images per group: about [`TARGET_COLUMNS`] columns, within [`MAX_COL_FLOATS`].
 fn group_size(g: &ConvGeom) -> usize {
@@ -41,29 +107,137 @@ fn for_groups(size: usize, out: &mut [f32], per_image: usize, f: impl Fn(usize, 
     }
 }
 
-/// Unrolls images `[count, c_in, h, w]` into `col: [c_in·kh·kw, count·ho·wo]` (zeros at
-/// padding); image j fills columns `j·ho·wo ..`.
-fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
-    let (p, plane) = (g.ho * g.wo, g.h * g.w);
-    col.par_chunks_mut(count * p).enumerate().for_each(|(row, dst)| {
-        let (ci, ky, kx) = (row / (g.kh * g.kw), row / g.kw % g.kh, row % g.kw);
-        for (j, dst) in dst.chunks_mut(p).enumerate() {
-            let img = &images[(j * g.c_in + ci) * plane..][..plane];
-            for oy in 0..g.ho {
-                let iy = (oy * g.stride + ky) as isize - g.padding as isize;
-                let d = &mut dst[oy * g.wo..][..g.wo];
-                if iy < 0 || iy >= g.h as isize {
-                    d.fill(0.0);
-                    continue;
+/// The outputs `o < n_out` whose input `o·stride + offset` lies in `0..len`: a range
+/// `lo..hi`, so the copies below run their interior without a bounds test per element.
+fn valid(n_out: usize, stride: usize, offset: isize, len: usize) -> std::ops::Range<usize> {
+    let s = stride as isize;
+    let lo = if offset >= 0 { 0 } else { (-offset + s - 1) / s };
+    let hi = if len as isize <= offset { 0 } else { (len as isize - offset + s - 1) / s };
+    let hi = (hi as usize).min(n_out);
+    (lo as usize).min(hi)..hi
+}
+
+/// The stride² phases of a `[h, w]` plane: phase `(ry, rx)` holds the pixels
+/// `(a·s + ry, b·s + rx)` as a `[hp, wp]` plane, `hp = ⌈h/s⌉`, `wp = ⌈w/s⌉` (entries past the
+/// plane's edge are left as they were and never read). Row `oy` of an im2col row
+/// `(ky, kx)` reads input columns `ox·s + kx − padding`: one phase, contiguous in `ox`, so
+/// [`im2col`] and [`col2im`] copy and add whole runs instead of every s-th value.
+#[derive(Clone, Copy)]
+struct Phases {
+    s: usize,
+    hp: usize,
+    wp: usize,
+}
+
+impl Phases {
+    fn of(g: &ConvGeom) -> Self {
+        let s = g.stride.max(1);
+        Phases { s, hp: g.h.div_ceil(s), wp: g.w.div_ceil(s) }
+    }
+    /// Floats per channel: `s² · hp · wp`.
+    fn len(self) -> usize {
+        self.s * self.s * self.hp * self.wp
+    }
+    /// The phase of input row or column `o·s + t` (t = k − padding, may be negative) and its
+    /// offset: index `o + q` of phase `r`.
+    fn split(self, t: isize) -> (usize, isize) {
+        let s = self.s as isize;
+        (t.rem_euclid(s) as usize, t.div_euclid(s))
+    }
+}
+
+multiversion! {
+    /// Splits `src: [h, w]` into its phases `dst: [s, s, hp, wp]` (see [`Phases`]).
+    fn split_phases / split_phases_on(ph: Phases, h: usize, w: usize, src: &[f32], dst: &mut [f32]) {
+        let pp = ph.hp * ph.wp;
+        for (iy, row) in src.chunks_exact(w).take(h).enumerate() {
+            let (ry, a) = (iy % ph.s, iy / ph.s);
+            if ph.s == 2 {
+                let (p0, p1) = dst[ry * 2 * pp..].split_at_mut(pp);
+                let (p0, p1) = (&mut p0[a * ph.wp..][..ph.wp], &mut p1[a * ph.wp..][..ph.wp]);
+                for ((e, o), pair) in p0.iter_mut().zip(p1.iter_mut()).zip(row.chunks_exact(2)) {
+                    *e = pair[0];
+                    *o = pair[1];
                 }
-                let src = &img[iy as usize * g.w..][..g.w];
-                for (ox, v) in d.iter_mut().enumerate() {
-                    let ix = (ox * g.stride + kx) as isize - g.padding as isize;
-                    *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
+                if w % 2 == 1 {
+                    p0[w / 2] = row[w - 1];
+                }
+            } else {
+                for (ix, &v) in row.iter().enumerate() {
+                    dst[(ry * ph.s + ix % ph.s) * pp + a * ph.wp + ix / ph.s] = v;
                 }
             }
         }
-    });
+    }
+}
+
+multiversion! {
+    /// The inverse of [`split_phases`]: `src: [s, s, hp, wp]` → `dst: [h, w]`.
+    fn merge_phases / merge_phases_on(ph: Phases, h: usize, w: usize, src: &[f32], dst: &mut [f32]) {
+        let pp = ph.hp * ph.wp;
+        for (iy, row) in dst.chunks_exact_mut(w).take(h).enumerate() {
+            let (ry, a) = (iy % ph.s, iy / ph.s);
+            if ph.s == 2 {
+                let (p0, p1) = src[ry * 2 * pp..].split_at(pp);
+                let (p0, p1) = (&p0[a * ph.wp..][..ph.wp], &p1[a * ph.wp..][..ph.wp]);
+                for ((&e, &o), pair) in p0.iter().zip(p1).zip(row.chunks_exact_mut(2)) {
+                    pair[0] = e;
+                    pair[1] = o;
+                }
+                if w % 2 == 1 {
+                    row[w - 1] = p0[w / 2];
+                }
+            } else {
+                for (ix, v) in row.iter_mut().enumerate() {
+                    *v = src[(ry * ph.s + ix % ph.s) * pp + a * ph.wp + ix / ph.s];
+                }
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Row `row = (ci, ky, kx)` of [`im2col`]'s matrix, `dst: [count·ho·wo]`, from the
+    /// images' phases `phases: [count, c_in, s, s, hp, wp]`.
+    fn im2col_row / im2col_row_on(g: &ConvGeom, ph: Phases, phases: &[f32], row: usize, dst: &mut [f32]) {
+        let (p, pp, pc) = (g.ho * g.wo, ph.hp * ph.wp, ph.len());
+        let (ci, ky, kx) = (row / (g.kh * g.kw), row / g.kw % g.kh, row % g.kw);
+        let xs = valid(g.wo, g.stride, kx as isize - g.padding as isize, g.w);
+        let ys = valid(g.ho, g.stride, ky as isize - g.padding as isize, g.h);
+        let (ry, qy) = ph.split(ky as isize - g.padding as isize);
+        let (rx, qx) = ph.split(kx as isize - g.padding as isize);
+        for (j, dst) in dst.chunks_exact_mut(p).enumerate() {
+            let phase = &phases[(j * g.c_in + ci) * pc + (ry * ph.s + rx) * pp..][..pp];
+            for (oy, d) in dst.chunks_exact_mut(g.wo).enumerate() {
+                if !ys.contains(&oy) || xs.is_empty() {
+                    d.fill(0.0);
+                    continue;
+                }
+                let a = (oy as isize + qy) as usize;
+                let b = (xs.start as isize + qx) as usize;
+                d[..xs.start].fill(0.0);
+                d[xs.end..].fill(0.0);
+                d[xs.clone()].copy_from_slice(&phase[a * ph.wp + b..][..xs.len()]);
+            }
+        }
+    }
+}
+
+/// Unrolls images `[count, c_in, h, w]` into `col: [c_in·kh·kw, count·ho·wo]` (zeros at
+/// padding); image j fills columns `j·ho·wo ..`.
+fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
+    let (p, plane, ph) = (g.ho * g.wo, g.h * g.w, Phases::of(g));
+    let mut split;
+    let phases: &[f32] = if ph.s == 1 {
+        images
+    } else {
+        split = Scratch::new(count * g.c_in * ph.len());
+        split.par_chunks_mut(ph.len()).zip(images.par_chunks(plane)).for_each(|(d, src)| {
+            split_phases(ph, g.h, g.w, src, d);
+        });
+        &split
+    };
+    col.par_chunks_mut(count * p).enumerate().for_each(|(row, dst)| im2col_row(g, ph, phases, row, dst));
 }
 
 /// Unrolls images `[count, c_in, h, w]` into `rows: [count·ho·wo, c_in·kh·kw]`, the
@@ -77,6 +251,9 @@ fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
         let (j, oy) = (r / g.ho, r % g.ho);
         let img = &images[j * g.c_in * plane..][..g.c_in * plane];
         for (ox, d) in dst.chunks_exact_mut(k).enumerate() {
+            // the kernel window's columns ox·stride − padding + kx, kx < kw, inside the image
+            let left = ox as isize * g.stride as isize - g.padding as isize;
+            let inside = left >= 0 && left as usize + g.kw <= g.w;
             for (ci, dc) in d.chunks_exact_mut(g.kh * g.kw).enumerate() {
                 for (ky, dk) in dc.chunks_exact_mut(g.kw).enumerate() {
                     let iy = (oy * g.stride + ky) as isize - g.padding as isize;
@@ -85,8 +262,12 @@ fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
                         continue;
                     }
                     let src = &img[ci * plane + iy as usize * g.w..][..g.w];
+                    if inside {
+                        dk.copy_from_slice(&src[left as usize..][..g.kw]);
+                        continue;
+                    }
                     for (kx, v) in dk.iter_mut().enumerate() {
-                        let ix = (ox * g.stride + kx) as isize - g.padding as isize;
+                        let ix = left + kx as isize;
                         *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
                     }
                 }
@@ -95,32 +276,50 @@ fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
     });
 }
 
-/// Adds `col: [c_in·kh·kw, count·ho·wo]` back into images `[count, c_in, h, w]` (the
-/// adjoint of [`im2col`]), one image per task.
-fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
-    let (p, plane) = (g.ho * g.wo, g.h * g.w);
-    let stride = count * p;
-    images.par_chunks_mut(g.c_in * plane).enumerate().for_each(|(j, img)| {
-        for ci in 0..g.c_in {
-            let dst_plane = &mut img[ci * plane..][..plane];
-            for ky in 0..g.kh {
-                for kx in 0..g.kw {
-                    let row = &col[((ci * g.kh + ky) * g.kw + kx) * stride + j * p..][..p];
-                    for oy in 0..g.ho {
-                        let iy = (oy * g.stride + ky) as isize - g.padding as isize;
-                        if iy < 0 || iy >= g.h as isize {
-                            continue;
-                        }
-                        let dst = &mut dst_plane[iy as usize * g.w..][..g.w];
-                        for (ox, v) in row[oy * g.wo..][..g.wo].iter().enumerate() {
-                            let ix = (ox * g.stride + kx) as isize - g.padding as isize;
-                            if ix >= 0 && ix < g.w as isize {
-                                dst[ix as usize] += v;
-                            }
-                        }
+multiversion! {
+    /// Adds the rows `(ci, ·, ·)` of [`col2im`]'s matrix (`cols` columns), image j's
+    /// columns, into channel ci's phases `q: [s, s, hp, wp]` (zeroed by the caller): each
+    /// value gets its terms in `(ky, kx)` order, as a plain scatter-add would.
+    fn col2im_plane / col2im_plane_on(g: &ConvGeom, ph: Phases, col: &[f32], cols: usize, j: usize, ci: usize, q: &mut [f32]) {
+        let (p, pp) = (g.ho * g.wo, ph.hp * ph.wp);
+        for ky in 0..g.kh {
+            let ys = valid(g.ho, g.stride, ky as isize - g.padding as isize, g.h);
+            let (ry, qy) = ph.split(ky as isize - g.padding as isize);
+            for kx in 0..g.kw {
+                let xs = valid(g.wo, g.stride, kx as isize - g.padding as isize, g.w);
+                if xs.is_empty() {
+                    continue;
+                }
+                let (rx, qx) = ph.split(kx as isize - g.padding as isize);
+                let row = &col[((ci * g.kh + ky) * g.kw + kx) * cols + j * p..][..p];
+                let phase = &mut q[(ry * ph.s + rx) * pp..][..pp];
+                let b = (xs.start as isize + qx) as usize;
+                for oy in ys.clone() {
+                    let a = (oy as isize + qy) as usize;
+                    let src = &row[oy * g.wo..][..g.wo][xs.clone()];
+                    for (d, v) in phase[a * ph.wp + b..][..src.len()].iter_mut().zip(src) {
+                        *d += v;
                     }
                 }
             }
+        }
+    }
+}
+
+/// Adds `col: [c_in·kh·kw, count·ho·wo]` back into images `[count, c_in, h, w]` (the
+/// adjoint of [`im2col`]; `images` is overwritten), one channel of one image per task.
+fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
+    let (plane, ph, cols) = (g.h * g.w, Phases::of(g), count * g.ho * g.wo);
+    images.par_chunks_mut(plane).enumerate().for_each(|(i, dst)| {
+        let (j, ci) = (i / g.c_in, i % g.c_in);
+        if ph.s == 1 {
+            // one phase: the plane itself
+            dst.fill(0.0);
+            col2im_plane(g, ph, col, cols, j, ci, dst);
+        } else {
+            let mut q = vec![0.0f32; ph.len()];
+            col2im_plane(g, ph, col, cols, j, ci, &mut q);
+            merge_phases(ph, g.h, g.w, &q, dst);
         }
     });
 }
@@ -134,14 +333,15 @@ fn to_channel_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]
     });
 }
 
-/// `x: [count, c, p]` as `[c, count·p]`: borrowed for one image (already that layout), else copied.
-fn channel_major(x: &[f32], count: usize, c: usize, p: usize) -> std::borrow::Cow<'_, [f32]> {
+/// `x: [count, c, p]` as `[c, count·p]`: borrowed for one image (already that layout), else
+/// copied into `buf`.
+fn channel_major<'a>(x: &'a [f32], count: usize, c: usize, p: usize, buf: &'a mut Option<Scratch>) -> &'a [f32] {
     if count == 1 {
-        std::borrow::Cow::Borrowed(x)
+        x
     } else {
-        let mut y = vec![0.0f32; c * count * p];
-        to_channel_major(x, count, c, p, &mut y);
-        std::borrow::Cow::Owned(y)
+        let y = buf.insert(Scratch::new(c * count * p));
+        to_channel_major(x, count, c, p, y);
+        y
     }
 }
 
@@ -173,13 +373,13 @@ pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>
     }
     for_groups(group_size(g), &mut out, g.c_out * p, |start, count, o, threads| {
         let cols = count * p;
-        let mut col = vec![0.0f32; k * cols];
+        let mut col = Scratch::new(k * cols);
         im2col(g, &image[start * img_len..][..count * img_len], count, &mut col);
         if count == 1 {
             // one image's [c_out, ho·wo] is already its slice of the output
             sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col), o, false, threads);
         } else {
-            let mut y = vec![0.0f32; g.c_out * cols];
+            let mut y = Scratch::new(g.c_out * cols);
             sgemm((g.c_out, cols, k), Mat::n(weight), Mat::n(&col), &mut y, false, threads);
             to_image_major(&y, count, g.c_out, p, o);
         }
@@ -201,10 +401,11 @@ pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f
     }
     for_groups(group_size(g), &mut image, g.c_in * plane, |start, count, img, threads| {
         let cols = count * p;
-        let mut col = vec![0.0f32; k * cols];
+        let mut col = Scratch::new(k * cols);
         let src = &out[start * g.c_out * p..][..count * g.c_out * p];
-        let y = channel_major(src, count, g.c_out, p);
-        sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(&y), &mut col, false, threads);
+        let mut buf = None;
+        let y = channel_major(src, count, g.c_out, p, &mut buf);
+        sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(y), &mut col, false, threads);
         col2im(g, &col, count, img);
     });
     if let Some(b) = bias {
@@ -228,10 +429,11 @@ pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
         let start = group * size;
         let count = size.min(g.n - start);
         let cols = count * p;
-        let mut rows = vec![0.0f32; cols * k];
+        let mut rows = Scratch::new(cols * k);
         im2row(g, &image[start * img_len..][..count * img_len], count, &mut rows);
-        let y = channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p);
-        sgemm((g.c_out, k, cols), Mat::n(&y), Mat::n(&rows), dw, false, threads);
+        let mut buf = None;
+        let y = channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p, &mut buf);
+        sgemm((g.c_out, k, cols), Mat::n(y), Mat::n(&rows), dw, false, threads);
     });
     // the groups' partial sums are added in order, whatever ran them
     let (total, rest) = partials.split_at_mut(dw_len);
