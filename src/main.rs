@@ -668,20 +668,14 @@ fn run_experiment(e: &experiment::Experiment) -> anyhow::Result<()> {
     let t = std::time::Instant::now();
     if let Some(b) = &summary.best {
         println!(
-            "validation (frames {}:{}, score = mean R@1 of {}): best {:.3} at step {} -> best.safetensors",
-            e.split.val.first,
-            e.split.val.last,
-            loopgan::train::validate::COLUMNS.iter().map(|(m, n)| format!("{m}@{n}")).collect::<Vec<_>>().join(", "),
+            "validation (frames {}, score = mean R@1 of {}): best {:.3} at step {} -> best.safetensors",
+            e.split.val,
+            loopgan::train::validate::column_labels().join(", "),
             b.score,
             b.step
         );
     }
-    eprintln!(
-        "evaluating every method on the test frames {}:{} with {}",
-        e.split.test.first,
-        e.split.test.last,
-        e.checkpoint().display()
-    );
+    eprintln!("evaluating every method on the test frames {} with {}", e.split.test, e.checkpoint().display());
     let o = experiment::evaluate(e)?;
     print_outcome(&o, t);
     println!("\n{}", experiment::headline(&o.report));

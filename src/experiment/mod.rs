@@ -41,15 +41,18 @@ pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 4
             winter.display()
         )));
     }
-    // the defaults only when a part is missing: a short route with every part given is fine
-    let d = if given.iter().any(Option::is_none) { Some(Split::default_for(ns)?) } else { None };
-    let [test, a, b, val] = given;
-    let pick = |g: Option<FrameRange>, f: fn(&Split) -> FrameRange| g.or(d.as_ref().map(f)).expect("a default");
-    let split = Split {
-        test: pick(test, |s| s.test),
-        train_a: pick(a, |s| s.train_a),
-        train_b: pick(b, |s| s.train_b),
-        val: pick(val, |s| s.val),
+    let split = match given {
+        // every part given: no defaults, so a route too short for them is fine
+        [Some(test), Some(train_a), Some(train_b), Some(val)] => Split { test, train_a, train_b, val },
+        [test, a, b, val] => {
+            let d = Split::default_for(ns)?;
+            Split {
+                test: test.unwrap_or(d.test),
+                train_a: a.unwrap_or(d.train_a),
+                train_b: b.unwrap_or(d.train_b),
+                val: val.unwrap_or(d.val),
+            }
+        }
     };
     split.validate(ns)?;
     Ok(split)

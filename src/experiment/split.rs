@@ -33,10 +33,6 @@ fn overlaps(x: FrameRange, y: FrameRange) -> bool {
     x.first <= y.last && y.first <= x.last
 }
 
-fn show(r: FrameRange) -> String {
-    format!("{}:{}", r.first, r.last)
-}
-
 impl Split {
     /// The default split of a route of `frames` frames: the first quarter is the test (the
     /// proportion of `../shared/data/nordland_trimmed/README.md`), the next tenth the
@@ -70,7 +66,7 @@ impl Split {
             if r.last > frames {
                 return Err(Error::Invalid(format!(
                     "{name} {} reaches past the route's {frames} frames; choose frames within 1:{frames}",
-                    show(r)
+                    r
                 )));
             }
         }
@@ -84,16 +80,14 @@ impl Split {
                 return Err(Error::Invalid(format!(
                     "{n1} {} and {n2} {} overlap; the paper's protocol needs disjoint parts \
                      (no true summer/winter pair may be seen in training)",
-                    show(r1),
-                    show(r2)
+                    r1, r2
                 )));
             }
         }
         if overlaps(self.val, self.test) {
             return Err(Error::Invalid(format!(
                 "--val {} and --test {} overlap; the checkpoint must be chosen on frames the test never sees",
-                show(self.val),
-                show(self.test)
+                self.val, self.test
             )));
         }
         Ok(())
@@ -101,13 +95,7 @@ impl Split {
 
     /// `test 1:600, summer 841:1620, winter 1621:2400, validation 601:840`.
     pub fn describe(&self) -> String {
-        format!(
-            "test {}, summer {}, winter {}, validation {}",
-            show(self.test),
-            show(self.train_a),
-            show(self.train_b),
-            show(self.val)
-        )
+        format!("test {}, summer {}, winter {}, validation {}", self.test, self.train_a, self.train_b, self.val)
     }
 }
 

@@ -338,7 +338,7 @@ pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<
         gan.config.feature_dim,
         cfg.query.display(),
         cfg.reference.display(),
-        cfg.frames.map(|r| format!(", frames {}:{}", r.first, r.last)).unwrap_or_default(),
+        cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
     );
     let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting)?;

@@ -53,10 +53,14 @@ pub struct ValRow {
     pub score: f64,
 }
 
+/// The [`COLUMNS`] as `method@n`, the names `val.csv` gives them.
+pub fn column_labels() -> Vec<String> {
+    COLUMNS.iter().map(|(m, n)| format!("{m}@{n}")).collect()
+}
+
 /// `val.csv`'s header.
 pub fn header() -> String {
-    let cols: Vec<String> = COLUMNS.iter().map(|(m, n)| format!("{m}@{n}")).collect();
-    format!("step,score,{}", cols.join(","))
+    format!("step,score,{}", column_labels().join(","))
 }
 
 impl ValRow {
