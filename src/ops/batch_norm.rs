@@ -55,12 +55,8 @@ pub fn batch_norm2d(
     let shape = x.shape().to_vec();
     let _p = profile::scope("batch_norm2d_forward", x.backend());
     match (x.storage(), gamma.storage(), beta.storage()) {
-        (Storage::Cpu(xv), Storage::Cpu(gv), Storage::Cpu(bv)) => {
-            let (Storage::Cpu(rm), Storage::Cpu(rv)) = (running_mean.storage_mut(), running_var.storage_mut()) else {
-                unreachable!("checked by common_backend")
-            };
-            let (y, saved) = cpu::batch_norm::forward(&g, xv, rm, rv, p, mode, gv, bv, None);
-            Ok((Tensor::from_cpu(shape, y), BnSaved(Tensor::from_cpu(vec![2 * g.c], saved))))
+        (Storage::Cpu(_), Storage::Cpu(_), Storage::Cpu(_)) => {
+            Ok(cpu_forward(&g, x, gamma, beta, running_mean, running_var, p, mode, None))
         }
         (Storage::Gpu(xb), Storage::Gpu(gb), Storage::Gpu(bb)) => {
             let ctx = gpu::context()?;
@@ -96,14 +92,31 @@ pub fn batch_norm2d_act(
     }
     let g = check_inputs("batch_norm2d_act", x, gamma, beta, running_mean, running_var, mode)?;
     let _p = profile::scope("batch_norm2d_act_forward", x.backend());
+    Ok(cpu_forward(&g, x, gamma, beta, running_mean, running_var, p, mode, Some(slope)))
+}
+
+/// The CPU forward of [`batch_norm2d`] (`act` None) and [`batch_norm2d_act`] (`act`: the
+/// leaky ReLU slope) on inputs [`check_inputs`] accepted as CPU tensors.
+#[allow(clippy::too_many_arguments)]
+fn cpu_forward(
+    g: &BnGeom,
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &mut Tensor,
+    running_var: &mut Tensor,
+    p: &BatchNorm2d,
+    mode: Mode,
+    act: Option<f32>,
+) -> (Tensor, BnSaved) {
     let (Storage::Cpu(xv), Storage::Cpu(gv), Storage::Cpu(bv)) = (x.storage(), gamma.storage(), beta.storage()) else {
         unreachable!("checked by common_backend")
     };
     let (Storage::Cpu(rm), Storage::Cpu(rv)) = (running_mean.storage_mut(), running_var.storage_mut()) else {
         unreachable!("checked by common_backend")
     };
-    let (y, saved) = cpu::batch_norm::forward(&g, xv, rm, rv, p, mode, gv, bv, Some(slope));
-    Ok((Tensor::from_cpu(x.shape().to_vec(), y), BnSaved(Tensor::from_cpu(vec![2 * g.c], saved))))
+    let (y, saved) = cpu::batch_norm::forward(g, xv, rm, rv, p, mode, gv, bv, act);
+    (Tensor::from_cpu(x.shape().to_vec(), y), BnSaved(Tensor::from_cpu(vec![2 * g.c], saved)))
 }
 
 fn check_slope(op: &'static str, slope: f32) -> Result<()> {

@@ -87,13 +87,25 @@ pub fn seqslam_method(
     tolerance: usize,
     backend: Backend,
 ) -> Result<Vec<MethodResult>> {
+    per_ds(method, (q.len(), r.len()), ds_list, tolerance, |p, grid| seqslam::seqslam(q, r, hw, p, backend, Some(grid)))
+}
+
+/// One result per ds in `ds_list`: `search` runs SeqSLAM's search with those parameters on
+/// `nq` queries × `nr` references, filling the heatmap grid; timed per ds.
+fn per_ds(
+    method: &str,
+    (nq, nr): (usize, usize),
+    ds_list: &[usize],
+    tolerance: usize,
+    mut search: impl FnMut(&seqslam::Params, &mut Grid) -> Result<seqslam::Output>,
+) -> Result<Vec<MethodResult>> {
     ds_list
         .iter()
         .map(|&ds| {
             let t = std::time::Instant::now();
             let p = seqslam::Params { ds, ..Default::default() };
-            let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
-            let out = seqslam::seqslam(q, r, hw, &p, backend, Some(&mut grid))?;
+            let mut grid = Grid::even(nq, nr, HEATMAP_FRAMES);
+            let out = search(&p, &mut grid)?;
             Ok(MethodResult {
                 method: method.into(),
                 seq: ds,
@@ -127,23 +139,10 @@ pub fn sequence_method(
             r.dim
         )));
     }
-    ds_list
-        .iter()
-        .map(|&ds| {
-            let t = std::time::Instant::now();
-            let p = seqslam::Params { ds, ..Default::default() };
-            let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
-            let rows = |q0, q1| distance::distance_rows(q, r, q0, q1, backend);
-            let out = seqslam::sequence_search(q.len(), r.len(), &p, enhance, rows, Some(&mut grid))?;
-            Ok(MethodResult {
-                method: method.into(),
-                seq: ds,
-                metrics: metrics::evaluate(&out.matches, tolerance),
-                grid,
-                seconds: t.elapsed().as_secs_f64(),
-            })
-        })
-        .collect()
+    per_ds(method, (q.len(), r.len()), ds_list, tolerance, |p, grid| {
+        let rows = |q0, q1| distance::distance_rows(q, r, q0, q1, backend);
+        seqslam::sequence_search(q.len(), r.len(), p, enhance, rows, Some(grid))
+    })
 }
 
 /// Grey frames as descriptors `[N, H·W]` (0–255).
@@ -231,7 +230,7 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
         "Queries `{}`, references `{}`{}; backend {}",
         cfg.query.display(),
         cfg.reference.display(),
-        cfg.frames.map(|r| format!(", frames {}:{}", r.first, r.last)).unwrap_or_default(),
+        cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
     );
     let (report, files) = write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting)?;
