@@ -4,10 +4,12 @@ For each batch size, runs `loopgan bench --backend cpu` (the real training step,
 kernels and the sgemm reference) and then `benches/jax_step.py` (the same step in JAX,
 jit-compiled), one after the other on the same machine, and prints seconds per step and
 the ratio. Numpy's sgemm (OpenBLAS) at 1024³ is timed in the same run as the BLAS-class
-reference, and the step's effective rate (the GFLOP its convolutions and linear layers
-declare, over its seconds) is printed as a fraction of the better of numpy's and loopgan's
-own sgemm. It also names the CPU and loopgan's sgemm path. The machines are shared and
-noisy: quote the ratios, and the load (`uptime`) printed first.
+reference (before and after), and the step's effective rate (the GFLOP its convolutions
+and linear layers declare, over its seconds) is printed as a fraction of the best sgemm of
+the run, numpy's or loopgan's, with loopgan's split of it: the GEMM calls' share of the
+step's thread time and their rate against loopgan's own sgemm. It also names the CPU and
+loopgan's sgemm path. The machines are shared and noisy: quote the ratios, and the load
+(`uptime`) printed first.
 
     cargo build --release
     python3 benches/vs_jax.py [--batch 16 64] [--reps 3] [--jax-steps 2] [--json FILE]
@@ -94,6 +96,8 @@ def main():
             "loopgan_gflop_per_step": step.get("gflop_per_step"),
             "loopgan_effective_gflops": step.get("effective_gflops"),
             "effective_fraction_of_best_sgemm": step.get("effective_gflops", 0.0) / best,
+            "loopgan_gemm_thread_share": (step.get("gemm") or {}).get("thread_share"),
+            "loopgan_gemm_fraction_of_its_sgemm": cpu.get("gemm_fraction_of_sgemm"),
         })
         r = rows[-1]
         print(
@@ -111,9 +115,21 @@ def main():
         )
     blas_after = numpy_sgemm()
     print(f"numpy sgemm 1024^3 after: {blas_after:.1f} GFLOP/s")
+    # the judge: the best sgemm 1024^3 seen anywhere in this run, numpy's before and after
+    # and loopgan's own (its bench times it before its step and after its kernels)
+    best_run = max([blas, blas_after] + [r["loopgan_sgemm_gflops"] for r in rows])
+    for r in rows:
+        r["effective_fraction_of_best_sgemm_of_run"] = (r["loopgan_effective_gflops"] or 0.0) / best_run
+        share, eff = r["loopgan_gemm_thread_share"], r["loopgan_gemm_fraction_of_its_sgemm"]
+        split = f"; GEMM {share:.0%} of the step's thread time at {eff:.0%} of loopgan's sgemm rate" if share and eff else ""
+        print(
+            f"summary batch {r['batch']}: {r['speedup']:.2f}x JAX; effective {r['loopgan_effective_gflops']:.1f} GFLOP/s = "
+            f"{r['effective_fraction_of_best_sgemm_of_run']:.0%} of the run's best sgemm ({best_run:.1f} GFLOP/s){split}"
+        )
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"numpy_sgemm_gflops_after": blas_after, "rows": rows}, f, indent=2)
+            json.dump({"numpy_sgemm_gflops_after": blas_after, "best_sgemm_gflops_of_run": best_run, "rows": rows}, f,
+                      indent=2)
 
 
 if __name__ == "__main__":

@@ -103,10 +103,23 @@ fn check_run(run: &Value, backend: &str) {
     if backend == "cpu" {
         let c = &run["cpu"];
         assert!(["AVX-512F", "AVX2+FMA", "scalar"].contains(&c["sgemm_isa"].as_str().unwrap()), "{c}");
-        positive(&c["sgemm_gflops"], "cpu.sgemm_gflops");
+        let best = positive(&c["sgemm_gflops"], "cpu.sgemm_gflops");
         positive(&c["step_fraction_of_sgemm"], "cpu.step_fraction_of_sgemm");
+        // the reference is the better of the sgemm runs before the step and after the kernels
+        let runs: Vec<f64> = c["sgemm_runs_gflops"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(runs.len(), 2, "{c}");
+        assert!(runs.iter().all(|&g| g > 0.0) && runs.iter().cloned().fold(0.0, f64::max) == best, "{c}");
+        // every FLOP the step counts goes through the metered sgemm
+        let g = &t["gemm"];
+        let share = positive(&g["thread_share"], "train_step.gemm.thread_share");
+        assert!(share <= 1.0 + 1e-9, "GEMM thread time exceeds the step's: {g}");
+        positive(&g["gflops_per_thread"], "train_step.gemm.gflops_per_thread");
+        let (gemm_flop, step_flop) = (g["gflop_per_step"].as_f64().unwrap(), t["gflop_per_step"].as_f64().unwrap());
+        assert!((gemm_flop - step_flop).abs() <= 1e-9 * step_flop, "GEMM {gemm_flop} vs step {step_flop} GFLOP");
+        positive(&c["gemm_fraction_of_sgemm"], "cpu.gemm_fraction_of_sgemm");
     } else {
         assert!(run["cpu"].is_null(), "a GPU run has no cpu object");
+        assert!(t["gemm"].is_null(), "a GPU run has no sgemm meter: {t}");
     }
 
     let m = &run["memory"];

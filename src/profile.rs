@@ -9,6 +9,10 @@
 //! ops) is counted in the outer one only. On the GPU backend a scope waits for the device
 //! before its clock stops, so every op is timed alone (slower than the submitted step,
 //! which overlaps nothing on lavapipe anyway).
+//!
+//! Apart from the ops, every CPU sgemm call is metered ([`gemm_scope`]): its thread time
+//! and FLOPs, whichever op ran it, so a report can say how much of the step is GEMM and at
+//! what rate (the step's effective rate is the product of the two).
 
 use crate::tensor::Backend;
 use serde::Serialize;
@@ -19,6 +23,8 @@ use std::time::Instant;
 
 static RECORDING: AtomicBool = AtomicBool::new(false);
 static TOTALS: Mutex<Vec<OpTotal>> = Mutex::new(Vec::new());
+static GEMM: Mutex<GemmTotal> = Mutex::new(GemmTotal::ZERO);
+static LAST_GEMM: Mutex<GemmTotal> = Mutex::new(GemmTotal::ZERO);
 
 thread_local! {
     static DEPTH: Cell<usize> = const { Cell::new(0) };
@@ -36,6 +42,49 @@ pub struct OpTotal {
     /// Floating-point operations declared by the calls (2 per multiply-add; 0 for
     /// memory-bound ops).
     pub flops: f64,
+}
+
+/// The CPU sgemm calls' totals over the recorded work, inside whatever op ran them: how
+/// much of the work is GEMM, and at what rate.
+#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+pub struct GemmTotal {
+    /// Wall seconds of each call times the threads it was given, summed: the thread time
+    /// the calls held (a call given 2 threads holds both for its whole wall time).
+    pub thread_seconds: f64,
+    pub calls: u64,
+    /// 2·m·n·k summed over the calls.
+    pub flops: f64,
+}
+
+impl GemmTotal {
+    const ZERO: GemmTotal = GemmTotal { thread_seconds: 0.0, calls: 0, flops: 0.0 };
+}
+
+/// An open sgemm call (see [`gemm_scope`]); it records when dropped.
+pub struct GemmScope {
+    start: Option<(Instant, usize, f64)>,
+}
+
+/// Opens a scope for one sgemm call on `threads` threads doing `flops` operations; counted
+/// in [`last_gemm_total`] when recording is on, else free but for one atomic load.
+pub fn gemm_scope(threads: usize, flops: f64) -> GemmScope {
+    GemmScope { start: RECORDING.load(Ordering::Relaxed).then(|| (Instant::now(), threads.max(1), flops)) }
+}
+
+impl Drop for GemmScope {
+    fn drop(&mut self) {
+        let Some((start, threads, flops)) = self.start else { return };
+        let s = start.elapsed().as_secs_f64() * threads as f64;
+        let mut g = GEMM.lock().unwrap_or_else(|e| e.into_inner());
+        g.thread_seconds += s;
+        g.calls += 1;
+        g.flops += flops;
+    }
+}
+
+/// The sgemm totals of the last [`record`] (zero before the first).
+pub fn last_gemm_total() -> GemmTotal {
+    *LAST_GEMM.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// An open scope; it records when dropped.
@@ -96,13 +145,16 @@ impl Drop for Scope {
     }
 }
 
-/// Runs `f` with recording on and returns its result and the ops' totals, slowest first.
-/// Recording is process-wide: other threads' ops during `f` are counted too.
+/// Runs `f` with recording on and returns its result and the ops' totals, slowest first;
+/// the sgemm calls' totals are kept for [`last_gemm_total`]. Recording is process-wide:
+/// other threads' ops during `f` are counted too.
 pub fn record<T>(f: impl FnOnce() -> T) -> (T, Vec<OpTotal>) {
     TOTALS.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    *GEMM.lock().unwrap_or_else(|e| e.into_inner()) = GemmTotal::ZERO;
     RECORDING.store(true, Ordering::SeqCst);
     let out = f();
     RECORDING.store(false, Ordering::SeqCst);
+    *LAST_GEMM.lock().unwrap_or_else(|e| e.into_inner()) = *GEMM.lock().unwrap_or_else(|e| e.into_inner());
     let mut t = std::mem::take(&mut *TOTALS.lock().unwrap_or_else(|e| e.into_inner()));
     t.sort_by(|a, b| b.seconds.total_cmp(&a.seconds));
     (out, t)

@@ -115,12 +115,19 @@ pub struct CpuInfo {
     pub threads: usize,
     /// The sgemm path the run used (`AVX-512F`, `AVX2+FMA`, `scalar`).
     pub sgemm_isa: String,
-    /// sgemm 1024³ GFLOP/s on that path, all threads (the `sgemm` kernel row).
+    /// sgemm 1024³ GFLOP/s on that path, all threads: the best of `sgemm_runs_gflops`
+    /// (the `sgemm` kernel row), the reference the step is held against.
     pub sgemm_gflops: f64,
+    /// The same measured before the training step and after the kernels: on a shared
+    /// machine one figure alone can catch a slow moment.
+    pub sgemm_runs_gflops: Vec<f64>,
     /// sgemm 1024³ GFLOP/s on every SIMD path this CPU has, fastest path last.
     pub sgemm_by_isa: Vec<IsaRate>,
     /// The training step's effective GFLOP/s as a fraction of `sgemm_gflops`.
     pub step_fraction_of_sgemm: f64,
+    /// The step's sgemm calls' GFLOP/s per thread as a fraction of the reference's
+    /// (`sgemm_gflops / threads`); see [`step::GemmShare`].
+    pub gemm_fraction_of_sgemm: Option<f64>,
 }
 
 /// One sgemm path's rate.
@@ -163,6 +170,12 @@ pub fn adapter_description(backend: Backend) -> Result<String> {
 pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) -> Result<Run> {
     cfg.validate()?;
     let adapter = adapter_description(backend)?;
+    let sgemm_before = if backend == Backend::Cpu {
+        progress(&format!("sgemm {0}x{0}x{0} (before the step)", kernels::SGEMM_SIZE));
+        Some(kernels::time_sgemm(cfg.reps)?)
+    } else {
+        None
+    };
     let m = step::train_and_infer(cfg, backend, progress)?;
     let mut kernels = Vec::new();
     for k in shapes::model_kernels(&cfg.model, cfg.batch) {
@@ -173,8 +186,13 @@ pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) 
     if backend == Backend::Cpu {
         use crate::cpu::gemm::{active_isa, Isa};
         progress(&format!("sgemm {0}x{0}x{0}", kernels::SGEMM_SIZE));
-        let active = kernels::time_sgemm(cfg.reps)?;
+        let after = kernels::time_sgemm(cfg.reps)?;
+        let runs: Vec<KernelTiming> = sgemm_before.into_iter().chain([after]).collect();
+        let sgemm_runs_gflops: Vec<f64> = runs.iter().map(|k| k.gflops.unwrap_or(0.0)).collect();
+        let active = runs.into_iter().max_by(|a, b| a.gflops.unwrap_or(0.0).total_cmp(&b.gflops.unwrap_or(0.0)));
+        let active = active.expect("at least the run after the kernels");
         let sgemm_gflops = active.gflops.unwrap_or(0.0);
+        let threads = rayon::current_num_threads();
         let mut sgemm_by_isa = Vec::new();
         for isa in Isa::available().into_iter().filter(|&i| i != Isa::Scalar) {
             let g = if isa == active_isa() {
@@ -188,11 +206,17 @@ pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) 
         kernels.push(active);
         cpu = Some(CpuInfo {
             model: cpu_model(),
-            threads: rayon::current_num_threads(),
+            threads,
             sgemm_isa: active_isa().describe().into(),
             sgemm_gflops,
+            sgemm_runs_gflops,
             sgemm_by_isa,
             step_fraction_of_sgemm: m.train_step.effective_gflops / sgemm_gflops,
+            gemm_fraction_of_sgemm: m
+                .train_step
+                .gemm
+                .as_ref()
+                .map(|g| g.gflops_per_thread * threads as f64 / sgemm_gflops),
         });
     }
     Ok(Run {
@@ -269,15 +293,30 @@ impl Run {
             let paths: Vec<String> = c.sgemm_by_isa.iter().map(|r| format!("{} {:.1}", r.isa, r.gflops)).collect();
             let _ = writeln!(
                 s,
-                "cpu: {}, {} threads; sgemm 1024^3 on the {} path {:.1} GFLOP/s (paths: {}); \
+                "cpu: {}, {} threads; sgemm 1024^3 on the {} path {:.1} GFLOP/s (best of {}; paths: {}); \
                  the step runs at {:.0}% of it",
                 c.model.as_deref().unwrap_or("unknown model"),
                 c.threads,
                 c.sgemm_isa,
                 c.sgemm_gflops,
+                c.sgemm_runs_gflops.iter().map(|g| format!("{g:.1}")).collect::<Vec<_>>().join(" and "),
                 paths.join(", "),
                 100.0 * c.step_fraction_of_sgemm
             );
+            if let (Some(g), Some(f)) = (&t.gemm, c.gemm_fraction_of_sgemm) {
+                let _ = writeln!(
+                    s,
+                    "GEMM in the step: {:.0} sgemm calls/step, {:.1} GFLOP/step, {:.0}% of the profiled steps' \
+                     thread time at {:.1} GFLOP/s a thread ({:.0}% of the reference's {:.1}); the step's \
+                     fraction of the reference is the product of the two",
+                    g.calls_per_step,
+                    g.gflop_per_step,
+                    100.0 * g.thread_share,
+                    g.gflops_per_thread,
+                    100.0 * f,
+                    c.sgemm_gflops / c.threads as f64
+                );
+            }
         }
         let _ = writeln!(
             s,

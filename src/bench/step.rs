@@ -40,6 +40,34 @@ pub struct TrainStep {
     pub breakdown: Vec<OpShare>,
     /// Mean seconds of the profiled steps (the breakdown's total).
     pub profiled_seconds_per_step: f64,
+    /// The sgemm calls inside the profiled steps (CPU runs; `None` on the GPU).
+    pub gemm: Option<GemmShare>,
+}
+
+/// How much of the CPU step is GEMM. Every FLOP the step counts is a GEMM FLOP, so its
+/// effective rate is `thread_share` × `gflops_per_thread` × threads: it reaches a fraction
+/// f of the sgemm reference only if the share times the calls' rate (as a fraction of the
+/// reference's rate per thread) does.
+#[derive(Clone, Debug, Serialize)]
+pub struct GemmShare {
+    /// The calls' thread time over the profiled steps' thread time (wall × threads).
+    pub thread_share: f64,
+    /// GFLOP/s per thread inside the calls.
+    pub gflops_per_thread: f64,
+    pub calls_per_step: f64,
+    pub gflop_per_step: f64,
+}
+
+impl GemmShare {
+    /// From the sgemm totals of `steps` profiled steps that took `seconds` on `threads`.
+    pub fn of(g: &crate::profile::GemmTotal, steps: usize, seconds: f64, threads: usize) -> Option<GemmShare> {
+        (g.calls > 0 && g.thread_seconds > 0.0 && seconds > 0.0).then(|| GemmShare {
+            thread_share: g.thread_seconds / (seconds * threads.max(1) as f64),
+            gflops_per_thread: g.flops / g.thread_seconds / 1e9,
+            calls_per_step: g.calls as f64 / steps.max(1) as f64,
+            gflop_per_step: g.flops / steps.max(1) as f64 / 1e9,
+        })
+    }
 }
 
 /// One op's part of a training step.
@@ -178,6 +206,9 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
         Ok(t.elapsed().as_secs_f64())
     });
     let profiled = profiled?;
+    let gemm = (backend == Backend::Cpu)
+        .then(|| GemmShare::of(&crate::profile::last_gemm_total(), reps, profiled, rayon::current_num_threads()))
+        .flatten();
     let gflop_per_step = totals.iter().map(|t| t.flops).sum::<f64>() / reps.max(1) as f64 / 1e9;
     let pool = memory::gpu_pool(backend);
     let mut mem = Memory {
@@ -230,6 +261,7 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
             effective_gflops: gflop_per_step / seconds_per_step,
             breakdown: breakdown(&totals, reps, profiled),
             profiled_seconds_per_step: profiled / reps.max(1) as f64,
+            gemm,
         },
         inference: Inference { batch, ms_per_image: s * 1e3 / batch as f64 },
         memory: mem,
