@@ -306,15 +306,16 @@ impl Run {
             if let (Some(g), Some(f)) = (&t.gemm, c.gemm_fraction_of_sgemm) {
                 let _ = writeln!(
                     s,
-                    "GEMM in the step: {:.0} sgemm calls/step, {:.1} GFLOP/step, {:.0}% of the profiled steps' \
-                     thread time at {:.1} GFLOP/s a thread ({:.0}% of the reference's {:.1}); the step's \
-                     fraction of the reference is the product of the two",
+                    "GEMM in the profiled steps: {:.0} sgemm calls/step, {:.1} GFLOP/step, {:.0}% of the \
+                     threads' time at {:.1} GFLOP/s a thread ({:.0}% of the reference's {:.1}); their product, \
+                     {:.0}%, is the profiled steps' fraction of the reference",
                     g.calls_per_step,
                     g.gflop_per_step,
                     100.0 * g.thread_share,
                     g.gflops_per_thread,
                     100.0 * f,
-                    c.sgemm_gflops / c.threads as f64
+                    c.sgemm_gflops / c.threads as f64,
+                    100.0 * g.thread_share * f
                 );
             }
         }
