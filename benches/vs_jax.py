@@ -109,7 +109,7 @@ def main():
         print(
             f"batch {b}: the step is {r['loopgan_gflop_per_step']:.1f} GFLOP, effective "
             f"{r['loopgan_effective_gflops']:.1f} GFLOP/s = {r['effective_fraction_of_best_sgemm']:.0%} of the best "
-            f"sgemm 1024^3 of this run ({best:.1f} GFLOP/s: numpy {blas:.1f}, loopgan {sgemm:.1f}); "
+            f"sgemm 1024^3 so far ({best:.1f} GFLOP/s: numpy {blas:.1f}, loopgan {sgemm:.1f}); "
             f"CPU {cpu.get('model')}",
             flush=True,
         )

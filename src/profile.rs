@@ -51,6 +51,7 @@ pub struct GemmTotal {
     /// Wall seconds of each call times the threads it was given, summed: the thread time
     /// the calls held (a call given 2 threads holds both for its whole wall time).
     pub thread_seconds: f64,
+    /// Calls counted.
     pub calls: u64,
     /// 2·m·n·k summed over the calls.
     pub flops: f64,

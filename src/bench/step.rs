@@ -54,7 +54,9 @@ pub struct GemmShare {
     pub thread_share: f64,
     /// GFLOP/s per thread inside the calls.
     pub gflops_per_thread: f64,
+    /// sgemm calls per step.
     pub calls_per_step: f64,
+    /// The calls' GFLOP per step (2·m·n·k each): the step's own `gflop_per_step` on the CPU.
     pub gflop_per_step: f64,
 }
 
