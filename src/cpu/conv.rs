@@ -12,7 +12,10 @@
 //! The copies around the GEMMs are most of what is not GEMM: im2col and col2im work on
 //! the input's stride² phases ([`Phases`]), so a strided conv copies and adds contiguous
 //! runs, and the scratch matrices come from a pool ([`Scratch`]) instead of a fresh
-//! zero-filled allocation per call.
+//! zero-filled allocation per call. Where the out-side rows are no wider than a kernel row
+//! (the 4×4 → 8×8 layers), the input gradient forms its unrolled matrix as rows and adds
+//! them back window by window ([`row2im`]): the GEMM runs faster in that layout and
+//! col2im's runs would be as short.
 
 use super::gemm::{sgemm, Mat};
 use super::simd::multiversion;
@@ -324,6 +327,71 @@ fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
     });
 }
 
+/// Whether [`backward_data`] forms its unrolled image-side matrix as rows `[count·ho·wo, k]`
+/// (then [`row2im`]) rather than as [`col2im`]'s `[k, count·ho·wo]`: when the out-side rows
+/// are no wider than a kernel row, col2im's contiguous runs are as short as row2im's window
+/// rows, and the GEMM writing rows is the faster of the two (4×4 → 8×8 at the paper's
+/// size: 1.21–1.55× for the whole op, 1.23× for the GEMM alone; at 8 wide a wash, at 16 and
+/// 32 wide col2im wins).
+fn rows_first(g: &ConvGeom) -> bool {
+    g.wo <= g.kw
+}
+
+/// `dst += src` for one kernel window's row: a fixed 4-wide add for the model's kernels.
+#[inline(always)]
+fn add_window(dst: &mut [f32], src: &[f32]) {
+    match (<&mut [f32; 4]>::try_from(&mut *dst), <&[f32; 4]>::try_from(src)) {
+        (Ok(d), Ok(s)) => {
+            for (d, s) in d.iter_mut().zip(s) {
+                *d += s;
+            }
+        }
+        _ => dst.iter_mut().zip(src).for_each(|(d, s)| *d += s),
+    }
+}
+
+multiversion! {
+    /// Adds image j's windows of `rows: [cols, c_in·kh·kw]` for channel ci into its plane
+    /// `dst: [h, w]` (zeroed here), pixel by pixel in (oy, ox) order.
+    fn row2im_plane / row2im_plane_on(g: &ConvGeom, rows: &[f32], j: usize, ci: usize, dst: &mut [f32]) {
+        let (k, p, kk) = (g.k(), g.ho * g.wo, g.kh * g.kw);
+        dst.fill(0.0);
+        for oy in 0..g.ho {
+            for ox in 0..g.wo {
+                let win = &rows[(j * p + oy * g.wo + ox) * k + ci * kk..][..kk];
+                let left = ox as isize * g.stride as isize - g.padding as isize;
+                let inside = left >= 0 && left as usize + g.kw <= g.w;
+                for (ky, wrow) in win.chunks_exact(g.kw).enumerate() {
+                    let iy = (oy * g.stride + ky) as isize - g.padding as isize;
+                    if iy < 0 || iy >= g.h as isize {
+                        continue;
+                    }
+                    let drow = &mut dst[iy as usize * g.w..][..g.w];
+                    if inside {
+                        add_window(&mut drow[left as usize..][..g.kw], wrow);
+                        continue;
+                    }
+                    for (kx, v) in wrow.iter().enumerate() {
+                        let ix = left + kx as isize;
+                        if ix >= 0 && ix < g.w as isize {
+                            drow[ix as usize] += v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Adds `rows: [count·ho·wo, c_in·kh·kw]` (the transpose of [`col2im`]'s matrix) back into
+/// images `[count, c_in, h, w]` (overwritten), one channel of one image per task.
+fn row2im(g: &ConvGeom, rows: &[f32], count: usize, images: &mut [f32]) {
+    debug_assert_eq!(rows.len(), count * g.ho * g.wo * g.k());
+    images.par_chunks_mut(g.h * g.w).enumerate().for_each(|(i, dst)| {
+        row2im_plane(g, rows, i / g.c_in, i % g.c_in, dst);
+    });
+}
+
 /// `[count, c, p]` → `[c, count·p]` (image j's plane of channel c at columns `j·p ..`).
 fn to_channel_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]) {
     out.par_chunks_mut(count * p).enumerate().for_each(|(ch, row)| {
@@ -405,8 +473,13 @@ pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f
         let src = &out[start * g.c_out * p..][..count * g.c_out * p];
         let mut buf = None;
         let y = channel_major(src, count, g.c_out, p, &mut buf);
-        sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(y), &mut col, false, threads);
-        col2im(g, &col, count, img);
+        if rows_first(g) {
+            sgemm((cols, k, g.c_out), Mat::t(y), Mat::n(weight), &mut col, false, threads);
+            row2im(g, &col, count, img);
+        } else {
+            sgemm((k, cols, g.c_out), Mat::t(weight), Mat::n(y), &mut col, false, threads);
+            col2im(g, &col, count, img);
+        }
     });
     if let Some(b) = bias {
         add_bias(&mut image, b, plane);
@@ -453,4 +526,48 @@ pub fn channel_sum(x: &[f32], n: usize, c: usize, plane: usize) -> Vec<f32> {
                 as f32
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// row2im and col2im add the same unrolled matrix back, one from each layout; the sums
+    /// run in other orders, so they agree to rounding.
+    #[test]
+    fn row2im_matches_col2im_at_awkward_geometries() {
+        let geoms = [
+            // (n, c_in, h, w, c_out, k, stride, padding)
+            (2, 13, 9, 7, 19, 4, 2, 1),
+            (1, 5, 9, 11, 7, 3, 2, 0),
+            (2, 3, 11, 13, 6, 5, 3, 2),
+            (3, 6, 1, 1, 9, 1, 1, 0),
+            (16, 8, 8, 8, 4, 4, 2, 1),
+            (2, 3, 7, 5, 5, 3, 1, 1),
+        ];
+        for (n, c_in, h, w, c_out, k, stride, padding) in geoms {
+            let p = crate::shape::Conv2d::new(stride, padding);
+            let g = ConvGeom::conv2d(&[n, c_in, h, w], &[c_out, c_in, k, k], None, &p).unwrap();
+            let (kk, cols) = (g.k(), n * g.ho * g.wo);
+            let col: Vec<f32> = (0..kk * cols).map(|i| ((i * 7919) % 1013) as f32 / 1013.0 - 0.5).collect();
+            let mut rows = vec![0.0f32; kk * cols];
+            for r in 0..kk {
+                for c in 0..cols {
+                    rows[c * kk + r] = col[r * cols + c];
+                }
+            }
+            let mut a = vec![0.0f32; n * c_in * h * w];
+            let mut b = vec![1.0f32; n * c_in * h * w];
+            col2im(&g, &col, n, &mut a);
+            row2im(&g, &rows, n, &mut b);
+            let (mut worst, mut at) = (0.0f32, 0);
+            for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+                let excess = (x - y).abs() - (1e-6 + 1e-5 * x.abs());
+                if excess > worst {
+                    (worst, at) = (excess, i);
+                }
+            }
+            assert!(worst <= 0.0, "{g:?}: element {at}: col2im {} row2im {} (atol 1e-6 + rtol 1e-5)", a[at], b[at]);
+        }
+    }
 }
