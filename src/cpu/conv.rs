@@ -243,6 +243,34 @@ fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
     col.par_chunks_mut(count * p).enumerate().for_each(|(row, dst)| im2col_row(g, ph, phases, row, dst));
 }
 
+/// The part of output pixel `(oy, ox)`'s kernel window inside the image: the kernel rows
+/// `kys` and columns `kxs` whose input row `top + ky` and column `left + kx` exist, so
+/// [`im2row`] and [`row2im`] copy or add each window row as one run.
+struct Window {
+    top: isize,
+    left: isize,
+    kys: std::ops::Range<usize>,
+    kxs: std::ops::Range<usize>,
+}
+
+impl Window {
+    fn at(g: &ConvGeom, oy: usize, ox: usize) -> Self {
+        let top = (oy * g.stride) as isize - g.padding as isize;
+        let left = (ox * g.stride) as isize - g.padding as isize;
+        Window { top, left, kys: valid(g.kh, 1, top, g.h), kxs: valid(g.kw, 1, left, g.w) }
+    }
+
+    /// Whether kernel row `ky` has any inside columns.
+    fn has_row(&self, ky: usize) -> bool {
+        self.kys.contains(&ky) && !self.kxs.is_empty()
+    }
+
+    /// Index in an `[h, w]` plane of kernel row `ky`'s first inside column (see [`Window::has_row`]).
+    fn start(&self, g: &ConvGeom, ky: usize) -> usize {
+        (self.top + ky as isize) as usize * g.w + (self.left + self.kxs.start as isize) as usize
+    }
+}
+
 /// Unrolls images `[count, c_in, h, w]` into `rows: [count·ho·wo, c_in·kh·kw]`, the
 /// transpose of [`im2col`]'s matrix (zeros at padding): the weight gradient's right-hand
 /// operand in the layout the sgemm reads fastest.
@@ -254,25 +282,17 @@ fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
         let (j, oy) = (r / g.ho, r % g.ho);
         let img = &images[j * g.c_in * plane..][..g.c_in * plane];
         for (ox, d) in dst.chunks_exact_mut(k).enumerate() {
-            // the kernel window's columns ox·stride − padding + kx, kx < kw, inside the image
-            let left = ox as isize * g.stride as isize - g.padding as isize;
-            let inside = left >= 0 && left as usize + g.kw <= g.w;
+            let win = Window::at(g, oy, ox);
             for (ci, dc) in d.chunks_exact_mut(g.kh * g.kw).enumerate() {
+                let src = &img[ci * plane..][..plane];
                 for (ky, dk) in dc.chunks_exact_mut(g.kw).enumerate() {
-                    let iy = (oy * g.stride + ky) as isize - g.padding as isize;
-                    if iy < 0 || iy >= g.h as isize {
+                    if !win.has_row(ky) {
                         dk.fill(0.0);
                         continue;
                     }
-                    let src = &img[ci * plane + iy as usize * g.w..][..g.w];
-                    if inside {
-                        dk.copy_from_slice(&src[left as usize..][..g.kw]);
-                        continue;
-                    }
-                    for (kx, v) in dk.iter_mut().enumerate() {
-                        let ix = left + kx as isize;
-                        *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
-                    }
+                    dk[..win.kxs.start].fill(0.0);
+                    dk[win.kxs.end..].fill(0.0);
+                    dk[win.kxs.clone()].copy_from_slice(&src[win.start(g, ky)..][..win.kxs.len()]);
                 }
             }
         }
@@ -358,25 +378,11 @@ multiversion! {
         dst.fill(0.0);
         for oy in 0..g.ho {
             for ox in 0..g.wo {
-                let win = &rows[(j * p + oy * g.wo + ox) * k + ci * kk..][..kk];
-                let left = ox as isize * g.stride as isize - g.padding as isize;
-                let inside = left >= 0 && left as usize + g.kw <= g.w;
-                for (ky, wrow) in win.chunks_exact(g.kw).enumerate() {
-                    let iy = (oy * g.stride + ky) as isize - g.padding as isize;
-                    if iy < 0 || iy >= g.h as isize {
-                        continue;
-                    }
-                    let drow = &mut dst[iy as usize * g.w..][..g.w];
-                    if inside {
-                        add_window(&mut drow[left as usize..][..g.kw], wrow);
-                        continue;
-                    }
-                    for (kx, v) in wrow.iter().enumerate() {
-                        let ix = left + kx as isize;
-                        if ix >= 0 && ix < g.w as isize {
-                            drow[ix as usize] += v;
-                        }
-                    }
+                let src = &rows[(j * p + oy * g.wo + ox) * k + ci * kk..][..kk];
+                let win = Window::at(g, oy, ox);
+                for ky in win.kys.clone().filter(|&ky| win.has_row(ky)) {
+                    let run = &src[ky * g.kw + win.kxs.start..][..win.kxs.len()];
+                    add_window(&mut dst[win.start(g, ky)..][..run.len()], run);
                 }
             }
         }
