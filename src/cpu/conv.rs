@@ -243,60 +243,53 @@ fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
     col.par_chunks_mut(count * p).enumerate().for_each(|(row, dst)| im2col_row(g, ph, phases, row, dst));
 }
 
-/// The part of output pixel `(oy, ox)`'s kernel window inside the image: the kernel rows
-/// `kys` and columns `kxs` whose input row `top + ky` and column `left + kx` exist, so
-/// [`im2row`] and [`row2im`] copy or add each window row as one run.
-struct Window {
-    top: isize,
-    left: isize,
-    kys: std::ops::Range<usize>,
-    kxs: std::ops::Range<usize>,
-}
-
-impl Window {
-    fn at(g: &ConvGeom, oy: usize, ox: usize) -> Self {
-        let top = (oy * g.stride) as isize - g.padding as isize;
-        let left = (ox * g.stride) as isize - g.padding as isize;
-        Window { top, left, kys: valid(g.kh, 1, top, g.h), kxs: valid(g.kw, 1, left, g.w) }
-    }
-
-    /// Whether kernel row `ky` has any inside columns.
-    fn has_row(&self, ky: usize) -> bool {
-        self.kys.contains(&ky) && !self.kxs.is_empty()
-    }
-
-    /// Index in an `[h, w]` plane of kernel row `ky`'s first inside column (see [`Window::has_row`]).
-    fn start(&self, g: &ConvGeom, ky: usize) -> usize {
-        (self.top + ky as isize) as usize * g.w + (self.left + self.kxs.start as isize) as usize
-    }
-}
-
 /// Unrolls images `[count, c_in, h, w]` into `rows: [count·ho·wo, c_in·kh·kw]`, the
 /// transpose of [`im2col`]'s matrix (zeros at padding): the weight gradient's right-hand
-/// operand in the layout the sgemm reads fastest.
+/// operand in the layout the sgemm reads fastest. One task per output row (image j, row oy);
+/// within it each input row `(ci, iy)` is read once, along the output pixels.
 fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
-    let (k, plane) = (g.k(), g.h * g.w);
-    debug_assert_eq!(rows.len(), count * g.ho * g.wo * k);
-    // one task per output row (image j, output row oy): wo pixels of k values each
-    rows.par_chunks_mut(g.wo * k).enumerate().for_each(|(r, dst)| {
-        let (j, oy) = (r / g.ho, r % g.ho);
-        let img = &images[j * g.c_in * plane..][..g.c_in * plane];
-        for (ox, d) in dst.chunks_exact_mut(k).enumerate() {
-            let win = Window::at(g, oy, ox);
-            for (ci, dc) in d.chunks_exact_mut(g.kh * g.kw).enumerate() {
-                let src = &img[ci * plane..][..plane];
-                for (ky, dk) in dc.chunks_exact_mut(g.kw).enumerate() {
-                    if !win.has_row(ky) {
-                        dk.fill(0.0);
-                        continue;
+    debug_assert_eq!(rows.len(), count * g.ho * g.wo * g.k());
+    // the pixels whose whole kernel row lies inside the image: a plain kw-float copy each
+    let pad = g.padding as isize;
+    let first = valid(g.wo, g.stride, -pad, g.w);
+    let last = valid(g.wo, g.stride, g.kw as isize - 1 - pad, g.w);
+    let inner = first.start.max(last.start)..first.end.min(last.end);
+    rows.par_chunks_mut(g.wo * g.k()).enumerate().for_each(|(r, dst)| match g.kw {
+        // the model's kernels: a constant width, so each copy is one 16-byte move
+        4 => im2row_line(g, 4, &inner, images, r, dst),
+        kw => im2row_line(g, kw, &inner, images, r, dst),
+    });
+}
+
+/// Output row `r = j·ho + oy` of [`im2row`]: `dst: [wo, c_in·kh·kw]`.
+#[inline(always)]
+fn im2row_line(g: &ConvGeom, kw: usize, inner: &std::ops::Range<usize>, images: &[f32], r: usize, dst: &mut [f32]) {
+    let (k, plane, kk) = (g.k(), g.h * g.w, g.kh * kw);
+    let (j, oy) = (r / g.ho, r % g.ho);
+    let img = &images[j * g.c_in * plane..][..g.c_in * plane];
+    for ci in 0..g.c_in {
+        for ky in 0..g.kh {
+            let at = ci * kk + ky * kw;
+            let iy = (oy * g.stride + ky) as isize - g.padding as isize;
+            if iy < 0 || iy >= g.h as isize {
+                dst.chunks_exact_mut(k).for_each(|d| d[at..at + kw].fill(0.0));
+                continue;
+            }
+            let src = &img[ci * plane + iy as usize * g.w..][..g.w];
+            for (ox, d) in dst.chunks_exact_mut(k).enumerate() {
+                let d = &mut d[at..at + kw];
+                let left = (ox * g.stride) as isize - g.padding as isize;
+                if inner.contains(&ox) {
+                    d.copy_from_slice(&src[left as usize..][..kw]);
+                } else {
+                    for (kx, v) in d.iter_mut().enumerate() {
+                        let ix = left + kx as isize;
+                        *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
                     }
-                    dk[..win.kxs.start].fill(0.0);
-                    dk[win.kxs.end..].fill(0.0);
-                    dk[win.kxs.clone()].copy_from_slice(&src[win.start(g, ky)..][..win.kxs.len()]);
                 }
             }
         }
-    });
+    }
 }
 
 multiversion! {
@@ -355,6 +348,34 @@ fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
 /// 32 wide col2im wins).
 fn rows_first(g: &ConvGeom) -> bool {
     g.wo <= g.kw
+}
+
+/// The part of output pixel `(oy, ox)`'s kernel window inside the image: the kernel rows
+/// `kys` and columns `kxs` whose input row `top + ky` and column `left + kx` exist, so
+/// [`row2im`] adds each window row as one run.
+struct Window {
+    top: isize,
+    left: isize,
+    kys: std::ops::Range<usize>,
+    kxs: std::ops::Range<usize>,
+}
+
+impl Window {
+    fn at(g: &ConvGeom, oy: usize, ox: usize) -> Self {
+        let top = (oy * g.stride) as isize - g.padding as isize;
+        let left = (ox * g.stride) as isize - g.padding as isize;
+        Window { top, left, kys: valid(g.kh, 1, top, g.h), kxs: valid(g.kw, 1, left, g.w) }
+    }
+
+    /// Whether kernel row `ky` has any inside columns.
+    fn has_row(&self, ky: usize) -> bool {
+        self.kys.contains(&ky) && !self.kxs.is_empty()
+    }
+
+    /// Index in an `[h, w]` plane of kernel row `ky`'s first inside column (see [`Window::has_row`]).
+    fn start(&self, g: &ConvGeom, ky: usize) -> usize {
+        (self.top + ky as isize) as usize * g.w + (self.left + self.kxs.start as isize) as usize
+    }
 }
 
 /// `dst += src` for one kernel window's row: a fixed 4-wide add for the model's kernels.
@@ -537,6 +558,40 @@ pub fn channel_sum(x: &[f32], n: usize, c: usize, plane: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// im2row's matrix is im2col's transposed, value for value (both are copies), at
+    /// geometries where the 4-wide fast path meets the image's edges: odd sizes, padding 0
+    /// and 2, an image narrower than the kernel (no pixel has its whole window row inside),
+    /// and the generic widths.
+    #[test]
+    fn im2row_is_im2col_transposed() {
+        let geoms = [
+            // (n, c_in, h, w, kh, kw, stride, padding)
+            (2, 3, 9, 7, 4, 4, 2, 1),
+            (1, 2, 8, 9, 4, 4, 2, 0),
+            (3, 2, 5, 3, 4, 4, 1, 2),
+            (2, 3, 7, 6, 3, 4, 3, 1),
+            (1, 4, 6, 11, 4, 3, 2, 1),
+            (2, 2, 5, 5, 5, 5, 1, 2),
+            (16, 2, 8, 8, 4, 4, 2, 1),
+        ];
+        for (n, c_in, h, w, kh, kw, stride, padding) in geoms {
+            let p = crate::shape::Conv2d::new(stride, padding);
+            let g = ConvGeom::conv2d(&[n, c_in, h, w], &[3, c_in, kh, kw], None, &p).unwrap();
+            let (k, cols) = (g.k(), n * g.ho * g.wo);
+            let x: Vec<f32> = (0..n * c_in * h * w).map(|i| i as f32 + 1.0).collect();
+            let mut col = vec![f32::NAN; k * cols];
+            let mut rows = vec![f32::NAN; k * cols];
+            im2col(&g, &x, n, &mut col);
+            im2row(&g, &x, n, &mut rows);
+            for r in 0..k {
+                for c in 0..cols {
+                    let (a, b) = (col[r * cols + c], rows[c * k + r]);
+                    assert!(a == b, "{g:?}: row {r} column {c}: im2col {a}, im2row {b}");
+                }
+            }
+        }
+    }
 
     /// row2im and col2im add the same unrolled matrix back, one from each layout; the sums
     /// run in other orders, so they agree to rounding.
