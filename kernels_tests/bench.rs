@@ -100,6 +100,16 @@ fn check_run(run: &Value, backend: &str) {
     }
     let share: f64 = rows.iter().map(|r| r["share"].as_f64().unwrap()).sum();
     assert!((share - 1.0).abs() < 1e-6, "{backend} shares add up to {share}");
+    // CPU use: the process's CPU seconds per wall second, per op and over the profiled
+    // steps (other threads of the test process count too, so no upper bound here)
+    assert!(t["threads"].as_u64().unwrap() >= 1, "{t}");
+    if cfg!(target_os = "linux") {
+        positive(&t["profiled_cpu_use"], "profiled_cpu_use");
+        for r in rows {
+            let u = r["cpu_use"].as_f64().unwrap_or_else(|| panic!("{backend}: no cpu_use in {r}"));
+            assert!(u.is_finite() && u >= 0.0, "{backend}: cpu_use {u} in {r}");
+        }
+    }
     if backend == "cpu" {
         let c = &run["cpu"];
         assert!(["AVX-512F", "AVX2+FMA", "scalar"].contains(&c["sgemm_isa"].as_str().unwrap()), "{c}");

@@ -4,7 +4,8 @@
 //! Every function of [`crate::ops`] opens a [`scope`] named after its op and direction
 //! (`conv2d_grad_weight`, `batch_norm2d_forward`, `adam`, …). While recording is off
 //! (always, except inside [`record`]) a scope costs one relaxed atomic load. While it is
-//! on, the outermost scope of the calling thread adds its wall time, its call and the
+//! on, the outermost scope of the calling thread adds its wall time, the process's CPU time
+//! over it (all threads: how busy the op kept the pool), its call and the
 //! FLOPs it declared to its op's total; a scope inside another one (an op built from
 //! ops) is counted in the outer one only. On the GPU backend a scope waits for the device
 //! before its clock stops, so every op is timed alone (slower than the submitted step,
@@ -37,6 +38,9 @@ pub struct OpTotal {
     pub op: &'static str,
     /// Wall seconds spent in it.
     pub seconds: f64,
+    /// CPU seconds of the whole process (every thread) while it ran; `None` where the
+    /// process CPU clock cannot be read.
+    pub cpu_seconds: Option<f64>,
     /// Calls.
     pub calls: u64,
     /// Floating-point operations declared by the calls (2 per multiply-add; 0 for
@@ -95,8 +99,23 @@ pub struct Scope {
     flops: f64,
     /// Whether this scope raised the thread's depth (recording was on when it opened).
     counted: bool,
-    /// Set for the outermost scope.
-    start: Option<Instant>,
+    /// Set for the outermost scope: its wall clock and the process's CPU clock.
+    start: Option<(Instant, Option<f64>)>,
+}
+
+/// CPU seconds used by the whole process so far (every thread), where the OS says.
+pub fn process_cpu_seconds() -> Option<f64> {
+    #[cfg(unix)]
+    {
+        let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: clock_gettime writes one timespec through a valid pointer
+        let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) };
+        (rc == 0).then_some(t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
+    }
+    #[cfg(not(unix))]
+    {
+        None
+    }
 }
 
 /// Opens a scope for `op` running on `backend`.
@@ -110,7 +129,7 @@ pub fn scope_flops(op: &'static str, backend: Backend, flops: f64) -> Scope {
     let start = if counted {
         DEPTH.with(|d| {
             d.set(d.get() + 1);
-            (d.get() == 1).then(Instant::now)
+            (d.get() == 1).then(|| (Instant::now(), process_cpu_seconds()))
         })
     } else {
         None
@@ -124,7 +143,7 @@ impl Drop for Scope {
             return;
         }
         DEPTH.with(|d| d.set(d.get() - 1));
-        let Some(start) = self.start else { return };
+        let Some((start, cpu0)) = self.start else { return };
         if !RECORDING.load(Ordering::Relaxed) {
             return;
         }
@@ -134,14 +153,16 @@ impl Drop for Scope {
             }
         }
         let s = start.elapsed().as_secs_f64();
+        let cpu = cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a);
         let mut t = TOTALS.lock().unwrap_or_else(|e| e.into_inner());
         match t.iter_mut().find(|o| o.op == self.op) {
             Some(o) => {
                 o.seconds += s;
+                o.cpu_seconds = o.cpu_seconds.zip(cpu).map(|(a, b)| a + b);
                 o.calls += 1;
                 o.flops += self.flops;
             }
-            None => t.push(OpTotal { op: self.op, seconds: s, calls: 1, flops: self.flops }),
+            None => t.push(OpTotal { op: self.op, seconds: s, cpu_seconds: cpu, calls: 1, flops: self.flops }),
         }
     }
 }

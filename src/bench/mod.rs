@@ -321,21 +321,30 @@ impl Run {
         }
         let _ = writeln!(
             s,
-            "step by op ({} profiled steps, {:.4} s/step{}):",
+            "step by op ({} profiled steps, {:.4} s/step{}{}):",
             c.reps,
             t.profiled_seconds_per_step,
+            match t.profiled_cpu_use {
+                Some(u) => format!(", CPU use {u:.2} of {} threads", t.threads),
+                None => String::new(),
+            },
             if self.backend == "gpu" { ", every op waiting for the device" } else { "" }
         );
-        let _ = writeln!(s, "  {:<30} {:>10} {:>7} {:>9} {:>9}", "op", "ms/step", "share", "calls", "GFLOP/s");
+        let _ = writeln!(
+            s,
+            "  {:<30} {:>10} {:>7} {:>9} {:>9} {:>8}",
+            "op", "ms/step", "share", "calls", "GFLOP/s", "CPU use"
+        );
         for o in &t.breakdown {
             let _ = writeln!(
                 s,
-                "  {:<30} {:>10.2} {:>6.1}% {:>9.0} {:>9}",
+                "  {:<30} {:>10.2} {:>6.1}% {:>9.0} {:>9} {:>8}",
                 o.op,
                 o.ms_per_step,
                 100.0 * o.share,
                 o.calls_per_step,
-                rate(o.gflops)
+                rate(o.gflops),
+                o.cpu_use.map_or("-".to_string(), |u| format!("{u:.2}"))
             );
         }
         let _ = writeln!(

@@ -40,6 +40,11 @@ pub struct TrainStep {
     pub breakdown: Vec<OpShare>,
     /// Mean seconds of the profiled steps (the breakdown's total).
     pub profiled_seconds_per_step: f64,
+    /// The process's CPU seconds per wall second over the profiled steps (of
+    /// `threads` available; CPU runs): what the idle threads cost shows as the gap.
+    pub profiled_cpu_use: Option<f64>,
+    /// Threads of the CPU backend's pool.
+    pub threads: usize,
     /// The sgemm calls inside the profiled steps (CPU runs; `None` on the GPU).
     pub gemm: Option<GemmShare>,
 }
@@ -85,10 +90,15 @@ pub struct OpShare {
     pub calls_per_step: f64,
     /// GFLOP/s of the op's calls, for the GEMM-like ops; `None` for the others.
     pub gflops: Option<f64>,
+    /// The process's CPU seconds per wall second while the op ran: how many threads it
+    /// kept busy on average (a rayon thread waiting for work spins a little before it
+    /// sleeps, so this is an upper bound); `None` where the CPU clock cannot be read.
+    pub cpu_use: Option<f64>,
 }
 
 /// The breakdown rows of `totals` recorded over `steps` steps that took `seconds`.
-fn breakdown(totals: &[crate::profile::OpTotal], steps: usize, seconds: f64) -> Vec<OpShare> {
+/// `cpu_seconds`: the process's CPU time over the whole profiled run, for `other`'s CPU use.
+fn breakdown(totals: &[crate::profile::OpTotal], steps: usize, seconds: f64, cpu_seconds: Option<f64>) -> Vec<OpShare> {
     let n = steps.max(1) as f64;
     let mut rows: Vec<OpShare> = totals
         .iter()
@@ -98,16 +108,20 @@ fn breakdown(totals: &[crate::profile::OpTotal], steps: usize, seconds: f64) -> 
             share: t.seconds / seconds,
             calls_per_step: t.calls as f64 / n,
             gflops: (t.flops > 0.0).then(|| t.flops / t.seconds / 1e9),
+            cpu_use: t.cpu_seconds.filter(|_| t.seconds > 0.0).map(|c| c / t.seconds),
         })
         .collect();
     let covered: f64 = totals.iter().map(|t| t.seconds).sum();
     let rest = (seconds - covered).max(0.0);
+    let covered_cpu: Option<f64> = totals.iter().map(|t| t.cpu_seconds).sum();
+    let rest_cpu = cpu_seconds.zip(covered_cpu).map(|(all, ops)| (all - ops).max(0.0));
     rows.push(OpShare {
         op: "other".into(),
         ms_per_step: rest / n * 1e3,
         share: rest / seconds,
         calls_per_step: 0.0,
         gflops: None,
+        cpu_use: rest_cpu.filter(|_| rest > 0.0).map(|c| c / rest),
     });
     rows
 }
@@ -199,6 +213,7 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
     }
     let seconds_per_step = median(times);
     progress(&format!("training step: {reps} more, op by op"));
+    let cpu0 = crate::profile::process_cpu_seconds();
     let (profiled, totals) = crate::profile::record(|| -> Result<f64> {
         let t = Instant::now();
         for _ in 0..reps.max(1) {
@@ -208,6 +223,7 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
         Ok(t.elapsed().as_secs_f64())
     });
     let profiled = profiled?;
+    let profiled_cpu = cpu0.zip(crate::profile::process_cpu_seconds()).map(|(a, b)| b - a);
     let gemm = (backend == Backend::Cpu)
         .then(|| GemmShare::of(&crate::profile::last_gemm_total(), reps, profiled, rayon::current_num_threads()))
         .flatten();
@@ -261,8 +277,10 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
             images_per_s: batch as f64 / seconds_per_step,
             gflop_per_step,
             effective_gflops: gflop_per_step / seconds_per_step,
-            breakdown: breakdown(&totals, reps, profiled),
+            breakdown: breakdown(&totals, reps, profiled, profiled_cpu),
             profiled_seconds_per_step: profiled / reps.max(1) as f64,
+            profiled_cpu_use: profiled_cpu.filter(|_| profiled > 0.0).map(|c| c / profiled),
+            threads: rayon::current_num_threads(),
             gemm,
         },
         inference: Inference { batch, ms_per_image: s * 1e3 / batch as f64 },
