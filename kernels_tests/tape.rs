@@ -198,6 +198,8 @@ fn names(net: &Net) -> Vec<&'static str> {
 
 #[test]
 fn network_gradients_cpu_match_finite_differences() {
+    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
+    loopgan::cpu::pool::set_poison(true);
     for (which, net) in [('a', net_a()), ('b', net_b())] {
         let (loss, grads) = tape_grads(&net, which, Backend::Cpu);
         assert!((loss as f64 - loss_f64(&net, which)).abs() < 1e-5, "net {which}: loss {loss} vs f64");
@@ -212,6 +214,8 @@ fn network_gradients_cpu_match_finite_differences() {
 
 #[test]
 fn network_gradients_gpu_match_cpu() {
+    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
+    loopgan::cpu::pool::set_poison(true);
     if !gpu_available() {
         return;
     }
@@ -228,6 +232,8 @@ fn network_gradients_gpu_match_cpu() {
 
 #[test]
 fn detach_stops_gradients_and_backward_for_filters_parameters() {
+    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
+    loopgan::cpu::pool::set_poison(true);
     let backend = Backend::Cpu;
     let a = Param::new("a", Tensor::new(&[3], vec![1.0, 2.0, 3.0], backend).unwrap());
     let b = Param::new("b", Tensor::new(&[3], vec![0.5, -1.0, 2.0], backend).unwrap());
@@ -257,6 +263,8 @@ fn detach_stops_gradients_and_backward_for_filters_parameters() {
 
 #[test]
 fn backward_needs_a_scalar_loss() {
+    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
+    loopgan::cpu::pool::set_poison(true);
     let mut tape = Tape::new(Backend::Cpu);
     let x = tape.input(Tensor::from_vec(&[2], vec![1.0, 2.0]).unwrap());
     let e = tape.backward(x).unwrap_err();
@@ -291,6 +299,8 @@ fn adam_by_hand(backend: Backend) {
 
 #[test]
 fn adam_matches_hand_computation() {
+    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
+    loopgan::cpu::pool::set_poison(true);
     adam_by_hand(Backend::Cpu);
     if gpu_available() {
         adam_by_hand(Backend::Gpu);
@@ -299,6 +309,8 @@ fn adam_matches_hand_computation() {
 
 #[test]
 fn sgd_steps_by_the_gradient() {
+    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
+    loopgan::cpu::pool::set_poison(true);
     let p = Param::new("w", Tensor::from_vec(&[2], vec![1.0, 2.0]).unwrap());
     let mut opt = Optimizer::new(OptimizerKind::sgd(0.5), vec![p.clone()]);
     p.borrow_mut().grad = Some(Tensor::from_vec(&[2], vec![0.25, -1.0]).unwrap());

@@ -47,6 +47,15 @@ impl Clone for Tensor {
     }
 }
 
+impl Drop for Tensor {
+    /// A CPU tensor's buffer goes to [`crate::cpu::pool`] for the next output of its size.
+    fn drop(&mut self) {
+        if let Storage::Cpu(v) = &mut self.storage {
+            crate::cpu::pool::recycle(std::mem::take(v));
+        }
+    }
+}
+
 impl std::fmt::Debug for Tensor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Tensor({:?}, {})", self.shape, self.backend())
@@ -175,7 +184,9 @@ impl Tensor {
         if shape.iter().product::<usize>() != self.numel() {
             return shape_err("reshape", format!("cannot view {:?} as {shape:?}", self.shape));
         }
-        Ok(Tensor { shape: shape.to_vec(), storage: self.storage })
+        let mut this = self;
+        let storage = std::mem::replace(&mut this.storage, Storage::Cpu(Vec::new()));
+        Ok(Tensor { shape: shape.to_vec(), storage })
     }
 }
 

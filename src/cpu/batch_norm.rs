@@ -106,7 +106,8 @@ pub fn forward(
     beta: &[f32],
     slope: Option<f32>,
 ) -> (Vec<f32>, Vec<f32>) {
-    let mut y = vec![0.0f32; x.len()];
+    // every channel writes its planes in full
+    let mut y = super::pool::take(x.len());
     let train = mode == Mode::Train;
     let (rm, rv) = (&*running_mean, &*running_var);
     let per_channel: Vec<(f64, f64)> = planes_by_channel(&mut y, g.c, g.hw)
@@ -218,7 +219,8 @@ pub fn backward_act(
     gamma: &[f32],
     mode: Mode,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let mut dx = vec![0.0f32; x.len()];
+    // every channel writes its planes in full
+    let mut dx = super::pool::take(x.len());
     let train = mode == Mode::Train;
     let sums: Vec<(f64, f64)> = planes_by_channel(&mut dx, g.c, g.hw)
         .into_par_iter()

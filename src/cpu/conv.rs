@@ -18,11 +18,11 @@
 //! col2im's runs would be as short.
 
 use super::gemm::{sgemm, Mat};
+use super::pool;
 use super::simd::multiversion;
 use crate::shape::ConvGeom;
 use rayon::prelude::*;
 use std::ops::{Deref, DerefMut};
-use std::sync::Mutex;
 
 /// Columns per GEMM the group size aims for: enough for the gemm crate to run at speed,
 /// few enough that a group's im2col buffer stays near the caches.
@@ -30,61 +30,34 @@ const TARGET_COLUMNS: usize = 512;
 /// Largest im2col buffer, in floats (64 MiB).
 const MAX_COL_FLOATS: usize = 16 << 20;
 
-/// Scratch buffers kept for the next call (at most this many)...
-const SCRATCH_KEEP: usize = 8;
-/// ... each at most this many floats (16 MiB): a larger one is freed after use.
-const SCRATCH_MAX_FLOATS: usize = 4 << 20;
-static SCRATCH: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
-
 /// A scratch matrix (an im2col / im2row matrix, a GEMM result, a channel-major copy) that
-/// its user overwrites in full before reading: taken from a pool kept between calls, so a
-/// conv does not zero-fill (or page-fault in) megabytes that it is about to overwrite.
-/// The contents left by an earlier user are never read, so results do not depend on them.
-struct Scratch {
-    buf: Vec<f32>,
-    len: usize,
-}
+/// its user overwrites in full before reading, from [`super::pool`] and back to it when
+/// dropped: a conv does not zero-fill (or page-fault in) megabytes it is about to overwrite.
+struct Scratch(Vec<f32>);
 
 impl Scratch {
-    /// `len` floats of unspecified (finite, earlier) contents.
+    /// `len` floats of unspecified (earlier) contents.
     fn new(len: usize) -> Self {
-        let taken = SCRATCH.lock().ok().and_then(|mut pool| {
-            // the smallest buffer that is large enough, else the largest (grown below)
-            let fits = (0..pool.len()).filter(|&i| pool[i].len() >= len).min_by_key(|&i| pool[i].len());
-            let pick = fits.or_else(|| (0..pool.len()).max_by_key(|&i| pool[i].len()))?;
-            Some(pool.swap_remove(pick))
-        });
-        let mut buf = taken.unwrap_or_default();
-        if buf.len() < len {
-            buf.resize(len, 0.0);
-        }
-        Scratch { buf, len }
+        Scratch(pool::take(len))
     }
 }
 
 impl Deref for Scratch {
     type Target = [f32];
     fn deref(&self) -> &[f32] {
-        &self.buf[..self.len]
+        &self.0
     }
 }
 
 impl DerefMut for Scratch {
     fn deref_mut(&mut self) -> &mut [f32] {
-        &mut self.buf[..self.len]
+        &mut self.0
     }
 }
 
 impl Drop for Scratch {
     fn drop(&mut self) {
-        if self.buf.len() > SCRATCH_MAX_FLOATS {
-            return;
-        }
-        if let Ok(mut pool) = SCRATCH.lock() {
-            if pool.len() < SCRATCH_KEEP {
-                pool.push(std::mem::take(&mut self.buf));
-            }
-        }
+        pool::recycle(std::mem::take(&mut self.0));
     }
 }
 
@@ -462,7 +435,8 @@ fn add_bias(x: &mut [f32], bias: &[f32], plane: usize) {
 /// bias `[c_out]` → out `[n, c_out, ho, wo]`.
 pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let (k, p, img_len) = (g.k(), g.ho * g.wo, g.c_in * g.h * g.w);
-    let mut out = vec![0.0f32; g.n * g.c_out * p];
+    // every group writes its images' outputs in full
+    let mut out = pool::take(g.n * g.c_out * p);
     if out.is_empty() {
         return out;
     }
@@ -490,7 +464,8 @@ pub fn forward(g: &ConvGeom, image: &[f32], weight: &[f32], bias: Option<&[f32]>
 /// `[c_in]` → image-side tensor `[n, c_in, h, w]`.
 pub fn backward_data(g: &ConvGeom, out: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let (k, p, plane) = (g.k(), g.ho * g.wo, g.h * g.w);
-    let mut image = vec![0.0f32; g.n * g.c_in * plane];
+    // col2im and row2im write every plane in full
+    let mut image = pool::take(g.n * g.c_in * plane);
     if image.is_empty() {
         return image;
     }
@@ -521,7 +496,8 @@ pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
     let (k, p, img_len) = (g.k(), g.ho * g.wo, g.c_in * g.h * g.w);
     let (size, dw_len) = (group_size(g), g.c_out * k);
     // one partial weight gradient per group, each group run as a "group" of one partial
-    let mut partials = vec![0.0f32; g.n.div_ceil(size) * dw_len];
+    // each group's GEMM writes its partial in full
+    let mut partials = pool::take(g.n.div_ceil(size) * dw_len);
     if partials.is_empty() {
         return vec![0.0; dw_len];
     }

@@ -4,7 +4,8 @@ use super::gemm::{sgemm, Mat};
 
 /// x: `[n, i]`, weight: `[o, i]`, bias: `[o]` → y: `[n, o]`.
 pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, n: usize, i: usize, o: usize) -> Vec<f32> {
-    let mut y = vec![0.0f32; n * o];
+    // the bias rows or the GEMM write it in full
+    let mut y = super::pool::take(n * o);
     if let Some(b) = bias {
         y.chunks_mut(o).for_each(|r| r.copy_from_slice(b));
     }
@@ -14,14 +15,14 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, n: usize, i: usi
 
 /// Input gradient: dy: `[n, o]`, weight: `[o, i]` → dx: `[n, i]`.
 pub fn grad_input(dy: &[f32], weight: &[f32], n: usize, i: usize, o: usize) -> Vec<f32> {
-    let mut dx = vec![0.0f32; n * i];
+    let mut dx = super::pool::take(n * i);
     sgemm((n, i, o), Mat::n(dy), Mat::n(weight), &mut dx, false, rayon::current_num_threads());
     dx
 }
 
 /// Weight gradient: dy: `[n, o]`, x: `[n, i]` → dW: `[o, i]`.
 pub fn grad_weight(dy: &[f32], x: &[f32], n: usize, i: usize, o: usize) -> Vec<f32> {
-    let mut dw = vec![0.0f32; o * i];
+    let mut dw = super::pool::take(o * i);
     sgemm((o, i, n), Mat::t(dy), Mat::n(x), &mut dw, false, rayon::current_num_threads());
     dw
 }

@@ -17,5 +17,6 @@ pub mod linear;
 pub mod loss;
 pub mod optim;
 pub mod patch_norm;
+pub mod pool;
 pub mod simd;
 pub mod upsample;
