@@ -80,6 +80,7 @@ fn check_run(run: &Value, backend: &str) {
     let t = &run["train_step"];
     assert_eq!(t["batch"], 2);
     let s = positive(&t["seconds_per_step"], "seconds_per_step");
+    positive(&t["first_step_seconds"], "first_step_seconds");
     let ips = positive(&t["images_per_s"], "images_per_s");
     assert!((ips - 2.0 / s).abs() <= 1e-9 * ips, "images_per_s {ips} != batch / {s}");
     positive(&run["inference"]["ms_per_image"], "ms_per_image");

@@ -81,7 +81,15 @@ impl Tensor {
     pub fn zeros(shape: &[usize], backend: Backend) -> Result<Self> {
         let n = shape.iter().product();
         let storage = match backend {
-            Backend::Cpu => Storage::Cpu(vec![0.0; n]),
+            Backend::Cpu => {
+                // written, not calloc'd: untouched calloc pages map the shared zero page, so
+                // a long-lived tensor updated in place (Adam's moments) would take a read
+                // fault and then a copy-on-write fault with a TLB flush per page (at the
+                // paper's size the first step spent seconds there)
+                let mut v = Vec::with_capacity(n);
+                v.resize(n, 0.0);
+                Storage::Cpu(v)
+            }
             Backend::Gpu => Storage::Gpu(gpu::context()?.zeros(n)),
         };
         Ok(Tensor { shape: shape.to_vec(), storage })

@@ -286,8 +286,8 @@ impl Run {
         let _ = writeln!(
             s,
             "train step: {:.4} s/step, {:.2} images/s (batch {} per domain / s per step); \
-             {:.1} GFLOP/step, effective {:.1} GFLOP/s",
-            t.seconds_per_step, t.images_per_s, t.batch, t.gflop_per_step, t.effective_gflops
+             {:.1} GFLOP/step, effective {:.1} GFLOP/s; the first step {:.3} s",
+            t.seconds_per_step, t.images_per_s, t.batch, t.gflop_per_step, t.effective_gflops, t.first_step_seconds
         );
         if let Some(c) = &self.cpu {
             let paths: Vec<String> = c.sgemm_by_isa.iter().map(|r| format!("{} {:.1}", r.isa, r.gflops)).collect();

@@ -27,6 +27,9 @@ pub struct TrainStep {
     pub batch: usize,
     /// Median seconds of one step after one warm-up step.
     pub seconds_per_step: f64,
+    /// Seconds of that warm-up step: the model's first, which also allocates the optimizer
+    /// state and every buffer the later steps reuse.
+    pub first_step_seconds: f64,
     /// `batch / seconds_per_step`: images of one domain per second.
     pub images_per_s: f64,
     /// Floating-point operations of one step's convolutions and linear layers (2 per
@@ -201,8 +204,10 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
     let mut trainer = Trainer::new(gan, a, b.clone(), options)?;
 
     progress(&format!("training step: 1 warm-up + {reps} timed"));
+    let t = Instant::now();
     trainer.train_step()?;
     sync(backend)?;
+    let first_step_seconds = t.elapsed().as_secs_f64();
     let step_only = memory::reset_peak();
     let mut times = Vec::with_capacity(reps);
     for _ in 0..reps.max(1) {
@@ -274,6 +279,7 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
         train_step: TrainStep {
             batch,
             seconds_per_step,
+            first_step_seconds,
             images_per_s: batch as f64 / seconds_per_step,
             gflop_per_step,
             effective_gflops: gflop_per_step / seconds_per_step,
