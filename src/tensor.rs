@@ -40,11 +40,19 @@ impl Clone for Tensor {
     /// A deep copy on the same backend.
     fn clone(&self) -> Self {
         let storage = match &self.storage {
-            Storage::Cpu(v) => Storage::Cpu(v.clone()),
+            Storage::Cpu(v) => Storage::Cpu(copy_cpu(v)),
             Storage::Gpu(b) => Storage::Gpu(gpu::context().expect("a GPU tensor implies a context").copy(b)),
         };
         Tensor { shape: self.shape.clone(), storage }
     }
+}
+
+/// A copy of `v` in a buffer from [`crate::cpu::pool`] (a fresh allocation of a large block
+/// would page-fault it in, and its free hand it back to the OS).
+fn copy_cpu(v: &[f32]) -> Vec<f32> {
+    let mut w = crate::cpu::pool::take(v.len());
+    w.copy_from_slice(v);
+    w
 }
 
 impl Drop for Tensor {
@@ -74,7 +82,11 @@ impl Tensor {
 
     /// Values on `backend`.
     pub fn new(shape: &[usize], data: Vec<f32>, backend: Backend) -> Result<Self> {
-        Tensor::from_vec(shape, data)?.to_backend(backend)
+        let t = Tensor::from_vec(shape, data)?;
+        match backend {
+            Backend::Cpu => Ok(t),
+            Backend::Gpu => t.to_backend(backend),
+        }
     }
 
     /// Zeros on `backend`.
@@ -171,7 +183,7 @@ impl Tensor {
     /// This tensor on `backend` (a copy; the same values).
     pub fn to_backend(&self, backend: Backend) -> Result<Tensor> {
         let storage = match (&self.storage, backend) {
-            (Storage::Cpu(v), Backend::Cpu) => Storage::Cpu(v.clone()),
+            (Storage::Cpu(v), Backend::Cpu) => Storage::Cpu(copy_cpu(v)),
             (Storage::Cpu(v), Backend::Gpu) => Storage::Gpu(gpu::context()?.upload(v)),
             (Storage::Gpu(_), Backend::Cpu) => Storage::Cpu(self.to_vec()?),
             (Storage::Gpu(b), Backend::Gpu) => Storage::Gpu(gpu::context()?.copy(b)),
