@@ -81,11 +81,6 @@ pub fn recycle(v: Vec<f32>) {
     }
 }
 
-/// Floats waiting in the pool (their capacities summed).
-pub fn kept_floats() -> usize {
-    POOL.lock().map_or(0, |p| p.floats)
-}
-
 /// Makes every later [`take`] fill its buffer with NaN (for tests: an op that reads an
 /// output before writing it then gives NaN instead of a stale value that might pass).
 pub fn set_poison(on: bool) {
