@@ -17,8 +17,7 @@ use loopgan::Backend;
 
 #[test]
 fn cpu_matches_direct_loops_at_model_and_awkward_shapes() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     assert_rows(&check_cases(&loopgan::audit::kernel_cases(1), Backend::Cpu));
 }
 
@@ -136,8 +135,7 @@ fn check_gradients(case: OpCase, h: f64) {
 
 #[test]
 fn conv2d_gradients_match_finite_differences() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     check_gradients(conv([2, 3, 5, 6], 4, 3, 2, 1, true), 1e-4);
     check_gradients(conv([1, 2, 7, 7], 3, 4, 2, 1, false), 1e-4);
     check_gradients(conv([2, 2, 5, 5], 3, 3, 2, 0, true), 1e-4);
@@ -146,8 +144,7 @@ fn conv2d_gradients_match_finite_differences() {
 
 #[test]
 fn conv_transpose2d_gradients_match_finite_differences() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     check_gradients(convt([2, 3, 3, 4], 2, 4, 2, 1, 0, true), 1e-4);
     check_gradients(convt([1, 2, 3, 3], 3, 3, 2, 0, 1, false), 1e-4);
     check_gradients(convt([2, 3, 2, 3], 2, 3, 1, 1, 0, true), 1e-4);
@@ -155,8 +152,7 @@ fn conv_transpose2d_gradients_match_finite_differences() {
 
 #[test]
 fn batch_norm2d_gradients_match_finite_differences() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let bn = |x: Vec<usize>, mode, offset| OpCase::BatchNorm2d { x, eps: 1e-5, momentum: 0.1, mode, offset };
     check_gradients(bn(vec![3, 2, 3, 4], Mode::Train, 0.0), 1e-5);
     check_gradients(bn(vec![1, 3, 2, 5], Mode::Train, 0.0), 1e-5);
@@ -167,16 +163,14 @@ fn batch_norm2d_gradients_match_finite_differences() {
 
 #[test]
 fn linear_gradients_match_finite_differences() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     check_gradients(OpCase::Linear { x: vec![3, 7], weight: vec![4, 7], bias: true }, 1e-4);
     check_gradients(OpCase::Linear { x: vec![1, 5], weight: vec![2, 5], bias: false }, 1e-4);
 }
 
 #[test]
 fn elementwise_and_loss_gradients_match_finite_differences() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     for f in [Unary::Tanh, Unary::Sigmoid] {
         check_gradients(OpCase::Unary { x: vec![2, 3, 5], f }, 1e-5);
     }
@@ -187,8 +181,7 @@ fn elementwise_and_loss_gradients_match_finite_differences() {
 
 #[test]
 fn leaky_relu_gradients_match_finite_differences_away_from_zero() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     for slope in [0.2f32, 0.0] {
         let case = OpCase::LeakyRelu { x: vec![2, 3, 4, 5], slope };
         let mut inputs = make_inputs(&case, 3).unwrap();
@@ -204,8 +197,7 @@ fn leaky_relu_gradients_match_finite_differences_away_from_zero() {
 
 #[test]
 fn leaky_relu_derivative_at_zero_is_the_slope() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let x = loopgan::Tensor::from_vec(&[3], vec![0.0, -0.0, 1.0]).unwrap();
     let dy = loopgan::Tensor::from_vec(&[3], vec![2.0, 2.0, 2.0]).unwrap();
     let dx = loopgan::ops::leaky_relu_backward(&x, &dy, 0.25).unwrap().to_vec().unwrap();
@@ -215,8 +207,7 @@ fn leaky_relu_derivative_at_zero_is_the_slope() {
 /// Batch norm with a mean of 1000: E[x²] − E[x]² would lose the variance; two passes keep it.
 #[test]
 fn batch_norm2d_large_mean_keeps_variance() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let n = 4 * 2 * 8 * 8;
     let xs: Vec<f32> = (0..n).map(|i| 1000.0 + ((i * 37) % 11) as f32 / 10.0 - 0.5).collect();
     let exact = direct::channel_stats(&BnGeom { n: 4, c: 2, hw: 64 }, &widen(&xs));
@@ -235,8 +226,7 @@ fn batch_norm2d_large_mean_keeps_variance() {
 
 #[test]
 fn conv_results_do_not_depend_on_the_thread_count() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     // 100 images of 3×19×13 (ten groups of images, the last short), stride 2, padding 0
     let g = ConvGeom::conv2d(&[100, 3, 19, 13], &[5, 3, 4, 3], None, &loopgan::shape::Conv2d::new(2, 0)).unwrap();
     let fill = |len: usize, seed: usize| -> Vec<f32> {
@@ -276,8 +266,7 @@ fn conv_results_do_not_depend_on_the_thread_count() {
 /// 6 channels; fc1-like small batch (k = 5 in the weight gradient).
 #[test]
 fn batch_norm_and_linear_results_do_not_depend_on_the_thread_count() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     use loopgan::cpu::{batch_norm, linear};
     use loopgan::shape::BatchNorm2d;
     let fill = |len: usize, seed: usize| -> Vec<f32> {
@@ -331,8 +320,7 @@ fn batch_norm_and_linear_results_do_not_depend_on_the_thread_count() {
 /// longer than one cache block), both operand layouts, accumulation, one and two threads.
 #[test]
 fn every_available_sgemm_path_matches_the_f64_loops() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     use loopgan::cpu::gemm::{sgemm_isa, Isa, Mat};
     fn mat(d: &[f32], t: bool) -> Mat<'_> {
         if t {
@@ -383,8 +371,7 @@ fn every_available_sgemm_path_matches_the_f64_loops() {
 /// f64 loops, through `loopgan audit --backend cpu` at every model and awkward shape.
 #[test]
 fn the_cpu_audit_passes_on_every_forced_sgemm_path() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     use loopgan::cpu::gemm::Isa;
     for isa in Isa::available() {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_loopgan"))
@@ -405,8 +392,7 @@ fn the_cpu_audit_passes_on_every_forced_sgemm_path() {
 /// (tolerance 0), forward, backward and the running statistics.
 #[test]
 fn fused_batch_norm_activation_is_the_two_ops_bit_for_bit() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     for (shape, slope, mode) in common::BN_ACT_CASES {
         let fused = common::bn_act(Backend::Cpu, shape, slope, mode, true);
         let two = common::bn_act(Backend::Cpu, shape, slope, mode, false);

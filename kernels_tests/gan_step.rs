@@ -198,15 +198,13 @@ fn check_step(backend: &str) {
 
 #[test]
 fn one_sgd_step_is_the_reference_gradient_on_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     check_step("cpu");
 }
 
 #[test]
 fn one_sgd_step_is_the_reference_gradient_on_gpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if common::gpu_available() {
         check_step("gpu");
     }

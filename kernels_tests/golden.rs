@@ -19,8 +19,7 @@ fn load_all() -> Vec<golden::GoldenCase> {
 
 #[test]
 fn every_op_has_golden_cases() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let cases = load_all();
     for op in ["conv2d", "conv_transpose2d", "batch_norm2d", "leaky_relu", "linear"] {
         assert!(cases.iter().filter(|c| c.op.op_name() == op).count() >= 2, "fewer than 2 golden cases for {op}");
@@ -29,8 +28,7 @@ fn every_op_has_golden_cases() {
 
 #[test]
 fn cpu_backend_matches_golden_cases() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let rows: Vec<_> = load_all().iter().flat_map(|c| check_golden(c, Backend::Cpu)).collect();
     assert!(rows.len() >= 40, "only {} tensors checked", rows.len());
     assert_rows(&rows);
@@ -38,8 +36,7 @@ fn cpu_backend_matches_golden_cases() {
 
 #[test]
 fn gpu_backend_matches_golden_cases() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         assert_rows(&load_all().iter().flat_map(|c| check_golden(c, Backend::Gpu)).collect::<Vec<_>>());
     }
@@ -48,8 +45,7 @@ fn gpu_backend_matches_golden_cases() {
 /// A golden case whose expected output was altered must fail: the audit can say no.
 #[test]
 fn altered_golden_case_fails() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let mut case = golden::load(&golden_dir().join("conv2d_k4s2p1_bias.safetensors")).unwrap();
     case.expected.iter_mut().find(|(n, _)| *n == "grad_weight").unwrap().1[5] += 1e-2;
     let rows = check_golden(&case, Backend::Cpu);
@@ -83,8 +79,7 @@ fn file_error(path: &Path) -> String {
 
 #[test]
 fn malformed_golden_files_are_errors_naming_the_file() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let dir = tempfile::tempdir().unwrap();
     let x = ("x", vec![1, 1, 2, 2], vec![1.0; 4]);
     let y = ("y", vec![1, 1, 2, 2], vec![1.0; 4]);
@@ -119,8 +114,7 @@ fn malformed_golden_files_are_errors_naming_the_file() {
 /// A case with dilation 2 runs as a failed row with a typed error, not a panic.
 #[test]
 fn unsupported_golden_parameters_fail_cleanly() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let dir = tempfile::tempdir().unwrap();
     let p = write_case(
         dir.path(),
@@ -139,8 +133,7 @@ fn unsupported_golden_parameters_fail_cleanly() {
 
 #[test]
 fn cli_audit_writes_documented_json() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let out = tempfile::tempdir().unwrap();
     let json = out.path().join("out.json");
     let backend = if gpu_available() { "all" } else { "cpu" };

@@ -14,8 +14,7 @@ const BATCH: usize = 2;
 
 #[test]
 fn conv2d_matches_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         let cases = cases_of("conv2d", BATCH);
         assert!(cases.len() >= 12, "model and awkward conv cases");
@@ -25,8 +24,7 @@ fn conv2d_matches_cpu() {
 
 #[test]
 fn conv_transpose2d_matches_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         assert_rows(&check_cases(&cases_of("conv_transpose2d", BATCH), Backend::Gpu));
     }
@@ -34,8 +32,7 @@ fn conv_transpose2d_matches_cpu() {
 
 #[test]
 fn batch_norm2d_matches_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         assert_rows(&check_cases(&cases_of("batch_norm2d", BATCH), Backend::Gpu));
     }
@@ -43,8 +40,7 @@ fn batch_norm2d_matches_cpu() {
 
 #[test]
 fn leaky_relu_matches_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         assert_rows(&check_cases(&cases_of("leaky_relu", BATCH), Backend::Gpu));
     }
@@ -52,8 +48,7 @@ fn leaky_relu_matches_cpu() {
 
 #[test]
 fn linear_matches_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         let cases = cases_of("linear", BATCH);
         assert!(cases.len() >= 4, "fc1, fc2 and awkward linear cases");
@@ -63,8 +58,7 @@ fn linear_matches_cpu() {
 
 #[test]
 fn elementwise_losses_and_reductions_match_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         let mut cases = Vec::new();
         for op in ["tanh", "sigmoid", "sum", "mean", "mse", "bce_with_logits"] {
@@ -78,8 +72,7 @@ fn elementwise_losses_and_reductions_match_cpu() {
 
 #[test]
 fn optimizers_match_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         let cases: Vec<_> = cases_of("adam", BATCH).into_iter().chain(cases_of("sgd", BATCH)).collect();
         assert_eq!(cases.len(), 2);
@@ -92,8 +85,7 @@ fn optimizers_match_cpu() {
 /// reduction (16·32·32) exercises the split-K path.
 #[test]
 fn conv2d_full_batch_layers_match_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if gpu_available() {
         let conv = |n, ci, h, co| OpCase::Conv2d {
             x: vec![n, ci, h, h],
@@ -115,8 +107,7 @@ fn conv2d_full_batch_layers_match_cpu() {
 /// r = 1, and the conv epilogue (n = (image, pixel) into [batch, m, plane]).
 #[test]
 fn gemm_variants_match_direct_sum() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     use loopgan::gpu::gemm::{gemm_into, Block, Dims, OutMap};
     if !gpu_available() {
         return;
@@ -182,8 +173,7 @@ fn gemm_variants_match_direct_sum() {
 /// 1×1 spatial, stride 3) — both variants pass the same checks.
 #[test]
 fn direct_conv_kernels_match_gemm_ones() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     use loopgan::gpu::conv;
     use loopgan::shape::ConvGeom;
     if !gpu_available() {
@@ -249,8 +239,7 @@ fn bits(t: &Tensor) -> Vec<u32> {
 /// Reductions use no float atomics: the same inputs give the same bits every time.
 #[test]
 fn reductions_are_deterministic() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if !gpu_available() {
         return;
     }
@@ -280,8 +269,7 @@ fn reductions_are_deterministic() {
 /// max|gpu − cpu| ≤ 1e-5 + 1e-4·max|cpu| (the gradients: rtol 1e-3).
 #[test]
 fn fused_batch_norm_activation_matches_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if !gpu_available() {
         return;
     }

@@ -198,8 +198,7 @@ fn names(net: &Net) -> Vec<&'static str> {
 
 #[test]
 fn network_gradients_cpu_match_finite_differences() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     for (which, net) in [('a', net_a()), ('b', net_b())] {
         let (loss, grads) = tape_grads(&net, which, Backend::Cpu);
         assert!((loss as f64 - loss_f64(&net, which)).abs() < 1e-5, "net {which}: loss {loss} vs f64");
@@ -214,8 +213,7 @@ fn network_gradients_cpu_match_finite_differences() {
 
 #[test]
 fn network_gradients_gpu_match_cpu() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     if !gpu_available() {
         return;
     }
@@ -232,8 +230,7 @@ fn network_gradients_gpu_match_cpu() {
 
 #[test]
 fn detach_stops_gradients_and_backward_for_filters_parameters() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let backend = Backend::Cpu;
     let a = Param::new("a", Tensor::new(&[3], vec![1.0, 2.0, 3.0], backend).unwrap());
     let b = Param::new("b", Tensor::new(&[3], vec![0.5, -1.0, 2.0], backend).unwrap());
@@ -263,8 +260,7 @@ fn detach_stops_gradients_and_backward_for_filters_parameters() {
 
 #[test]
 fn backward_needs_a_scalar_loss() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let mut tape = Tape::new(Backend::Cpu);
     let x = tape.input(Tensor::from_vec(&[2], vec![1.0, 2.0]).unwrap());
     let e = tape.backward(x).unwrap_err();
@@ -299,8 +295,7 @@ fn adam_by_hand(backend: Backend) {
 
 #[test]
 fn adam_matches_hand_computation() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     adam_by_hand(Backend::Cpu);
     if gpu_available() {
         adam_by_hand(Backend::Gpu);
@@ -309,8 +304,7 @@ fn adam_matches_hand_computation() {
 
 #[test]
 fn sgd_steps_by_the_gradient() {
-    // outputs drawn from the buffer pool start as NaN: an op reading before writing fails
-    loopgan::cpu::pool::set_poison(true);
+    common::poison_pool();
     let p = Param::new("w", Tensor::from_vec(&[2], vec![1.0, 2.0]).unwrap());
     let mut opt = Optimizer::new(OptimizerKind::sgd(0.5), vec![p.clone()]);
     p.borrow_mut().grad = Some(Tensor::from_vec(&[2], vec![0.25, -1.0]).unwrap());

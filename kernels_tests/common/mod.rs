@@ -21,6 +21,14 @@ pub fn gpu_available() -> bool {
     }
 }
 
+/// Makes every output the CPU backend draws from its buffer pool start as NaN (see
+/// `loopgan::cpu::pool::set_poison`), so an op that reads an output before writing it fails
+/// the test instead of passing on a stale value. Process-wide, and harmless to the other
+/// tests of the binary: a correct op overwrites the NaNs.
+pub fn poison_pool() {
+    loopgan::cpu::pool::set_poison(true);
+}
+
 /// Panics listing every failed row (with its worst element) if any failed.
 pub fn assert_rows(rows: &[Row]) {
     assert!(!rows.is_empty(), "no rows were checked");
