@@ -1,6 +1,11 @@
 //! Elementwise ops on the CPU: add, tanh, sigmoid and their backward passes,
 //! gradient accumulation, and broadcasting a scalar.
+//!
+//! The training step's hot ones (add, gradient accumulation, the tanh and sigmoid
+//! backward passes) are [`multiversion!`] chunk kernels, so they run the widest vector
+//! path; [`map`] and [`zip`] take any closure and run the baseline's 4 lanes.
 
+use super::simd::multiversion;
 use rayon::prelude::*;
 
 const CHUNK: usize = 1 << 14;
@@ -25,16 +30,53 @@ pub fn zip(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32>
     y
 }
 
+/// Which two-input kernel [`zip_kernel`] runs.
+#[derive(Clone, Copy)]
+enum Kernel {
+    /// `a + b`
+    Add,
+    /// `b·(1 − a²)`: tanh's backward from its output `a`
+    TanhBackward,
+    /// `b·a·(1 − a)`: sigmoid's backward from its output `a`
+    SigmoidBackward,
+}
+
+multiversion! {
+    /// `y[i] = kernel(a[i], b[i])`.
+    fn zip_chunk / zip_chunk_on(kernel: Kernel, a: &[f32], b: &[f32], y: &mut [f32]) {
+        let it = y.iter_mut().zip(a).zip(b);
+        match kernel {
+            Kernel::Add => it.for_each(|((y, &a), &b)| *y = a + b),
+            Kernel::TanhBackward => it.for_each(|((y, &a), &b)| *y = b * (1.0 - a * a)),
+            Kernel::SigmoidBackward => it.for_each(|((y, &a), &b)| *y = b * a * (1.0 - a)),
+        }
+    }
+}
+
+multiversion! {
+    /// `acc[i] += x[i]`.
+    fn add_assign_chunk / add_assign_chunk_on(acc: &mut [f32], x: &[f32]) {
+        acc.iter_mut().zip(x).for_each(|(a, &x)| *a += x);
+    }
+}
+
+/// [`zip`] with a [`Kernel`].
+fn zip_kernel(kernel: Kernel, a: &[f32], b: &[f32]) -> Vec<f32> {
+    let mut y = super::pool::take(a.len());
+    y.par_chunks_mut(CHUNK)
+        .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
+        .for_each(|(y, (a, b))| zip_chunk(kernel, a, b, y));
+    y
+}
+
 /// `a + b`.
 pub fn add(a: &[f32], b: &[f32]) -> Vec<f32> {
-    zip(a, b, |a, b| a + b)
+    zip_kernel(Kernel::Add, a, b)
 }
 
 /// `acc += x` (gradient accumulation).
 pub fn add_assign(acc: &mut [f32], x: &[f32]) {
-    acc.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(a, x)| {
-        a.iter_mut().zip(x).for_each(|(a, &x)| *a += x);
-    });
+    acc.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(a, x)| add_assign_chunk(a, x));
 }
 
 /// `tanh(x)`.
@@ -44,7 +86,7 @@ pub fn tanh(x: &[f32]) -> Vec<f32> {
 
 /// Gradient of tanh from its output: `dx = dy·(1 − y²)`.
 pub fn tanh_backward(y: &[f32], dy: &[f32]) -> Vec<f32> {
-    zip(y, dy, |y, d| d * (1.0 - y * y))
+    zip_kernel(Kernel::TanhBackward, y, dy)
 }
 
 /// The logistic function, `1 / (1 + e^−x)`, computed without overflow for large |x|.
@@ -64,7 +106,7 @@ pub fn sigmoid(x: &[f32]) -> Vec<f32> {
 
 /// Gradient of sigmoid from its output: `dx = dy·y·(1 − y)`.
 pub fn sigmoid_backward(y: &[f32], dy: &[f32]) -> Vec<f32> {
-    zip(y, dy, |y, d| d * y * (1.0 - y))
+    zip_kernel(Kernel::SigmoidBackward, y, dy)
 }
 
 /// `len` copies of `alpha·s` (the backward of a sum or mean to scalar `s`).

@@ -1,5 +1,9 @@
 //! Optimizer updates on the CPU, in place.
+//!
+//! Adam's update is a [`multiversion!`] kernel (its square roots and divisions run the
+//! widest vector path; both are exactly rounded, so every copy gives the same bits).
 
+use super::simd::multiversion;
 use rayon::prelude::*;
 
 /// Adam hyper-parameters and the step's bias corrections.
@@ -19,23 +23,29 @@ pub struct AdamStep {
 /// One Adam step: `g' = g + wd·w; m = β1·m + (1−β1)·g'; v = β2·v + (1−β2)·g'²;
 /// w −= lr·(m/bias1) / (√(v/bias2) + ε)`.
 pub fn adam(w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: &AdamStep) {
-    let update = |((w, &g), (m, v)): ((&mut f32, &f32), (&mut f32, &mut f32))| {
-        let g = g + s.weight_decay * *w;
-        *m = s.beta1 * *m + (1.0 - s.beta1) * g;
-        *v = s.beta2 * *v + (1.0 - s.beta2) * g * g;
-        let mh = *m / s.bias1;
-        let vh = *v / s.bias2;
-        *w -= s.lr * mh / (vh.sqrt() + s.eps);
-    };
     // one pass over the four arrays; small tensors (biases, batch-norm γ and β) on this
     // thread, where handing them to rayon costs more than the update
     if w.len() < SERIAL_BELOW {
-        w.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut())).for_each(update);
+        adam_chunk(w, g, m, v, *s);
     } else {
         w.par_chunks_mut(CHUNK)
             .zip(g.par_chunks(CHUNK))
             .zip(m.par_chunks_mut(CHUNK).zip(v.par_chunks_mut(CHUNK)))
-            .for_each(|((w, g), (m, v))| w.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut())).for_each(update));
+            .for_each(|((w, g), (m, v))| adam_chunk(w, g, m, v, *s));
+    }
+}
+
+multiversion! {
+    /// [`adam`] over one chunk of the four arrays.
+    fn adam_chunk / adam_chunk_on(w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], s: AdamStep) {
+        for ((w, &g), (m, v)) in w.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut())) {
+            let g = g + s.weight_decay * *w;
+            *m = s.beta1 * *m + (1.0 - s.beta1) * g;
+            *v = s.beta2 * *v + (1.0 - s.beta2) * g * g;
+            let mh = *m / s.bias1;
+            let vh = *v / s.bias2;
+            *w -= s.lr * mh / (vh.sqrt() + s.eps);
+        }
     }
 }
 
