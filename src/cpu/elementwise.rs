@@ -113,3 +113,39 @@ pub fn sigmoid_backward(y: &[f32], dy: &[f32]) -> Vec<f32> {
 pub fn broadcast(s: f32, alpha: f32, len: usize) -> Vec<f32> {
     vec![alpha * s; len]
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cpu::gemm::Isa;
+
+    /// Every compiled copy gives the scalar formulas' bits, at lengths below, at and past
+    /// the vector widths.
+    #[test]
+    fn every_isa_copy_gives_the_formulas_bits() {
+        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for len in [1usize, 7, 16, 33, 100] {
+            let a: Vec<f32> = (0..len).map(|i| ((i * 7919) % 211) as f32 / 97.0 - 1.1).collect();
+            let b: Vec<f32> = (0..len).map(|i| ((i * 104729) % 97) as f32 / 13.0 - 3.6).collect();
+            let cases: [(Kernel, fn(f32, f32) -> f32); 3] = [
+                (Kernel::Add, |a, b| a + b),
+                (Kernel::TanhBackward, |y, d| d * (1.0 - y * y)),
+                (Kernel::SigmoidBackward, |y, d| d * y * (1.0 - y)),
+            ];
+            for (kernel, f) in cases {
+                let want: Vec<f32> = a.iter().zip(&b).map(|(&a, &b)| f(a, b)).collect();
+                for isa in Isa::available() {
+                    let mut y = vec![9.0f32; len];
+                    zip_chunk_on(isa, kernel, &a, &b, &mut y);
+                    assert_eq!(bits(&y), bits(&want), "{} path differs at length {len}", isa.name());
+                }
+            }
+            let want: Vec<f32> = a.iter().zip(&b).map(|(a, b)| a + b).collect();
+            for isa in Isa::available() {
+                let mut acc = a.clone();
+                add_assign_chunk_on(isa, &mut acc, &b);
+                assert_eq!(bits(&acc), bits(&want), "{} accumulation differs at length {len}", isa.name());
+            }
+        }
+    }
+}

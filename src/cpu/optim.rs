@@ -58,3 +58,40 @@ const CHUNK: usize = 1 << 14;
 pub fn sgd(w: &mut [f32], g: &[f32], lr: f32, weight_decay: f32) {
     w.par_iter_mut().zip(g).for_each(|(w, &g)| *w -= lr * (g + weight_decay * *w));
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cpu::gemm::Isa;
+
+    /// Every compiled copy of the Adam update gives the scalar formula's bits (weight
+    /// decay on and off), at lengths below, at and past the vector widths; a large rate, so
+    /// a last-bit difference in the step reaches the weights.
+    #[test]
+    fn every_isa_copy_gives_the_formulas_bits() {
+        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for len in [1usize, 7, 16, 33, 100] {
+            let f = |seed: usize, scale: f32| -> Vec<f32> {
+                (0..len).map(|i| (((i * 7919 + seed * 131) % 211) as f32 / 97.0 - 1.1) * scale).collect()
+            };
+            let (w, g, m) = (f(1, 1.0), f(2, 0.3), f(3, 0.01));
+            let v: Vec<f32> = f(4, 0.001).iter().map(|v| v.abs()).collect();
+            for weight_decay in [0.0f32, 1e-4] {
+                let s = AdamStep { lr: 0.5, beta1: 0.5, beta2: 0.999, eps: 1e-8, weight_decay, bias1: 0.75, bias2: 0.002 };
+                let (mut w0, mut m0, mut v0) = (w.clone(), m.clone(), v.clone());
+                for i in 0..len {
+                    let g = g[i] + s.weight_decay * w0[i];
+                    m0[i] = s.beta1 * m0[i] + (1.0 - s.beta1) * g;
+                    v0[i] = s.beta2 * v0[i] + (1.0 - s.beta2) * g * g;
+                    w0[i] -= s.lr * (m0[i] / s.bias1) / ((v0[i] / s.bias2).sqrt() + s.eps);
+                }
+                for isa in Isa::available() {
+                    let (mut w1, mut m1, mut v1) = (w.clone(), m.clone(), v.clone());
+                    adam_chunk_on(isa, &mut w1, &g, &mut m1, &mut v1, s);
+                    let got = (bits(&w1), bits(&m1), bits(&v1));
+                    assert!(got == (bits(&w0), bits(&m0), bits(&v0)), "{} path differs at length {len}", isa.name());
+                }
+            }
+        }
+    }
+}
