@@ -218,25 +218,77 @@ fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
 
 /// Unrolls images `[count, c_in, h, w]` into `rows: [count·ho·wo, c_in·kh·kw]`, the
 /// transpose of [`im2col`]'s matrix (zeros at padding): the weight gradient's right-hand
-/// operand in the layout the sgemm reads fastest. One task per output row (image j, row oy);
-/// within it each input row `(ci, iy)` is read once, along the output pixels.
+/// operand in the layout the sgemm reads fastest. One task per output row (image j, row oy),
+/// filled pixel by pixel or input row by input row, whichever measured faster for the
+/// channel count ([`BY_PIXEL_FROM`]).
 fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
+    im2row_in(g, images, count, rows, g.c_in >= BY_PIXEL_FROM)
+}
+
+/// [`im2row`], pixel by pixel when `by_pixel`, else input row by input row.
+fn im2row_in(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32], by_pixel: bool) {
     debug_assert_eq!(rows.len(), count * g.ho * g.wo * g.k());
     // the pixels whose whole kernel row lies inside the image: a plain kw-float copy each
     let pad = g.padding as isize;
     let first = valid(g.wo, g.stride, -pad, g.w);
     let last = valid(g.wo, g.stride, g.kw as isize - 1 - pad, g.w);
     let inner = first.start.max(last.start)..first.end.min(last.end);
-    rows.par_chunks_mut(g.wo * g.k()).enumerate().for_each(|(r, dst)| match g.kw {
+    rows.par_chunks_mut(g.wo * g.k()).enumerate().for_each(|(r, dst)| match (g.kw, by_pixel) {
         // the model's kernels: a constant width, so each copy is one 16-byte move
-        4 => im2row_line(g, 4, &inner, images, r, dst),
-        kw => im2row_line(g, kw, &inner, images, r, dst),
+        (4, true) => im2row_by_pixel(g, 4, &inner, images, r, dst),
+        (4, false) => im2row_by_row(g, 4, &inner, images, r, dst),
+        (kw, true) => im2row_by_pixel(g, kw, &inner, images, r, dst),
+        (kw, false) => im2row_by_row(g, kw, &inner, images, r, dst),
     });
 }
 
-/// Output row `r = j·ho + oy` of [`im2row`]: `dst: [wo, c_in·kh·kw]`.
+/// Input channels from which [`im2row`] fills its rows pixel by pixel ([`im2row_by_pixel`])
+/// rather than input row by input row ([`im2row_by_row`]). Measured on the Xeon (AVX-512F,
+/// backward_filter, one process, interleaved, min of 21): by pixel 1.17–1.18× at 64
+/// channels of 32×32, 1.02–1.06× at the Nordland size's 32–128 channels, 0.95–1.03× at 128
+/// and 256; by row 1.05–1.35× for the 1- and 3-channel first layers.
+const BY_PIXEL_FROM: usize = 16;
+
+/// Output row `r = j·ho + oy` of [`im2row`], `dst: [wo, c_in·kh·kw]`, one output pixel at a
+/// time: each pixel's `k` values are written in order, from the `c_in·kh` input rows of
+/// the window band (a few KiB, which stay in L1).
 #[inline(always)]
-fn im2row_line(g: &ConvGeom, kw: usize, inner: &std::ops::Range<usize>, images: &[f32], r: usize, dst: &mut [f32]) {
+fn im2row_by_pixel(g: &ConvGeom, kw: usize, inner: &std::ops::Range<usize>, images: &[f32], r: usize, dst: &mut [f32]) {
+    let (k, plane, kk) = (g.k(), g.h * g.w, g.kh * kw);
+    let (j, oy) = (r / g.ho, r % g.ho);
+    let img = &images[j * g.c_in * plane..][..g.c_in * plane];
+    for (ox, d) in dst.chunks_exact_mut(k).enumerate() {
+        let left = (ox * g.stride) as isize - g.padding as isize;
+        let fast = inner.contains(&ox);
+        for ky in 0..g.kh {
+            let iy = (oy * g.stride + ky) as isize - g.padding as isize;
+            if iy < 0 || iy >= g.h as isize {
+                for ci in 0..g.c_in {
+                    d[ci * kk + ky * kw..][..kw].fill(0.0);
+                }
+                continue;
+            }
+            let base = iy as usize * g.w;
+            for ci in 0..g.c_in {
+                let dd = &mut d[ci * kk + ky * kw..][..kw];
+                let src = &img[ci * plane + base..][..g.w];
+                if fast {
+                    dd.copy_from_slice(&src[left as usize..][..kw]);
+                } else {
+                    for (kx, v) in dd.iter_mut().enumerate() {
+                        let ix = left + kx as isize;
+                        *v = if ix >= 0 && ix < g.w as isize { src[ix as usize] } else { 0.0 };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Output row `r = j·ho + oy` of [`im2row`], `dst: [wo, c_in·kh·kw]`, one input row at a
+/// time: each row `(ci, iy)` is read once, along the output pixels.
+#[inline(always)]
+fn im2row_by_row(g: &ConvGeom, kw: usize, inner: &std::ops::Range<usize>, images: &[f32], r: usize, dst: &mut [f32]) {
     let (k, plane, kk) = (g.k(), g.h * g.w, g.kh * kw);
     let (j, oy) = (r / g.ho, r % g.ho);
     let img = &images[j * g.c_in * plane..][..g.c_in * plane];
@@ -535,10 +587,10 @@ pub fn channel_sum(x: &[f32], n: usize, c: usize, plane: usize) -> Vec<f32> {
 mod tests {
     use super::*;
 
-    /// im2row's matrix is im2col's transposed, value for value (both are copies), at
-    /// geometries where the 4-wide fast path meets the image's edges: odd sizes, padding 0
-    /// and 2, an image narrower than the kernel (no pixel has its whole window row inside),
-    /// and the generic widths.
+    /// im2row's matrix is im2col's transposed, value for value (both are copies), filled
+    /// pixel by pixel and row by row, at geometries where the 4-wide fast path meets the
+    /// image's edges: odd sizes, padding 0 and 2, an image narrower than the kernel (no
+    /// pixel has its whole window row inside), and the generic widths.
     #[test]
     fn im2row_is_im2col_transposed() {
         let geoms = [
@@ -550,8 +602,9 @@ mod tests {
             (1, 4, 6, 11, 4, 3, 2, 1),
             (2, 2, 5, 5, 5, 5, 1, 2),
             (16, 2, 8, 8, 4, 4, 2, 1),
+            (1, 17, 9, 7, 4, 4, 2, 1),
         ];
-        for (n, c_in, h, w, kh, kw, stride, padding) in geoms {
+        for ((n, c_in, h, w, kh, kw, stride, padding), by_pixel) in geoms.into_iter().flat_map(|g| [(g, false), (g, true)]) {
             let p = crate::shape::Conv2d::new(stride, padding);
             let g = ConvGeom::conv2d(&[n, c_in, h, w], &[3, c_in, kh, kw], None, &p).unwrap();
             let (k, cols) = (g.k(), n * g.ho * g.wo);
@@ -559,11 +612,11 @@ mod tests {
             let mut col = vec![f32::NAN; k * cols];
             let mut rows = vec![f32::NAN; k * cols];
             im2col(&g, &x, n, &mut col);
-            im2row(&g, &x, n, &mut rows);
+            im2row_in(&g, &x, n, &mut rows, by_pixel);
             for r in 0..k {
                 for c in 0..cols {
                     let (a, b) = (col[r * cols + c], rows[c * k + r]);
-                    assert!(a == b, "{g:?}: row {r} column {c}: im2col {a}, im2row {b}");
+                    assert!(a == b, "{g:?}: row {r} column {c}: im2col {a}, im2row {b} (by pixel: {by_pixel})");
                 }
             }
         }
