@@ -7,8 +7,9 @@ the ratio. Numpy's sgemm (OpenBLAS) at 1024³ is timed in the same run as the BL
 reference (before and after), and the step's effective rate (the GFLOP its convolutions
 and linear layers declare, over its seconds) is printed as a fraction of the best sgemm of
 the run, numpy's or loopgan's, with loopgan's split of it: the GEMM calls' share of the
-step's thread time and their rate against loopgan's own sgemm. It also names the CPU and
-loopgan's sgemm path. The machines are shared and noisy: quote the ratios, and the load
+step's thread time and their rate against loopgan's own sgemm, and the median of each timed
+step against the sgemm timed right after it (the bench's "paired" reference, which the run's
+best also counts). It also names the CPU and loopgan's sgemm path. The machines are shared and noisy: quote the ratios, and the load
 (`uptime`) printed first.
 
     cargo build --release
@@ -98,6 +99,9 @@ def main():
             "effective_fraction_of_best_sgemm": step.get("effective_gflops", 0.0) / best,
             "loopgan_gemm_thread_share": (step.get("gemm") or {}).get("thread_share"),
             "loopgan_gemm_fraction_of_its_sgemm": cpu.get("gemm_fraction_of_sgemm"),
+            # each timed step against sgemm 1024^3 timed right after it (loopgan bench's "paired")
+            "loopgan_paired_sgemm_gflops": (step.get("paired") or {}).get("sgemm_gflops") or [],
+            "loopgan_paired_median_fraction": (step.get("paired") or {}).get("median_fraction"),
         })
         r = rows[-1]
         print(
@@ -116,12 +120,17 @@ def main():
     blas_after = numpy_sgemm()
     print(f"numpy sgemm 1024^3 after: {blas_after:.1f} GFLOP/s")
     # the judge: the best sgemm 1024^3 seen anywhere in this run, numpy's before and after
-    # and loopgan's own (its bench times it before its step and after its kernels)
-    best_run = max([blas, blas_after] + [r["loopgan_sgemm_gflops"] for r in rows])
+    # and loopgan's own (its bench times it before its step, beside each timed step and
+    # after its kernels)
+    best_run = max([blas, blas_after] + [r["loopgan_sgemm_gflops"] for r in rows]
+                   + [g for r in rows for g in r["loopgan_paired_sgemm_gflops"]])
     for r in rows:
         r["effective_fraction_of_best_sgemm_of_run"] = (r["loopgan_effective_gflops"] or 0.0) / best_run
         share, eff = r["loopgan_gemm_thread_share"], r["loopgan_gemm_fraction_of_its_sgemm"]
         split = f"; GEMM {share:.0%} of the step's thread time at {eff:.0%} of loopgan's sgemm rate" if share and eff else ""
+        paired = r["loopgan_paired_median_fraction"]
+        if paired:
+            split += f"; paired with the sgemm timed right after each step: median {paired:.0%}"
         print(
             f"summary batch {r['batch']}: {r['speedup']:.2f}x JAX; effective {r['loopgan_effective_gflops']:.1f} GFLOP/s = "
             f"{r['effective_fraction_of_best_sgemm_of_run']:.0%} of the run's best sgemm ({best_run:.1f} GFLOP/s){split}"

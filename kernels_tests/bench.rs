@@ -14,6 +14,9 @@ use std::collections::HashSet;
 /// A short growth check: lavapipe takes ~0.2 s for even this tiny model's step.
 const MEMORY_WARMUP: u64 = 2;
 const MEMORY_STEPS: u64 = 6;
+/// Timed runs of each measurement (`--reps`): one, so the paired fraction can be checked
+/// against the step's own rate.
+const REPS: usize = 1;
 
 /// The 13 op directions the model runs, as `kernels[].name`.
 const NAMES: [&str; 13] = [
@@ -128,9 +131,24 @@ fn check_run(run: &Value, backend: &str) {
         let (gemm_flop, step_flop) = (g["gflop_per_step"].as_f64().unwrap(), t["gflop_per_step"].as_f64().unwrap());
         assert!((gemm_flop - step_flop).abs() <= 1e-9 * step_flop, "GEMM {gemm_flop} vs step {step_flop} GFLOP");
         positive(&c["gemm_fraction_of_sgemm"], "cpu.gemm_fraction_of_sgemm");
+        // paired: one sgemm reading after each timed step, each step's fraction against it
+        let p = &t["paired"];
+        let (beside, fractions) = (p["sgemm_gflops"].as_array().unwrap(), p["fractions"].as_array().unwrap());
+        assert_eq!((beside.len(), fractions.len()), (REPS, REPS), "one reading per timed step: {p}");
+        for (g, f) in beside.iter().zip(fractions) {
+            positive(g, "train_step.paired.sgemm_gflops");
+            positive(f, "train_step.paired.fractions");
+        }
+        let mut sorted: Vec<f64> = fractions.iter().map(|v| v.as_f64().unwrap()).collect();
+        sorted.sort_by(f64::total_cmp);
+        assert_eq!(p["median_fraction"].as_f64().unwrap(), sorted[REPS / 2], "{p}");
+        // one timed step: its fraction is the step's effective rate over its reading
+        let (eff, g0) = (t["effective_gflops"].as_f64().unwrap(), beside[0].as_f64().unwrap());
+        assert!((sorted[0] - eff / g0).abs() <= 1e-9 * sorted[0], "{p} vs effective {eff}");
     } else {
         assert!(run["cpu"].is_null(), "a GPU run has no cpu object");
         assert!(t["gemm"].is_null(), "a GPU run has no sgemm meter: {t}");
+        assert!(t["paired"].is_null(), "a GPU run has no paired sgemm: {t}");
     }
 
     let m = &run["memory"];
@@ -174,7 +192,7 @@ fn bench_times_every_kernel_step_and_memory() {
         "--batch",
         "2",
         "--reps",
-        "1",
+        &REPS.to_string(),
         "--memory-steps",
         &steps,
         "--memory-warmup",

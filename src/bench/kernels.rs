@@ -161,6 +161,47 @@ pub fn time_sgemm(reps: usize) -> Result<KernelTiming> {
     time_sgemm_isa(crate::cpu::gemm::active_isa(), reps)
 }
 
+/// sgemm calls per [`SgemmProbe::gflops`] reading.
+pub const PROBE_CALLS: usize = 3;
+
+/// Buffers for timing single sgemm calls between other work ([`SgemmProbe::gflops`]).
+pub struct SgemmProbe {
+    a: Vec<f32>,
+    b: Vec<f32>,
+    c: Vec<f32>,
+}
+
+impl SgemmProbe {
+    /// The `SGEMM_SIZE`² operands of [`time_sgemm`].
+    pub fn new() -> Self {
+        let n = SGEMM_SIZE;
+        SgemmProbe { a: values(n * n, 1.0), b: values(n * n, 0.5), c: vec![0.0; n * n] }
+    }
+
+    /// GFLOP/s of sgemm `SGEMM_SIZE`³ with all rayon threads on the active path, timed
+    /// right now: the best of [`PROBE_CALLS`] calls (a few milliseconds each), the reference
+    /// as fast as the machine is at this moment.
+    pub fn gflops(&mut self) -> f64 {
+        let n = SGEMM_SIZE;
+        let threads = rayon::current_num_threads();
+        let isa = crate::cpu::gemm::active_isa();
+        let mut best = f64::INFINITY;
+        for _ in 0..PROBE_CALLS {
+            let t = std::time::Instant::now();
+            sgemm_isa(isa, (n, n, n), Mat::n(&self.a), Mat::n(&self.b), &mut self.c, false, threads);
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        std::hint::black_box(&self.c);
+        2.0 * (n * n * n) as f64 / best / 1e9
+    }
+}
+
+impl Default for SgemmProbe {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// [`time_sgemm`] on the sgemm path `isa` (which this CPU must have).
 pub fn time_sgemm_isa(isa: crate::cpu::gemm::Isa, reps: usize) -> Result<KernelTiming> {
     let n = SGEMM_SIZE;

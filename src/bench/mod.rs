@@ -303,6 +303,18 @@ impl Run {
                 paths.join(", "),
                 100.0 * c.step_fraction_of_sgemm
             );
+            if let Some(p) = &t.paired {
+                let list = |v: &[f64], k: f64| v.iter().map(|g| format!("{:.0}", g * k)).collect::<Vec<_>>().join(", ");
+                let _ = writeln!(
+                    s,
+                    "paired: each timed step against sgemm 1024^3 timed right after it (best of {} calls: {} GFLOP/s): \
+                     {}% (median {:.0}%)",
+                    kernels::PROBE_CALLS,
+                    list(&p.sgemm_gflops, 1.0),
+                    list(&p.fractions, 100.0),
+                    100.0 * p.median_fraction
+                );
+            }
             if let (Some(g), Some(f)) = (&t.gemm, c.gemm_fraction_of_sgemm) {
                 let _ = writeln!(
                     s,

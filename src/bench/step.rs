@@ -50,6 +50,23 @@ pub struct TrainStep {
     pub threads: usize,
     /// The sgemm calls inside the profiled steps (CPU runs; `None` on the GPU).
     pub gemm: Option<GemmShare>,
+    /// CPU runs: the reference measured beside each timed step, so that both see the
+    /// machine in the same state (`None` on the GPU).
+    pub paired: Option<Paired>,
+}
+
+/// The timed steps each held against sgemm 1024³ timed right after it (CPU runs; the best of
+/// [`super::kernels::PROBE_CALLS`] calls).
+/// On a shared machine whose speed drifts within seconds, the ratio of neighbours is steadier
+/// than a step's median against the run's best sgemm, which the fastest moment sets.
+#[derive(Clone, Debug, Serialize)]
+pub struct Paired {
+    /// sgemm 1024³ GFLOP/s right after each timed step, in order.
+    pub sgemm_gflops: Vec<f64>,
+    /// Each timed step's effective GFLOP/s over its neighbour's sgemm rate, in order.
+    pub fractions: Vec<f64>,
+    /// The median of `fractions`.
+    pub median_fraction: f64,
 }
 
 /// How much of the CPU step is GEMM. Every FLOP the step counts is a GEMM FLOP, so its
@@ -210,12 +227,19 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
     let first_step_seconds = t.elapsed().as_secs_f64();
     let step_only = memory::reset_peak();
     let mut times = Vec::with_capacity(reps);
+    let mut probe = (backend == Backend::Cpu).then(super::kernels::SgemmProbe::new);
+    let mut beside = Vec::with_capacity(reps);
     for _ in 0..reps.max(1) {
         let t = Instant::now();
         trainer.train_step()?;
         sync(backend)?;
         times.push(t.elapsed().as_secs_f64());
+        if let Some(p) = probe.as_mut() {
+            beside.push(p.gflops());
+        }
     }
+    drop(probe);
+    let step_times = times.clone();
     let seconds_per_step = median(times);
     progress(&format!("training step: {reps} more, op by op"));
     let cpu0 = crate::profile::process_cpu_seconds();
@@ -233,6 +257,10 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
         .then(|| GemmShare::of(&crate::profile::last_gemm_total(), reps, profiled, rayon::current_num_threads()))
         .flatten();
     let gflop_per_step = totals.iter().map(|t| t.flops).sum::<f64>() / reps.max(1) as f64 / 1e9;
+    let paired = (!beside.is_empty()).then(|| {
+        let fractions: Vec<f64> = step_times.iter().zip(&beside).map(|(s, g)| gflop_per_step / s / g).collect();
+        Paired { sgemm_gflops: beside, median_fraction: median(fractions.clone()), fractions }
+    });
     let pool = memory::gpu_pool(backend);
     let mut mem = Memory {
         rss_peak_bytes: memory::peak_rss_bytes(),
@@ -288,6 +316,7 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
             profiled_cpu_use: profiled_cpu.filter(|_| profiled > 0.0).map(|c| c / profiled),
             threads: rayon::current_num_threads(),
             gemm,
+            paired,
         },
         inference: Inference { batch, ms_per_image: s * 1e3 / batch as f64 },
         memory: mem,
