@@ -604,7 +604,9 @@ mod tests {
             (16, 2, 8, 8, 4, 4, 2, 1),
             (1, 17, 9, 7, 4, 4, 2, 1),
         ];
-        for ((n, c_in, h, w, kh, kw, stride, padding), by_pixel) in geoms.into_iter().flat_map(|g| [(g, false), (g, true)]) {
+        for ((n, c_in, h, w, kh, kw, stride, padding), by_pixel) in
+            geoms.into_iter().flat_map(|g| [(g, false), (g, true)])
+        {
             let p = crate::shape::Conv2d::new(stride, padding);
             let g = ConvGeom::conv2d(&[n, c_in, h, w], &[3, c_in, kh, kw], None, &p).unwrap();
             let (k, cols) = (g.k(), n * g.ho * g.wo);

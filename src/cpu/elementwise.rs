@@ -127,7 +127,8 @@ mod tests {
         for len in [1usize, 7, 16, 33, 100] {
             let a: Vec<f32> = (0..len).map(|i| ((i * 7919) % 211) as f32 / 97.0 - 1.1).collect();
             let b: Vec<f32> = (0..len).map(|i| ((i * 104729) % 97) as f32 / 13.0 - 3.6).collect();
-            let cases: [(Kernel, fn(f32, f32) -> f32); 3] = [
+            type Formula = fn(f32, f32) -> f32;
+            let cases: [(Kernel, Formula); 3] = [
                 (Kernel::Add, |a, b| a + b),
                 (Kernel::TanhBackward, |y, d| d * (1.0 - y * y)),
                 (Kernel::SigmoidBackward, |y, d| d * y * (1.0 - y)),

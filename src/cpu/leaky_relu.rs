@@ -58,8 +58,9 @@ mod tests {
     fn every_isa_copy_gives_the_definitions_bits() {
         let special = [0.0f32, -0.0, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1e-40, -1e-40];
         for len in [1usize, 7, 16, 33, 100] {
-            let x: Vec<f32> =
-                (0..len).map(|i| if i < special.len() { special[i] } else { ((i * 7919) % 211) as f32 / 37.0 - 2.8 }).collect();
+            let x: Vec<f32> = (0..len)
+                .map(|i| if i < special.len() { special[i] } else { ((i * 7919) % 211) as f32 / 37.0 - 2.8 })
+                .collect();
             let dy: Vec<f32> = (0..len).map(|i| ((i * 104729) % 97) as f32 / 13.0 - 3.6).collect();
             for slope in [0.0f32, 0.2, 1.5] {
                 let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
@@ -69,8 +70,18 @@ mod tests {
                     let (mut y, mut dx) = (vec![9.0f32; len], vec![9.0f32; len]);
                     forward_chunk_on(isa, &x, &mut y, slope);
                     backward_chunk_on(isa, &x, &dy, &mut dx, slope);
-                    assert_eq!(bits(&y), bits(&want_y), "{} forward differs at length {len}, slope {slope}", isa.name());
-                    assert_eq!(bits(&dx), bits(&want_dx), "{} backward differs at length {len}, slope {slope}", isa.name());
+                    assert_eq!(
+                        bits(&y),
+                        bits(&want_y),
+                        "{} forward differs at length {len}, slope {slope}",
+                        isa.name()
+                    );
+                    assert_eq!(
+                        bits(&dx),
+                        bits(&want_dx),
+                        "{} backward differs at length {len}, slope {slope}",
+                        isa.name()
+                    );
                 }
             }
         }

@@ -77,7 +77,8 @@ mod tests {
             let (w, g, m) = (f(1, 1.0), f(2, 0.3), f(3, 0.01));
             let v: Vec<f32> = f(4, 0.001).iter().map(|v| v.abs()).collect();
             for weight_decay in [0.0f32, 1e-4] {
-                let s = AdamStep { lr: 0.5, beta1: 0.5, beta2: 0.999, eps: 1e-8, weight_decay, bias1: 0.75, bias2: 0.002 };
+                let s =
+                    AdamStep { lr: 0.5, beta1: 0.5, beta2: 0.999, eps: 1e-8, weight_decay, bias1: 0.75, bias2: 0.002 };
                 let (mut w0, mut m0, mut v0) = (w.clone(), m.clone(), v.clone());
                 for i in 0..len {
                     let g = g[i] + s.weight_decay * w0[i];
