@@ -34,9 +34,20 @@ pub struct KernelTiming {
     pub gbps: Option<f64>,
 }
 
-/// Deterministic values in about ±`scale`, varied enough that no kernel sees a constant.
+/// Deterministic values uniform in ±`scale`, with signs as unpredictable as a real
+/// activation's: a kernel that branches on the sign pays here what it pays in training (a
+/// period-1013 pattern let the branch predictor hide a 7× slower leaky-ReLU backward).
 fn values(n: usize, scale: f32) -> Vec<f32> {
-    (0..n).map(|i| ((i * 7919) % 1013) as f32 / 1013.0 * 2.0 * scale - scale).collect()
+    (0..n as u64)
+        .map(|i| {
+            // splitmix64's finaliser: a well-mixed 64-bit hash of the index
+            let mut z = i.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            ((z >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
+        })
+        .collect()
 }
 
 fn tensor(shape: &[usize], scale: f32, backend: Backend) -> Result<Tensor> {
