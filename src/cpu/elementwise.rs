@@ -118,15 +118,14 @@ pub fn broadcast(s: f32, alpha: f32, len: usize) -> Vec<f32> {
 mod tests {
     use super::*;
     use crate::cpu::gemm::Isa;
+    use crate::cpu::simd::testing::{bits, values, LENGTHS};
 
     /// Every compiled copy gives the scalar formulas' bits, at lengths below, at and past
     /// the vector widths.
     #[test]
     fn every_isa_copy_gives_the_formulas_bits() {
-        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        for len in [1usize, 7, 16, 33, 100] {
-            let a: Vec<f32> = (0..len).map(|i| ((i * 7919) % 211) as f32 / 97.0 - 1.1).collect();
-            let b: Vec<f32> = (0..len).map(|i| ((i * 104729) % 97) as f32 / 13.0 - 3.6).collect();
+        for len in LENGTHS {
+            let (a, b): (Vec<f32>, Vec<f32>) = (values(len, 0), values(len, 1).iter().map(|v| 3.0 * v).collect());
             type Formula = fn(f32, f32) -> f32;
             let cases: [(Kernel, Formula); 3] = [
                 (Kernel::Add, |a, b| a + b),

@@ -51,19 +51,19 @@ pub fn backward(x: &[f32], dy: &[f32], slope: f32) -> Vec<f32> {
 mod tests {
     use super::*;
     use crate::cpu::gemm::Isa;
+    use crate::cpu::simd::testing::{bits, values, LENGTHS};
 
     /// Every compiled copy gives the branchy scalar definition's bits, signed zeros, NaN and
     /// infinities included, at lengths below, at and past the vector widths.
     #[test]
     fn every_isa_copy_gives_the_definitions_bits() {
         let special = [0.0f32, -0.0, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1e-40, -1e-40];
-        for len in [1usize, 7, 16, 33, 100] {
-            let x: Vec<f32> = (0..len)
-                .map(|i| if i < special.len() { special[i] } else { ((i * 7919) % 211) as f32 / 37.0 - 2.8 })
-                .collect();
-            let dy: Vec<f32> = (0..len).map(|i| ((i * 104729) % 97) as f32 / 13.0 - 3.6).collect();
+        for len in LENGTHS {
+            let mut x = values(len, 0);
+            let n = special.len().min(len);
+            x[..n].copy_from_slice(&special[..n]);
+            let dy: Vec<f32> = values(len, 1).iter().map(|v| 3.0 * v).collect();
             for slope in [0.0f32, 0.2, 1.5] {
-                let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
                 let want_y: Vec<f32> = x.iter().map(|&x| if x > 0.0 { x } else { slope * x }).collect();
                 let want_dx: Vec<f32> = x.iter().zip(&dy).map(|(&x, &g)| if x > 0.0 { g } else { slope * g }).collect();
                 for isa in Isa::available() {

@@ -63,17 +63,15 @@ pub fn sgd(w: &mut [f32], g: &[f32], lr: f32, weight_decay: f32) {
 mod tests {
     use super::*;
     use crate::cpu::gemm::Isa;
+    use crate::cpu::simd::testing::{bits, values, LENGTHS};
 
     /// Every compiled copy of the Adam update gives the scalar formula's bits (weight
     /// decay on and off), at lengths below, at and past the vector widths; a large rate, so
     /// a last-bit difference in the step reaches the weights.
     #[test]
     fn every_isa_copy_gives_the_formulas_bits() {
-        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        for len in [1usize, 7, 16, 33, 100] {
-            let f = |seed: usize, scale: f32| -> Vec<f32> {
-                (0..len).map(|i| (((i * 7919 + seed * 131) % 211) as f32 / 97.0 - 1.1) * scale).collect()
-            };
+        for len in LENGTHS {
+            let f = |seed: usize, scale: f32| -> Vec<f32> { values(len, seed).iter().map(|v| v * scale).collect() };
             let (w, g, m) = (f(1, 1.0), f(2, 0.3), f(3, 0.01));
             let v: Vec<f32> = f(4, 0.001).iter().map(|v| v.abs()).collect();
             for weight_decay in [0.0f32, 1e-4] {

@@ -116,3 +116,20 @@ impl Sum8 {
         self.lanes.iter().fold(0.0, |s, &v| s + v) + self.tail
     }
 }
+
+/// What the tests that hold [`multiversion!`] copies against each other share.
+#[cfg(test)]
+pub(crate) mod testing {
+    /// Lengths below, at and past the vector widths (4, 8 and 16 lanes).
+    pub const LENGTHS: [usize; 5] = [1, 7, 16, 33, 100];
+
+    /// `len` deterministic values in about [−1.1, 1.1), different for each `seed`.
+    pub fn values(len: usize, seed: usize) -> Vec<f32> {
+        (0..len).map(|i| ((i * 7919 + seed * 131) % 211) as f32 / 97.0 - 1.1).collect()
+    }
+
+    /// The bit patterns of `v`, for exact comparisons (NaN and −0.0 included).
+    pub fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|v| v.to_bits()).collect()
+    }
+}
