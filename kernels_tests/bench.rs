@@ -14,8 +14,7 @@ use std::collections::HashSet;
 /// A short growth check: lavapipe takes ~0.2 s for even this tiny model's step.
 const MEMORY_WARMUP: u64 = 2;
 const MEMORY_STEPS: u64 = 6;
-/// Timed runs of each measurement (`--reps`): one, so the paired fraction can be checked
-/// against the step's own rate.
+/// Timed runs of each measurement (`--reps`).
 const REPS: usize = 1;
 
 /// The 13 op directions the model runs, as `kernels[].name`.
@@ -131,20 +130,20 @@ fn check_run(run: &Value, backend: &str) {
         let (gemm_flop, step_flop) = (g["gflop_per_step"].as_f64().unwrap(), t["gflop_per_step"].as_f64().unwrap());
         assert!((gemm_flop - step_flop).abs() <= 1e-9 * step_flop, "GEMM {gemm_flop} vs step {step_flop} GFLOP");
         positive(&c["gemm_fraction_of_sgemm"], "cpu.gemm_fraction_of_sgemm");
-        // paired: one sgemm reading after each timed step, each step's fraction against it
+        // paired: `reps` more steps, each with an sgemm reading right after it and its
+        // effective rate over that reading
         let p = &t["paired"];
-        let (beside, fractions) = (p["sgemm_gflops"].as_array().unwrap(), p["fractions"].as_array().unwrap());
-        assert_eq!((beside.len(), fractions.len()), (REPS, REPS), "one reading per timed step: {p}");
-        for (g, f) in beside.iter().zip(fractions) {
-            positive(g, "train_step.paired.sgemm_gflops");
-            positive(f, "train_step.paired.fractions");
+        let arr = |k: &str| -> Vec<f64> { p[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect() };
+        let (secs, beside, fractions) = (arr("step_seconds"), arr("sgemm_gflops"), arr("fractions"));
+        assert_eq!((secs.len(), beside.len(), fractions.len()), (REPS, REPS, REPS), "one reading per step: {p}");
+        for ((s, g), f) in secs.iter().zip(&beside).zip(&fractions) {
+            assert!(*s > 0.0 && *g > 0.0, "{p}");
+            let want = step_flop / s / g;
+            assert!((f - want).abs() <= 1e-9 * want, "fraction {f} != {step_flop} GFLOP / {s} s / {g} GFLOP/s");
         }
-        let mut sorted: Vec<f64> = fractions.iter().map(|v| v.as_f64().unwrap()).collect();
+        let mut sorted = fractions.clone();
         sorted.sort_by(f64::total_cmp);
         assert_eq!(p["median_fraction"].as_f64().unwrap(), sorted[REPS / 2], "{p}");
-        // one timed step: its fraction is the step's effective rate over its reading
-        let (eff, g0) = (t["effective_gflops"].as_f64().unwrap(), beside[0].as_f64().unwrap());
-        assert!((sorted[0] - eff / g0).abs() <= 1e-9 * sorted[0], "{p} vs effective {eff}");
     } else {
         assert!(run["cpu"].is_null(), "a GPU run has no cpu object");
         assert!(t["gemm"].is_null(), "a GPU run has no sgemm meter: {t}");

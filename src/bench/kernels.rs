@@ -10,6 +10,7 @@
 use super::shapes::{KernelShape, Op};
 use super::timing::median_seconds;
 use crate::cpu::gemm::{sgemm_isa, Mat};
+use crate::cpu::pool;
 use crate::error::Result;
 use crate::ops;
 use crate::shape::{BatchNorm2d, Conv2d, ConvGeom, ConvTranspose2d, Mode};
@@ -38,16 +39,21 @@ pub struct KernelTiming {
 /// activation's: a kernel that branches on the sign pays here what it pays in training (a
 /// period-1013 pattern let the branch predictor hide a 7× slower leaky-ReLU backward).
 fn values(n: usize, scale: f32) -> Vec<f32> {
-    (0..n as u64)
-        .map(|i| {
-            // splitmix64's finaliser: a well-mixed 64-bit hash of the index
-            let mut z = i.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            ((z >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
-        })
-        .collect()
+    let mut v = vec![0.0; n];
+    fill_values(&mut v, scale);
+    v
+}
+
+/// Overwrites `v` with [`values`]`(v.len(), scale)`.
+fn fill_values(v: &mut [f32], scale: f32) {
+    for (i, v) in v.iter_mut().enumerate() {
+        // splitmix64's finaliser: a well-mixed 64-bit hash of the index
+        let mut z = (i as u64).wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        *v = ((z >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale;
+    }
 }
 
 fn tensor(shape: &[usize], scale: f32, backend: Backend) -> Result<Tensor> {
@@ -172,45 +178,29 @@ pub fn time_sgemm(reps: usize) -> Result<KernelTiming> {
     time_sgemm_isa(crate::cpu::gemm::active_isa(), reps)
 }
 
-/// sgemm calls per [`SgemmProbe::gflops`] reading.
+/// sgemm calls per [`sgemm_now_gflops`] reading.
 pub const PROBE_CALLS: usize = 3;
 
-/// Buffers for timing single sgemm calls between other work ([`SgemmProbe::gflops`]).
-pub struct SgemmProbe {
-    a: Vec<f32>,
-    b: Vec<f32>,
-    c: Vec<f32>,
-}
-
-impl SgemmProbe {
-    /// The `SGEMM_SIZE`² operands of [`time_sgemm`].
-    pub fn new() -> Self {
-        let n = SGEMM_SIZE;
-        SgemmProbe { a: values(n * n, 1.0), b: values(n * n, 0.5), c: vec![0.0; n * n] }
+/// GFLOP/s of sgemm `SGEMM_SIZE`³ with all rayon threads on the active path, timed right
+/// now: the best of [`PROBE_CALLS`] calls (a few milliseconds each), the reference as fast as
+/// the machine is at this moment. The operands come from the CPU backend's buffer pool and
+/// go back to it, so readings between training steps add nothing to the steps' memory.
+pub fn sgemm_now_gflops() -> f64 {
+    let n = SGEMM_SIZE;
+    let (mut a, mut b, mut c) = (pool::take(n * n), pool::take(n * n), pool::take(n * n));
+    fill_values(&mut a, 1.0);
+    fill_values(&mut b, 0.5);
+    let threads = rayon::current_num_threads();
+    let isa = crate::cpu::gemm::active_isa();
+    let mut best = f64::INFINITY;
+    for _ in 0..PROBE_CALLS {
+        let t = std::time::Instant::now();
+        sgemm_isa(isa, (n, n, n), Mat::n(&a), Mat::n(&b), &mut c, false, threads);
+        best = best.min(t.elapsed().as_secs_f64());
     }
-
-    /// GFLOP/s of sgemm `SGEMM_SIZE`³ with all rayon threads on the active path, timed
-    /// right now: the best of [`PROBE_CALLS`] calls (a few milliseconds each), the reference
-    /// as fast as the machine is at this moment.
-    pub fn gflops(&mut self) -> f64 {
-        let n = SGEMM_SIZE;
-        let threads = rayon::current_num_threads();
-        let isa = crate::cpu::gemm::active_isa();
-        let mut best = f64::INFINITY;
-        for _ in 0..PROBE_CALLS {
-            let t = std::time::Instant::now();
-            sgemm_isa(isa, (n, n, n), Mat::n(&self.a), Mat::n(&self.b), &mut self.c, false, threads);
-            best = best.min(t.elapsed().as_secs_f64());
-        }
-        std::hint::black_box(&self.c);
-        2.0 * (n * n * n) as f64 / best / 1e9
-    }
-}
-
-impl Default for SgemmProbe {
-    fn default() -> Self {
-        Self::new()
-    }
+    std::hint::black_box(&c);
+    [a, b, c].into_iter().for_each(pool::recycle);
+    2.0 * (n * n * n) as f64 / best / 1e9
 }
 
 /// [`time_sgemm`] on the sgemm path `isa` (which this CPU must have).

@@ -307,8 +307,9 @@ impl Run {
                 let list = |v: &[f64], k: f64| v.iter().map(|g| format!("{:.0}", g * k)).collect::<Vec<_>>().join(", ");
                 let _ = writeln!(
                     s,
-                    "paired: each timed step against sgemm 1024^3 timed right after it (best of {} calls: {} GFLOP/s): \
-                     {}% (median {:.0}%)",
+                    "paired: {} more steps, each against sgemm 1024^3 timed right after it (best of {} calls: {} \
+                     GFLOP/s): {}% (median {:.0}%)",
+                    p.fractions.len(),
                     kernels::PROBE_CALLS,
                     list(&p.sgemm_gflops, 1.0),
                     list(&p.fractions, 100.0),

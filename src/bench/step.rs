@@ -50,20 +50,23 @@ pub struct TrainStep {
     pub threads: usize,
     /// The sgemm calls inside the profiled steps (CPU runs; `None` on the GPU).
     pub gemm: Option<GemmShare>,
-    /// CPU runs: the reference measured beside each timed step, so that both see the
-    /// machine in the same state (`None` on the GPU).
+    /// CPU runs: `reps` more steps, each held against the sgemm reference timed right after
+    /// it, so that both see the machine in the same state (`None` on the GPU).
     pub paired: Option<Paired>,
 }
 
-/// The timed steps each held against sgemm 1024³ timed right after it (CPU runs; the best of
-/// [`super::kernels::PROBE_CALLS`] calls).
+/// Steps each held against sgemm 1024³ timed right after it (CPU runs; the best of
+/// [`super::kernels::PROBE_CALLS`] calls), run after the timed, profiled and memory steps.
 /// On a shared machine whose speed drifts within seconds, the ratio of neighbours is steadier
 /// than a step's median against the run's best sgemm, which the fastest moment sets.
 #[derive(Clone, Debug, Serialize)]
 pub struct Paired {
-    /// sgemm 1024³ GFLOP/s right after each timed step, in order.
+    /// Seconds of each of these steps, in order.
+    pub step_seconds: Vec<f64>,
+    /// sgemm 1024³ GFLOP/s right after each of these steps, in order.
     pub sgemm_gflops: Vec<f64>,
-    /// Each timed step's effective GFLOP/s over its neighbour's sgemm rate, in order.
+    /// Each step's effective GFLOP/s (`gflop_per_step` over its seconds) over its
+    /// neighbour's sgemm rate, in order.
     pub fractions: Vec<f64>,
     /// The median of `fractions`.
     pub median_fraction: f64,
@@ -211,8 +214,9 @@ pub struct Measured {
 }
 
 /// Builds the model on `backend` (seeded), times `reps` training steps after one warm-up
-/// step, reads memory, runs the growth check when `memory_steps` > 0, then times
-/// inference with the trained model. `progress` hears about each phase.
+/// step, profiles `reps` more, reads memory, runs the growth check when `memory_steps` > 0,
+/// on the CPU runs `reps` steps paired with the sgemm reference, then times inference with
+/// the trained model. `progress` hears about each phase.
 pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) -> Result<Measured> {
     let BenchConfig { model, batch, reps, memory_steps, memory_warmup, seed } = *cfg;
     let gan = Gan::new(model, seed, backend)?;
@@ -227,19 +231,12 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
     let first_step_seconds = t.elapsed().as_secs_f64();
     let step_only = memory::reset_peak();
     let mut times = Vec::with_capacity(reps);
-    let mut probe = (backend == Backend::Cpu).then(super::kernels::SgemmProbe::new);
-    let mut beside = Vec::with_capacity(reps);
     for _ in 0..reps.max(1) {
         let t = Instant::now();
         trainer.train_step()?;
         sync(backend)?;
         times.push(t.elapsed().as_secs_f64());
-        if let Some(p) = probe.as_mut() {
-            beside.push(p.gflops());
-        }
     }
-    drop(probe);
-    let step_times = times.clone();
     let seconds_per_step = median(times);
     progress(&format!("training step: {reps} more, op by op"));
     let cpu0 = crate::profile::process_cpu_seconds();
@@ -257,10 +254,6 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
         .then(|| GemmShare::of(&crate::profile::last_gemm_total(), reps, profiled, rayon::current_num_threads()))
         .flatten();
     let gflop_per_step = totals.iter().map(|t| t.flops).sum::<f64>() / reps.max(1) as f64 / 1e9;
-    let paired = (!beside.is_empty()).then(|| {
-        let fractions: Vec<f64> = step_times.iter().zip(&beside).map(|(s, g)| gflop_per_step / s / g).collect();
-        Paired { sgemm_gflops: beside, median_fraction: median(fractions.clone()), fractions }
-    });
     let pool = memory::gpu_pool(backend);
     let mut mem = Memory {
         rss_peak_bytes: memory::peak_rss_bytes(),
@@ -294,6 +287,22 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
             gpu_pool_growth_bytes: diff(pool0, pool1),
         });
     }
+
+    // after the memory readings, which the reference's operands would otherwise add to
+    let paired = if backend == Backend::Cpu {
+        progress(&format!("training step: {reps} more, each followed by sgemm 1024^3"));
+        let (mut step_seconds, mut beside) = (Vec::with_capacity(reps), Vec::with_capacity(reps));
+        for _ in 0..reps.max(1) {
+            let t = Instant::now();
+            trainer.train_step()?;
+            step_seconds.push(t.elapsed().as_secs_f64());
+            beside.push(super::kernels::sgemm_now_gflops());
+        }
+        let fractions: Vec<f64> = step_seconds.iter().zip(&beside).map(|(s, g)| gflop_per_step / s / g).collect();
+        Some(Paired { step_seconds, sgemm_gflops: beside, median_fraction: median(fractions.clone()), fractions })
+    } else {
+        None
+    };
 
     progress(&format!("inference: translate (g_ba) + describe (d_a.fc1), batch {batch}"));
     let gan = &mut trainer.gan;
