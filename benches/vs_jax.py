@@ -7,9 +7,9 @@ the ratio. Numpy's sgemm (OpenBLAS) at 1024³ is timed in the same run as the BL
 reference (before and after), and the step's effective rate (the GFLOP its convolutions
 and linear layers declare, over its seconds) is printed as a fraction of the best sgemm of
 the run, numpy's or loopgan's, with loopgan's split of it: the GEMM calls' share of the
-step's thread time and their rate against loopgan's own sgemm, and the median of each timed
-step against the sgemm timed right after it (the bench's "paired" reference, which the run's
-best also counts). It also names the CPU and loopgan's sgemm path. The machines are shared and noisy: quote the ratios, and the load
+step's thread time and their rate against loopgan's own sgemm, and the median of the bench's
+paired steps, each against the sgemm timed right after it (readings the run's best also
+counts). It also names the CPU and loopgan's sgemm path. The machines are shared and noisy: quote the ratios, and the load
 (`uptime`) printed first.
 
     cargo build --release
@@ -120,7 +120,7 @@ def main():
     blas_after = numpy_sgemm()
     print(f"numpy sgemm 1024^3 after: {blas_after:.1f} GFLOP/s")
     # the judge: the best sgemm 1024^3 seen anywhere in this run, numpy's before and after
-    # and loopgan's own (its bench times it before its step, beside each timed step and
+    # and loopgan's own (its bench times it before its step, after each paired step and
     # after its kernels)
     best_run = max([blas, blas_after] + [r["loopgan_sgemm_gflops"] for r in rows]
                    + [g for r in rows for g in r["loopgan_paired_sgemm_gflops"]])
