@@ -130,6 +130,41 @@ fn check_run(run: &Value, backend: &str) {
         let (gemm_flop, step_flop) = (g["gflop_per_step"].as_f64().unwrap(), t["gflop_per_step"].as_f64().unwrap());
         assert!((gemm_flop - step_flop).abs() <= 1e-9 * step_flop, "GEMM {gemm_flop} vs step {step_flop} GFLOP");
         positive(&c["gemm_fraction_of_sgemm"], "cpu.gemm_fraction_of_sgemm");
+        // shape by shape: distinct shapes that add up to the totals, each one's FLOPs 2·m·n·k a call
+        let shapes = g["shapes"].as_array().unwrap();
+        assert!(!shapes.is_empty(), "{g}");
+        let f = |r: &Value, k: &str| r[k].as_f64().unwrap_or_else(|| panic!("no {k} in {r}"));
+        let key =
+            |r: &Value| (r["m"].clone(), r["n"].clone(), r["k"].clone(), r["layout"].clone(), r["threads"].clone());
+        let mut keys: Vec<String> = shapes.iter().map(|r| format!("{:?}", key(r))).collect();
+        keys.sort();
+        keys.dedup();
+        assert_eq!(keys.len(), shapes.len(), "a shape listed twice: {g}");
+        let (calls, share): (f64, f64) = shapes
+            .iter()
+            .map(|r| (f(r, "calls_per_step"), f(r, "share_of_gemm")))
+            .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        assert!((calls - f(g, "calls_per_step")).abs() < 1e-9 * calls, "calls {calls} vs {g}");
+        assert!((share - 1.0).abs() < 1e-9, "shares add up to {share}: {g}");
+        let flop: f64 =
+            shapes.iter().map(|r| 2.0 * f(r, "m") * f(r, "n") * f(r, "k") * f(r, "calls_per_step") / 1e9).sum();
+        assert!((flop - gemm_flop).abs() <= 1e-9 * gemm_flop, "shapes' {flop} vs {gemm_flop} GFLOP");
+        // the fc1 forward of the test's model (batch 2, 8 features): x[2, in]·W[8, in]ᵀ
+        let fc1 = shapes.iter().find(|r| r["m"] == 2 && r["n"] == 8 && r["layout"] == "a·bT");
+        assert!(fc1.is_some_and(|r| f(r, "k") >= 8.0), "no fc1 forward among {g}");
+        let mut previous = f64::INFINITY;
+        for r in shapes {
+            assert!(["a·b", "aT·b", "a·bT", "aT·bT"].contains(&r["layout"].as_str().unwrap()), "{r}");
+            let ms = f(r, "thread_ms_per_step");
+            assert!(ms <= previous, "not the most thread time first: {g}");
+            previous = ms;
+            // rate × thread time gives the shape's FLOPs back
+            let gflop = 2.0 * f(r, "m") * f(r, "n") * f(r, "k") * f(r, "calls_per_step") / 1e9;
+            if ms > 0.0 {
+                let back = f(r, "gflops_per_thread") * ms / 1e3;
+                assert!((back - gflop).abs() <= 1e-9 * gflop, "{r}");
+            }
+        }
         // paired: `reps` more steps, each with an sgemm reading right after it and its
         // effective rate over that reading
         let p = &t["paired"];
@@ -202,6 +237,7 @@ fn bench_times_every_kernel_step_and_memory() {
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("conv2d_grad_weight") && stdout.contains("train step:"), "{stdout}");
+    assert!(stdout.contains("GEMM shape by shape"), "{stdout}");
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let runs = doc["runs"].as_array().unwrap();
     let want: &[&str] = if backend == "all" { &["cpu", "gpu"] } else { &["cpu"] };

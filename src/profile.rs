@@ -13,7 +13,8 @@
 //!
 //! Apart from the ops, every CPU sgemm call is metered ([`gemm_scope`]): its thread time
 //! and FLOPs, whichever op ran it, so a report can say how much of the step is GEMM and at
-//! what rate (the step's effective rate is the product of the two).
+//! what rate (the step's effective rate is the product of the two), and shape by shape
+//! ([`last_gemm_shapes`]) which calls fall short of the reference's rate.
 
 use crate::tensor::Backend;
 use serde::Serialize;
@@ -26,6 +27,8 @@ static RECORDING: AtomicBool = AtomicBool::new(false);
 static TOTALS: Mutex<Vec<OpTotal>> = Mutex::new(Vec::new());
 static GEMM: Mutex<GemmTotal> = Mutex::new(GemmTotal::ZERO);
 static LAST_GEMM: Mutex<GemmTotal> = Mutex::new(GemmTotal::ZERO);
+static GEMM_SHAPES: Mutex<Vec<GemmShapeTotal>> = Mutex::new(Vec::new());
+static LAST_GEMM_SHAPES: Mutex<Vec<GemmShapeTotal>> = Mutex::new(Vec::new());
 
 thread_local! {
     static DEPTH: Cell<usize> = const { Cell::new(0) };
@@ -65,31 +68,91 @@ impl GemmTotal {
     const ZERO: GemmTotal = GemmTotal { thread_seconds: 0.0, calls: 0, flops: 0.0 };
 }
 
-/// An open sgemm call (see [`gemm_scope`]); it records when dropped.
-pub struct GemmScope {
-    start: Option<(Instant, usize, f64)>,
+/// One sgemm call shape: `c[m, n] = op(a)·op(b)` with `k` terms, on `threads` threads.
+#[derive(Clone, Copy, Debug, Serialize, PartialEq, Eq)]
+pub struct GemmShape {
+    /// Rows of `c`.
+    pub m: usize,
+    /// Columns of `c`.
+    pub n: usize,
+    /// Terms of each sum.
+    pub k: usize,
+    /// The operands as the caller stored them: `a·b`, `aT·b`, `a·bT` or `aT·bT` (`T`: the
+    /// operand is stored transposed).
+    pub layout: &'static str,
+    /// Threads the call was given.
+    pub threads: usize,
 }
 
-/// Opens a scope for one sgemm call on `threads` threads doing `flops` operations; counted
-/// in [`last_gemm_total`] when recording is on, else free but for one atomic load.
-pub fn gemm_scope(threads: usize, flops: f64) -> GemmScope {
-    GemmScope { start: RECORDING.load(Ordering::Relaxed).then(|| (Instant::now(), threads.max(1), flops)) }
+impl GemmShape {
+    /// The `layout` name of operands stored transposed or not.
+    pub fn layout_of(a_t: bool, b_t: bool) -> &'static str {
+        match (a_t, b_t) {
+            (false, false) => "a·b",
+            (true, false) => "aT·b",
+            (false, true) => "a·bT",
+            (true, true) => "aT·bT",
+        }
+    }
+
+    /// 2·m·n·k.
+    pub fn flops(&self) -> f64 {
+        2.0 * (self.m * self.n * self.k) as f64
+    }
+}
+
+/// The recorded calls of one [`GemmShape`].
+#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+pub struct GemmShapeTotal {
+    /// The shape.
+    pub shape: GemmShape,
+    /// Wall seconds of each call times its threads, summed.
+    pub thread_seconds: f64,
+    /// Calls.
+    pub calls: u64,
+}
+
+/// An open sgemm call (see [`gemm_scope`]); it records when dropped.
+pub struct GemmScope {
+    start: Option<(Instant, GemmShape)>,
+}
+
+/// Opens a scope for one sgemm call of `shape`; counted in [`last_gemm_total`] and
+/// [`last_gemm_shapes`] when recording is on, else free but for one atomic load.
+pub fn gemm_scope(shape: GemmShape) -> GemmScope {
+    GemmScope { start: RECORDING.load(Ordering::Relaxed).then(|| (Instant::now(), shape)) }
 }
 
 impl Drop for GemmScope {
     fn drop(&mut self) {
-        let Some((start, threads, flops)) = self.start else { return };
-        let s = start.elapsed().as_secs_f64() * threads as f64;
-        let mut g = GEMM.lock().unwrap_or_else(|e| e.into_inner());
-        g.thread_seconds += s;
-        g.calls += 1;
-        g.flops += flops;
+        let Some((start, shape)) = self.start else { return };
+        let s = start.elapsed().as_secs_f64() * shape.threads.max(1) as f64;
+        {
+            let mut g = GEMM.lock().unwrap_or_else(|e| e.into_inner());
+            g.thread_seconds += s;
+            g.calls += 1;
+            g.flops += shape.flops();
+        }
+        let mut shapes = GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner());
+        match shapes.iter_mut().find(|t| t.shape == shape) {
+            Some(t) => {
+                t.thread_seconds += s;
+                t.calls += 1;
+            }
+            None => shapes.push(GemmShapeTotal { shape, thread_seconds: s, calls: 1 }),
+        }
     }
 }
 
 /// The sgemm totals of the last [`record`] (zero before the first).
 pub fn last_gemm_total() -> GemmTotal {
     *LAST_GEMM.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The sgemm calls of the last [`record`] shape by shape, the most thread time first (empty
+/// before the first); they add up to [`last_gemm_total`].
+pub fn last_gemm_shapes() -> Vec<GemmShapeTotal> {
+    LAST_GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()).clone()
 }
 
 /// An open scope; it records when dropped.
@@ -168,15 +231,19 @@ impl Drop for Scope {
 }
 
 /// Runs `f` with recording on and returns its result and the ops' totals, slowest first;
-/// the sgemm calls' totals are kept for [`last_gemm_total`]. Recording is process-wide:
+/// the sgemm calls' totals are kept for [`last_gemm_total`] and [`last_gemm_shapes`]. Recording is process-wide:
 /// other threads' ops during `f` are counted too.
 pub fn record<T>(f: impl FnOnce() -> T) -> (T, Vec<OpTotal>) {
     TOTALS.lock().unwrap_or_else(|e| e.into_inner()).clear();
     *GEMM.lock().unwrap_or_else(|e| e.into_inner()) = GemmTotal::ZERO;
+    GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()).clear();
     RECORDING.store(true, Ordering::SeqCst);
     let out = f();
     RECORDING.store(false, Ordering::SeqCst);
     *LAST_GEMM.lock().unwrap_or_else(|e| e.into_inner()) = *GEMM.lock().unwrap_or_else(|e| e.into_inner());
+    let mut shapes = std::mem::take(&mut *GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()));
+    shapes.sort_by(|a, b| b.thread_seconds.total_cmp(&a.thread_seconds));
+    *LAST_GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()) = shapes;
     let mut t = std::mem::take(&mut *TOTALS.lock().unwrap_or_else(|e| e.into_inner()));
     t.sort_by(|a, b| b.seconds.total_cmp(&a.seconds));
     (out, t)

@@ -330,6 +330,41 @@ impl Run {
                     c.sgemm_gflops / c.threads as f64,
                     100.0 * g.thread_share * f
                 );
+                let per_thread = c.sgemm_gflops / c.threads as f64;
+                let _ = writeln!(
+                    s,
+                    "GEMM shape by shape (the most thread time first; the rate against the reference's per thread):"
+                );
+                let _ = writeln!(
+                    s,
+                    "  {:>6} {:>6} {:>6}  {:<6} {:>7} {:>10} {:>14} {:>6} {:>17} {:>8}",
+                    "m",
+                    "n",
+                    "k",
+                    "layout",
+                    "threads",
+                    "calls/step",
+                    "thread ms/step",
+                    "share",
+                    "GFLOP/s a thread",
+                    "of ref"
+                );
+                for r in &g.shapes {
+                    let _ = writeln!(
+                        s,
+                        "  {:>6} {:>6} {:>6}  {:<6} {:>7} {:>10.1} {:>14.2} {:>5.1}% {:>17.1} {:>7.0}%",
+                        r.m,
+                        r.n,
+                        r.k,
+                        r.layout,
+                        r.threads,
+                        r.calls_per_step,
+                        r.thread_ms_per_step,
+                        100.0 * r.share_of_gemm,
+                        r.gflops_per_thread,
+                        100.0 * r.gflops_per_thread / per_thread
+                    );
+                }
             }
         }
         let _ = writeln!(

@@ -86,16 +86,68 @@ pub struct GemmShare {
     pub calls_per_step: f64,
     /// The calls' GFLOP per step (2·m·n·k each): the step's own `gflop_per_step` on the CPU.
     pub gflop_per_step: f64,
+    /// The same calls shape by shape, the most thread time first.
+    pub shapes: Vec<GemmShapeShare>,
+}
+
+/// The sgemm calls of one shape in the profiled steps: which products run below the
+/// reference's rate, and how much of the GEMM time they hold.
+#[derive(Clone, Debug, Serialize)]
+pub struct GemmShapeShare {
+    /// Rows of the product.
+    pub m: usize,
+    /// Columns of the product.
+    pub n: usize,
+    /// Terms of each sum.
+    pub k: usize,
+    /// The operands as stored: `a·b`, `aT·b`, `a·bT` or `aT·bT`.
+    pub layout: String,
+    /// Threads each call was given.
+    pub threads: usize,
+    /// Calls per step.
+    pub calls_per_step: f64,
+    /// Thread milliseconds per step (each call's wall time × its threads).
+    pub thread_ms_per_step: f64,
+    /// Fraction of all the calls' thread time.
+    pub share_of_gemm: f64,
+    /// GFLOP/s per thread inside these calls.
+    pub gflops_per_thread: f64,
 }
 
 impl GemmShare {
-    /// From the sgemm totals of `steps` profiled steps that took `seconds` on `threads`.
-    pub fn of(g: &crate::profile::GemmTotal, steps: usize, seconds: f64, threads: usize) -> Option<GemmShare> {
+    /// From the sgemm totals (and their `shapes`) of `steps` profiled steps that took
+    /// `seconds` on `threads`.
+    pub fn of(
+        g: &crate::profile::GemmTotal,
+        shapes: &[crate::profile::GemmShapeTotal],
+        steps: usize,
+        seconds: f64,
+        threads: usize,
+    ) -> Option<GemmShare> {
+        let per_step = 1.0 / steps.max(1) as f64;
         (g.calls > 0 && g.thread_seconds > 0.0 && seconds > 0.0).then(|| GemmShare {
             thread_share: g.thread_seconds / (seconds * threads.max(1) as f64),
             gflops_per_thread: g.flops / g.thread_seconds / 1e9,
-            calls_per_step: g.calls as f64 / steps.max(1) as f64,
-            gflop_per_step: g.flops / steps.max(1) as f64 / 1e9,
+            calls_per_step: g.calls as f64 * per_step,
+            gflop_per_step: g.flops * per_step / 1e9,
+            shapes: shapes
+                .iter()
+                .map(|t| GemmShapeShare {
+                    m: t.shape.m,
+                    n: t.shape.n,
+                    k: t.shape.k,
+                    layout: t.shape.layout.to_string(),
+                    threads: t.shape.threads,
+                    calls_per_step: t.calls as f64 * per_step,
+                    thread_ms_per_step: t.thread_seconds * per_step * 1e3,
+                    share_of_gemm: t.thread_seconds / g.thread_seconds,
+                    gflops_per_thread: if t.thread_seconds > 0.0 {
+                        t.shape.flops() * t.calls as f64 / t.thread_seconds / 1e9
+                    } else {
+                        0.0
+                    },
+                })
+                .collect(),
         })
     }
 }
@@ -251,7 +303,15 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
     let profiled = profiled?;
     let profiled_cpu = cpu0.zip(crate::profile::process_cpu_seconds()).map(|(a, b)| b - a);
     let gemm = (backend == Backend::Cpu)
-        .then(|| GemmShare::of(&crate::profile::last_gemm_total(), reps, profiled, rayon::current_num_threads()))
+        .then(|| {
+            GemmShare::of(
+                &crate::profile::last_gemm_total(),
+                &crate::profile::last_gemm_shapes(),
+                reps,
+                profiled,
+                rayon::current_num_threads(),
+            )
+        })
         .flatten();
     let gflop_per_step = totals.iter().map(|t| t.flops).sum::<f64>() / reps.max(1) as f64 / 1e9;
     let pool = memory::gpu_pool(backend);

@@ -135,9 +135,12 @@ pub fn active_isa() -> Isa {
 /// `c[m, n] (+)= a[m, k] · b[k, n]` with `(m, n, k) = dims`, row-major; `accumulate`
 /// adds into `c`. `threads` > 1 lets the driver use that many rayon threads. While
 /// [`crate::profile::record`] runs, each call's thread time and FLOPs are counted
-/// ([`crate::profile::last_gemm_total`]).
+/// ([`crate::profile::last_gemm_total`], shape by shape in
+/// [`crate::profile::last_gemm_shapes`]).
 pub fn sgemm(dims: (usize, usize, usize), a: Mat, b: Mat, c: &mut [f32], accumulate: bool, threads: usize) {
-    let _g = crate::profile::gemm_scope(threads, 2.0 * (dims.0 * dims.1 * dims.2) as f64);
+    let (m, n, k) = dims;
+    let layout = crate::profile::GemmShape::layout_of(a.t, b.t);
+    let _g = crate::profile::gemm_scope(crate::profile::GemmShape { m, n, k, layout, threads });
     sgemm_isa(active_isa(), dims, a, b, c, accumulate, threads)
 }
 
