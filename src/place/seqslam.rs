@@ -144,23 +144,60 @@ pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
         return out;
     }
     out.extend((0..lo).map(cell));
-    {
+    out.resize(hi, 0.0);
+    enhance_interior(d, &s1, &s2, half, &mut out[lo..hi]);
+    out.extend((hi..n).map(cell));
+    out
+}
+
+cpu::simd::multiversion! {
+    /// The cells `half .. half + out.len()` of [`enhance_column`], whose windows are not clipped
+    /// (all `2·half + 1` wide): `cell`'s arithmetic without the clipping, so that it runs as
+    /// vector divisions and square roots (exact in any width: the same bits).
+    fn enhance_interior / enhance_interior_on(d: &[f32], s1: &[f64], s2: &[f64], half: usize, out: &mut [f32]) {
         let m = (2 * half + 1) as f64;
-        out.extend((lo..hi).map(|i| {
+        for (j, o) in out.iter_mut().enumerate() {
+            let i = j + half;
             let (a, b) = (i - half, i + half + 1);
             let mean = (s1[b] - s1[a]) / m;
             let var = if half > 0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
             let sd = var.sqrt();
             let z = ((d[i] as f64 - mean) / sd) as f32;
-            if sd > 0.0 {
-                z
-            } else {
-                0.0
-            }
-        }));
+            *o = if sd > 0.0 { z } else { 0.0 };
+        }
     }
-    out.extend((hi..n).map(cell));
-    out
+}
+
+/// Starts per block of [`search`]: their f64 running sums (8 KiB) stay in L1 while the
+/// ds + 1 columns stream past.
+const STARTS_PER_BLOCK: usize = 1024;
+
+cpu::simd::multiversion! {
+    /// Starts `s0 .. s0 + acc.len()` at velocity `v`: `acc[s] = Σ_k cols[k][offsets[k] + s0 + s]`
+    /// in f64, column by column in order, then each start's `(cost, vel)` keeps the cheaper of
+    /// itself and `(acc, v)` (`cost`, `vel`: the block's slices).
+    fn trajectory_block / trajectory_block_on(
+        cols: &[&[f32]],
+        offsets: &[usize],
+        s0: usize,
+        v: usize,
+        acc: &mut [f64],
+        cost: &mut [f64],
+        vel: &mut [usize],
+    ) {
+        let len = acc.len();
+        acc.fill(0.0);
+        for (col, &off) in cols.iter().zip(offsets) {
+            for (a, &c) in acc.iter_mut().zip(&col[off + s0..][..len]) {
+                *a += c as f64;
+            }
+        }
+        for ((b, w), &a) in cost.iter_mut().zip(vel.iter_mut()).zip(acc.iter()) {
+            let better = a < *b;
+            *b = if better { a } else { *b };
+            *w = if better { v } else { *w };
+        }
+    }
 }
 
 /// One query's trajectory search over enhanced columns `cols` (ds + 1 of them, `[Nr]` each,
@@ -168,13 +205,14 @@ pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
 /// cheapest starts as (cost, start, velocity), cheapest first, and the cheapest cost outside
 /// ± match_window/2 of the best (∞ if none).
 ///
-/// A trajectory's cost is its ds + 1 cells added in f64 in column order; eight starts at a
-/// time sum all columns in registers.
+/// A trajectory's cost is its ds + 1 cells added in f64 in column order; the starts run in
+/// blocks of [`STARTS_PER_BLOCK`] ([`trajectory_block`], on the widest vector path), each
+/// column added into the block's sums in one streaming pass.
 pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     let nr = cols[0].len();
     // each start's cheapest cost and its velocity (two arrays, so the update vectorises)
     let (mut cost, mut vel) = (vec![f64::INFINITY; nr], vec![0usize; nr]);
-    const LANES: usize = 8;
+    let mut acc = vec![0.0f64; STARTS_PER_BLOCK.min(nr)];
     for &v in &p.velocities {
         let reach = p.ds * v / 100;
         if reach >= nr {
@@ -182,27 +220,10 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
         }
         let valid = nr - reach;
         let offsets: Vec<usize> = (0..cols.len()).map(|k| k * v / 100).collect();
-        // 8 starts at a time, their sums in registers across the ds + 1 columns
-        let mut s0 = 0;
-        while s0 < valid {
-            let len = LANES.min(valid - s0);
-            let mut acc = [0.0f64; LANES];
-            for (col, &off) in cols.iter().zip(&offsets) {
-                let c = &col[off + s0..][..len];
-                if len == LANES {
-                    for l in 0..LANES {
-                        acc[l] += c[l] as f64;
-                    }
-                } else {
-                    acc.iter_mut().zip(c).for_each(|(a, &c)| *a += c as f64);
-                }
-            }
-            for ((b, w), &a) in cost[s0..s0 + len].iter_mut().zip(&mut vel[s0..s0 + len]).zip(&acc) {
-                let better = a < *b;
-                *b = if better { a } else { *b };
-                *w = if better { v } else { *w };
-            }
-            s0 += len;
+        for s0 in (0..valid).step_by(STARTS_PER_BLOCK) {
+            let s1 = (s0 + STARTS_PER_BLOCK).min(valid);
+            let acc = &mut acc[..s1 - s0];
+            trajectory_block(cols, &offsets, s0, v, acc, &mut cost[s0..s1], &mut vel[s0..s1]);
         }
     }
     // the k cheapest starts by (cost, start), in one pass (starts arrive in order, so a tie
@@ -357,4 +378,53 @@ pub fn sequence_search(
         })
         .collect();
     Ok(Output { matches, min_enhanced: gmin })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cpu::gemm::Isa;
+    use crate::cpu::simd::testing::{bits, values, LENGTHS};
+
+    /// Every compiled copy of the trajectory sums and of the enhancement's interior gives the
+    /// scalar copy's bits (the `multiversion!` promise), at lengths below, at and past the
+    /// vector widths, with a start block that begins past the first reference.
+    #[test]
+    fn every_isa_copy_gives_the_same_bits() {
+        for len in LENGTHS {
+            let cols: Vec<Vec<f32>> = (0..5).map(|k| values(len + 12, k)).collect();
+            let refs: Vec<&[f32]> = cols.iter().map(|c| c.as_slice()).collect();
+            let offsets = [0, 1, 2, 2, 3];
+            let run_block = |isa: Isa| {
+                // starts that any sum beats and starts that none does
+                let mut cost: Vec<f64> =
+                    (0..len).map(|i| if i % 2 == 0 { f64::INFINITY } else { f64::NEG_INFINITY }).collect();
+                let (mut acc, mut vel) = (vec![0.0f64; len], vec![7usize; len]);
+                trajectory_block_on(isa, &refs, &offsets, 5, 90, &mut acc, &mut cost, &mut vel);
+                (
+                    acc.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    cost.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    vel,
+                )
+            };
+            let d = values(len + 10, 9);
+            let (mut s1, mut s2) = (vec![0.0f64; d.len() + 1], vec![0.0f64; d.len() + 1]);
+            for (i, &v) in d.iter().enumerate() {
+                s1[i + 1] = s1[i] + v as f64;
+                s2[i + 1] = s2[i] + v as f64 * v as f64;
+            }
+            let run_enhance = |isa: Isa| {
+                let mut out = vec![f32::NAN; len];
+                enhance_interior_on(isa, &d, &s1, &s2, 5, &mut out);
+                bits(&out)
+            };
+            let (block, enhanced) = (run_block(Isa::Scalar), run_enhance(Isa::Scalar));
+            let want: Vec<usize> = (0..len).map(|i| if i % 2 == 0 { 90 } else { 7 }).collect();
+            assert_eq!(block.2, want, "len {len}");
+            for isa in Isa::available() {
+                assert_eq!(run_block(isa), block, "{}: len {len}", isa.describe());
+                assert_eq!(run_enhance(isa), enhanced, "{}: len {len}", isa.describe());
+            }
+        }
+    }
 }
