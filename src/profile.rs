@@ -231,8 +231,8 @@ impl Drop for Scope {
 }
 
 /// Runs `f` with recording on and returns its result and the ops' totals, slowest first;
-/// the sgemm calls' totals are kept for [`last_gemm_total`] and [`last_gemm_shapes`]. Recording is process-wide:
-/// other threads' ops during `f` are counted too.
+/// the sgemm calls' totals are kept for [`last_gemm_total`] and [`last_gemm_shapes`].
+/// Recording is process-wide: other threads' ops during `f` are counted too.
 pub fn record<T>(f: impl FnOnce() -> T) -> (T, Vec<OpTotal>) {
     TOTALS.lock().unwrap_or_else(|e| e.into_inner()).clear();
     *GEMM.lock().unwrap_or_else(|e| e.into_inner()) = GemmTotal::ZERO;
