@@ -9,8 +9,8 @@ and linear layers declare, over its seconds) is printed as a fraction of the bes
 the run, numpy's or loopgan's, with loopgan's split of it: the GEMM calls' share of the
 step's thread time and their rate against loopgan's own sgemm, and the median of the bench's
 paired steps, each against the sgemm timed right after it (readings the run's best also
-counts). It also names the CPU and loopgan's sgemm path. The machines are shared and noisy: quote the ratios, and the load
-(`uptime`) printed first.
+counts). It also names the CPU and loopgan's sgemm path. The machines are shared and noisy:
+quote the ratios, and the load (`uptime`) printed first.
 
     cargo build --release
     python3 benches/vs_jax.py [--batch 16 64] [--reps 3] [--jax-steps 2] [--json FILE]

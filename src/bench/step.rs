@@ -94,16 +94,9 @@ pub struct GemmShare {
 /// reference's rate, and how much of the GEMM time they hold.
 #[derive(Clone, Debug, Serialize)]
 pub struct GemmShapeShare {
-    /// Rows of the product.
-    pub m: usize,
-    /// Columns of the product.
-    pub n: usize,
-    /// Terms of each sum.
-    pub k: usize,
-    /// The operands as stored: `a·b`, `aT·b`, `a·bT` or `aT·bT`.
-    pub layout: String,
-    /// Threads each call was given.
-    pub threads: usize,
+    /// The product's m, n, k, operand layout and threads (flattened into this object's keys).
+    #[serde(flatten)]
+    pub shape: crate::profile::GemmShape,
     /// Calls per step.
     pub calls_per_step: f64,
     /// Thread milliseconds per step (each call's wall time × its threads).
@@ -133,11 +126,7 @@ impl GemmShare {
             shapes: shapes
                 .iter()
                 .map(|t| GemmShapeShare {
-                    m: t.shape.m,
-                    n: t.shape.n,
-                    k: t.shape.k,
-                    layout: t.shape.layout.to_string(),
-                    threads: t.shape.threads,
+                    shape: t.shape,
                     calls_per_step: t.calls as f64 * per_step,
                     thread_ms_per_step: t.thread_seconds * per_step * 1e3,
                     share_of_gemm: t.thread_seconds / g.thread_seconds,
