@@ -10,7 +10,8 @@ the run, numpy's or loopgan's, with loopgan's split of it: the GEMM calls' share
 step's thread time and their rate against loopgan's own sgemm, and the median of the bench's
 paired steps, each against the sgemm timed right after it (readings the run's best also
 counts). It also names the CPU and loopgan's sgemm path. The machines are shared and noisy:
-quote the ratios, and the load (`uptime`) printed first.
+quote the ratios, the load (`uptime`) printed first, and the hypervisor's steal over the
+whole comparison (from /proc/stat, printed last; loopgan's own run also reports it).
 
     cargo build --release
     python3 benches/vs_jax.py [--batch 16 64] [--reps 3] [--jax-steps 2] [--json FILE]
@@ -45,6 +46,17 @@ def numpy_sgemm(n=1024, reps=10):
     return 2 * n**3 / sorted(times)[len(times) // 2] / 1e9
 
 
+def steal_ticks():
+    """(steal, total) clock ticks of /proc/stat's all-CPU line, or None off Linux."""
+    try:
+        with open("/proc/stat") as f:
+            fields = next(l for l in f if l.split()[0] == "cpu").split()[1:9]
+    except (OSError, StopIteration):
+        return None
+    v = [int(x) for x in fields]
+    return v[7], sum(v)
+
+
 def run_json(cmd, path):
     print("+", " ".join(cmd), file=sys.stderr, flush=True)
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
@@ -63,6 +75,7 @@ def main():
     tmp = tempfile.mkdtemp()
     rows = []
     print(f"load: {os.getloadavg()[0]:.2f} (1-minute average, {os.cpu_count()} CPUs)", flush=True)
+    steal_start = steal_ticks()
     blas = numpy_sgemm()
     print(f"numpy/OpenBLAS sgemm 1024^3: {blas:.1f} GFLOP/s", flush=True)
     for b in args.batch:
@@ -102,6 +115,7 @@ def main():
             # each timed step against sgemm 1024^3 timed right after it (loopgan bench's "paired")
             "loopgan_paired_sgemm_gflops": (step.get("paired") or {}).get("sgemm_gflops") or [],
             "loopgan_paired_median_fraction": (step.get("paired") or {}).get("median_fraction"),
+            "loopgan_machine": ours.get("machine"),
         })
         r = rows[-1]
         print(
@@ -135,9 +149,15 @@ def main():
             f"summary batch {r['batch']}: {r['speedup']:.2f}x JAX; effective {r['loopgan_effective_gflops']:.1f} GFLOP/s = "
             f"{r['effective_fraction_of_best_sgemm_of_run']:.0%} of the run's best sgemm ({best_run:.1f} GFLOP/s){split}"
         )
+    steal_end = steal_ticks()
+    steal = None
+    if steal_start and steal_end and steal_end[1] > steal_start[1]:
+        steal = (steal_end[0] - steal_start[0]) / (steal_end[1] - steal_start[1])
+        print(f"machine: the hypervisor took {steal:.1%} of the CPUs' time (steal) over the whole comparison")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"numpy_sgemm_gflops_after": blas_after, "best_sgemm_gflops_of_run": best_run, "rows": rows}, f,
+            json.dump({"numpy_sgemm_gflops_after": blas_after, "best_sgemm_gflops_of_run": best_run,
+                       "steal_fraction": steal, "rows": rows}, f,
                       indent=2)
 
 

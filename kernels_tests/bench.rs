@@ -41,10 +41,17 @@ fn positive(v: &Value, what: &str) -> f64 {
 }
 
 fn check_run(run: &Value, backend: &str) {
-    for key in ["backend", "adapter", "config", "kernels", "train_step", "inference", "memory", "cpu"] {
+    for key in ["backend", "adapter", "config", "kernels", "train_step", "inference", "memory", "cpu", "machine"] {
         assert!(run.get(key).is_some(), "{backend} run lacks `{key}`: {run}");
     }
     assert_eq!(run["backend"], backend);
+    // on Linux the run says what else the machine did: two shares of the CPUs' time
+    if cfg!(target_os = "linux") {
+        for key in ["steal", "others"] {
+            let v = run["machine"][key].as_f64().unwrap_or_else(|| panic!("machine.{key} missing: {run}"));
+            assert!((0.0..=1.0).contains(&v), "machine.{key} = {v} is not a share");
+        }
+    }
     assert!(!run["adapter"].as_str().unwrap().is_empty());
 
     let kernels = run["kernels"].as_array().unwrap();
@@ -238,6 +245,9 @@ fn bench_times_every_kernel_step_and_memory() {
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("conv2d_grad_weight") && stdout.contains("train step:"), "{stdout}");
     assert!(stdout.contains("GEMM shape by shape"), "{stdout}");
+    if cfg!(target_os = "linux") {
+        assert!(stdout.contains("machine during the run: the hypervisor took"), "{stdout}");
+    }
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let runs = doc["runs"].as_array().unwrap();
     let want: &[&str] = if backend == "all" { &["cpu", "gpu"] } else { &["cpu"] };

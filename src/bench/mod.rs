@@ -17,12 +17,14 @@
 //! while the process holds nothing else, then inference, then the kernels.
 
 pub mod kernels;
+pub mod machine;
 pub mod memory;
 pub mod shapes;
 pub mod step;
 pub mod timing;
 
 pub use kernels::KernelTiming;
+pub use machine::MachineShare;
 pub use step::{Growth, Inference, Memory, OpShare, TrainStep, GROWTH_WARMUP_STEPS};
 
 use crate::error::{Error, Result};
@@ -105,6 +107,8 @@ pub struct Run {
     pub memory: Memory,
     /// The CPU and its sgemm paths (CPU runs only; `None` on the GPU).
     pub cpu: Option<CpuInfo>,
+    /// What else the machine did during the whole run (Linux; `None` elsewhere).
+    pub machine: Option<MachineShare>,
 }
 
 /// The machine behind a CPU run: what to name with every figure.
@@ -169,6 +173,7 @@ pub fn adapter_description(backend: Backend) -> Result<String> {
 /// Runs the whole benchmark on `backend`; `progress` hears what is being timed.
 pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) -> Result<Run> {
     cfg.validate()?;
+    let start = machine::Reading::now();
     let adapter = adapter_description(backend)?;
     let sgemm_before = if backend == Backend::Cpu {
         progress(&format!("sgemm {0}x{0}x{0} (before the step)", kernels::SGEMM_SIZE));
@@ -219,6 +224,7 @@ pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) 
                 .map(|g| g.gflops_per_thread * threads as f64 / sgemm_gflops),
         });
     }
+    let machine = start.zip(machine::Reading::now()).and_then(|(a, b)| a.share_until(&b));
     Ok(Run {
         backend: backend.to_string(),
         adapter,
@@ -228,6 +234,7 @@ pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) 
         inference: m.inference,
         memory: m.memory,
         cpu,
+        machine,
     })
 }
 
@@ -263,6 +270,9 @@ impl Run {
             c.batch,
             c.reps
         );
+        if let Some(share) = &self.machine {
+            let _ = writeln!(s, "{}", share.describe());
+        }
         let shape_w = self.kernels.iter().map(|k| k.shape.len()).max().unwrap_or(5).max(5);
         let layer_w = self.kernels.iter().map(|k| k.layers.join(",").len()).max().unwrap_or(6).max(6);
         let _ = writeln!(
