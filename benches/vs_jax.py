@@ -50,7 +50,7 @@ def steal_ticks():
     """(steal, total) clock ticks of /proc/stat's all-CPU line, or None off Linux."""
     try:
         with open("/proc/stat") as f:
-            fields = next(l for l in f if l.split()[0] == "cpu").split()[1:9]
+            fields = next(l for l in f if l.split()[:1] == ["cpu"]).split()[1:9]
     except (OSError, StopIteration):
         return None
     v = [int(x) for x in fields]

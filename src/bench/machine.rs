@@ -18,7 +18,7 @@ pub struct MachineShare {
 }
 
 /// One reading of `/proc/stat`'s `cpu` line (all CPUs), in clock ticks, and of this
-/// process's CPU time.
+/// process's CPU time, in ticks too.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reading {
     /// user + nice + system + irq + softirq.
@@ -26,12 +26,22 @@ pub struct Reading {
     steal: u64,
     /// Every state, idle and iowait included.
     total: u64,
-    /// This process's CPU seconds (every thread).
-    own_seconds: f64,
+    /// This process's CPU time (every thread), in the same ticks.
+    own: f64,
 }
 
-/// Clock ticks per second of `/proc/stat` (`USER_HZ`, 100 on every Linux ABI loopgan runs on).
-const TICKS_PER_SECOND: f64 = 100.0;
+/// Clock ticks per second of `/proc/stat` (`USER_HZ`: the OS's figure, else Linux's usual 100).
+fn ticks_per_second() -> f64 {
+    #[cfg(unix)]
+    {
+        // SAFETY: sysconf reads a configuration value and has no preconditions
+        let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+        if t > 0 {
+            return t as f64;
+        }
+    }
+    100.0
+}
 
 /// The counters of `/proc/stat`'s text: its `cpu` line's user, nice, system, idle, iowait,
 /// irq, softirq and steal (`None` when the line or a field is missing).
@@ -47,14 +57,15 @@ impl Reading {
     /// Now, where the OS says (Linux); `None` elsewhere.
     pub fn now() -> Option<Reading> {
         let (busy, steal, total) = parse(&std::fs::read_to_string("/proc/stat").ok()?)?;
-        Some(Reading { busy, steal, total, own_seconds: crate::profile::process_cpu_seconds()? })
+        let own = crate::profile::process_cpu_seconds()? * ticks_per_second();
+        Some(Reading { busy, steal, total, own })
     }
 
     /// The shares from `self` to the later reading `end`; `None` when no tick passed.
     pub fn share_until(&self, end: &Reading) -> Option<MachineShare> {
         let total = end.total.checked_sub(self.total).filter(|&t| t > 0)? as f64;
         let steal = end.steal.saturating_sub(self.steal) as f64;
-        let own = (end.own_seconds - self.own_seconds).max(0.0) * TICKS_PER_SECOND;
+        let own = (end.own - self.own).max(0.0);
         let others = (end.busy.saturating_sub(self.busy) as f64 - own).max(0.0);
         Some(MachineShare { steal: (steal / total).min(1.0), others: (others / total).min(1.0) })
     }
@@ -88,14 +99,14 @@ mod tests {
 
     #[test]
     fn shares_are_deltas_less_this_process() {
-        let a = Reading { busy: 1000, steal: 50, total: 5000, own_seconds: 1.0 };
-        // 400 ticks: 100 stolen, 250 busy of which this process used 1.5 s = 150 ticks
-        let b = Reading { busy: 1250, steal: 150, total: 5400, own_seconds: 2.5 };
+        let a = Reading { busy: 1000, steal: 50, total: 5000, own: 100.0 };
+        // 400 ticks: 100 stolen, 250 busy of which this process used 150
+        let b = Reading { busy: 1250, steal: 150, total: 5400, own: 250.0 };
         let s = a.share_until(&b).unwrap();
         assert!((s.steal - 0.25).abs() < 1e-12, "{s:?}");
         assert!((s.others - 0.25).abs() < 1e-12, "{s:?}");
         // this process's clock can run ahead of the ticks: never a negative share
-        let c = Reading { own_seconds: 9.0, ..b };
+        let c = Reading { own: 900.0, ..b };
         assert_eq!(a.share_until(&c).unwrap().others, 0.0);
         assert_eq!(a.share_until(&a), None, "no tick passed");
     }
