@@ -25,7 +25,6 @@ use std::time::Instant;
 
 static RECORDING: AtomicBool = AtomicBool::new(false);
 static TOTALS: Mutex<Vec<OpTotal>> = Mutex::new(Vec::new());
-static GEMM: Mutex<GemmTotal> = Mutex::new(GemmTotal::ZERO);
 static LAST_GEMM: Mutex<GemmTotal> = Mutex::new(GemmTotal::ZERO);
 static GEMM_SHAPES: Mutex<Vec<GemmShapeTotal>> = Mutex::new(Vec::new());
 static LAST_GEMM_SHAPES: Mutex<Vec<GemmShapeTotal>> = Mutex::new(Vec::new());
@@ -127,12 +126,7 @@ impl Drop for GemmScope {
     fn drop(&mut self) {
         let Some((start, shape)) = self.start else { return };
         let s = start.elapsed().as_secs_f64() * shape.threads.max(1) as f64;
-        {
-            let mut g = GEMM.lock().unwrap_or_else(|e| e.into_inner());
-            g.thread_seconds += s;
-            g.calls += 1;
-            g.flops += shape.flops();
-        }
+        // the totals are the shapes' sums (taken in `record`): one list, one lock
         let mut shapes = GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner());
         match shapes.iter_mut().find(|t| t.shape == shape) {
             Some(t) => {
@@ -235,14 +229,17 @@ impl Drop for Scope {
 /// Recording is process-wide: other threads' ops during `f` are counted too.
 pub fn record<T>(f: impl FnOnce() -> T) -> (T, Vec<OpTotal>) {
     TOTALS.lock().unwrap_or_else(|e| e.into_inner()).clear();
-    *GEMM.lock().unwrap_or_else(|e| e.into_inner()) = GemmTotal::ZERO;
     GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()).clear();
     RECORDING.store(true, Ordering::SeqCst);
     let out = f();
     RECORDING.store(false, Ordering::SeqCst);
-    *LAST_GEMM.lock().unwrap_or_else(|e| e.into_inner()) = *GEMM.lock().unwrap_or_else(|e| e.into_inner());
     let mut shapes = std::mem::take(&mut *GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()));
     shapes.sort_by(|a, b| b.thread_seconds.total_cmp(&a.thread_seconds));
+    *LAST_GEMM.lock().unwrap_or_else(|e| e.into_inner()) = shapes.iter().fold(GemmTotal::ZERO, |g, t| GemmTotal {
+        thread_seconds: g.thread_seconds + t.thread_seconds,
+        calls: g.calls + t.calls,
+        flops: g.flops + t.shape.flops() * t.calls as f64,
+    });
     *LAST_GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()) = shapes;
     let mut t = std::mem::take(&mut *TOTALS.lock().unwrap_or_else(|e| e.into_inner()));
     t.sort_by(|a, b| b.seconds.total_cmp(&a.seconds));
