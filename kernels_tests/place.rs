@@ -421,7 +421,9 @@ fn skip_bad_on_frame_aligned_folders_drops_the_pair() {
 fn difference_matrix_paths_give_the_same_bits() {
     use loopgan::cpu::{difference, gemm::Isa};
     let mut rng = ChaCha8Rng::seed_from_u64(12);
-    for (nq, nr, dim) in [(1, 1, 1), (7, 131, 37), (13, 300, 256), (5, 9, 2048)] {
+    // AVX-512 edges: panels of 8 queries, blocks of 3 references, slices of 512 values, tiles
+    // of 128 references, a tail of dim % 16
+    for (nq, nr, dim) in [(1, 1, 1), (7, 131, 37), (13, 300, 256), (5, 9, 2048), (17, 131, 1100), (8, 3, 517)] {
         let (q, r) = (random(&mut rng, nq, dim, -3.0, 3.0), random(&mut rng, nr, dim, -3.0, 3.0));
         let want: Vec<f32> = (0..nq)
             .flat_map(|i| (0..nr).map(|j| difference::mean_abs_diff(q.row(i), r.row(j))).collect::<Vec<_>>())
@@ -434,9 +436,57 @@ fn difference_matrix_paths_give_the_same_bits() {
     }
 }
 
-/// SeqSLAM against the implementation before issue 12 (frozen in common/seqslam_today.rs):
-/// the same candidates, and confidences, global minimum and heatmap within 1e-12 (they are
-/// the same arithmetic, so in practice equal), over more queries than one streamed block.
+/// The difference matrix against the f64 mean absolute difference, within 1e-5·scale +
+/// 1e-5·max|ref| (scale: 1 for normalised values, 255 for raw ones) on patch-normalised frames
+/// (SeqSLAM's input; measured 2.3e-7), raw 0–255 frames (7e-5), and raw frames 0–255 that
+/// differ by ±2 only, where `2·max − a − b` subtracts row sums ~130× the result (the
+/// formula's worst case: 4.0e-5 relative).
+#[test]
+fn difference_matrix_matches_f64_on_normalised_and_raw_frames() {
+    use loopgan::cpu::{difference, gemm::Isa};
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let (nq, nr, dim) = (11, 140, 2048);
+    let raw_q = random(&mut rng, nq, dim, 0.0, 255.0);
+    let raw_r = random(&mut rng, nr, dim, 0.0, 255.0);
+    let near: Vec<f32> =
+        (0..nr).flat_map(|j| raw_q.row(j % nq).to_vec()).map(|v| v + rng.gen_range(-2.0f32..2.0)).collect();
+    let norm = |x: &Descriptors| Descriptors { dim, data: seqslam::patch_normalise(&x.data, 32, 64, 8) };
+    let cases = [
+        ("patch-normalised", norm(&raw_q), norm(&raw_r), 1.0),
+        ("raw", raw_q.clone(), raw_r, 255.0),
+        ("raw, ±2 apart", raw_q, Descriptors { dim, data: near }, 255.0),
+    ];
+    for (what, q, r, scale) in cases {
+        let want: Vec<f64> = (0..nq)
+            .flat_map(|i| {
+                let (q, r) = (&q, &r);
+                (0..nr).map(move |j| {
+                    q.row(i).iter().zip(r.row(j)).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / dim as f64
+                })
+            })
+            .collect();
+        for isa in Isa::available() {
+            let got = difference::matrix_isa(isa, &q.data, &r.data, dim);
+            let c = compare(&widen(&got), &want, Tol::new(1e-5 * scale, 1e-5));
+            assert!(c.pass, "{what}, {} path: {c}", isa.name());
+            // the pairs ±2 apart (query j % nq, reference j; sums ~2e3 against row sums ~2.6e5):
+            // within 1e-4 relative (measured 4.0e-5)
+            if what.contains('±') {
+                for k in (0..nr).map(|j| (j % nq) * nr + j) {
+                    let err = (got[k] as f64 - want[k]).abs();
+                    assert!(err <= 1e-4 * want[k], "{what}, {}: pair {k}: {} vs {}", isa.name(), got[k], want[k]);
+                }
+            }
+        }
+    }
+}
+
+/// SeqSLAM against the implementation before issue 12 (frozen in common/seqslam_today.rs),
+/// over more queries than one streamed block: the same candidates for every query, and the
+/// confidences and global minimum within 1e-5, the heatmap within 1e-5 + 1e-5·max|ref| (the
+/// difference matrix now sums `2·max(a, b) − a − b` instead of `|a − b|`, so they differ in
+/// the f32 roundings only, which the enhancement's division by a local σ magnifies;
+/// measured worst: confidence 5.8e-7, minimum 2.4e-7, heatmap 1.5e-5 on values up to 5.6).
 #[test]
 fn seqslam_matches_the_implementation_before_issue_12() {
     for (speed, ds, nq) in [(1.0, 10, 600), (0.8, 4, 90), (1.2, 7, 75)] {
@@ -445,24 +495,22 @@ fn seqslam_matches_the_implementation_before_issue_12() {
         let (mut g_new, mut g_old) = (Grid::even(q.len(), r.len(), 50), Grid::even(q.len(), r.len(), 50));
         let new = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Cpu, Some(&mut g_new)).unwrap();
         let old = seqslam_today::seqslam(&q, &r, (16, 16), &p, Some(&mut g_old));
-        assert!((new.min_enhanced - old.min_enhanced).abs() <= 1e-12, "{} vs {}", new.min_enhanced, old.min_enhanced);
+        let d_min = (new.min_enhanced - old.min_enhanced).abs();
         assert_eq!(new.matches.len(), old.matches.len());
+        let mut d_conf = 0.0f64;
         for (i, (a, b)) in new.matches.iter().zip(&old.matches).enumerate() {
             match (a, b) {
                 (Some(a), Some(b)) => {
                     assert_eq!(a.candidates, b.candidates, "speed {speed} ds {ds}: query {i}");
-                    assert!(
-                        (a.confidence - b.confidence).abs() <= 1e-12,
-                        "query {i}: {} vs {}",
-                        a.confidence,
-                        b.confidence
-                    );
+                    d_conf = d_conf.max((a.confidence - b.confidence).abs());
                 }
                 (None, None) => {}
                 _ => panic!("speed {speed} ds {ds}: query {i} matched in one implementation only"),
             }
         }
-        let worst = g_new.values.iter().zip(&g_old.values).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-        assert!(worst <= 1e-12, "heatmap differs by {worst}");
+        let map = compare(&widen(&g_new.values), &widen(&g_old.values), Tol::new(1e-5, 1e-5));
+        eprintln!("speed {speed} ds {ds}: worst confidence {d_conf:.1e}, minimum {d_min:.1e}, heatmap {map}");
+        assert!(d_conf <= 1e-5 && d_min <= 1e-5, "speed {speed} ds {ds}: confidence {d_conf:e}, minimum {d_min:e}");
+        assert!(map.pass, "speed {speed} ds {ds}: heatmap {map}");
     }
 }

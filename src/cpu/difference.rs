@@ -1,17 +1,32 @@
 //! SeqSLAM's mean-absolute-difference matrix on the CPU, with SIMD and cache blocking
 //! (the CPU function of `shaders/difference.wgsl`).
 //!
+//! Two vector operations per value instead of three: `|a − b| = 2·max(a, b) − a − b`, so a
+//! pair's body is `2·Σ max(q, r) − Σq − Σr`, with each row's sum taken once, and only a
+//! `max` and an `add` run per value (before: a subtraction, an absolute value and an add).
+//! The maxima are exact, so each value is rounded once, when it is added. SeqSLAM's frames
+//! are patch-normalised (each 8×8 patch sums to ~0), so the row sums cancel nothing there;
+//! on raw data the subtraction of the row sums costs up to ~(mean value / mean difference) ×
+//! the f32 rounding of a sum (4e-5 relative for 0–255 frames ±2 apart). The tests hold the
+//! matrix to the f64 mean absolute difference on both kinds of data, and SeqSLAM to the
+//! same matches as the implementation before issue 12.
+//!
 //! Every pair's sum is the same arithmetic whatever path runs it: 16 partial f32 sums,
-//! lane `l` adding `|q[16c + l] − r[16c + l]|` for c = 0, 1, … in order, then the 16
-//! lanes added left to right, then the tail (`dim % 16` values) and one division. The
-//! AVX-512 path keeps a pair's 16 lanes in one register, the AVX2 path in two, the
-//! scalar path in an array, so all three give the same bits (the tests check it) and
-//! results do not depend on the thread count.
+//! lane `l` adding `max(q[16c + l], r[16c + l])` for c = 0, 1, … in order; the lanes then
+//! added as a tree (l + l+8, then + 4, + 2, + 1: a vector's halving reduction); each row's
+//! sum the same way over its own values; the pair's `2·max − Σq − Σr` in f64, then the
+//! tail (`dim % 16` values of `|q − r|`, summed in f32) and one division. The AVX-512 path
+//! keeps a pair's 16 lanes in one register, the AVX2 path in two, the scalar path in an
+//! array, so all three give the same bits (the tests check it) and results do not depend
+//! on the thread count.
 //!
 //! Blocking: the references are split into tiles of [`TILE_R`] rows (about 1 MiB at
-//! 64×32 frames, so a tile stays in a core's L2 cache) run in parallel; each tile meets
-//! every query of the block in register blocks of 4 queries × 4 references (AVX-512) or
-//! 2 × 2 (AVX2), so each loaded vector serves four pairs.
+//! 64×32 frames, so a tile stays in a core's L2 cache) run in parallel. The AVX-512 path
+//! takes 8 queries at a time and their values in slices of 512: a slice of the 8 queries
+//! (16 KiB) and of 3 references stay in L1 while the tile's references stream past from L2,
+//! in register blocks of 8 × 3 pairs whose lanes wait in memory between slices (measured
+//! 1.2–1.4× the unsliced 4 × 4 blocks on the Xeon). The AVX2 path runs 2 × 2 blocks over
+//! whole rows.
 
 use super::gemm::Isa;
 use rayon::prelude::*;
@@ -21,27 +36,72 @@ pub const TILE_R: usize = 128;
 /// Values per lane group (one AVX-512 register).
 const LANES: usize = 16;
 
-/// The per-pair finish shared by every path: the 16 lanes left to right, the tail, the mean.
-fn finish(lanes: &[f32; LANES], a: &[f32], b: &[f32]) -> f32 {
+/// The 16 lanes added as a tree: lane l + lane l + 8, then + 4, + 2, + 1 (the order of a
+/// vector's halving reduction; four dependent adds instead of fifteen).
+fn lane_sum(lanes: &[f32; LANES]) -> f32 {
+    let mut x = *lanes;
+    let mut width = LANES / 2;
+    while width > 0 {
+        for l in 0..width {
+            x[l] += x[l + width];
+        }
+        width /= 2;
+    }
+    x[0]
+}
+
+/// The sum of a row's body (its first `dim / 16 · 16` values) in the pairs' lane order.
+fn row_sum(a: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    for x in a.chunks_exact(LANES) {
+        for l in 0..LANES {
+            acc[l] += x[l];
+        }
+    }
+    lane_sum(&acc)
+}
+
+/// The body sums `Σ` of each row of `x: [n, dim]`.
+fn row_sums(x: &[f32], dim: usize) -> Vec<f32> {
+    x.par_chunks(dim).map(row_sum).collect()
+}
+
+/// The per-pair finish shared by every path, given the maxima's lane sum `max`: the body
+/// `2·max − Σa − Σb` in f64, the tail, the mean.
+fn finish(max: f32, (sa, sb): (f32, f32), a: &[f32], b: &[f32]) -> f32 {
     let body = a.len() / LANES * LANES;
     let tail: f32 = a[body..].iter().zip(&b[body..]).map(|(x, y)| (x - y).abs()).sum();
-    (lanes.iter().sum::<f32>() + tail) / a.len().max(1) as f32
+    let sum = 2.0 * max as f64 - sa as f64 - sb as f64 + tail as f64;
+    (sum / a.len().max(1) as f64) as f32
 }
 
 /// `mean_f |a[f] − b[f]|` for one pair, the scalar path.
 pub fn mean_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    pair(a, b, (row_sum(a), row_sum(b)))
+}
+
+/// [`mean_abs_diff`] given the rows' body sums.
+fn pair(a: &[f32], b: &[f32], sums: (f32, f32)) -> f32 {
     let mut acc = [0.0f32; LANES];
     for (x, y) in a.chunks_exact(LANES).zip(b.chunks_exact(LANES)) {
         for l in 0..LANES {
-            acc[l] += (x[l] - y[l]).abs();
+            // `_mm512_max_ps`'s own rule (vectorises where `f32::max`, with its NaN rule, does not)
+            acc[l] += if x[l] > y[l] { x[l] } else { y[l] };
         }
     }
-    finish(&acc, a, b)
+    finish(lane_sum(&acc), sums, a, b)
+}
+
+/// The rows of one side of a tile: `x: [n, dim]` and their body sums `sums: [n]`.
+#[derive(Clone, Copy)]
+struct Rows<'a> {
+    x: &'a [f32],
+    sums: &'a [f32],
 }
 
 /// Writes `out[i·ldo + j] = mean |q_i − r_j|` for the rows `q: [nq, dim]` and `r: [nr, dim]`.
-fn tile(isa: Isa, q: &[f32], r: &[f32], dim: usize, out: &mut [f32], ldo: usize) {
-    let (nq, nr) = (q.len() / dim.max(1), r.len() / dim.max(1));
+fn tile(isa: Isa, q: Rows, r: Rows, dim: usize, out: &mut [f32], ldo: usize) {
+    let (nq, nr) = (q.sums.len(), r.sums.len());
     match isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the path was checked to exist on this CPU; the kernels read whole rows only
@@ -52,7 +112,8 @@ fn tile(isa: Isa, q: &[f32], r: &[f32], dim: usize, out: &mut [f32], ldo: usize)
         _ => {
             for i in 0..nq {
                 for j in 0..nr {
-                    out[i * ldo + j] = mean_abs_diff(&q[i * dim..][..dim], &r[j * dim..][..dim]);
+                    let (a, b) = (&q.x[i * dim..][..dim], &r.x[j * dim..][..dim]);
+                    out[i * ldo + j] = pair(a, b, (q.sums[i], r.sums[j]));
                 }
             }
         }
@@ -76,13 +137,16 @@ pub fn matrix_isa(isa: Isa, q: &[f32], r: &[f32], dim: usize) -> Vec<f32> {
     );
     assert!(isa.is_available(), "difference matrix: this CPU cannot run the {} path", isa.describe());
     let (nq, nr) = (q.len() / dim, r.len() / dim);
+    let (sq, sr) = (row_sums(q, dim), row_sums(r, dim));
+    let q = Rows { x: q, sums: &sq };
     // each tile `[nq, ≤ TILE_R]` on its own, then gathered row by row
     let tiles: Vec<Vec<f32>> = (0..nr.div_ceil(TILE_R))
         .into_par_iter()
         .map(|t| {
             let (r0, r1) = (t * TILE_R, ((t + 1) * TILE_R).min(nr));
             let mut d = vec![0.0f32; nq * (r1 - r0)];
-            tile(isa, q, &r[r0 * dim..r1 * dim], dim, &mut d, r1 - r0);
+            let rt = Rows { x: &r[r0 * dim..r1 * dim], sums: &sr[r0..r1] };
+            tile(isa, q, rt, dim, &mut d, r1 - r0);
             d
         })
         .collect();
@@ -98,39 +162,113 @@ pub fn matrix_isa(isa: Isa, q: &[f32], r: &[f32], dim: usize) -> Vec<f32> {
 
 #[cfg(target_arch = "x86_64")]
 mod simd {
-    use super::{finish, LANES};
+    use super::{finish, Rows, LANES};
     use std::arch::x86_64::*;
 
-    /// Pairs of `QB` queries × `RB` references, 16 lanes each in one register.
+    /// Chunks of 16 values per slice of the AVX-512 path: a panel's slice (8 queries × 2 KiB)
+    /// and a register block's references stay in L1 together, so only references stream from L2.
+    const SLICE: usize = 32;
+    /// Queries per panel of the AVX-512 path.
+    const QP: usize = 8;
+    /// References per register block of the AVX-512 path.
+    const RP: usize = 3;
+
+    /// Pairs of `QB` queries × `RB` references over chunks `c0..c1`, 16 lanes each in one
+    /// register, added to the partial lanes `part: [QB·RB]` (zero when `c0 = 0`).
     #[allow(clippy::needless_range_loop)] // index loops keep the accumulators in registers
     #[target_feature(enable = "avx512f")]
     unsafe fn block512<const QB: usize, const RB: usize>(
         q: *const f32,
         r: *const f32,
         dim: usize,
-        chunks: usize,
-    ) -> [[[f32; LANES]; RB]; QB] {
+        (c0, c1): (usize, usize),
+        part: *mut __m512,
+    ) {
         let mut acc = [[_mm512_setzero_ps(); RB]; QB];
-        for c in 0..chunks {
-            let o = c * LANES;
-            let mut qv = [_mm512_setzero_ps(); QB];
-            for (i, v) in qv.iter_mut().enumerate() {
-                *v = _mm512_loadu_ps(q.add(i * dim + o));
-            }
-            for j in 0..RB {
-                let rv = _mm512_loadu_ps(r.add(j * dim + o));
-                for i in 0..QB {
-                    acc[i][j] = _mm512_add_ps(acc[i][j], _mm512_abs_ps(_mm512_sub_ps(qv[i], rv)));
+        if c0 > 0 {
+            for i in 0..QB {
+                for j in 0..RB {
+                    acc[i][j] = _mm512_loadu_ps(part.add(i * RB + j) as *const f32);
                 }
             }
         }
-        let mut lanes = [[[0.0f32; LANES]; RB]; QB];
-        for i in 0..QB {
-            for j in 0..RB {
-                _mm512_storeu_ps(lanes[i][j].as_mut_ptr(), acc[i][j]);
+        for c in c0..c1 {
+            let o = c * LANES;
+            let mut rv = [_mm512_setzero_ps(); RB];
+            for (j, v) in rv.iter_mut().enumerate() {
+                *v = _mm512_loadu_ps(r.add(j * dim + o));
+            }
+            for i in 0..QB {
+                let qv = _mm512_loadu_ps(q.add(i * dim + o));
+                for j in 0..RB {
+                    acc[i][j] = _mm512_add_ps(acc[i][j], _mm512_max_ps(qv, rv[j]));
+                }
             }
         }
-        lanes
+        for i in 0..QB {
+            for j in 0..RB {
+                _mm512_storeu_ps(part.add(i * RB + j) as *mut f32, acc[i][j]);
+            }
+        }
+    }
+
+    /// The AVX-512 tile: panels of [`QP`] queries; for each, the chunks in slices of
+    /// [`SLICE`], each slice over every [`RP`]-reference block of the tile, the pairs' lanes
+    /// kept in `part` between slices and reduced once at the end.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F; `q`, `r` hold `nq`, `nr` rows of `dim`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn tile_avx512(q: Rows, r: Rows, dim: usize, nq: usize, nr: usize, out: &mut [f32], ldo: usize) {
+        let chunks = dim / LANES;
+        let blocks = nr.div_ceil(RP);
+        let mut part = vec![_mm512_setzero_ps(); blocks * QP * RP];
+        for i0 in (0..nq).step_by(QP) {
+            let qb = (nq - i0).min(QP);
+            let qp = q.x.as_ptr().add(i0 * dim);
+            for c0 in (0..chunks.max(1)).step_by(SLICE) {
+                let cs = (c0, (c0 + SLICE).min(chunks));
+                for (bj, j0) in (0..nr).step_by(RP).enumerate() {
+                    let rb = (nr - j0).min(RP);
+                    let (rp, pp) = (r.x.as_ptr().add(j0 * dim), part.as_mut_ptr().add(bj * QP * RP));
+                    macro_rules! go {
+                        ($($qn:literal),*; $rss:tt) => {
+                            match qb { $($qn => go!(@r $qn; $rss),)* _ => unreachable!() }
+                        };
+                        (@r $qn:literal; [$($rn:literal),*]) => {
+                            match rb { $($rn => block512::<$qn, $rn>(qp, rp, dim, cs, pp),)* _ => unreachable!() }
+                        };
+                    }
+                    go!(1, 2, 3, 4, 5, 6, 7, 8; [1, 2, 3]);
+                }
+            }
+            for (bj, j0) in (0..nr).step_by(RP).enumerate() {
+                let rb = (nr - j0).min(RP);
+                for i in 0..qb {
+                    let a = &q.x[(i0 + i) * dim..][..dim];
+                    for j in 0..rb {
+                        let v = _mm512_castps_pd(part[bj * QP * RP + i * rb + j]);
+                        let (lo, hi) = (
+                            _mm256_castpd_ps(_mm512_castpd512_pd256(v)),
+                            _mm256_castpd_ps(_mm512_extractf64x4_pd(v, 1)),
+                        );
+                        let sums = (q.sums[i0 + i], r.sums[j0 + j]);
+                        out[(i0 + i) * ldo + j0 + j] = finish(tree(lo, hi), sums, a, &r.x[(j0 + j) * dim..][..dim]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`super::lane_sum`] of the 16 lanes `lo` (0–7) and `hi` (8–15), in registers: the same
+    /// halving order, so the same bits.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn tree(lo: __m256, hi: __m256) -> f32 {
+        let y = _mm256_add_ps(lo, hi);
+        let z = _mm_add_ps(_mm256_castps256_ps128(y), _mm256_extractf128_ps(y, 1));
+        let w = _mm_add_ps(z, _mm_movehl_ps(z, z));
+        _mm_cvtss_f32(_mm_add_ss(w, _mm_shuffle_ps(w, w, 1)))
     }
 
     /// Pairs of `QB` queries × `RB` references, 16 lanes each in two registers.
@@ -141,8 +279,7 @@ mod simd {
         r: *const f32,
         dim: usize,
         chunks: usize,
-    ) -> [[[f32; LANES]; RB]; QB] {
-        let sign = _mm256_set1_ps(-0.0);
+    ) -> [[f32; RB]; QB] {
         let mut acc = [[[_mm256_setzero_ps(); 2]; RB]; QB];
         for c in 0..chunks {
             let o = c * LANES;
@@ -154,37 +291,36 @@ mod simd {
                 let rv = [_mm256_loadu_ps(r.add(j * dim + o)), _mm256_loadu_ps(r.add(j * dim + o + 8))];
                 for i in 0..QB {
                     for h in 0..2 {
-                        let d = _mm256_andnot_ps(sign, _mm256_sub_ps(qv[i][h], rv[h]));
-                        acc[i][j][h] = _mm256_add_ps(acc[i][j][h], d);
+                        acc[i][j][h] = _mm256_add_ps(acc[i][j][h], _mm256_max_ps(qv[i][h], rv[h]));
                     }
                 }
             }
         }
-        let mut lanes = [[[0.0f32; LANES]; RB]; QB];
+        let mut sums = [[0.0f32; RB]; QB];
         for i in 0..QB {
             for j in 0..RB {
-                _mm256_storeu_ps(lanes[i][j].as_mut_ptr(), acc[i][j][0]);
-                _mm256_storeu_ps(lanes[i][j].as_mut_ptr().add(8), acc[i][j][1]);
+                sums[i][j] = tree(acc[i][j][0], acc[i][j][1]);
             }
         }
-        lanes
+        sums
     }
 
     /// Writes the pairs of one register block through [`finish`].
     #[allow(clippy::too_many_arguments)]
     fn store<const QB: usize, const RB: usize>(
-        lanes: &[[[f32; LANES]; RB]; QB],
-        q: &[f32],
-        r: &[f32],
+        maxima: &[[f32; RB]; QB],
+        q: Rows,
+        r: Rows,
         dim: usize,
         (i0, j0): (usize, usize),
         out: &mut [f32],
         ldo: usize,
     ) {
-        for (i, row) in lanes.iter().enumerate() {
-            let a = &q[(i0 + i) * dim..][..dim];
-            for (j, l) in row.iter().enumerate() {
-                out[(i0 + i) * ldo + j0 + j] = finish(l, a, &r[(j0 + j) * dim..][..dim]);
+        for (i, row) in maxima.iter().enumerate() {
+            let a = &q.x[(i0 + i) * dim..][..dim];
+            for (j, &m) in row.iter().enumerate() {
+                let sums = (q.sums[i0 + i], r.sums[j0 + j]);
+                out[(i0 + i) * ldo + j0 + j] = finish(m, sums, a, &r.x[(j0 + j) * dim..][..dim]);
             }
         }
     }
@@ -195,13 +331,13 @@ mod simd {
             /// # Safety
             /// The CPU must have the path's instructions; `q`, `r` hold `nq`, `nr` rows of `dim`.
             #[target_feature(enable = $feature)]
-            pub unsafe fn $name(q: &[f32], r: &[f32], dim: usize, nq: usize, nr: usize, out: &mut [f32], ldo: usize) {
+            pub(super) unsafe fn $name(q: Rows, r: Rows, dim: usize, nq: usize, nr: usize, out: &mut [f32], ldo: usize) {
                 let chunks = dim / LANES;
                 for i0 in (0..nq).step_by($qb) {
                     let qb = (nq - i0).min($qb);
                     for j0 in (0..nr).step_by($rb) {
                         let rb = (nr - j0).min($rb);
-                        let (qp, rp) = (q.as_ptr().add(i0 * dim), r.as_ptr().add(j0 * dim));
+                        let (qp, rp) = (q.x.as_ptr().add(i0 * dim), r.x.as_ptr().add(j0 * dim));
                         // every (queries, references) shape a tile's edge can leave
                         tile_fn!(@dispatch $block, qb, rb, qp, rp, dim, chunks, q, r, (i0, j0), out, ldo, [$($qs),*], [$($rs),*]);
                     }
@@ -222,6 +358,5 @@ mod simd {
         };
     }
 
-    tile_fn!(tile_avx512, block512, "avx512f", 4, 4, [1, 2, 3, 4], [1, 2, 3, 4]);
     tile_fn!(tile_avx2, block256, "avx2", 2, 2, [1, 2], [1, 2]);
 }

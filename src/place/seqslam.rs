@@ -168,29 +168,42 @@ cpu::simd::multiversion! {
     }
 }
 
-/// Starts per block of [`search`]: their f64 running sums (8 KiB) stay in L1 while the
-/// ds + 1 columns stream past.
-const STARTS_PER_BLOCK: usize = 1024;
+/// Starts per block of [`search`]: the block's stretch of each of the ds + 1 columns, widened
+/// to f64 once for all the velocities (11 × ~2 KiB), stays in L1 while they are summed.
+const STARTS_PER_BLOCK: usize = 256;
+
+/// Starts per register group of [`trajectory_block`]: their sums stay in registers (two
+/// AVX-512 registers of f64) while the ds + 1 columns are added.
+const STARTS_PER_GROUP: usize = 16;
 
 cpu::simd::multiversion! {
-    /// Starts `s0 .. s0 + acc.len()` at velocity `v`: `acc[s] = Σ_k cols[k][offsets[k] + s0 + s]`
-    /// in f64, column by column in order, then each start's `(cost, vel)` keeps the cheaper of
-    /// itself and `(acc, v)` (`cost`, `vel`: the block's slices).
+    /// `acc.len()` starts at velocity `v`: `acc[s] = Σ_k cols[k][offsets[k] + s]` in f64, column
+    /// by column in order, then each start's `(cost, vel)` keeps the cheaper of itself and
+    /// `(acc, v)`. The starts go in groups of [`STARTS_PER_GROUP`] whose sums stay in
+    /// registers over all the columns (one load and one add per cell).
     fn trajectory_block / trajectory_block_on(
-        cols: &[&[f32]],
+        cols: &[&[f64]],
         offsets: &[usize],
-        s0: usize,
         v: usize,
         acc: &mut [f64],
         cost: &mut [f64],
         vel: &mut [usize],
     ) {
+        const G: usize = STARTS_PER_GROUP;
         let len = acc.len();
-        acc.fill(0.0);
-        for (col, &off) in cols.iter().zip(offsets) {
-            for (a, &c) in acc.iter_mut().zip(&col[off + s0..][..len]) {
-                *a += c as f64;
+        let whole = len / G * G;
+        for g in (0..whole).step_by(G) {
+            let mut a = [0.0f64; G];
+            for (col, &off) in cols.iter().zip(offsets) {
+                let c = &col[off + g..][..G];
+                for l in 0..G {
+                    a[l] += c[l];
+                }
             }
+            acc[g..g + G].copy_from_slice(&a);
+        }
+        for s in whole..len {
+            acc[s] = cols.iter().zip(offsets).fold(0.0f64, |a, (col, &off)| a + col[off + s]);
         }
         for ((b, w), &a) in cost.iter_mut().zip(vel.iter_mut()).zip(acc.iter()) {
             let better = a < *b;
@@ -200,30 +213,69 @@ cpu::simd::multiversion! {
     }
 }
 
+cpu::simd::multiversion! {
+    /// `dst` becomes `src` widened to f64 (on the widest vector path).
+    fn widen / widen_on(src: &[f32], dst: &mut Vec<f64>) {
+        dst.clear();
+        dst.extend(src.iter().map(|&x| x as f64));
+    }
+}
+
+cpu::simd::multiversion! {
+    /// The smallest of `x` (∞ if empty), in lanes so it vectorises (`min` is exact, so
+    /// the order does not matter).
+    fn min_of / min_of_on(x: &[f64]) -> f64 {
+        let mut m = [f64::INFINITY; 8];
+        let chunks = x.chunks_exact(8);
+        let rest = chunks.remainder().iter().fold(f64::INFINITY, |m, &c| if c < m { c } else { m });
+        for c in chunks {
+            for l in 0..8 {
+                m[l] = if c[l] < m[l] { c[l] } else { m[l] };
+            }
+        }
+        m.iter().fold(rest, |a, &b| if b < a { b } else { a })
+    }
+}
+
 /// One query's trajectory search over enhanced columns `cols` (ds + 1 of them, `[Nr]` each,
 /// unshifted; any block of a difference matrix enhanced along the reference axis): the `k`
 /// cheapest starts as (cost, start, velocity), cheapest first, and the cheapest cost outside
 /// ± match_window/2 of the best (∞ if none).
 ///
-/// A trajectory's cost is its ds + 1 cells added in f64 in column order; the starts run in
-/// blocks of [`STARTS_PER_BLOCK`] ([`trajectory_block`], on the widest vector path), each
-/// column added into the block's sums in one streaming pass.
+/// A trajectory's cost is its ds + 1 cells added in f64 in column order; each start tries the
+/// velocities in order and keeps the first cheapest. The starts run in blocks of
+/// [`STARTS_PER_BLOCK`]: each column's stretch that any velocity reaches from the block is
+/// widened to f64 once, then every velocity sums it ([`trajectory_block`], on the widest
+/// vector path).
 pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     let nr = cols[0].len();
     // each start's cheapest cost and its velocity (two arrays, so the update vectorises)
     let (mut cost, mut vel) = (vec![f64::INFINITY; nr], vec![0usize; nr]);
-    let mut acc = vec![0.0f64; STARTS_PER_BLOCK.min(nr)];
-    for &v in &p.velocities {
-        let reach = p.ds * v / 100;
-        if reach >= nr {
-            continue;
+    let (vmin, vmax) =
+        (p.velocities.iter().min().copied().unwrap_or(0), p.velocities.iter().max().copied().unwrap_or(0));
+    // column k's stretch for starts s0..s1 begins at its slowest offset, k·vmin/100, past s0
+    let lo: Vec<usize> = (0..cols.len()).map(|k| k * vmin / 100).collect();
+    // the velocities whose trajectories fit: (v, starts, each column's offset within its stretch)
+    let live: Vec<(usize, usize, Vec<usize>)> = p
+        .velocities
+        .iter()
+        .filter(|&&v| p.ds * v / 100 < nr)
+        .map(|&v| (v, nr - p.ds * v / 100, lo.iter().enumerate().map(|(k, l)| k * v / 100 - l).collect()))
+        .collect();
+    let starts = live.iter().map(|l| l.1).max().unwrap_or(0);
+    let mut wide: Vec<Vec<f64>> = vec![Vec::with_capacity(STARTS_PER_BLOCK + p.ds * vmax / 100 + 1); cols.len()];
+    let mut acc = vec![0.0f64; STARTS_PER_BLOCK];
+    for s0 in (0..starts).step_by(STARTS_PER_BLOCK) {
+        let s1 = (s0 + STARTS_PER_BLOCK).min(starts);
+        for (k, (w, col)) in wide.iter_mut().zip(cols).enumerate() {
+            widen(&col[lo[k] + s0..(k * vmax / 100 + s1).min(nr)], w);
         }
-        let valid = nr - reach;
-        let offsets: Vec<usize> = (0..cols.len()).map(|k| k * v / 100).collect();
-        for s0 in (0..valid).step_by(STARTS_PER_BLOCK) {
-            let s1 = (s0 + STARTS_PER_BLOCK).min(valid);
-            let acc = &mut acc[..s1 - s0];
-            trajectory_block(cols, &offsets, s0, v, acc, &mut cost[s0..s1], &mut vel[s0..s1]);
+        let wide: Vec<&[f64]> = wide.iter().map(|w| w.as_slice()).collect();
+        for (v, valid, rel) in &live {
+            let e = s1.min(*valid);
+            if e > s0 {
+                trajectory_block(&wide, rel, *v, &mut acc[..e - s0], &mut cost[s0..e], &mut vel[s0..e]);
+            }
         }
     }
     // the k cheapest starts by (cost, start), in one pass (starts arrive in order, so a tie
@@ -231,7 +283,8 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     let k = p.k.max(1);
     let mut top: Vec<(f64, usize, usize)> = Vec::with_capacity(k + 1);
     for (s, &c) in cost.iter().enumerate() {
-        if !c.is_finite() || (top.len() == k && c.total_cmp(&top[k - 1].0).is_ge()) {
+        // `c > worst kept` first: one compare for the common case, the same answer as total_cmp
+        if !c.is_finite() || (top.len() == k && (c > top[k - 1].0 || c.total_cmp(&top[k - 1].0).is_ge())) {
             continue;
         }
         let at = top.partition_point(|t| t.0.total_cmp(&c).is_le());
@@ -243,7 +296,8 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     }
     let s0 = top[0].1;
     let half = p.match_window / 2;
-    let second = (0..nr).filter(|&s| s + half < s0 || s > s0 + half).map(|s| cost[s]).fold(f64::INFINITY, f64::min);
+    // starts s with s + half < s0 or s > s0 + half
+    let second = min_of(&cost[..s0.saturating_sub(half)]).min(min_of(&cost[(s0 + half + 1).min(nr)..]));
     (top, second)
 }
 
@@ -392,15 +446,16 @@ mod tests {
     #[test]
     fn every_isa_copy_gives_the_same_bits() {
         for len in LENGTHS {
-            let cols: Vec<Vec<f32>> = (0..5).map(|k| values(len + 12, k)).collect();
-            let refs: Vec<&[f32]> = cols.iter().map(|c| c.as_slice()).collect();
-            let offsets = [0, 1, 2, 2, 3];
+            let cols: Vec<Vec<f64>> = (0..5).map(|k| values(len + 12, k).iter().map(|&x| x as f64).collect()).collect();
+            let refs: Vec<&[f64]> = cols.iter().map(|c| c.as_slice()).collect();
+            // a start block that begins past the first reference
+            let offsets = [5, 6, 7, 7, 8];
             let run_block = |isa: Isa| {
                 // starts that any sum beats and starts that none does
                 let mut cost: Vec<f64> =
                     (0..len).map(|i| if i % 2 == 0 { f64::INFINITY } else { f64::NEG_INFINITY }).collect();
                 let (mut acc, mut vel) = (vec![0.0f64; len], vec![7usize; len]);
-                trajectory_block_on(isa, &refs, &offsets, 5, 90, &mut acc, &mut cost, &mut vel);
+                trajectory_block_on(isa, &refs, &offsets, 90, &mut acc, &mut cost, &mut vel);
                 (
                     acc.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
                     cost.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
