@@ -25,8 +25,8 @@
 //! takes 8 queries at a time and their values in slices of 512: a slice of the 8 queries
 //! (16 KiB) and of 3 references stay in L1 while the tile's references stream past from L2,
 //! in register blocks of 8 × 3 pairs whose lanes wait in memory between slices (measured
-//! 1.2–1.4× the unsliced 4 × 4 blocks on the Xeon). The AVX2 path runs 2 × 2 blocks over
-//! whole rows.
+//! 1.19–1.35× the previous kernel — three operations per value, 4 × 4 blocks over whole
+//! rows — on an AVX-512 Xeon). The AVX2 path runs 2 × 2 blocks over whole rows.
 
 use super::gemm::Isa;
 use rayon::prelude::*;
