@@ -177,12 +177,13 @@ const STARTS_PER_BLOCK: usize = 256;
 const STARTS_PER_GROUP: usize = 16;
 
 cpu::simd::multiversion! {
-    /// `acc.len()` starts at velocity `v`: `acc[s] = Σ_k cols[k][offsets[k] + s]` in f64, column
-    /// by column in order, then each start's `(cost, vel)` keeps the cheaper of itself and
-    /// `(acc, v)`. The starts go in groups of [`STARTS_PER_GROUP`] whose sums stay in
-    /// registers over all the columns (one load and one add per cell).
+    /// `acc.len()` starts at velocity `v`: `acc[s] = Σ_k cells[offsets[k] + s]` in f64, column
+    /// by column in order (column k's cells from `offsets[k]`), then each start's `(cost, vel)`
+    /// keeps the cheaper of itself and `(acc, v)`. The starts go in groups of
+    /// [`STARTS_PER_GROUP`] whose sums stay in registers over all the columns (one load and one
+    /// add per cell).
     fn trajectory_block / trajectory_block_on(
-        cols: &[&[f64]],
+        cells: &[f64],
         offsets: &[usize],
         v: usize,
         acc: &mut [f64],
@@ -194,8 +195,8 @@ cpu::simd::multiversion! {
         let whole = len / G * G;
         for g in (0..whole).step_by(G) {
             let mut a = [0.0f64; G];
-            for (col, &off) in cols.iter().zip(offsets) {
-                let c = &col[off + g..][..G];
+            for &off in offsets {
+                let c = &cells[off + g..][..G];
                 for l in 0..G {
                     a[l] += c[l];
                 }
@@ -203,7 +204,7 @@ cpu::simd::multiversion! {
             acc[g..g + G].copy_from_slice(&a);
         }
         for s in whole..len {
-            acc[s] = cols.iter().zip(offsets).fold(0.0f64, |a, (col, &off)| a + col[off + s]);
+            acc[s] = offsets.iter().fold(0.0f64, |a, &off| a + cells[off + s]);
         }
         for ((b, w), &a) in cost.iter_mut().zip(vel.iter_mut()).zip(acc.iter()) {
             let better = a < *b;
@@ -214,10 +215,11 @@ cpu::simd::multiversion! {
 }
 
 cpu::simd::multiversion! {
-    /// `dst` becomes `src` widened to f64 (on the widest vector path).
-    fn widen / widen_on(src: &[f32], dst: &mut Vec<f64>) {
-        dst.clear();
-        dst.extend(src.iter().map(|&x| x as f64));
+    /// `dst[..src.len()]` becomes `src` widened to f64 (on the widest vector path).
+    fn widen / widen_on(src: &[f32], dst: &mut [f64]) {
+        for (d, &x) in dst.iter_mut().zip(src) {
+            *d = x as f64;
+        }
     }
 }
 
@@ -255,26 +257,28 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
         (p.velocities.iter().min().copied().unwrap_or(0), p.velocities.iter().max().copied().unwrap_or(0));
     // column k's stretch for starts s0..s1 begins at its slowest offset, k·vmin/100, past s0
     let lo: Vec<usize> = (0..cols.len()).map(|k| k * vmin / 100).collect();
-    // the velocities whose trajectories fit: (v, starts, each column's offset within its stretch)
+    // the widened stretches, one buffer: column k's at k·stride (a stretch is at most the
+    // block's starts plus k·(vmax − vmin)/100 cells)
+    let stride = STARTS_PER_BLOCK + p.ds * vmax / 100;
+    let mut wide = vec![0.0f64; cols.len() * stride];
+    // the velocities whose trajectories fit: (v, starts, where each column's cells begin in `wide`)
     let live: Vec<(usize, usize, Vec<usize>)> = p
         .velocities
         .iter()
         .filter(|&&v| p.ds * v / 100 < nr)
-        .map(|&v| (v, nr - p.ds * v / 100, lo.iter().enumerate().map(|(k, l)| k * v / 100 - l).collect()))
+        .map(|&v| (v, nr - p.ds * v / 100, lo.iter().enumerate().map(|(k, l)| k * stride + k * v / 100 - l).collect()))
         .collect();
     let starts = live.iter().map(|l| l.1).max().unwrap_or(0);
-    let mut wide: Vec<Vec<f64>> = vec![Vec::with_capacity(STARTS_PER_BLOCK + p.ds * vmax / 100 + 1); cols.len()];
     let mut acc = vec![0.0f64; STARTS_PER_BLOCK];
     for s0 in (0..starts).step_by(STARTS_PER_BLOCK) {
         let s1 = (s0 + STARTS_PER_BLOCK).min(starts);
-        for (k, (w, col)) in wide.iter_mut().zip(cols).enumerate() {
+        for (k, (w, col)) in wide.chunks_exact_mut(stride).zip(cols).enumerate() {
             widen(&col[lo[k] + s0..(k * vmax / 100 + s1).min(nr)], w);
         }
-        let wide: Vec<&[f64]> = wide.iter().map(|w| w.as_slice()).collect();
-        for (v, valid, rel) in &live {
+        for (v, valid, offsets) in &live {
             let e = s1.min(*valid);
             if e > s0 {
-                trajectory_block(&wide, rel, *v, &mut acc[..e - s0], &mut cost[s0..e], &mut vel[s0..e]);
+                trajectory_block(&wide, offsets, *v, &mut acc[..e - s0], &mut cost[s0..e], &mut vel[s0..e]);
             }
         }
     }
@@ -446,16 +450,16 @@ mod tests {
     #[test]
     fn every_isa_copy_gives_the_same_bits() {
         for len in LENGTHS {
-            let cols: Vec<Vec<f64>> = (0..5).map(|k| values(len + 12, k).iter().map(|&x| x as f64).collect()).collect();
-            let refs: Vec<&[f64]> = cols.iter().map(|c| c.as_slice()).collect();
-            // a start block that begins past the first reference
-            let offsets = [5, 6, 7, 7, 8];
+            // five columns of len + 12 cells, one after another
+            let cells: Vec<f64> = (0..5).flat_map(|k| values(len + 12, k)).map(|x| x as f64).collect();
+            // a start block that begins past each column's first cell
+            let offsets: Vec<usize> = [5, 6, 7, 7, 8].iter().enumerate().map(|(k, o)| k * (len + 12) + o).collect();
             let run_block = |isa: Isa| {
                 // starts that any sum beats and starts that none does
                 let mut cost: Vec<f64> =
                     (0..len).map(|i| if i % 2 == 0 { f64::INFINITY } else { f64::NEG_INFINITY }).collect();
                 let (mut acc, mut vel) = (vec![0.0f64; len], vec![7usize; len]);
-                trajectory_block_on(isa, &refs, &offsets, 90, &mut acc, &mut cost, &mut vel);
+                trajectory_block_on(isa, &cells, &offsets, 90, &mut acc, &mut cost, &mut vel);
                 (
                     acc.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
                     cost.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
