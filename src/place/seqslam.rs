@@ -113,58 +113,122 @@ pub fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, b
 
 /// Contrast enhancement of one query's column `d: [Nr]` along the reference axis
 /// (before the global shift). A window with σ = 0 gives 0.
+///
+/// Each cell's window sums Σd and Σd² are taken in f64 over its window in order (no
+/// running prefix sums: nothing cancels, and the cells are independent, so the unclipped
+/// interior runs as vector code, [`enhance_interior`]); μ and σ² in f64, then
+/// `(d − μ) / σ` in f32, which the result is rounded to anyway (f32 division and square
+/// root run at twice the lanes and several times the rate of f64's). Where σ² is positive
+/// but outside f32's normal range (a window whose values differ by less than ~1e-19, or by
+/// more than ~1e19), the cell is taken in f64.
 pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
     let n = d.len();
     let half = window / 2;
-    // f64 prefix sums: O(Nr) per column whatever the window
-    let mut s1 = vec![0.0f64; n + 1];
-    let mut s2 = vec![0.0f64; n + 1];
-    for (i, &v) in d.iter().enumerate() {
-        s1[i + 1] = s1[i] + v as f64;
-        s2[i + 1] = s2[i] + v as f64 * v as f64;
-    }
-    let cell = |i: usize| {
+    // cell i's window, sums and size
+    let sums = |i: usize| {
         let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
-        let m = (b - a) as f64;
-        let mean = (s1[b] - s1[a]) / m;
-        let var = if m > 1.0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
-        let sd = var.sqrt();
-        if sd > 0.0 {
-            ((d[i] as f64 - mean) / sd) as f32
-        } else {
-            0.0
-        }
+        let (s1, s2) = window_sums(&d[a..b]);
+        (s1, s2, (b - a) as f64)
     };
+    let mut exact = false;
+    let mut edge = |i: usize| {
+        let (s1, s2, m) = sums(i);
+        let (z, flag) = z_score(d[i], s1, s2, m);
+        exact |= flag;
+        z
+    };
+    // the cells whose windows are not clipped all have 2·half + 1 cells
+    let (lo, hi) = (half.min(n), n.saturating_sub(half).max(half.min(n)));
     let mut out: Vec<f32> = Vec::with_capacity(n);
-    // the cells whose window is not clipped all have m = window + 1 (or 2·half + 1): the same
-    // arithmetic as `cell`, written without the clipping so that it vectorises
-    let (lo, hi) = (half, n.saturating_sub(half));
-    if lo >= hi {
-        out.extend((0..n).map(cell));
-        return out;
-    }
-    out.extend((0..lo).map(cell));
+    out.extend((0..lo).map(&mut edge));
     out.resize(hi, 0.0);
-    enhance_interior(d, &s1, &s2, half, &mut out[lo..hi]);
-    out.extend((hi..n).map(cell));
+    let interior = enhance_interior(d, half, &mut out[lo..hi]);
+    out.extend((hi..n).map(&mut edge));
+    if exact || interior {
+        for (i, o) in out.iter_mut().enumerate() {
+            let (s1, s2, m) = sums(i);
+            if z_score(d[i], s1, s2, m).1 {
+                *o = z_exact(d[i], s1, s2, m);
+            }
+        }
+    }
     out
 }
 
+/// Σx and Σx² of `x` in f64, in order.
+#[inline(always)]
+fn window_sums(x: &[f32]) -> (f64, f64) {
+    x.iter().fold((0.0f64, 0.0f64), |(s1, s2), &v| (s1 + v as f64, s2 + v as f64 * v as f64))
+}
+
+/// The enhanced value of `x` in a window of `m` cells with sums `s1`, `s2` (f64), and whether
+/// it needs [`z_exact`] instead: σ² > 0 outside f32's normal range (its f32 square root would
+/// be 0, ∞ or short of bits).
+#[inline(always)]
+fn z_score(x: f32, s1: f64, s2: f64, m: f64) -> (f32, bool) {
+    let (mean, var) = moments(s1, s2, m);
+    let sd = (var as f32).sqrt();
+    let z = ((x as f64 - mean) as f32) / sd;
+    // `&` and `|`, not `&&`: no branches, so the caller's lanes stay one vector
+    let fits = (var >= f32::MIN_POSITIVE as f64) & (var <= f32::MAX as f64);
+    (if sd > 0.0 { z } else { 0.0 }, (var > 0.0) & !fits)
+}
+
+/// [`z_score`]'s value in f64, for the cells it flags.
+fn z_exact(x: f32, s1: f64, s2: f64, m: f64) -> f32 {
+    let (mean, var) = moments(s1, s2, m);
+    ((x as f64 - mean) / var.sqrt()) as f32
+}
+
+/// μ and σ² (the n − 1 divisor; 0 for one cell) of a window of `m` cells from its sums.
+#[inline(always)]
+fn moments(s1: f64, s2: f64, m: f64) -> (f64, f64) {
+    let mean = s1 * (1.0 / m);
+    let var = if m > 1.0 { (s2 - m * mean * mean).max(0.0) * (1.0 / (m - 1.0)) } else { 0.0 };
+    (mean, var)
+}
+
 cpu::simd::multiversion! {
-    /// The cells `half .. half + out.len()` of [`enhance_column`], whose windows are not clipped
-    /// (all `2·half + 1` wide): `cell`'s arithmetic without the clipping, so that it runs as
-    /// vector divisions and square roots (exact in any width: the same bits).
-    fn enhance_interior / enhance_interior_on(d: &[f32], s1: &[f64], s2: &[f64], half: usize, out: &mut [f32]) {
-        let m = (2 * half + 1) as f64;
-        for (j, o) in out.iter_mut().enumerate() {
-            let i = j + half;
-            let (a, b) = (i - half, i + half + 1);
-            let mean = (s1[b] - s1[a]) / m;
-            let var = if half > 0 { ((s2[b] - s2[a]) - m * mean * mean).max(0.0) / (m - 1.0) } else { 0.0 };
-            let sd = var.sqrt();
-            let z = ((d[i] as f64 - mean) / sd) as f32;
-            *o = if sd > 0.0 { z } else { 0.0 };
+    /// The cells `half .. half + out.len()` of [`enhance_column`], whose windows are not
+    /// clipped (all `2·half + 1` wide), eight at a time (each cell's sums in its own lane, in
+    /// the window's order: the scalar bits); true if some cell needs its f64 value.
+    fn enhance_interior / enhance_interior_on(d: &[f32], half: usize, out: &mut [f32]) -> bool {
+        // the sums eight cells at a time in registers, then the chunk's z-scores in one loop
+        // (which the compiler vectorises; written per lane, the selects became branches)
+        const L: usize = 8;
+        const CHUNK: usize = 64;
+        let w = 2 * half + 1;
+        let m = w as f64;
+        let mut bad = 0u32;
+        let (mut s1, mut s2) = ([0.0f64; CHUNK], [0.0f64; CHUNK]);
+        for c0 in (0..out.len()).step_by(CHUNK) {
+            let len = CHUNK.min(out.len() - c0);
+            let whole = len / L * L;
+            for c in (0..whole).step_by(L) {
+                // cell half + c0 + c + l's window starts at c0 + c + l
+                let (mut a1, mut a2) = ([0.0f64; L], [0.0f64; L]);
+                for t in 0..w {
+                    let x = &d[c0 + c + t..][..L];
+                    for l in 0..L {
+                        let v = x[l] as f64;
+                        a1[l] += v;
+                        a2[l] += v * v;
+                    }
+                }
+                s1[c..c + L].copy_from_slice(&a1);
+                s2[c..c + L].copy_from_slice(&a2);
+            }
+            for j in whole..len {
+                (s1[j], s2[j]) = window_sums(&d[c0 + j..][..w]);
+            }
+            let (o, x) = (&mut out[c0..c0 + len], &d[half + c0..][..len]);
+            for j in 0..len {
+                let (z, flag) = z_score(x[j], s1[j], s2[j], m);
+                o[j] = z;
+                bad |= flag as u32;
+            }
         }
+        bad != 0
     }
 }
 
@@ -172,9 +236,12 @@ cpu::simd::multiversion! {
 /// to f64 once for all the velocities (11 × ~2 KiB), stays in L1 while they are summed.
 const STARTS_PER_BLOCK: usize = 256;
 
-/// Starts per register group of [`trajectory_block`]: their sums stay in registers (two
-/// AVX-512 registers of f64) while the ds + 1 columns are added.
-const STARTS_PER_GROUP: usize = 16;
+/// Starts per register group of [`trajectory_block`]: their sums stay in registers (eight
+/// AVX-512 registers of f64) while the ds + 1 columns are added — eight independent chains
+/// of additions, where two (16 starts) waited on each add's latency. Measured on the Xeon
+/// (AVX-512F), one thread, 28 000 references: 302–324 µs a query against 350–399 for 16 and
+/// 335–431 for 32; on its AVX2 path (16 registers) 440–454 µs for 16, 32 and 64 alike.
+const STARTS_PER_GROUP: usize = 64;
 
 cpu::simd::multiversion! {
     /// `acc.len()` starts at velocity `v`: `acc[s] = Σ_k cells[offsets[k] + s]` in f64, column
@@ -250,9 +317,32 @@ cpu::simd::multiversion! {
 /// widened to f64 once, then every velocity sums it ([`trajectory_block`], on the widest
 /// vector path).
 pub fn search(cols: &[&[f32]], p: &Params) -> Found {
+    SCRATCH.with(|s| search_in(cols, p, &mut s.borrow_mut()))
+}
+
+/// [`search`]'s buffers, kept per thread: a query's costs and velocities are 16 bytes a
+/// reference (448 KiB at 28 000), which the allocator would map and fault in afresh for
+/// every query.
+#[derive(Default)]
+struct Scratch {
+    cost: Vec<f64>,
+    vel: Vec<usize>,
+    wide: Vec<f64>,
+    acc: Vec<f64>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
+}
+
+fn search_in(cols: &[&[f32]], p: &Params, s: &mut Scratch) -> Found {
     let nr = cols[0].len();
-    // each start's cheapest cost and its velocity (two arrays, so the update vectorises)
-    let (mut cost, mut vel) = (vec![f64::INFINITY; nr], vec![0usize; nr]);
+    // each start's cheapest cost and its velocity (two arrays, so the update vectorises);
+    // a start's velocity is read only where its cost is finite, so `vel` keeps old values
+    // until then, and the costs are set to ∞ block by block, just before they are summed
+    let (cost, vel) = (&mut s.cost, &mut s.vel);
+    cost.resize(nr, f64::INFINITY);
+    vel.resize(nr, 0);
     let (vmin, vmax) =
         (p.velocities.iter().min().copied().unwrap_or(0), p.velocities.iter().max().copied().unwrap_or(0));
     // column k's stretch for starts s0..s1 begins at its slowest offset, k·vmin/100, past s0
@@ -260,7 +350,8 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     // the widened stretches, one buffer: column k's at k·stride (a stretch is at most the
     // block's starts plus k·(vmax − vmin)/100 cells)
     let stride = STARTS_PER_BLOCK + p.ds * vmax / 100;
-    let mut wide = vec![0.0f64; cols.len() * stride];
+    let wide = &mut s.wide;
+    wide.resize(cols.len() * stride, 0.0);
     // the velocities whose trajectories fit: (v, starts, where each column's cells begin in `wide`)
     let live: Vec<(usize, usize, Vec<usize>)> = p
         .velocities
@@ -269,31 +360,44 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
         .map(|&v| (v, nr - p.ds * v / 100, lo.iter().enumerate().map(|(k, l)| k * stride + k * v / 100 - l).collect()))
         .collect();
     let starts = live.iter().map(|l| l.1).max().unwrap_or(0);
-    let mut acc = vec![0.0f64; STARTS_PER_BLOCK];
+    cost[starts..].fill(f64::INFINITY);
+    let acc = &mut s.acc;
+    acc.resize(STARTS_PER_BLOCK, 0.0);
     for s0 in (0..starts).step_by(STARTS_PER_BLOCK) {
         let s1 = (s0 + STARTS_PER_BLOCK).min(starts);
+        cost[s0..s1].fill(f64::INFINITY);
         for (k, (w, col)) in wide.chunks_exact_mut(stride).zip(cols).enumerate() {
             widen(&col[lo[k] + s0..(k * vmax / 100 + s1).min(nr)], w);
         }
         for (v, valid, offsets) in &live {
             let e = s1.min(*valid);
             if e > s0 {
-                trajectory_block(&wide, offsets, *v, &mut acc[..e - s0], &mut cost[s0..e], &mut vel[s0..e]);
+                trajectory_block(wide, offsets, *v, &mut acc[..e - s0], &mut cost[s0..e], &mut vel[s0..e]);
             }
         }
     }
+    let (cost, vel) = (&cost[..nr], &vel[..nr]);
     // the k cheapest starts by (cost, start), in one pass (starts arrive in order, so a tie
     // goes after the equal costs already kept)
     let k = p.k.max(1);
     let mut top: Vec<(f64, usize, usize)> = Vec::with_capacity(k + 1);
-    for (s, &c) in cost.iter().enumerate() {
-        // `c > worst kept` first: one compare for the common case, the same answer as total_cmp
-        if !c.is_finite() || (top.len() == k && (c > top[k - 1].0 || c.total_cmp(&top[k - 1].0).is_ge())) {
+    for (c0, chunk) in cost.chunks(TOP_CHUNK).enumerate() {
+        // once k are kept, a chunk none of whose costs is ≤ the worst kept changes nothing
+        // (`min_of` skips no finite cost, and a cost equal to the worst goes through the exact
+        // test below, so ties and ±0 are decided there)
+        if top.len() == k && min_of(chunk) > top[k - 1].0 {
             continue;
         }
-        let at = top.partition_point(|t| t.0.total_cmp(&c).is_le());
-        top.insert(at, (c, s, vel[s]));
-        top.truncate(k);
+        for (j, &c) in chunk.iter().enumerate() {
+            // `c > worst kept` first: one compare for the common case, the same answer as total_cmp
+            if !c.is_finite() || (top.len() == k && (c > top[k - 1].0 || c.total_cmp(&top[k - 1].0).is_ge())) {
+                continue;
+            }
+            let s = c0 * TOP_CHUNK + j;
+            let at = top.partition_point(|t| t.0.total_cmp(&c).is_le());
+            top.insert(at, (c, s, vel[s]));
+            top.truncate(k);
+        }
     }
     if top.is_empty() {
         return (Vec::new(), f64::INFINITY);
@@ -304,6 +408,9 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     let second = min_of(&cost[..s0.saturating_sub(half)]).min(min_of(&cost[(s0 + half + 1).min(nr)..]));
     (top, second)
 }
+
+/// Costs per chunk of the top-k pass, which skips a chunk whose smallest cost cannot be kept.
+const TOP_CHUNK: usize = 64;
 
 /// A query's search result: the cheapest starts (cost, start, velocity) and the second-best cost.
 pub type Found = (Vec<(f64, usize, usize)>, f64);
@@ -467,15 +574,10 @@ mod tests {
                 )
             };
             let d = values(len + 10, 9);
-            let (mut s1, mut s2) = (vec![0.0f64; d.len() + 1], vec![0.0f64; d.len() + 1]);
-            for (i, &v) in d.iter().enumerate() {
-                s1[i + 1] = s1[i] + v as f64;
-                s2[i + 1] = s2[i] + v as f64 * v as f64;
-            }
             let run_enhance = |isa: Isa| {
                 let mut out = vec![f32::NAN; len];
-                enhance_interior_on(isa, &d, &s1, &s2, 5, &mut out);
-                bits(&out)
+                let flagged = enhance_interior_on(isa, &d, 5, &mut out);
+                (bits(&out), flagged)
             };
             let (block, enhanced) = (run_block(Isa::Scalar), run_enhance(Isa::Scalar));
             let want: Vec<usize> = (0..len).map(|i| if i % 2 == 0 { 90 } else { 7 }).collect();
