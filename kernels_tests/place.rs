@@ -517,14 +517,15 @@ fn seqslam_matches_the_implementation_before_issue_12() {
 
 /// The enhancement is a z-score, so scaling a column scales nothing: the same values (within
 /// f32 roundings) for a column of means ~1, the same column × 1e-22 (σ² ~1e-45, below f32's
-/// range: those cells are taken in f64) and × 1e15, at lengths below, at and past the
-/// vector kernel's chunks, and for windows 0 (every cell 0), 2 and 10.
+/// normal range) and × 1e20 (σ² ~1e39, above its largest value) — both taken in f64 — and
+/// × 1e15, at lengths below, at and past the vector kernel's chunks, and for windows 0
+/// (every cell 0), 2 and 10.
 #[test]
-fn contrast_enhancement_is_scale_invariant_down_to_subnormal_variances() {
+fn contrast_enhancement_is_scale_invariant_past_f32s_variance_range() {
     for (n, window) in [(7, 10), (11, 10), (75, 10), (203, 2), (64, 0), (300, 10)] {
         let d: Vec<f32> = (0..n).map(|i| 1.0 + ((i * 37 + 11) % 23) as f32 / 23.0).collect();
         let base = seqslam::enhance_column(&d, window);
-        for scale in [1e-22f32, 1e15] {
+        for scale in [1e-22f32, 1e15, 1e20] {
             let scaled: Vec<f32> = d.iter().map(|&v| v * scale).collect();
             let e = seqslam::enhance_column(&scaled, window);
             let c = compare(&widen(&e), &widen(&base), Tol::new(1e-5, 1e-5));

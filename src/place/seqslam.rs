@@ -115,12 +115,12 @@ pub fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, b
 /// (before the global shift). A window with σ = 0 gives 0.
 ///
 /// Each cell's window sums Σd and Σd² are taken in f64 over its window in order (no
-/// running prefix sums: nothing cancels, and the cells are independent, so the unclipped
-/// interior runs as vector code, [`enhance_interior`]); μ and σ² in f64, then
-/// `(d − μ) / σ` in f32, which the result is rounded to anyway (f32 division and square
-/// root run at twice the lanes and several times the rate of f64's). Where σ² is positive
-/// but outside f32's normal range (a window whose values differ by less than ~1e-19, or by
-/// more than ~1e19), the cell is taken in f64.
+/// running prefix sums along the column: the cells are independent, so the unclipped
+/// interior runs as vector code, [`enhance_interior`]; the work is O(window) a cell, fine for
+/// OpenSeqSLAM's R = 10); μ and σ² in f64, then `(d − μ) / σ` in f32, which the result is
+/// rounded to anyway (f32 division and square root run at twice the lanes and several times
+/// the rate of f64's). Where σ² is positive but outside f32's normal range (σ below ~1e-19 or
+/// above ~1e19), the cell is taken in f64.
 pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
     let n = d.len();
     let half = window / 2;
@@ -236,9 +236,10 @@ cpu::simd::multiversion! {
 /// to f64 once for all the velocities (11 × ~2 KiB), stays in L1 while they are summed.
 const STARTS_PER_BLOCK: usize = 256;
 
-/// Starts per register group of [`trajectory_block`]: their sums stay in registers (eight
-/// AVX-512 registers of f64) while the ds + 1 columns are added — eight independent chains
-/// of additions, where two (16 starts) waited on each add's latency. Measured on the Xeon
+/// Starts per register group of [`trajectory_block`]: on AVX-512 their sums stay in eight
+/// registers of f64 while the ds + 1 columns are added — eight independent chains of
+/// additions, where two (16 starts) waited on each add's latency (on AVX2 the 64 sums fill
+/// all 16 registers and partly spill; measured no slower there). Measured on the Xeon
 /// (AVX-512F), one thread, 28 000 references: 302–324 µs a query against 350–399 for 16 and
 /// 335–431 for 32; on its AVX2 path (16 registers) 440–454 µs for 16, 32 and 64 alike.
 const STARTS_PER_GROUP: usize = 64;
@@ -247,7 +248,7 @@ cpu::simd::multiversion! {
     /// `acc.len()` starts at velocity `v`: `acc[s] = Σ_k cells[offsets[k] + s]` in f64, column
     /// by column in order (column k's cells from `offsets[k]`), then each start's `(cost, vel)`
     /// keeps the cheaper of itself and `(acc, v)`. The starts go in groups of
-    /// [`STARTS_PER_GROUP`] whose sums stay in registers over all the columns (one load and one
+    /// [`STARTS_PER_GROUP`] whose sums stay in registers (on AVX-512) over all the columns (one load and one
     /// add per cell).
     fn trajectory_block / trajectory_block_on(
         cells: &[f64],
