@@ -325,38 +325,25 @@ mod simd {
         }
     }
 
-    /// Generates a tile driver over register blocks of at most `$qb × $rb` pairs.
-    macro_rules! tile_fn {
-        ($name:ident, $block:ident, $feature:literal, $qb:literal, $rb:literal, [$($qs:literal),*], [$($rs:literal),*]) => {
-            /// # Safety
-            /// The CPU must have the path's instructions; `q`, `r` hold `nq`, `nr` rows of `dim`.
-            #[target_feature(enable = $feature)]
-            pub(super) unsafe fn $name(q: Rows, r: Rows, dim: usize, nq: usize, nr: usize, out: &mut [f32], ldo: usize) {
-                let chunks = dim / LANES;
-                for i0 in (0..nq).step_by($qb) {
-                    let qb = (nq - i0).min($qb);
-                    for j0 in (0..nr).step_by($rb) {
-                        let rb = (nr - j0).min($rb);
-                        let (qp, rp) = (q.x.as_ptr().add(i0 * dim), r.x.as_ptr().add(j0 * dim));
-                        // every (queries, references) shape a tile's edge can leave
-                        tile_fn!(@dispatch $block, qb, rb, qp, rp, dim, chunks, q, r, (i0, j0), out, ldo, [$($qs),*], [$($rs),*]);
-                    }
+    /// The AVX2 tile: register blocks of 2 × 2 pairs over whole rows (1 × 1, 1 × 2 and 2 × 1
+    /// at the tile's edges).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2; `q`, `r` hold `nq`, `nr` rows of `dim`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn tile_avx2(q: Rows, r: Rows, dim: usize, nq: usize, nr: usize, out: &mut [f32], ldo: usize) {
+        let chunks = dim / LANES;
+        for i0 in (0..nq).step_by(2) {
+            for j0 in (0..nr).step_by(2) {
+                let (qp, rp) = (q.x.as_ptr().add(i0 * dim), r.x.as_ptr().add(j0 * dim));
+                let at = (i0, j0);
+                match ((nq - i0).min(2), (nr - j0).min(2)) {
+                    (1, 1) => store(&block256::<1, 1>(qp, rp, dim, chunks), q, r, dim, at, out, ldo),
+                    (1, _) => store(&block256::<1, 2>(qp, rp, dim, chunks), q, r, dim, at, out, ldo),
+                    (_, 1) => store(&block256::<2, 1>(qp, rp, dim, chunks), q, r, dim, at, out, ldo),
+                    _ => store(&block256::<2, 2>(qp, rp, dim, chunks), q, r, dim, at, out, ldo),
                 }
             }
-        };
-        (@dispatch $block:ident, $qb:ident, $rb:ident, $qp:ident, $rp:ident, $dim:ident, $chunks:ident, $q:ident, $r:ident, $at:expr, $out:ident, $ldo:ident, [$($qs:literal),*], $rss:tt) => {
-            match $qb {
-                $($qs => tile_fn!(@inner $block, $qs, $rb, $qp, $rp, $dim, $chunks, $q, $r, $at, $out, $ldo, $rss),)*
-                _ => unreachable!(),
-            }
-        };
-        (@inner $block:ident, $qn:literal, $rb:ident, $qp:ident, $rp:ident, $dim:ident, $chunks:ident, $q:ident, $r:ident, $at:expr, $out:ident, $ldo:ident, [$($rs:literal),*]) => {
-            match $rb {
-                $($rs => store(&$block::<$qn, $rs>($qp, $rp, $dim, $chunks), $q, $r, $dim, $at, $out, $ldo),)*
-                _ => unreachable!(),
-            }
-        };
+        }
     }
-
-    tile_fn!(tile_avx2, block256, "avx2", 2, 2, [1, 2], [1, 2]);
 }
