@@ -20,21 +20,6 @@ fn wide8(p: &[f32], j: usize) -> [f64; SUM_LANES] {
     v.map(|v| v as f64)
 }
 
-/// The leaky-ReLU gradient at one element: `y > 0 ? dy : slope·dy` (`dy` without activation).
-#[inline(always)]
-fn act_grad(dy: f32, y: f32, slope: Option<f32>) -> f32 {
-    match slope {
-        Some(a) => {
-            if y > 0.0 {
-                dy
-            } else {
-                a * dy
-            }
-        }
-        None => dy,
-    }
-}
-
 multiversion! {
     /// Channel `ch` of `x: [n, c, hw]`, forward: its batch mean and biased variance in f64
     /// (`train`; else the given running ones), then its planes of `out` (one slice per image)
@@ -164,46 +149,88 @@ multiversion! {
         gamma: f32,
         dx: &mut [&mut [f32]],
     ) -> (f64, f64) {
-        let (mean, inv) = saved;
-        let (mean64, inv64) = (mean as f64, inv as f64);
-        let (y, slope) = match act {
-            Some((y, a)) => (y, Some(a)),
-            None => (dy, None),
-        };
-        let at = |i: usize| (i * c + ch) * hw;
-        let (mut s_dy, mut s_dyx) = (Sum8::default(), Sum8::default());
-        for i in 0..dx.len() {
-            let o = at(i);
-            let (xp, dp, yp) = (&x[o..][..hw], &dy[o..][..hw], &y[o..][..hw]);
-            let d8 = |j: usize| -> [f64; SUM_LANES] {
-                let (d, yv): (&[f32; SUM_LANES], &[f32; SUM_LANES]) =
-                    (dp[j..j + SUM_LANES].try_into().expect("eight"), yp[j..j + SUM_LANES].try_into().expect("eight"));
-                std::array::from_fn(|l| act_grad(d[l], yv[l], slope) as f64)
-            };
-            s_dy.add_run(hw, d8, |j| act_grad(dp[j], yp[j], slope) as f64);
+        let at = (c, ch, hw);
+        match act {
+            Some((y, a)) => channel_backward::<true>(x, dy, y, a, at, train, saved, gamma, dx),
+            None => channel_backward::<false>(x, dy, dy, 1.0, at, train, saved, gamma, dx),
+        }
+    }
+}
+
+/// Values of dy' [`channel_backward`] computes at a time (a multiple of [`SUM_LANES`]).
+const BLOCK: usize = 256;
+const _: () = assert!(BLOCK.is_multiple_of(SUM_LANES), "a block's lanes must line up with the plane's");
+
+/// The upstream gradient through the leaky ReLU whose output is `y` when `ACT`
+/// (`y > 0 ? dy : slope·dy`; for slope ≥ 0, `y > 0` exactly when its input is), else `dy`.
+#[inline(always)]
+fn grad<const ACT: bool>(dy: f32, y: f32, slope: f32) -> f32 {
+    if !ACT || y > 0.0 {
+        dy
+    } else {
+        slope * dy
+    }
+}
+
+/// [`backward_channel`] for channel `ch` of `x`, `dy` and `y: [n, c, hw]`, through the
+/// leaky ReLU of `slope` whose output is `y` when `ACT` (else `y` is not read), computed
+/// on the fly in both passes instead of stored.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn channel_backward<const ACT: bool>(
+    x: &[f32],
+    dy: &[f32],
+    y: &[f32],
+    slope: f32,
+    (c, ch, hw): (usize, usize, usize),
+    train: bool,
+    (mean, inv): (f32, f32),
+    gamma: f32,
+    dx: &mut [&mut [f32]],
+) -> (f64, f64) {
+    let mean64 = mean as f64;
+    let at = |i: usize| (i * c + ch) * hw;
+    let (mut s_dy, mut s_dyx) = (Sum8::default(), Sum8::default());
+    // dy' for a block of a plane at a time, as a plain loop (which the compiler vectorizes;
+    // computed lane by lane inside the f64 sums, it stayed scalar), then both sums over it
+    let mut g = [0.0f32; BLOCK];
+    for i in 0..dx.len() {
+        let o = at(i);
+        let (xp, dp, yp) = (&x[o..][..hw], &dy[o..][..hw], &y[o..][..hw]);
+        for start in (0..hw).step_by(BLOCK) {
+            let len = BLOCK.min(hw - start);
+            let (xb, db, yb) = (&xp[start..][..len], &dp[start..][..len], &yp[start..][..len]);
+            for ((g, &d), &y) in g.iter_mut().zip(db).zip(yb) {
+                *g = grad::<ACT>(d, y, slope);
+            }
+            // BLOCK is a multiple of the lane count: only a plane's last block has a tail,
+            // so the lanes get what one run over the plane would give them; one loop per
+            // sum (both in one loop, the compiler left them scalar)
+            let g = &g[..len];
+            s_dy.add_run(len, |j| wide8(g, j), |j| g[j] as f64);
             s_dyx.add_run(
-                hw,
+                len,
                 |j| {
-                    let (d, xv) = (d8(j), wide8(xp, j));
+                    let (d, xv) = (wide8(g, j), wide8(xb, j));
                     std::array::from_fn(|l| d[l] * (xv[l] - mean64))
                 },
-                |j| act_grad(dp[j], yp[j], slope) as f64 * (xp[j] as f64 - mean64),
+                |j| g[j] as f64 * (xb[j] as f64 - mean64),
             );
         }
-        let (sdy, sdyx) = (s_dy.total(), s_dyx.total() * inv64);
-        let m = (dx.len() * hw) as f32;
-        let (mdy, mdyx) = if train { ((sdy as f32) / m, (sdyx as f32) / m) } else { (0.0, 0.0) };
-        let k = gamma * inv;
-        for (i, d) in dx.iter_mut().enumerate() {
-            let o = at(i);
-            let (xp, dp, yp) = (&x[o..][..hw], &dy[o..][..hw], &y[o..][..hw]);
-            for (((d, &xv), &g), &yv) in d.iter_mut().zip(xp).zip(dp).zip(yp) {
-                let xh = (xv - mean) * inv;
-                *d = k * (act_grad(g, yv, slope) - mdy - xh * mdyx);
-            }
-        }
-        (sdy, sdyx)
     }
+    let (sdy, sdyx) = (s_dy.total(), s_dyx.total() * inv as f64);
+    let m = (dx.len() * hw) as f32;
+    let (mdy, mdyx) = if train { ((sdy as f32) / m, (sdyx as f32) / m) } else { (0.0, 0.0) };
+    let k = gamma * inv;
+    for (i, d) in dx.iter_mut().enumerate() {
+        let o = at(i);
+        let (xp, dp, yp) = (&x[o..][..hw], &dy[o..][..hw], &y[o..][..hw]);
+        for (((d, &xv), &g), &yv) in d.iter_mut().zip(xp).zip(dp).zip(yp) {
+            let xh = (xv - mean) * inv;
+            *d = k * (grad::<ACT>(g, yv, slope) - mdy - xh * mdyx);
+        }
+    }
+    (sdy, sdyx)
 }
 
 /// [`backward`] of batch norm followed by leaky ReLU: with `act = Some((y, slope))`, `y` the
@@ -242,10 +269,10 @@ mod tests {
 
     /// Every compiled copy of the per-channel kernels gives the scalar copy's bits (the
     /// `multiversion!` promise), with and without the activation, in train and eval mode,
-    /// at plane sizes below, at and past the eight-lane width.
+    /// at plane sizes below, at and past the eight-lane width and [`BLOCK`].
     #[test]
     fn every_isa_copy_gives_the_same_bits() {
-        for (n, c, hw) in [(1, 1, 1), (3, 2, 7), (2, 3, 8), (5, 2, 37), (4, 1, 64)] {
+        for (n, c, hw) in [(1, 1, 1), (3, 2, 7), (2, 3, 8), (5, 2, 37), (4, 1, 64), (2, 2, 300), (1, 1, 2 * BLOCK)] {
             let fill = |seed: usize| -> Vec<f32> {
                 (0..n * c * hw).map(|i| ((i * 7919 + seed * 131) % 211) as f32 / 37.0 - 2.5).collect()
             };
@@ -280,6 +307,45 @@ mod tests {
                             isa.name()
                         );
                     }
+                }
+            }
+        }
+    }
+
+    /// The backward's sums, taken a [`BLOCK`] of dy' at a time, are the bits of one
+    /// [`Sum8::add_run`] over each whole plane (the order the lanes are defined by): at plane
+    /// sizes below, at and past a block, with a tail in the last block or none.
+    #[test]
+    fn blocked_sums_are_one_run_over_each_plane() {
+        for (n, c, hw) in [(3, 2, 7), (2, 3, BLOCK), (2, 2, BLOCK + 44), (1, 2, 3 * BLOCK + 5)] {
+            let fill = |seed: usize| -> Vec<f32> {
+                (0..n * c * hw).map(|i| ((i * 7919 + seed * 131) % 211) as f32 / 37.0 - 2.5).collect()
+            };
+            let (x, dy, y) = (fill(1), fill(2), fill(3));
+            for slope in [None, Some(0.2f32)] {
+                let act = slope.map(|a| (&y[..], a));
+                let mut dx = vec![0.0f32; x.len()];
+                for (ch, mut d) in planes_by_channel(&mut dx, c, hw).into_iter().enumerate() {
+                    let mean = 0.1 * ch as f32;
+                    let got = backward_channel_on(Isa::Scalar, &x, &dy, act, c, ch, hw, true, (mean, 0.7), 0.9, &mut d);
+                    let g = |v: f32, yv: f32| match slope {
+                        Some(a) if yv <= 0.0 => a * v,
+                        _ => v,
+                    };
+                    let (mut s_dy, mut s_dyx) = (Sum8::default(), Sum8::default());
+                    for i in 0..n {
+                        let o = (i * c + ch) * hw;
+                        let (xp, dp, yp) = (&x[o..][..hw], &dy[o..][..hw], &y[o..][..hw]);
+                        let lane = |j: usize| g(dp[j], yp[j]) as f64;
+                        s_dy.add_run(hw, |j| std::array::from_fn(|l| lane(j + l)), lane);
+                        let term = |j: usize| lane(j) * (xp[j] as f64 - mean as f64);
+                        s_dyx.add_run(hw, |j| std::array::from_fn(|l| term(j + l)), term);
+                    }
+                    let want = (s_dy.total(), s_dyx.total() * 0.7f32 as f64);
+                    assert!(
+                        got.0.to_bits() == want.0.to_bits() && got.1.to_bits() == want.1.to_bits(),
+                        "[{n}, {c}, {hw}] channel {ch} slope {slope:?}: sums {got:?}, one run per plane {want:?}"
+                    );
                 }
             }
         }
