@@ -125,10 +125,18 @@ fn check_run(run: &Value, backend: &str) {
         assert!(["AVX-512F", "AVX2+FMA", "scalar"].contains(&c["sgemm_isa"].as_str().unwrap()), "{c}");
         let best = positive(&c["sgemm_gflops"], "cpu.sgemm_gflops");
         positive(&c["step_fraction_of_sgemm"], "cpu.step_fraction_of_sgemm");
-        // the reference is the better of the sgemm runs before the step and after the kernels
-        let runs: Vec<f64> = c["sgemm_runs_gflops"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        // the reference is the run's best sgemm reading: before the step, after the kernels,
+        // and beside each paired step; the step's fraction is of that
+        let nums = |v: &Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect() };
+        let runs = nums(&c["sgemm_runs_gflops"]);
         assert_eq!(runs.len(), 2, "{c}");
-        assert!(runs.iter().all(|&g| g > 0.0) && runs.iter().cloned().fold(0.0, f64::max) == best, "{c}");
+        let paired = nums(&t["paired"]["sgemm_gflops"]);
+        assert!(!paired.is_empty(), "{}", t["paired"]);
+        let readings: Vec<f64> = runs.iter().chain(&paired).copied().collect();
+        assert!(readings.iter().all(|&g| g > 0.0) && readings.iter().cloned().fold(0.0, f64::max) == best, "{c}");
+        let fraction = c["step_fraction_of_sgemm"].as_f64().unwrap();
+        let effective = t["effective_gflops"].as_f64().unwrap();
+        assert!((fraction - effective / best).abs() <= 1e-12, "{c}");
         // every FLOP the step counts goes through the metered sgemm
         let g = &t["gemm"];
         let share = positive(&g["thread_share"], "train_step.gemm.thread_share");

@@ -119,8 +119,11 @@ pub struct CpuInfo {
     pub threads: usize,
     /// The sgemm path the run used (`AVX-512F`, `AVX2+FMA`, `scalar`).
     pub sgemm_isa: String,
-    /// sgemm 1024³ GFLOP/s on that path, all threads: the best of `sgemm_runs_gflops`
-    /// (the `sgemm` kernel row), the reference the step is held against.
+    /// sgemm 1024³ GFLOP/s on that path, all threads: the best reading of the run —
+    /// `sgemm_runs_gflops` (the better of them is the `sgemm` kernel row) and the paired
+    /// steps' neighbours (`train_step.paired`) — the reference the step is held against.
+    /// On a machine whose speed drifts, a reading from a fast moment makes the fractions
+    /// lower, never higher.
     pub sgemm_gflops: f64,
     /// The same measured before the training step and after the kernels: on a shared
     /// machine one figure alone can catch a slow moment.
@@ -196,7 +199,8 @@ pub fn run(cfg: &BenchConfig, backend: Backend, progress: &mut dyn FnMut(&str)) 
         let sgemm_runs_gflops: Vec<f64> = runs.iter().map(|k| k.gflops.unwrap_or(0.0)).collect();
         let active = runs.into_iter().max_by(|a, b| a.gflops.unwrap_or(0.0).total_cmp(&b.gflops.unwrap_or(0.0)));
         let active = active.expect("at least the run after the kernels");
-        let sgemm_gflops = active.gflops.unwrap_or(0.0);
+        let paired = m.train_step.paired.as_ref().map(|p| p.sgemm_gflops.as_slice()).unwrap_or_default();
+        let sgemm_gflops = paired.iter().fold(active.gflops.unwrap_or(0.0), |a, &b| a.max(b));
         let threads = rayon::current_num_threads();
         let mut sgemm_by_isa = Vec::new();
         for isa in Isa::available().into_iter().filter(|&i| i != Isa::Scalar) {
@@ -303,13 +307,14 @@ impl Run {
             let paths: Vec<String> = c.sgemm_by_isa.iter().map(|r| format!("{} {:.1}", r.isa, r.gflops)).collect();
             let _ = writeln!(
                 s,
-                "cpu: {}, {} threads; sgemm 1024^3 on the {} path {:.1} GFLOP/s (best of {}; paths: {}); \
-                 the step runs at {:.0}% of it",
+                "cpu: {}, {} threads; sgemm 1024^3 on the {} path {:.1} GFLOP/s (the run's best reading: \
+                 {} before and after{}; paths: {}); the step runs at {:.0}% of it",
                 c.model.as_deref().unwrap_or("unknown model"),
                 c.threads,
                 c.sgemm_isa,
                 c.sgemm_gflops,
                 c.sgemm_runs_gflops.iter().map(|g| format!("{g:.1}")).collect::<Vec<_>>().join(" and "),
+                if t.paired.is_some() { ", or one of the paired readings below" } else { "" },
                 paths.join(", "),
                 100.0 * c.step_fraction_of_sgemm
             );
