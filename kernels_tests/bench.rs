@@ -194,10 +194,27 @@ fn check_run(run: &Value, backend: &str) {
         let mut sorted = fractions.clone();
         sorted.sort_by(f64::total_cmp);
         assert_eq!(p["median_fraction"].as_f64().unwrap(), sorted[REPS / 2], "{p}");
+        // the conv passes between the GEMMs: each metered, distinct, a fraction of the
+        // threads' time; every conv forward unrolls its input and every weight gradient too
+        let passes = t["passes"].as_array().unwrap();
+        let names: Vec<&str> = passes.iter().map(|r| r["pass"].as_str().unwrap()).collect();
+        let distinct: HashSet<&str> = names.iter().copied().collect();
+        assert_eq!(distinct.len(), names.len(), "a pass listed twice: {names:?}");
+        for name in ["im2col", "im2row"] {
+            assert!(distinct.contains(name), "no {name} among the passes {names:?}");
+        }
+        assert!(distinct.contains("col2im") || distinct.contains("row2im"), "no input gradient pass: {names:?}");
+        for r in passes {
+            let share = f(r, "share");
+            assert!(f(r, "calls_per_step") > 0.0 && share > 0.0 && share <= 1.0, "{r}");
+            let back = share * t["profiled_seconds_per_step"].as_f64().unwrap() * 1e3 * t["threads"].as_f64().unwrap();
+            assert!((back - f(r, "thread_ms_per_step")).abs() <= 1e-6 * back, "{r}");
+        }
     } else {
         assert!(run["cpu"].is_null(), "a GPU run has no cpu object");
         assert!(t["gemm"].is_null(), "a GPU run has no sgemm meter: {t}");
         assert!(t["paired"].is_null(), "a GPU run has no paired sgemm: {t}");
+        assert_eq!(t["passes"].as_array().map(Vec::len), Some(0), "a GPU run has no CPU conv passes: {t}");
     }
 
     let m = &run["memory"];

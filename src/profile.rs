@@ -14,7 +14,9 @@
 //! Apart from the ops, every CPU sgemm call is metered ([`gemm_scope`]): its thread time
 //! and FLOPs, whichever op ran it, so a report can say how much of the step is GEMM and at
 //! what rate (the step's effective rate is the product of the two), and shape by shape
-//! ([`last_gemm_shapes`]) which calls fall short of the reference's rate.
+//! ([`last_gemm_shapes`]) which calls fall short of the reference's rate. The conv ops'
+//! passes between their GEMMs (im2col, col2im, the layout copies, …) are metered the same
+//! way ([`pass_scope`], [`last_passes`]): the thread time of what is neither GEMM nor idle.
 
 use crate::tensor::Backend;
 use serde::Serialize;
@@ -28,6 +30,8 @@ static TOTALS: Mutex<Vec<OpTotal>> = Mutex::new(Vec::new());
 static LAST_GEMM: Mutex<GemmTotal> = Mutex::new(GemmTotal::ZERO);
 static GEMM_SHAPES: Mutex<Vec<GemmShapeTotal>> = Mutex::new(Vec::new());
 static LAST_GEMM_SHAPES: Mutex<Vec<GemmShapeTotal>> = Mutex::new(Vec::new());
+static PASSES: Mutex<Vec<PassTotal>> = Mutex::new(Vec::new());
+static LAST_PASSES: Mutex<Vec<PassTotal>> = Mutex::new(Vec::new());
 
 thread_local! {
     static DEPTH: Cell<usize> = const { Cell::new(0) };
@@ -149,6 +153,50 @@ pub fn last_gemm_shapes() -> Vec<GemmShapeTotal> {
     LAST_GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()).clone()
 }
 
+/// The recorded calls of one named pass of the CPU conv ops (`im2col`, `col2im`, …).
+#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+pub struct PassTotal {
+    /// The pass, as `cpu::conv` names it.
+    pub pass: &'static str,
+    /// Wall seconds of each call times the threads it was given, summed.
+    pub thread_seconds: f64,
+    /// Calls.
+    pub calls: u64,
+}
+
+/// An open pass (see [`pass_scope`]); it records when dropped.
+pub struct PassScope {
+    start: Option<(Instant, &'static str, usize)>,
+}
+
+/// Opens a scope for one call of the CPU pass `pass` given `threads` threads (1 inside a
+/// group that already has its thread, else the pool's); counted in [`last_passes`] when
+/// recording is on, else free but for one atomic load.
+pub fn pass_scope(pass: &'static str, threads: usize) -> PassScope {
+    PassScope { start: RECORDING.load(Ordering::Relaxed).then(|| (Instant::now(), pass, threads)) }
+}
+
+impl Drop for PassScope {
+    fn drop(&mut self) {
+        let Some((start, pass, threads)) = self.start else { return };
+        let s = start.elapsed().as_secs_f64() * threads.max(1) as f64;
+        let mut passes = PASSES.lock().unwrap_or_else(|e| e.into_inner());
+        match passes.iter_mut().find(|t| t.pass == pass) {
+            Some(t) => {
+                t.thread_seconds += s;
+                t.calls += 1;
+            }
+            None => passes.push(PassTotal { pass, thread_seconds: s, calls: 1 }),
+        }
+    }
+}
+
+/// The CPU conv passes of the last [`record`], the most thread time first (empty before
+/// the first, and on the GPU).
+pub fn last_passes() -> Vec<PassTotal> {
+    LAST_PASSES.lock().unwrap_or_else(|e| e.into_inner()).clone()
+}
+
 /// An open scope; it records when dropped.
 pub struct Scope {
     op: &'static str,
@@ -225,14 +273,19 @@ impl Drop for Scope {
 }
 
 /// Runs `f` with recording on and returns its result and the ops' totals, slowest first;
-/// the sgemm calls' totals are kept for [`last_gemm_total`] and [`last_gemm_shapes`].
+/// the sgemm calls' totals are kept for [`last_gemm_total`] and [`last_gemm_shapes`], the
+/// conv passes' for [`last_passes`].
 /// Recording is process-wide: other threads' ops during `f` are counted too.
 pub fn record<T>(f: impl FnOnce() -> T) -> (T, Vec<OpTotal>) {
     TOTALS.lock().unwrap_or_else(|e| e.into_inner()).clear();
     GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    PASSES.lock().unwrap_or_else(|e| e.into_inner()).clear();
     RECORDING.store(true, Ordering::SeqCst);
     let out = f();
     RECORDING.store(false, Ordering::SeqCst);
+    let mut passes = std::mem::take(&mut *PASSES.lock().unwrap_or_else(|e| e.into_inner()));
+    passes.sort_by(|a, b| b.thread_seconds.total_cmp(&a.thread_seconds));
+    *LAST_PASSES.lock().unwrap_or_else(|e| e.into_inner()) = passes;
     let mut shapes = std::mem::take(&mut *GEMM_SHAPES.lock().unwrap_or_else(|e| e.into_inner()));
     shapes.sort_by(|a, b| b.thread_seconds.total_cmp(&a.thread_seconds));
     *LAST_GEMM.lock().unwrap_or_else(|e| e.into_inner()) = shapes.iter().fold(GemmTotal::ZERO, |g, t| GemmTotal {

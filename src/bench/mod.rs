@@ -380,6 +380,22 @@ impl Run {
                         100.0 * r.gflops_per_thread / per_thread
                     );
                 }
+                if !t.passes.is_empty() {
+                    let list: Vec<String> = t
+                        .passes
+                        .iter()
+                        .map(|p| format!("{} {:.1} ms ({:.1}%)", p.pass, p.thread_ms_per_step, 100.0 * p.share))
+                        .collect();
+                    let copies: f64 = t.passes.iter().map(|p| p.share).sum();
+                    let _ = writeln!(
+                        s,
+                        "conv passes between the GEMMs (thread ms/step, share of the threads' time): {}; \
+                         {:.0}% in all, so GEMM + passes {:.0}% (the rest: the other ops, the tape, idle threads)",
+                        list.join(", "),
+                        100.0 * copies,
+                        100.0 * (copies + g.thread_share)
+                    );
+                }
             }
         }
         let _ = writeln!(

@@ -50,6 +50,9 @@ pub struct TrainStep {
     pub threads: usize,
     /// The sgemm calls inside the profiled steps (CPU runs; `None` on the GPU).
     pub gemm: Option<GemmShare>,
+    /// The conv ops' passes between their GEMMs in the profiled steps, the most thread time
+    /// first (CPU runs; empty on the GPU): with `gemm`, where the threads' time goes.
+    pub passes: Vec<PassShare>,
     /// CPU runs: `reps` more steps, each held against the sgemm reference timed right after
     /// it, so that both see the machine in the same state (`None` on the GPU).
     pub paired: Option<Paired>,
@@ -138,6 +141,39 @@ impl GemmShare {
                 })
                 .collect(),
         })
+    }
+}
+
+/// One pass of the CPU conv ops (`im2col`, `col2im`, `im2row`, `row2im`, the layout copies
+/// around the grouped GEMMs, the weight gradient's partial sums, the bias) in the profiled
+/// steps.
+#[derive(Clone, Debug, Serialize)]
+pub struct PassShare {
+    /// The pass, as `cpu::conv` names it.
+    pub pass: String,
+    /// Calls per step.
+    pub calls_per_step: f64,
+    /// Thread milliseconds per step (each call's wall time × the threads it was given).
+    pub thread_ms_per_step: f64,
+    /// That over the profiled steps' thread time (wall × threads), as `GemmShare::thread_share`.
+    pub share: f64,
+}
+
+impl PassShare {
+    /// The passes of `steps` profiled steps that took `seconds` on `threads`.
+    pub fn of(passes: &[crate::profile::PassTotal], steps: usize, seconds: f64, threads: usize) -> Vec<PassShare> {
+        let per_step = 1.0 / steps.max(1) as f64;
+        let thread_seconds = seconds * threads.max(1) as f64;
+        passes
+            .iter()
+            .filter(|_| thread_seconds > 0.0)
+            .map(|t| PassShare {
+                pass: t.pass.to_string(),
+                calls_per_step: t.calls as f64 * per_step,
+                thread_ms_per_step: t.thread_seconds * per_step * 1e3,
+                share: t.thread_seconds / thread_seconds,
+            })
+            .collect()
     }
 }
 
@@ -302,6 +338,7 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
             )
         })
         .flatten();
+    let passes = PassShare::of(&crate::profile::last_passes(), reps, profiled, rayon::current_num_threads());
     let gflop_per_step = totals.iter().map(|t| t.flops).sum::<f64>() / reps.max(1) as f64 / 1e9;
     let pool = memory::gpu_pool(backend);
     let mut mem = Memory {
@@ -374,6 +411,7 @@ pub fn train_and_infer(cfg: &BenchConfig, backend: Backend, progress: &mut dyn F
             profiled_cpu_use: profiled_cpu.filter(|_| profiled > 0.0).map(|c| c / profiled),
             threads: rayon::current_num_threads(),
             gemm,
+            passes,
             paired,
         },
         inference: Inference { batch, ms_per_image: s * 1e3 / batch as f64 },

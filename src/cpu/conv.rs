@@ -15,14 +15,37 @@
 //! zero-filled allocation per call. Where the out-side rows are no wider than a kernel row
 //! (the 4×4 → 8×8 layers), the input gradient forms its unrolled matrix as rows and adds
 //! them back window by window ([`row2im`]): the GEMM runs faster in that layout and
-//! col2im's runs would be as short.
+//! col2im's runs would be as short. Each of these passes is metered for `loopgan bench`'s
+//! breakdown ([`pass`]), as every sgemm call is.
 
 use super::gemm::{sgemm, Mat};
 use super::pool;
 use super::simd::multiversion;
+use crate::profile;
 use crate::shape::ConvGeom;
 use rayon::prelude::*;
+use std::cell::Cell;
 use std::ops::{Deref, DerefMut};
+
+thread_local! {
+    /// Threads the running group was given ([`for_groups`]; 0 outside a group).
+    static GROUP_THREADS: Cell<usize> = const { Cell::new(0) };
+}
+
+/// Meters one call of the pass `name` for `loopgan bench` ([`profile::pass_scope`]): its
+/// wall time × the threads its group was given (all of the pool's outside a group).
+fn pass(name: &'static str) -> profile::PassScope {
+    let t = GROUP_THREADS.with(Cell::get);
+    profile::pass_scope(name, if t == 0 { rayon::current_num_threads() } else { t })
+}
+
+/// Runs `f` with [`GROUP_THREADS`] set to `threads`.
+fn in_group<T>(threads: usize, f: impl FnOnce() -> T) -> T {
+    let was = GROUP_THREADS.with(|t| t.replace(threads));
+    let out = f();
+    GROUP_THREADS.with(|t| t.set(was));
+    out
+}
 
 /// Columns per GEMM the group size aims for: enough for the gemm crate to run at speed,
 /// few enough that a group's im2col buffer stays near the caches.
@@ -77,9 +100,11 @@ fn for_groups(size: usize, out: &mut [f32], per_image: usize, f: impl Fn(usize, 
     let threads = rayon::current_num_threads();
     let chunk = size * per_image;
     if out.len().div_ceil(chunk.max(1)) >= threads {
-        out.par_chunks_mut(chunk).enumerate().for_each(|(i, o)| f(i * size, o.len() / per_image, o, 1));
+        out.par_chunks_mut(chunk).enumerate().for_each(|(i, o)| in_group(1, || f(i * size, o.len() / per_image, o, 1)));
     } else {
-        out.chunks_mut(chunk).enumerate().for_each(|(i, o)| f(i * size, o.len() / per_image, o, threads));
+        out.chunks_mut(chunk)
+            .enumerate()
+            .for_each(|(i, o)| in_group(threads, || f(i * size, o.len() / per_image, o, threads)));
     }
 }
 
@@ -202,6 +227,7 @@ multiversion! {
 /// Unrolls images `[count, c_in, h, w]` into `col: [c_in·kh·kw, count·ho·wo]` (zeros at
 /// padding); image j fills columns `j·ho·wo ..`.
 fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
+    let _p = pass("im2col");
     let (p, plane, ph) = (g.ho * g.wo, g.h * g.w, Phases::of(g));
     let mut split;
     let phases: &[f32] = if ph.s == 1 {
@@ -222,6 +248,7 @@ fn im2col(g: &ConvGeom, images: &[f32], count: usize, col: &mut [f32]) {
 /// filled pixel by pixel or input row by input row, whichever measured faster for the
 /// channel count ([`BY_PIXEL_FROM`]).
 fn im2row(g: &ConvGeom, images: &[f32], count: usize, rows: &mut [f32]) {
+    let _p = pass("im2row");
     im2row_in(g, images, count, rows, g.c_in >= BY_PIXEL_FROM)
 }
 
@@ -350,6 +377,7 @@ multiversion! {
 /// Adds `col: [c_in·kh·kw, count·ho·wo]` back into images `[count, c_in, h, w]` (the
 /// adjoint of [`im2col`]; `images` is overwritten), one channel of one image per task.
 fn col2im(g: &ConvGeom, col: &[f32], count: usize, images: &mut [f32]) {
+    let _p = pass("col2im");
     let (plane, ph, cols) = (g.h * g.w, Phases::of(g), count * g.ho * g.wo);
     images.par_chunks_mut(plane).enumerate().for_each(|(i, dst)| {
         let (j, ci) = (i / g.c_in, i % g.c_in);
@@ -438,6 +466,7 @@ multiversion! {
 /// Adds `rows: [count·ho·wo, c_in·kh·kw]` (the transpose of [`col2im`]'s matrix) back into
 /// images `[count, c_in, h, w]` (overwritten), one channel of one image per task.
 fn row2im(g: &ConvGeom, rows: &[f32], count: usize, images: &mut [f32]) {
+    let _p = pass("row2im");
     debug_assert_eq!(rows.len(), count * g.ho * g.wo * g.k());
     images.par_chunks_mut(g.h * g.w).enumerate().for_each(|(i, dst)| {
         row2im_plane(g, rows, i / g.c_in, i % g.c_in, dst);
@@ -446,6 +475,7 @@ fn row2im(g: &ConvGeom, rows: &[f32], count: usize, images: &mut [f32]) {
 
 /// `[count, c, p]` → `[c, count·p]` (image j's plane of channel c at columns `j·p ..`).
 fn to_channel_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]) {
+    let _p = pass("to_channel_major");
     out.par_chunks_mut(count * p).enumerate().for_each(|(ch, row)| {
         for (j, dst) in row.chunks_mut(p).enumerate() {
             dst.copy_from_slice(&x[(j * c + ch) * p..][..p]);
@@ -467,6 +497,7 @@ fn channel_major<'a>(x: &'a [f32], count: usize, c: usize, p: usize, buf: &'a mu
 
 /// `[c, count·p]` → `[count, c, p]`, the inverse of [`to_channel_major`].
 fn to_image_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]) {
+    let _p = pass("to_image_major");
     out.par_chunks_mut(c * p).enumerate().for_each(|(j, img)| {
         for (ch, dst) in img.chunks_mut(p).enumerate() {
             dst.copy_from_slice(&x[ch * count * p + j * p..][..p]);
@@ -476,6 +507,7 @@ fn to_image_major(x: &[f32], count: usize, c: usize, p: usize, out: &mut [f32]) 
 
 /// Adds `bias[c]` to every `[.., c, plane]` of `x: [n, c, plane]`.
 fn add_bias(x: &mut [f32], bias: &[f32], plane: usize) {
+    let _p = pass("add_bias");
     let c = bias.len();
     x.par_chunks_mut(plane).enumerate().for_each(|(i, p)| {
         let b = bias[i % c];
@@ -563,7 +595,8 @@ pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
         let y = channel_major(&out[start * g.c_out * p..][..count * g.c_out * p], count, g.c_out, p, &mut buf);
         sgemm((g.c_out, k, cols), Mat::n(y), Mat::n(&rows), dw, false, threads);
     });
-    // the groups' partial sums are added in order, whatever ran them
+    // the groups' partial sums are added in order, whatever ran them, on this thread
+    let _p = profile::pass_scope("partial_sums", 1);
     let (total, rest) = partials.split_at_mut(dw_len);
     for part in rest.chunks(dw_len) {
         total.iter_mut().zip(part).for_each(|(t, v)| *t += v);
