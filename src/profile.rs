@@ -169,11 +169,11 @@ pub struct PassScope {
     start: Option<(Instant, &'static str, usize)>,
 }
 
-/// Opens a scope for one call of the CPU pass `pass` given `threads` threads (1 inside a
+/// Opens a scope for one call of the CPU pass `pass` given `threads()` threads (1 inside a
 /// group that already has its thread, else the pool's); counted in [`last_passes`] when
-/// recording is on, else free but for one atomic load.
-pub fn pass_scope(pass: &'static str, threads: usize) -> PassScope {
-    PassScope { start: RECORDING.load(Ordering::Relaxed).then(|| (Instant::now(), pass, threads)) }
+/// recording is on, else free but for one atomic load (`threads` is not called).
+pub fn pass_scope(pass: &'static str, threads: impl FnOnce() -> usize) -> PassScope {
+    PassScope { start: RECORDING.load(Ordering::Relaxed).then(|| (Instant::now(), pass, threads())) }
 }
 
 impl Drop for PassScope {

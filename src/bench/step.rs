@@ -164,9 +164,11 @@ impl PassShare {
     pub fn of(passes: &[crate::profile::PassTotal], steps: usize, seconds: f64, threads: usize) -> Vec<PassShare> {
         let per_step = 1.0 / steps.max(1) as f64;
         let thread_seconds = seconds * threads.max(1) as f64;
+        if thread_seconds <= 0.0 {
+            return Vec::new();
+        }
         passes
             .iter()
-            .filter(|_| thread_seconds > 0.0)
             .map(|t| PassShare {
                 pass: t.pass.to_string(),
                 calls_per_step: t.calls as f64 * per_step,

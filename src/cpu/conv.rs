@@ -35,8 +35,10 @@ thread_local! {
 /// Meters one call of the pass `name` for `loopgan bench` ([`profile::pass_scope`]): its
 /// wall time × the threads its group was given (all of the pool's outside a group).
 fn pass(name: &'static str) -> profile::PassScope {
-    let t = GROUP_THREADS.with(Cell::get);
-    profile::pass_scope(name, if t == 0 { rayon::current_num_threads() } else { t })
+    profile::pass_scope(name, || match GROUP_THREADS.with(Cell::get) {
+        0 => rayon::current_num_threads(),
+        t => t,
+    })
 }
 
 /// Runs `f` with [`GROUP_THREADS`] set to `threads`.
@@ -596,7 +598,7 @@ pub fn backward_filter(g: &ConvGeom, image: &[f32], out: &[f32]) -> Vec<f32> {
         sgemm((g.c_out, k, cols), Mat::n(y), Mat::n(&rows), dw, false, threads);
     });
     // the groups' partial sums are added in order, whatever ran them, on this thread
-    let _p = profile::pass_scope("partial_sums", 1);
+    let _p = profile::pass_scope("partial_sums", || 1);
     let (total, rest) = partials.split_at_mut(dw_len);
     for part in rest.chunks(dw_len) {
         total.iter_mut().zip(part).for_each(|(t, v)| *t += v);
