@@ -311,3 +311,120 @@ fn sgd_steps_by_the_gradient() {
     opt.step().unwrap();
     assert_eq!(p.borrow().value.to_vec().unwrap(), vec![0.875, 2.5]);
 }
+
+/// What one run of [`forked_net`] produced: the loss, every parameter's and kept leaf's
+/// gradient, the running statistics, and the forks that ran at once.
+#[derive(Debug, PartialEq)]
+struct ForkRun {
+    loss: Vec<f32>,
+    outputs: Vec<Vec<f32>>,
+    grads: Vec<Vec<f32>>,
+    running: Vec<Vec<f32>>,
+    forks: usize,
+}
+
+/// Two branches that share the input `x` and the parameter `ws` (each reads both, so
+/// their gradients are sums across the branches), the left one with batch norm in
+/// training mode, a kept leaf and a fork of its own; then a loss that reads `x` again.
+/// `fork` records the branches with [`Tape::fork`], else one after the other.
+fn forked_net(fork: bool) -> ForkRun {
+    let cpu = Backend::Cpu;
+    let t = |shape: &[usize], seed: u64, scale: f32| {
+        Tensor::new(shape, rand_vec(seed, shape.iter().product(), scale), cpu).unwrap()
+    };
+    let (wl, wr, ws) = (
+        Param::new("wl", t(&[4, 3, 4, 4], 1, 0.3)),
+        Param::new("wr", t(&[4, 3, 4, 4], 2, 0.3)),
+        Param::new("ws", t(&[4, 3, 4, 4], 3, 0.3)),
+    );
+    let gamma = Param::new("gamma", Tensor::new(&[4], vec![1.1, 0.9, 1.2, 0.8], cpu).unwrap());
+    let beta = Param::new("beta", t(&[4], 4, 0.2));
+    let (mut rm, mut rv) = (Tensor::zeros(&[4], cpu).unwrap(), Tensor::new(&[4], vec![1.0; 4], cpu).unwrap());
+    let mut tape = Tape::new(cpu);
+    let x = tape.input_with_grad(t(&[3, 3, 10, 10], 5, 1.0));
+    let mut kept = None;
+    let mut left = |tp: &mut Tape| {
+        let (w, s, g, b) = (tp.param(&wl), tp.param(&ws), tp.param(&gamma), tp.param(&beta));
+        let h = tp.conv2d(x, w, None, Conv2d::new(2, 1))?;
+        let h = tp.batch_norm2d_act(h, g, b, &mut rm, &mut rv, BN, Mode::Train, 0.2)?;
+        let (u, v) = tp.fork(|tp| tp.tanh(h), |tp| tp.sigmoid(h))?;
+        let h = tp.add(u, v)?;
+        let y = tp.conv_transpose2d(h, s, None, ConvTranspose2d::new(2, 1, 0))?;
+        let c = tp.input_with_grad(t(&[3, 3, 10, 10], 6, 0.5));
+        kept = Some(c);
+        tp.mse(y, c)
+    };
+    let right = |tp: &mut Tape| {
+        let (w, s) = (tp.param(&wr), tp.param(&ws));
+        let h = tp.conv2d(x, w, None, Conv2d::new(2, 1))?;
+        let h = tp.leaky_relu(h, 0.2)?;
+        let y = tp.conv_transpose2d(h, s, None, ConvTranspose2d::new(2, 1, 0))?;
+        let y = tp.add(y, x)?;
+        tp.mean(y)
+    };
+    let (l, r) = if fork {
+        tape.fork(left, right).unwrap()
+    } else {
+        let l = left(&mut tape).unwrap();
+        (l, right(&mut tape).unwrap())
+    };
+    let s = tape.add(l, r).unwrap();
+    let m = tape.mean(x).unwrap();
+    let loss = tape.add(s, m).unwrap();
+    tape.backward(loss).unwrap();
+    let v = |t: &Tensor| t.to_vec().unwrap();
+    let mut grads: Vec<Vec<f32>> =
+        [&wl, &wr, &ws, &gamma, &beta].iter().map(|p| v(p.borrow().grad.as_ref().unwrap())).collect();
+    grads.push(v(tape.grad(x).unwrap()));
+    grads.push(v(tape.grad(kept.unwrap()).unwrap()));
+    let run = ForkRun {
+        loss: v(&tape.value(loss)),
+        outputs: vec![v(&tape.value(l)), v(&tape.value(r))],
+        grads,
+        running: vec![v(&rm), v(&rv)],
+        forks: tape.forks(),
+    };
+    run
+}
+
+#[test]
+fn a_fork_records_and_differentiates_as_one_branch_after_the_other() {
+    common::poison_pool();
+    let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    // the reference: one thread, every fork one branch after the other
+    let plain = one.install(|| forked_net(false));
+    assert_eq!(plain.forks, 0);
+    // on two threads the outer fork runs at once, the one inside its branch in order
+    let forked = two.install(|| forked_net(true));
+    assert_eq!(forked.forks, 1);
+    // the same bits: every op's result is independent of its threads, the sums keep their order
+    assert_eq!(ForkRun { forks: 0, ..forked }, plain);
+    // unforked on two threads, the inner fork runs at once instead
+    let inner = two.install(|| forked_net(false));
+    assert_eq!(inner.forks, 1);
+    assert_eq!(ForkRun { forks: 0, ..inner }, plain);
+    // on one thread a fork runs its branches in order
+    assert_eq!(one.install(|| forked_net(true)), plain);
+}
+
+#[test]
+fn backward_inside_a_fork_branch_is_refused() {
+    common::poison_pool();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    pool.install(|| {
+        let mut tape = Tape::new(Backend::Cpu);
+        let x = tape.input(Tensor::from_vec(&[2], vec![1.0, 2.0]).unwrap());
+        let err = tape
+            .fork(
+                |t| {
+                    let s = t.sum(x)?;
+                    t.backward(s).map(|_| s)
+                },
+                |t| t.sum(x),
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("inside a fork's branch"), "{err}");
+        assert_eq!(tape.len(), 1, "a failed fork records nothing");
+    });
+}

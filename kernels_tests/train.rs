@@ -164,3 +164,37 @@ fn batch_and_shape_mismatches_are_clear_errors() {
             .unwrap();
     assert!(e.to_string().contains("[3, 32, 32]") && e.to_string().contains("[1, 32, 32]"), "{e}");
 }
+
+#[test]
+fn the_step_is_the_same_bits_on_one_thread_and_on_two() {
+    use loopgan::train::{augment::Policy, GanLoss, Recon};
+    // every option, so every fork of the step runs (on two threads, its nets at once)
+    let opts = TrainOptions {
+        batch: 4,
+        optimizer: OptimizerKind::adam(2e-3),
+        gan_loss: GanLoss::Lsgan,
+        recon: Recon::L1,
+        identity_weight: 0.5,
+        pool: 6,
+        augment: Policy::ALL,
+        structure_weight: 1.0,
+        ..Default::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let (a, b) = domains(48);
+            let mut t = Trainer::new(Gan::new(CFG, 3, Backend::Cpu).unwrap(), a, b, opts).unwrap();
+            let losses: Vec<_> = (0..3).map(|_| t.train_step().unwrap()).collect();
+            let path = dir.path().join(format!("{threads}.safetensors"));
+            t.save(&path, &serde_json::json!({})).unwrap();
+            (losses, loopgan::nn::checkpoint::load(&path).unwrap().tensors)
+        })
+    };
+    let (one, two) = (run(1), run(2));
+    assert_eq!(one.0, two.0, "losses");
+    assert_eq!(one.1.len(), two.1.len());
+    let differ: Vec<_> = one.1.iter().filter(|(k, v)| two.1.get(*k) != Some(v)).map(|(k, _)| k.clone()).collect();
+    assert!(differ.is_empty(), "tensors that differ between one thread and two: {differ:?}");
+}

@@ -35,6 +35,42 @@ static LAST_PASSES: Mutex<Vec<PassTotal>> = Mutex::new(Vec::new());
 
 thread_local! {
     static DEPTH: Cell<usize> = const { Cell::new(0) };
+    /// Inside a branch of [`crate::tape::Tape::fork`]: (the branch's threads, both branches').
+    static BRANCH: Cell<Option<(usize, usize)>> = const { Cell::new(None) };
+}
+
+/// Runs `f` as one branch of a fork, on `threads` of the `total` threads the two branches
+/// share: its ops' scopes then count their share of the machine, not the wall clock,
+/// since the other branch's ops run at the same time.
+pub fn in_branch<T>(threads: usize, total: usize, f: impl FnOnce() -> T) -> T {
+    let before = BRANCH.with(|b| b.replace(Some((threads, total))));
+    let out = f();
+    BRANCH.with(|b| b.set(before));
+    out
+}
+
+/// CPU seconds used by the calling thread so far, where the OS says.
+fn thread_cpu_seconds() -> Option<f64> {
+    #[cfg(unix)]
+    {
+        let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: clock_gettime writes one timespec through a valid pointer
+        let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+        (rc == 0).then_some(t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
+    }
+    #[cfg(not(unix))]
+    {
+        None
+    }
+}
+
+/// The CPU clock a scope reads: the process's, or in a branch the thread's (its pool's
+/// other threads, on machines with more than two, counted as busy as it is).
+fn scope_cpu_seconds() -> Option<f64> {
+    match BRANCH.with(Cell::get) {
+        Some((threads, _)) => thread_cpu_seconds().map(|c| c * threads as f64),
+        None => process_cpu_seconds(),
+    }
 }
 
 /// One op's totals over the recorded work.
@@ -42,10 +78,12 @@ thread_local! {
 pub struct OpTotal {
     /// The op and direction, as the `ops` function names it.
     pub op: &'static str,
-    /// Wall seconds spent in it.
+    /// Wall seconds spent in it; a call inside a fork's branch, which shares the machine
+    /// with the other branch, counts its wall time × its share of the threads, so the ops'
+    /// seconds add up to no more than the work's wall time.
     pub seconds: f64,
-    /// CPU seconds of the whole process (every thread) while it ran; `None` where the
-    /// process CPU clock cannot be read.
+    /// CPU seconds of the whole process (every thread) while it ran — inside a branch, of
+    /// its own threads; `None` where the CPU clock cannot be read.
     pub cpu_seconds: Option<f64>,
     /// Calls.
     pub calls: u64,
@@ -234,7 +272,7 @@ pub fn scope_flops(op: &'static str, backend: Backend, flops: f64) -> Scope {
     let start = if counted {
         DEPTH.with(|d| {
             d.set(d.get() + 1);
-            (d.get() == 1).then(|| (Instant::now(), process_cpu_seconds()))
+            (d.get() == 1).then(|| (Instant::now(), scope_cpu_seconds()))
         })
     } else {
         None
@@ -257,8 +295,9 @@ impl Drop for Scope {
                 let _ = ctx.sync();
             }
         }
-        let s = start.elapsed().as_secs_f64();
-        let cpu = cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a);
+        let share = BRANCH.with(Cell::get).map_or(1.0, |(threads, total)| threads as f64 / total.max(1) as f64);
+        let s = start.elapsed().as_secs_f64() * share;
+        let cpu = cpu0.zip(scope_cpu_seconds()).map(|(a, b)| b - a);
         let mut t = TOTALS.lock().unwrap_or_else(|e| e.into_inner());
         match t.iter_mut().find(|o| o.op == self.op) {
             Some(o) => {

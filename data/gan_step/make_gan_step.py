@@ -180,9 +180,10 @@ def step_losses(p, a, b):
     """Every loss term of Trainer::train_step, and the batch statistics of each
     batch-norm call in the order train_step makes them."""
     stats = []
+    # train_step runs g_ab(a) with g_ba(b), then g_ba(fake_b) with g_ab(fake_a)
     fake_b = generator(p, "g_ab", a, stats)
-    rec_a = generator(p, "g_ba", fake_b, stats)
     fake_a = generator(p, "g_ba", b, stats)
+    rec_a = generator(p, "g_ba", fake_b, stats)
     rec_b = generator(p, "g_ab", fake_a, stats)
     d_fake_b = discriminator(p, "d_b", fake_b, stats)
     d_fake_a = discriminator(p, "d_a", fake_a, stats)

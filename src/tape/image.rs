@@ -22,6 +22,19 @@ pub(crate) enum ImageOp {
 }
 
 impl ImageOp {
+    /// The vars this op reads, to renumber them.
+    pub(crate) fn inputs_mut(&mut self) -> Vec<&mut Var> {
+        match self {
+            ImageOp::L1 { a, b } => vec![a, b],
+            ImageOp::Translate { x, .. }
+            | ImageOp::Cutout { x, .. }
+            | ImageOp::BrightnessContrast { x, .. }
+            | ImageOp::Saturation { x, .. }
+            | ImageOp::PatchNorm { x, .. }
+            | ImageOp::UpsampleNearest2x { x } => vec![x],
+        }
+    }
+
     /// The vars this op reads.
     pub(crate) fn inputs(&self) -> Vec<Var> {
         match self {
@@ -63,7 +76,7 @@ impl ImageOp {
     }
 }
 
-impl Tape {
+impl Tape<'_> {
     fn push_image(&mut self, y: Tensor, op: ImageOp) -> Var {
         self.push(y, Op::Image(op))
     }

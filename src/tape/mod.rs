@@ -7,6 +7,7 @@
 //! lead to a parameter that wants a gradient, so nothing else is computed.
 
 mod backward;
+mod fork;
 mod image;
 
 use crate::error::{shape_err, Result};
@@ -14,9 +15,8 @@ use crate::nn::param::{Param, ParamData};
 use crate::ops::{self, BnSaved};
 use crate::shape::{BatchNorm2d, Conv2d, ConvTranspose2d, Mode};
 use crate::tensor::{Backend, Tensor};
-use std::cell::Ref;
 use std::ops::Deref;
-use std::rc::Rc;
+use std::sync::{Arc, RwLockReadGuard};
 
 /// A value recorded on a tape.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -84,7 +84,7 @@ pub(crate) enum Op {
     },
     Bce {
         x: Var,
-        target: Rc<Tensor>,
+        target: Arc<Tensor>,
     },
     /// `alpha·Σ x` (sum: 1, mean: 1/N).
     Sum {
@@ -99,6 +99,29 @@ pub(crate) enum Op {
 }
 
 impl Op {
+    /// The vars this op reads, to renumber them ([`Tape::fork`] appends a branch's nodes
+    /// after the other's).
+    pub(crate) fn inputs_mut(&mut self) -> Vec<&mut Var> {
+        match self {
+            Op::Leaf | Op::Param(_) => vec![],
+            Op::Conv2d { x, w, b, .. } | Op::ConvTranspose2d { x, w, b, .. } | Op::Linear { x, w, b } => {
+                [Some(x), Some(w), b.as_mut()].into_iter().flatten().collect()
+            }
+            Op::BatchNorm2d { x, gamma, beta, .. } | Op::BatchNorm2dAct { x, gamma, beta, .. } => {
+                vec![x, gamma, beta]
+            }
+            Op::Add { a, b } | Op::Mse { a, b } => vec![a, b],
+            Op::LeakyRelu { x, .. }
+            | Op::Tanh { x }
+            | Op::Sigmoid { x }
+            | Op::Scale { x, .. }
+            | Op::Bce { x, .. }
+            | Op::Sum { x, .. }
+            | Op::Reshape { x } => vec![x],
+            Op::Image(op) => op.inputs_mut(),
+        }
+    }
+
     /// The vars this op reads.
     pub(crate) fn inputs(&self) -> Vec<Var> {
         match self {
@@ -124,7 +147,7 @@ impl Op {
 
 pub(crate) struct Node {
     /// None for parameters, whose value lives in the [`Param`].
-    value: Option<Rc<Tensor>>,
+    value: Option<Arc<Tensor>>,
     pub(crate) op: Op,
     /// Leaves only: keep the gradient for [`Tape::grad`].
     pub(crate) keep_grad: bool,
@@ -133,7 +156,7 @@ pub(crate) struct Node {
 /// A borrowed value: a recorded tensor or a parameter's current value.
 pub enum Value<'a> {
     Plain(&'a Tensor),
-    Param(Ref<'a, ParamData>),
+    Param(RwLockReadGuard<'a, ParamData>),
 }
 
 impl Deref for Value<'_> {
@@ -147,17 +170,53 @@ impl Deref for Value<'_> {
 }
 
 /// Records ops on one backend and differentiates them.
-pub struct Tape {
+///
+/// A branch of [`Tape::fork`] is a tape too: it reads the forking tape's nodes
+/// (`parent`, the vars below `base`) and records its own from `base` on.
+pub struct Tape<'p> {
     backend: Backend,
+    /// This tape's nodes: var `v` is `nodes[v - base]` for `v ≥ base`.
     pub(crate) nodes: Vec<Node>,
     /// Gradients of leaves that asked for them, from the last backward pass.
     leaf_grads: Vec<(Var, Tensor)>,
+    /// The pairs of independent node ranges [`Tape::fork`] recorded, in order.
+    pub(crate) forks: Vec<fork::Region>,
+    /// The first var of this tape's own (0, or a branch's start).
+    base: usize,
+    /// In a branch, the forking tape's nodes (the vars below `base`); else empty.
+    parent: &'p [Node],
+    /// Whether this tape is a branch of a fork.
+    branch: bool,
 }
 
-impl Tape {
+impl Tape<'static> {
     /// An empty tape whose constants live on `backend`.
     pub fn new(backend: Backend) -> Self {
-        Tape { backend, nodes: Vec::new(), leaf_grads: Vec::new() }
+        Tape {
+            backend,
+            nodes: Vec::new(),
+            leaf_grads: Vec::new(),
+            forks: Vec::new(),
+            base: 0,
+            parent: &[],
+            branch: false,
+        }
+    }
+}
+
+impl<'p> Tape<'p> {
+    /// The node of `v`, in this tape or (in a branch) the forking one.
+    fn node(&self, v: Var) -> &Node {
+        if v.0 < self.base {
+            &self.parent[v.0]
+        } else {
+            &self.nodes[v.0 - self.base]
+        }
+    }
+
+    /// The var the next recorded node gets.
+    fn next_var(&self) -> Var {
+        Var(self.base + self.nodes.len())
     }
 
     /// The backend constants are created on.
@@ -165,24 +224,25 @@ impl Tape {
         self.backend
     }
 
-    /// Number of recorded nodes.
+    /// Number of recorded nodes (in a branch, the forking tape's included).
     pub fn len(&self) -> usize {
-        self.nodes.len()
+        self.base + self.nodes.len()
     }
 
     /// Whether nothing is recorded.
     pub fn is_empty(&self) -> bool {
-        self.nodes.is_empty()
+        self.len() == 0
     }
 
     fn push(&mut self, value: Tensor, op: Op) -> Var {
-        self.nodes.push(Node { value: Some(Rc::new(value)), op, keep_grad: false });
-        Var(self.nodes.len() - 1)
+        let v = self.next_var();
+        self.nodes.push(Node { value: Some(Arc::new(value)), op, keep_grad: false });
+        v
     }
 
     /// The value of `v`.
     pub fn value(&self, v: Var) -> Value<'_> {
-        let n = &self.nodes[v.0];
+        let n = self.node(v);
         match (&n.value, &n.op) {
             (Some(t), _) => Value::Plain(t),
             (None, Op::Param(p)) => Value::Param(p.borrow()),
@@ -192,8 +252,9 @@ impl Tape {
 
     /// Consumes the tape, returning the value of `v` (without a copy when nothing else shares it).
     pub fn into_value(mut self, v: Var) -> Tensor {
-        match self.nodes[v.0].value.take() {
-            Some(rc) => Rc::try_unwrap(rc).unwrap_or_else(|rc| (*rc).clone()),
+        let own = v.0.checked_sub(self.base).and_then(|i| self.nodes[i].value.take());
+        match own {
+            Some(rc) => Arc::try_unwrap(rc).unwrap_or_else(|rc| (*rc).clone()),
             None => self.value(v).clone(),
         }
     }
@@ -211,24 +272,26 @@ impl Tape {
     /// Records an input whose gradient [`Tape::grad`] returns after a backward pass.
     pub fn input_with_grad(&mut self, t: Tensor) -> Var {
         let v = self.push(t, Op::Leaf);
-        self.nodes[v.0].keep_grad = true;
+        self.nodes.last_mut().expect("just pushed").keep_grad = true;
         v
     }
 
     /// Records the use of a parameter; backward adds into its gradient.
     pub fn param(&mut self, p: &Param) -> Var {
+        let v = self.next_var();
         self.nodes.push(Node { value: None, op: Op::Param(p.clone()), keep_grad: false });
-        Var(self.nodes.len() - 1)
+        v
     }
 
     /// The same value with no gradient flowing back through it.
     pub fn detach(&mut self, v: Var) -> Var {
-        let value = match &self.nodes[v.0].value {
+        let value = match &self.node(v).value {
             Some(t) => t.clone(),
-            None => Rc::new(self.value(v).clone()),
+            None => Arc::new(self.value(v).clone()),
         };
+        let d = self.next_var();
         self.nodes.push(Node { value: Some(value), op: Op::Leaf, keep_grad: false });
-        Var(self.nodes.len() - 1)
+        d
     }
 
     /// The gradient of a leaf recorded with [`Tape::input_with_grad`], after [`Tape::backward`].
@@ -354,7 +417,7 @@ impl Tape {
             Tensor::new(xv.shape(), vec![target; xv.numel()], xv.backend())?
         };
         let y = ops::bce_with_logits(&self.value(x), &t)?;
-        Ok(self.push(y, Op::Bce { x, target: Rc::new(t) }))
+        Ok(self.push(y, Op::Bce { x, target: Arc::new(t) }))
     }
 
     /// `Σ x` → `[]`.

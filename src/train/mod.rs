@@ -2,7 +2,9 @@
 //!
 //! One forward per step: a → g_ab → g_ba and b → g_ba → g_ab, each discriminator
 //! once on its real batch and once on the fake one (never concatenated, batch
-//! norm in training mode). The G loss backpropagates only into the generators
+//! norm in training mode). The nets that do not depend on each other run at once
+//! ([`Tape::fork`]: g_ab(a) with g_ba(b), then g_ba(g_ab(a)) with g_ab(g_ba(b)), each
+//! discriminator pair), so each generator's batch norm sees its real batch first. The G loss backpropagates only into the generators
 //! and the D loss only into the discriminators — for the D loss that is the
 //! same as detaching the fakes — and both are then updated together, from
 //! gradients taken at the same parameters.
@@ -356,23 +358,22 @@ impl Trainer {
             let _p = crate::profile::scope("batch_upload", backend);
             (self.a.batch(&ia, backend)?, self.b.batch(&ib, backend)?)
         };
-        let gan = &mut self.gan;
+        let Gan { g_ab, g_ba, d_a, d_b, .. } = &mut self.gan;
         let mut t = Tape::new(backend);
         let (a, b) = (t.input(xa), t.input(xb));
-        let fake_b = gan.g_ab.forward(&mut t, a, Mode::Train)?;
-        let rec_a = gan.g_ba.forward(&mut t, fake_b, Mode::Train)?;
-        let fake_a = gan.g_ba.forward(&mut t, b, Mode::Train)?;
-        let rec_b = gan.g_ab.forward(&mut t, fake_a, Mode::Train)?;
+        let tr = Mode::Train;
+        let (fake_b, fake_a) = t.fork(|t| g_ab.forward(t, a, tr), |t| g_ba.forward(t, b, tr))?;
+        let (rec_a, rec_b) = t.fork(|t| g_ba.forward(t, fake_b, tr), |t| g_ab.forward(t, fake_a, tr))?;
         // every discriminator input is augmented afresh, real and fake alike; the draws are
         // a pure function of (seed, step), so a resumed run draws what it would have
         let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ self.step.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0xA6);
         let mut aug = |t: &mut Tape, x: Var| augment::apply(t, x, &o.augment, &mut rng);
         let (xb, xa) = (aug(&mut t, fake_b)?, aug(&mut t, fake_a)?);
-        let d_fake_b = gan.d_b.forward(&mut t, xb, Mode::Train)?.logit;
-        let d_fake_a = gan.d_a.forward(&mut t, xa, Mode::Train)?.logit;
+        let (d_fake_b, d_fake_a) =
+            t.fork(|t| Ok(d_b.forward(t, xb, tr)?.logit), |t| Ok(d_a.forward(t, xa, tr)?.logit))?;
         let (xa, xb) = (aug(&mut t, a)?, aug(&mut t, b)?);
-        let d_real_a = gan.d_a.forward(&mut t, xa, Mode::Train)?.logit;
-        let d_real_b = gan.d_b.forward(&mut t, xb, Mode::Train)?.logit;
+        let (d_real_a, d_real_b) =
+            t.fork(|t| Ok(d_a.forward(t, xa, tr)?.logit), |t| Ok(d_b.forward(t, xb, tr)?.logit))?;
 
         let g_adv_ab = adversarial(&mut t, o.gan_loss, d_fake_b, 1.0)?;
         let g_adv_ba = adversarial(&mut t, o.gan_loss, d_fake_a, 1.0)?;
@@ -384,8 +385,7 @@ impl Trainer {
         let mut g_total = t.add(adv, cycle)?;
         let mut identity = None;
         if o.identity_weight > 0.0 {
-            let same_a = gan.g_ba.forward(&mut t, a, Mode::Train)?;
-            let same_b = gan.g_ab.forward(&mut t, b, Mode::Train)?;
+            let (same_a, same_b) = t.fork(|t| g_ba.forward(t, a, tr), |t| g_ab.forward(t, b, tr))?;
             let ia = recon(&mut t, o.recon, same_a, a)?;
             let ib = recon(&mut t, o.recon, same_b, b)?;
             let idt = t.add(ia, ib)?;
@@ -412,7 +412,7 @@ impl Trainer {
             let pb = self.pool_b.query(&t.value(fake_b), self.step)?;
             let (pa, pb) = (t.input(pa), t.input(pb));
             let (pa, pb) = (aug(&mut t, pa)?, aug(&mut t, pb)?);
-            (gan.d_a.forward(&mut t, pa, Mode::Train)?.logit, gan.d_b.forward(&mut t, pb, Mode::Train)?.logit)
+            t.fork(|t| Ok(d_a.forward(t, pa, tr)?.logit), |t| Ok(d_b.forward(t, pb, tr)?.logit))?
         } else {
             (d_fake_a, d_fake_b)
         };
