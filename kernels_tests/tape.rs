@@ -326,8 +326,9 @@ struct ForkRun {
 /// Two branches that share the input `x` and the parameter `ws` (each reads both, so
 /// their gradients are sums across the branches), the left one with batch norm in
 /// training mode, a kept leaf and a fork of its own; then a loss that reads `x` again.
-/// `fork` records the branches with [`Tape::fork`], else one after the other.
-fn forked_net(fork: bool) -> ForkRun {
+/// `fork` records the branches with [`Tape::fork`], else one after the other; `back`, if
+/// given, is the pool the backward pass runs in.
+fn forked_net(fork: bool, back: Option<&rayon::ThreadPool>) -> ForkRun {
     let cpu = Backend::Cpu;
     let t = |shape: &[usize], seed: u64, scale: f32| {
         Tensor::new(shape, rand_vec(seed, shape.iter().product(), scale), cpu).unwrap()
@@ -371,7 +372,10 @@ fn forked_net(fork: bool) -> ForkRun {
     let s = tape.add(l, r).unwrap();
     let m = tape.mean(x).unwrap();
     let loss = tape.add(s, m).unwrap();
-    tape.backward(loss).unwrap();
+    match back {
+        Some(pool) => pool.install(|| tape.backward(loss)).unwrap(),
+        None => tape.backward(loss).unwrap(),
+    }
     let v = |t: &Tensor| t.to_vec().unwrap();
     let mut grads: Vec<Vec<f32>> =
         [&wl, &wr, &ws, &gamma, &beta].iter().map(|p| v(p.borrow().grad.as_ref().unwrap())).collect();
@@ -393,19 +397,21 @@ fn a_fork_records_and_differentiates_as_one_branch_after_the_other() {
     let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     // the reference: one thread, every fork one branch after the other
-    let plain = one.install(|| forked_net(false));
+    let plain = one.install(|| forked_net(false, None));
     assert_eq!(plain.forks, 0);
     // on two threads the outer fork runs at once, the one inside its branch in order
-    let forked = two.install(|| forked_net(true));
+    let forked = two.install(|| forked_net(true, None));
     assert_eq!(forked.forks, 1);
     // the same bits: every op's result is independent of its threads, the sums keep their order
     assert_eq!(ForkRun { forks: 0, ..forked }, plain);
     // unforked on two threads, the inner fork runs at once instead
-    let inner = two.install(|| forked_net(false));
+    let inner = two.install(|| forked_net(false, None));
     assert_eq!(inner.forks, 1);
     assert_eq!(ForkRun { forks: 0, ..inner }, plain);
     // on one thread a fork runs its branches in order
-    assert_eq!(one.install(|| forked_net(true)), plain);
+    assert_eq!(one.install(|| forked_net(true, None)), plain);
+    // recorded at once, differentiated on one thread (the branches one after the other)
+    assert_eq!(ForkRun { forks: 0, ..two.install(|| forked_net(true, Some(&one))) }, plain);
 }
 
 #[test]

@@ -42,7 +42,7 @@ thread_local! {
 /// Runs `f` as one branch of a fork, on `threads` of the `total` threads the two branches
 /// share: its ops' scopes then count their share of the machine, not the wall clock,
 /// since the other branch's ops run at the same time.
-pub fn in_branch<T>(threads: usize, total: usize, f: impl FnOnce() -> T) -> T {
+pub(crate) fn in_branch<T>(threads: usize, total: usize, f: impl FnOnce() -> T) -> T {
     let before = BRANCH.with(|b| b.replace(Some((threads, total))));
     let out = f();
     BRANCH.with(|b| b.set(before));

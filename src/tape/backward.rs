@@ -125,7 +125,11 @@ impl Tape<'_> {
             }
             Ok(sink.held)
         };
-        let (hl, hr) = fork::run_pair(|| walk(r.start, lg), || walk(r.mid, rg));
+        let (hl, hr) = match fork::branch_pools(self.backend, false) {
+            Some(pools) => fork::run_pair(pools, || walk(r.start, lg), || walk(r.mid, rg)),
+            // backward runs on one thread (the fork ran on more): one branch after the other
+            None => (walk(r.start, lg), walk(r.mid, rg)),
+        };
         let mut direct = Direct { grads: head, leaves };
         for h in hr?.into_iter().chain(hl?) {
             h.apply(&mut direct)?;

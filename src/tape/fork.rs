@@ -1,10 +1,11 @@
 //! Two independent computations at once: [`Tape::fork`] records them on two halves of
 //! the threads, and the backward walk differentiates them the same way.
 //!
-//! Why: with one net per core, each op runs on its own thread's caches with no
-//! hand-offs between the threads inside it. Two generators' (and discriminators')
-//! forward and backward at the paper size ran 1.21× faster that way than one after the
-//! other on both threads, 1.23× at the Nordland size (Xeon, AVX-512F, 2 cores; README).
+//! Why: with one net per core, each op runs on its own core's caches with no hand-offs
+//! between the threads inside it. On the 2-core Xeon (AVX-512F) the training step, forked
+//! against not, in one process, ran 1.08–1.12× faster at the paper size and 1.07–1.08× at
+//! the Nordland size, its sgemm calls at 82–83% of the reference's rate per thread against
+//! 68–70% (README, "The CPU at the machine's limit").
 //!
 //! Every op's result is independent of its thread count, and a fork's nodes are
 //! appended left branch first, so the tape, its values and its gradients are the same
@@ -16,7 +17,7 @@ use crate::error::Result;
 use crate::nn::param::Param;
 use crate::tensor::{Backend, Tensor};
 use rayon::ThreadPool;
-use std::sync::OnceLock;
+use std::sync::Mutex;
 
 /// The node ranges of one fork: the left branch `start..mid`, the right `mid..end`; no
 /// node of one reads a var of the other.
@@ -73,37 +74,40 @@ impl Sink for BranchSink<'_> {
     }
 }
 
-/// The two branch pools (half of the global pool's threads each), or `None` with fewer
-/// than two threads. Built on first use.
-fn pools() -> Option<&'static (ThreadPool, ThreadPool)> {
-    static POOLS: OnceLock<Option<(ThreadPool, ThreadPool)>> = OnceLock::new();
-    POOLS
-        .get_or_init(|| {
-            let threads = rayon::current_num_threads();
-            let build = |i: usize, n: usize| {
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(n)
-                    .thread_name(move |t| format!("loopgan-branch{i}-{t}"))
-                    .build()
-            };
-            let half = threads / 2;
-            match (threads >= 2).then(|| (build(0, half), build(1, threads - half))) {
-                Some((Ok(l), Ok(r))) => Some((l, r)),
-                _ => None,
-            }
-        })
-        .as_ref()
+/// The two branch pools for a pool of `threads` (half of them each; `None` below two),
+/// built on first use and kept for the process's life, one pair per size asked for.
+fn pools(threads: usize) -> Option<&'static (ThreadPool, ThreadPool)> {
+    static POOLS: Mutex<Vec<(usize, &'static (ThreadPool, ThreadPool))>> = Mutex::new(Vec::new());
+    if threads < 2 {
+        return None;
+    }
+    let mut all = POOLS.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, p)) = all.iter().find(|(t, _)| *t == threads) {
+        return Some(*p);
+    }
+    let build = |i: usize, n: usize| {
+        rayon::ThreadPoolBuilder::new().num_threads(n).thread_name(move |t| format!("loopgan-branch{i}-{t}")).build()
+    };
+    let half = threads / 2;
+    let (Ok(l), Ok(r)) = (build(0, half), build(1, threads - half)) else { return None };
+    let pair: &'static (ThreadPool, ThreadPool) = Box::leak(Box::new((l, r)));
+    all.push((threads, pair));
+    Some(pair)
 }
 
-/// Whether [`Tape::fork`] runs its branches at once here: a CPU tape that is not itself a
-/// branch, with at least two threads.
-fn parallel(backend: Backend, branch: bool) -> bool {
-    backend == Backend::Cpu && !branch && rayon::current_num_threads() >= 2 && pools().is_some()
+/// The branch pools [`Tape::fork`] runs its branches in here, if it runs them at once: a
+/// CPU tape that is not itself a branch, in a pool of two or more threads.
+pub(super) fn branch_pools(backend: Backend, branch: bool) -> Option<&'static (ThreadPool, ThreadPool)> {
+    (backend == Backend::Cpu && !branch).then(|| pools(rayon::current_num_threads())).flatten()
 }
 
-/// Runs `l` and `r` at once, each in its own branch pool, and returns both results.
-pub(super) fn run_pair<A: Send, B: Send>(l: impl FnOnce() -> A + Send, r: impl FnOnce() -> B + Send) -> (A, B) {
-    let (pl, pr) = pools().expect("run_pair is only reached where `parallel` held");
+/// Runs `l` and `r` at once, each in one of `pools`, and returns both results.
+pub(super) fn run_pair<A: Send, B: Send>(
+    pools: &(ThreadPool, ThreadPool),
+    l: impl FnOnce() -> A + Send,
+    r: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    let (pl, pr) = pools;
     let (lt, rt) = (pl.current_num_threads(), pr.current_num_threads());
     let total = lt + rt;
     rayon::join(
@@ -118,8 +122,8 @@ impl Tape<'_> {
         self.forks.len()
     }
 
-    /// Records `left(tape)` then `right(tape)`, at once where it can (a CPU tape with two
-    /// or more threads: each branch on half of them). The result is the same as recording
+    /// Records `left(tape)` then `right(tape)`, at once where it can (a CPU tape in a pool
+    /// of two or more threads: each branch on half of them). The result is the same as recording
     /// the two one after the other — the same nodes in the same order, the same values,
     /// and on [`Tape::backward`] the same gradients, which are computed for the two
     /// branches at once as well.
@@ -132,10 +136,10 @@ impl Tape<'_> {
         L: FnOnce(&mut Tape) -> Result<Var> + Send,
         R: FnOnce(&mut Tape) -> Result<Var> + Send,
     {
-        if !parallel(self.backend, self.branch) {
+        let Some(pools) = branch_pools(self.backend, self.branch) else {
             let l = left(self)?;
             return Ok((l, right(self)?));
-        }
+        };
         let base = self.nodes.len();
         let (l, r, mut ln, mut rn) = {
             let parent: &[Node] = &self.nodes;
@@ -149,7 +153,7 @@ impl Tape<'_> {
                 branch: true,
             };
             let (mut lt, mut rt) = (branch(), branch());
-            let (l, r) = run_pair(|| left(&mut lt), || right(&mut rt));
+            let (l, r) = run_pair(pools, || left(&mut lt), || right(&mut rt));
             (l?, r?, lt.nodes, rt.nodes)
         };
         // the right branch's own vars follow the left branch's nodes

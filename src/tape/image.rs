@@ -10,6 +10,21 @@ use crate::error::Result;
 use crate::ops;
 use crate::tensor::Tensor;
 
+/// The vars an image op reads, as `&` or `&mut` references (one list for both).
+macro_rules! image_inputs {
+    ($op:expr) => {
+        match $op {
+            ImageOp::L1 { a, b } => vec![a, b],
+            ImageOp::Translate { x, .. }
+            | ImageOp::Cutout { x, .. }
+            | ImageOp::BrightnessContrast { x, .. }
+            | ImageOp::Saturation { x, .. }
+            | ImageOp::PatchNorm { x, .. }
+            | ImageOp::UpsampleNearest2x { x } => vec![x],
+        }
+    };
+}
+
 /// A recorded image op and what its backward needs.
 pub(crate) enum ImageOp {
     Translate { x: Var, shifts: Vec<(i32, i32)> },
@@ -22,30 +37,14 @@ pub(crate) enum ImageOp {
 }
 
 impl ImageOp {
-    /// The vars this op reads, to renumber them.
-    pub(crate) fn inputs_mut(&mut self) -> Vec<&mut Var> {
-        match self {
-            ImageOp::L1 { a, b } => vec![a, b],
-            ImageOp::Translate { x, .. }
-            | ImageOp::Cutout { x, .. }
-            | ImageOp::BrightnessContrast { x, .. }
-            | ImageOp::Saturation { x, .. }
-            | ImageOp::PatchNorm { x, .. }
-            | ImageOp::UpsampleNearest2x { x } => vec![x],
-        }
+    /// The vars this op reads.
+    pub(crate) fn input_refs(&self) -> Vec<&Var> {
+        image_inputs!(self)
     }
 
-    /// The vars this op reads.
-    pub(crate) fn inputs(&self) -> Vec<Var> {
-        match self {
-            ImageOp::L1 { a, b } => vec![*a, *b],
-            ImageOp::Translate { x, .. }
-            | ImageOp::Cutout { x, .. }
-            | ImageOp::BrightnessContrast { x, .. }
-            | ImageOp::Saturation { x, .. }
-            | ImageOp::PatchNorm { x, .. }
-            | ImageOp::UpsampleNearest2x { x } => vec![*x],
-        }
+    /// The vars this op reads, to renumber them.
+    pub(crate) fn inputs_mut(&mut self) -> Vec<&mut Var> {
+        image_inputs!(self)
     }
 
     /// The gradients of the inputs `need` accepts, given the upstream `g`.

@@ -98,14 +98,15 @@ pub(crate) enum Op {
     Image(image::ImageOp),
 }
 
-impl Op {
-    /// The vars this op reads, to renumber them ([`Tape::fork`] appends a branch's nodes
-    /// after the other's).
-    pub(crate) fn inputs_mut(&mut self) -> Vec<&mut Var> {
-        match self {
+/// The vars an op reads, as references: one list for [`Op::inputs`] and [`Op::inputs_mut`]
+/// (`$opt` turns the optional bias's `&Option<Var>` into `Option<&Var>`, `$image` is the
+/// image op's own list).
+macro_rules! op_inputs {
+    ($op:expr, $opt:ident, $image:ident) => {
+        match $op {
             Op::Leaf | Op::Param(_) => vec![],
             Op::Conv2d { x, w, b, .. } | Op::ConvTranspose2d { x, w, b, .. } | Op::Linear { x, w, b } => {
-                [Some(x), Some(w), b.as_mut()].into_iter().flatten().collect()
+                [Some(x), Some(w), b.$opt()].into_iter().flatten().collect()
             }
             Op::BatchNorm2d { x, gamma, beta, .. } | Op::BatchNorm2dAct { x, gamma, beta, .. } => {
                 vec![x, gamma, beta]
@@ -118,30 +119,22 @@ impl Op {
             | Op::Bce { x, .. }
             | Op::Sum { x, .. }
             | Op::Reshape { x } => vec![x],
-            Op::Image(op) => op.inputs_mut(),
+            Op::Image(op) => op.$image(),
         }
-    }
+    };
+}
 
+impl Op {
     /// The vars this op reads.
     pub(crate) fn inputs(&self) -> Vec<Var> {
-        match self {
-            Op::Leaf | Op::Param(_) => vec![],
-            Op::Conv2d { x, w, b, .. } | Op::ConvTranspose2d { x, w, b, .. } | Op::Linear { x, w, b } => {
-                [Some(*x), Some(*w), *b].into_iter().flatten().collect()
-            }
-            Op::BatchNorm2d { x, gamma, beta, .. } | Op::BatchNorm2dAct { x, gamma, beta, .. } => {
-                vec![*x, *gamma, *beta]
-            }
-            Op::Add { a, b } | Op::Mse { a, b } => vec![*a, *b],
-            Op::LeakyRelu { x, .. }
-            | Op::Tanh { x }
-            | Op::Sigmoid { x }
-            | Op::Scale { x, .. }
-            | Op::Bce { x, .. }
-            | Op::Sum { x, .. }
-            | Op::Reshape { x } => vec![*x],
-            Op::Image(op) => op.inputs(),
-        }
+        let refs: Vec<&Var> = op_inputs!(self, as_ref, input_refs);
+        refs.into_iter().copied().collect()
+    }
+
+    /// The vars this op reads, to renumber them ([`Tape::fork`] appends a branch's nodes
+    /// after the other's).
+    pub(crate) fn inputs_mut(&mut self) -> Vec<&mut Var> {
+        op_inputs!(self, as_mut, inputs_mut)
     }
 }
 
