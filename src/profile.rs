@@ -49,21 +49,6 @@ pub(crate) fn in_branch<T>(threads: usize, total: usize, f: impl FnOnce() -> T) 
     out
 }
 
-/// CPU seconds used by the calling thread so far, where the OS says.
-fn thread_cpu_seconds() -> Option<f64> {
-    #[cfg(unix)]
-    {
-        let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-        // SAFETY: clock_gettime writes one timespec through a valid pointer
-        let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
-        (rc == 0).then_some(t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
-    }
-    #[cfg(not(unix))]
-    {
-        None
-    }
-}
-
 /// The CPU clock a scope reads: the process's, or in a branch the thread's (its pool's
 /// other threads, on machines with more than two, counted as busy as it is).
 fn scope_cpu_seconds() -> Option<f64> {
@@ -250,15 +235,33 @@ pub struct Scope {
 pub fn process_cpu_seconds() -> Option<f64> {
     #[cfg(unix)]
     {
-        let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-        // SAFETY: clock_gettime writes one timespec through a valid pointer
-        let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) };
-        (rc == 0).then_some(t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
+        cpu_clock_seconds(libc::CLOCK_PROCESS_CPUTIME_ID)
     }
     #[cfg(not(unix))]
     {
         None
     }
+}
+
+/// CPU seconds used by the calling thread so far, where the OS says.
+fn thread_cpu_seconds() -> Option<f64> {
+    #[cfg(unix)]
+    {
+        cpu_clock_seconds(libc::CLOCK_THREAD_CPUTIME_ID)
+    }
+    #[cfg(not(unix))]
+    {
+        None
+    }
+}
+
+/// The CPU clock `clock` in seconds.
+#[cfg(unix)]
+fn cpu_clock_seconds(clock: libc::clockid_t) -> Option<f64> {
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer
+    let rc = unsafe { libc::clock_gettime(clock, &mut t) };
+    (rc == 0).then_some(t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9)
 }
 
 /// Opens a scope for `op` running on `backend`.
