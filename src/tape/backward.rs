@@ -83,14 +83,18 @@ impl Tape<'_> {
                 op => op.inputs().iter().any(|v| needed[v.0]),
             };
         }
+        self.leaf_grads.clear();
         let mut leaves = Vec::new();
         let mut grads: Vec<Option<Tensor>> = (0..n).map(|_| None).collect();
         grads[loss.0] = Some(Tensor::new(&[], vec![1.0], self.value(loss).backend())?);
         let mut i = n;
         while i > 0 {
-            // a fork's two branches at once, when the loss lies past both
+            // a fork's two branches at once, when the loss lies past both (and nothing to
+            // do where no node of theirs leads to what is wanted)
             if let Some(r) = self.forks.iter().find(|r| r.end == i).copied() {
-                self.backward_region(r, &mut grads, &needed, &mut leaves)?;
+                if needed[r.start..r.end].contains(&true) {
+                    self.backward_region(r, &mut grads, &needed, &mut leaves)?;
+                }
                 i = r.start;
                 continue;
             }

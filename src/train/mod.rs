@@ -4,10 +4,10 @@
 //! once on its real batch and once on the fake one (never concatenated, batch
 //! norm in training mode). The nets that do not depend on each other run at once
 //! ([`Tape::fork`]: g_ab(a) with g_ba(b), then g_ba(g_ab(a)) with g_ab(g_ba(b)), each
-//! discriminator pair), so each generator's batch norm sees its real batch first. The G loss backpropagates only into the generators
-//! and the D loss only into the discriminators — for the D loss that is the
-//! same as detaching the fakes — and both are then updated together, from
-//! gradients taken at the same parameters.
+//! discriminator pair), so each generator's batch norm sees its real batch first. The
+//! G loss backpropagates only into the generators and the D loss only into the
+//! discriminators — for the D loss that is the same as detaching the fakes — and both
+//! are then updated together, from gradients taken at the same parameters.
 
 pub mod augment;
 pub mod csv_log;
