@@ -13,7 +13,7 @@
 
 use crate::error::{Error, Result};
 use gemm_common::Parallelism;
-use std::sync::OnceLock;
+use std::sync::{Once, OnceLock};
 
 /// One operand: a row-major `[rows, cols]` slice, or its transpose when `t` is set
 /// (then the slice is stored `[cols, rows]`).
@@ -169,6 +169,7 @@ pub fn sgemm_isa(
         }
         return;
     }
+    pack_skinny_products();
     let (a_rs, a_cs) = a.strides(m, k);
     let (b_rs, b_cs) = b.strides(k, n);
     let par = if threads > 1 { Parallelism::Rayon(threads) } else { Parallelism::None };
@@ -226,6 +227,25 @@ pub fn sgemm_isa(
 /// 16-row product) runs faster as given (1.9–3.0 ms against 6.1–6.2 transposed).
 fn column_major_problem(a: Mat, b: Mat) -> bool {
     !b.t || a.t
+}
+
+/// Makes the driver pack the left operand of every product wider than one register tile.
+///
+/// gemm-common reads a left operand whose rows are contiguous in place, unpacked, when the
+/// product has at most 8 (one thread) or 16 (several) register tiles of columns (48 / 96
+/// columns: a tile is 6 wide). fc1's input gradient is such a product (`dxᵀ[8192, 16] =
+/// Wᵀ·dyᵀ`, W `[512, 8192]`): unpacked, every step down k jumps 32 KiB and every column
+/// tile reads W again; packed, W is streamed once into cache-sized panels. On an AMD EPYC
+/// (AVX2+FMA path, one thread, side by side in one probe) that call took 8.0–8.4 ms
+/// against 13.7–13.8, and 2.4–2.5 against 2.9–3.5 at the Nordland size (batch 32, 2048
+/// inputs). Packing only copies, so the microkernels add the same terms in the same order:
+/// the same bits either way (the probe compared them).
+fn pack_skinny_products() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        gemm_common::gemm::set_lhs_packing_threshold_single_thread(1);
+        gemm_common::gemm::set_lhs_packing_threshold_multi_thread(1);
+    });
 }
 
 /// The driver's raw arguments (column/row strides as gemm-common takes them).
