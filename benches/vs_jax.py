@@ -14,7 +14,11 @@ quote the ratios, the load (`uptime`) printed first, and the hypervisor's steal 
 whole comparison (from /proc/stat, printed last; loopgan's own run also reports it).
 
     cargo build --release
-    python3 benches/vs_jax.py [--batch 16 64] [--reps 3] [--jax-steps 2] [--json FILE]
+    python3 benches/vs_jax.py [--batch 16 64] [--reps 3] [--jax-steps 2] [--rounds 1] [--json FILE]
+
+With --rounds N the pair (loopgan, then JAX) runs N times per batch size, alternating, and
+the summary gives each round's ratio and their median: a host that slows down for a minute
+then moves both sides of a round, not one side of the only comparison.
 
 Needs python3 with jax and numpy; not part of the test suite.
 """
@@ -69,6 +73,7 @@ def main():
     ap.add_argument("--batch", type=int, nargs="+", default=[16, 64])
     ap.add_argument("--reps", type=int, default=3, help="loopgan bench --reps")
     ap.add_argument("--jax-steps", type=int, default=2, help="timed JAX steps (median)")
+    ap.add_argument("--rounds", type=int, default=1, help="loopgan/JAX pairs per batch size, alternated")
     ap.add_argument("--loopgan", default=os.path.join(ROOT, "target", "release", "loopgan"))
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
@@ -78,7 +83,9 @@ def main():
     steal_start = steal_ticks()
     blas = numpy_sgemm()
     print(f"numpy/OpenBLAS sgemm 1024^3: {blas:.1f} GFLOP/s", flush=True)
-    for b in args.batch:
+    if args.rounds < 1:
+        sys.exit("--rounds must be at least 1")
+    for b, rnd in ((b, rnd) for b in args.batch for rnd in range(args.rounds)):
         ours = run_json(
             [args.loopgan, "bench", "--backend", "cpu", "--batch", str(b), "--reps", str(args.reps),
              "--json", os.path.join(tmp, f"ours{b}.json")],
@@ -98,6 +105,7 @@ def main():
         best = max(blas, sgemm)
         rows.append({
             "batch": b,
+            "round": rnd,
             "loopgan_seconds_per_step": ours["train_step"]["seconds_per_step"],
             "jax_seconds_per_step": jax["seconds_per_step"],
             "speedup": jax["seconds_per_step"] / ours["train_step"]["seconds_per_step"],
@@ -118,8 +126,9 @@ def main():
             "loopgan_machine": ours.get("machine"),
         })
         r = rows[-1]
+        which = f" round {rnd + 1}" if args.rounds > 1 else ""
         print(
-            f"batch {b}: loopgan {r['loopgan_seconds_per_step']:.3f} s/step, JAX {r['jax_seconds_per_step']:.3f} "
+            f"batch {b}{which}: loopgan {r['loopgan_seconds_per_step']:.3f} s/step, JAX {r['jax_seconds_per_step']:.3f} "
             f"s/step -> {r['speedup']:.2f}x; loopgan conv kernels {conv_rate:.1f} GFLOP/s "
             f"({conv_rate / blas:.0%} of numpy's sgemm), loopgan sgemm {sgemm:.1f} ({cpu.get('sgemm_isa')})",
             flush=True,
@@ -145,10 +154,22 @@ def main():
         paired = r["loopgan_paired_median_fraction"]
         if paired:
             split += f"; paired with the sgemm timed right after each step: median {paired:.0%}"
+        which = f" round {r['round'] + 1}" if args.rounds > 1 else ""
         print(
-            f"summary batch {r['batch']}: {r['speedup']:.2f}x JAX; effective {r['loopgan_effective_gflops']:.1f} GFLOP/s = "
+            f"summary batch {r['batch']}{which}: {r['speedup']:.2f}x JAX; effective {r['loopgan_effective_gflops']:.1f} GFLOP/s = "
             f"{r['effective_fraction_of_best_sgemm_of_run']:.0%} of the run's best sgemm ({best_run:.1f} GFLOP/s){split}"
         )
+    if args.rounds > 1:
+        for b in args.batch:
+            mine = [r for r in rows if r["batch"] == b]
+            ratios = sorted(r["speedup"] for r in mine)
+            fractions = sorted(r["effective_fraction_of_best_sgemm_of_run"] for r in mine)
+            each = ", ".join(f"{r['speedup']:.2f}" for r in mine)
+            each_fraction = ", ".join(f"{r['effective_fraction_of_best_sgemm_of_run']:.0%}" for r in mine)
+            print(
+                f"rounds batch {b}: {args.rounds} pairs, ratios {each} (median {ratios[len(ratios) // 2]:.2f}x JAX); "
+                f"the step at {each_fraction} of the run's best sgemm (median {fractions[len(fractions) // 2]:.0%})"
+            )
     steal_end = steal_ticks()
     steal = None
     if steal_start and steal_end and steal_end[1] > steal_start[1]:
