@@ -26,6 +26,7 @@ Needs python3 with jax and numpy; not part of the test suite.
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -162,13 +163,13 @@ def main():
     if args.rounds > 1:
         for b in args.batch:
             mine = [r for r in rows if r["batch"] == b]
-            ratios = sorted(r["speedup"] for r in mine)
-            fractions = sorted(r["effective_fraction_of_best_sgemm_of_run"] for r in mine)
+            ratio = statistics.median(r["speedup"] for r in mine)
+            fraction = statistics.median(r["effective_fraction_of_best_sgemm_of_run"] for r in mine)
             each = ", ".join(f"{r['speedup']:.2f}" for r in mine)
             each_fraction = ", ".join(f"{r['effective_fraction_of_best_sgemm_of_run']:.0%}" for r in mine)
             print(
-                f"rounds batch {b}: {args.rounds} pairs, ratios {each} (median {ratios[len(ratios) // 2]:.2f}x JAX); "
-                f"the step at {each_fraction} of the run's best sgemm (median {fractions[len(fractions) // 2]:.0%})"
+                f"rounds batch {b}: {args.rounds} pairs, ratios {each} (median {ratio:.2f}x JAX); "
+                f"the step at {each_fraction} of the run's best sgemm (median {fraction:.0%})"
             )
     steal_end = steal_ticks()
     steal = None

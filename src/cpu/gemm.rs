@@ -231,9 +231,9 @@ fn column_major_problem(a: Mat, b: Mat) -> bool {
 
 /// Makes the driver pack the left operand of every product wider than one register tile.
 ///
-/// gemm-common reads a left operand whose rows are contiguous in place, unpacked, when the
-/// product has at most 8 (one thread) or 16 (several) register tiles of columns (48 / 96
-/// columns: a tile is 6 wide). fc1's input gradient is such a product (`dxᵀ[8192, 16] =
+/// gemm-common reads a left operand stored column by column (unit row stride) in place,
+/// unpacked, when the product has at most 8 (one thread) or 16 (several) register tiles of
+/// columns (48 / 96 columns: a tile is 6 wide). fc1's input gradient is such a product (`dxᵀ[8192, 16] =
 /// Wᵀ·dyᵀ`, W `[512, 8192]`): unpacked, every step down k jumps 32 KiB and every column
 /// tile reads W again; packed, W is streamed once into cache-sized panels. On an AMD EPYC
 /// (AVX2+FMA path, one thread, side by side in one probe) that call took 8.0–8.4 ms
