@@ -78,14 +78,14 @@ def main():
     ap.add_argument("--loopgan", default=os.path.join(ROOT, "target", "release", "loopgan"))
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args()
+    if args.rounds < 1:
+        sys.exit("--rounds must be at least 1")
     tmp = tempfile.mkdtemp()
     rows = []
     print(f"load: {os.getloadavg()[0]:.2f} (1-minute average, {os.cpu_count()} CPUs)", flush=True)
     steal_start = steal_ticks()
     blas = numpy_sgemm()
     print(f"numpy/OpenBLAS sgemm 1024^3: {blas:.1f} GFLOP/s", flush=True)
-    if args.rounds < 1:
-        sys.exit("--rounds must be at least 1")
     for b, rnd in ((b, rnd) for b in args.batch for rnd in range(args.rounds)):
         ours = run_json(
             [args.loopgan, "bench", "--backend", "cpu", "--batch", str(b), "--reps", str(args.reps),

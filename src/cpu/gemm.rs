@@ -233,9 +233,9 @@ fn column_major_problem(a: Mat, b: Mat) -> bool {
 ///
 /// gemm-common reads a left operand stored column by column (unit row stride) in place,
 /// unpacked, when the product has at most 8 (one thread) or 16 (several) register tiles of
-/// columns (48 / 96 columns: a tile is 6 wide). fc1's input gradient is such a product (`dxᵀ[8192, 16] =
-/// Wᵀ·dyᵀ`, W `[512, 8192]`): unpacked, every step down k jumps 32 KiB and every column
-/// tile reads W again; packed, W is streamed once into cache-sized panels. On an AMD EPYC
+/// columns (48 / 96 columns: a tile is 6 wide). fc1's input gradient is such a product
+/// (`dxᵀ[8192, 16] = Wᵀ·dyᵀ`, W `[512, 8192]`): unpacked, every step down k jumps 32 KiB and
+/// every column tile reads W again; packed, W is streamed once into cache-sized panels. On an AMD EPYC
 /// (AVX2+FMA path, one thread, side by side in one probe) that call took 8.0–8.4 ms
 /// against 13.7–13.8, and 2.4–2.5 against 2.9–3.5 at the Nordland size (batch 32, 2048
 /// inputs). Packing only copies, so the microkernels add the same terms in the same order:
