@@ -515,6 +515,35 @@ fn seqslam_matches_the_implementation_before_issue_12() {
     }
 }
 
+/// The trajectory search against the implementation before issue 12 (each velocity's sums
+/// from zero, column by column, over whole columns), bit for bit: velocity lists of several
+/// kinds (the defaults; descending, so the first velocity has the fewest starts; a velocity
+/// twice; off the tenths; one velocity; below and above the defaults' range), trajectory
+/// lengths 2 to 14, columns shorter than a block of starts and several blocks long, cells on a
+/// grid of quarters so that velocities tie and the first cheapest must win.
+#[test]
+fn trajectory_search_gives_the_bits_before_issue_12() {
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let lists: [&[usize]; 6] = [
+        &[80, 90, 100, 110, 120],
+        &[120, 110, 100, 90, 80],
+        &[100, 100, 90],
+        &[85, 95, 105],
+        &[100],
+        &[50, 150, 100, 75],
+    ];
+    for velocities in lists {
+        for (ds, nr) in [(10, 300), (4, 40), (1, 1000), (13, 777)] {
+            let cols: Vec<Vec<f32>> =
+                (0..=ds).map(|_| (0..nr).map(|_| rng.gen_range(-8i32..8) as f32 * 0.25).collect()).collect();
+            let cols: Vec<&[f32]> = cols.iter().map(Vec::as_slice).collect();
+            let p = seqslam::Params { ds, velocities: velocities.to_vec(), ..Default::default() };
+            let (got, want) = (seqslam::search(&cols, &p), seqslam_today::search(&cols, &p));
+            assert_eq!(got, want, "velocities {velocities:?}, ds {ds}, {nr} references");
+        }
+    }
+}
+
 /// The enhancement is a z-score, so scaling a column scales nothing: the same values (within
 /// f32 roundings) for a column of means ~1, the same column × 1e-22 (σ² ~1e-45, below f32's
 /// normal range) and × 1e20 (σ² ~1e39, above its largest value) — both taken in f64 — and

@@ -69,7 +69,7 @@ fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
 /// One query's trajectory search over enhanced columns `cols` (ds + 1 of them, `[Nr]` each,
 /// unshifted): the `k` cheapest starts as (cost, start, velocity), cheapest first, and the
 /// cheapest cost outside ± match_window/2 of the best (∞ if none).
-fn search(cols: &[&[f32]], p: &Params) -> Found {
+pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     let nr = cols[0].len();
     let mut best = vec![(f64::INFINITY, 0usize); nr];
     let mut acc = vec![0.0f64; nr];
@@ -111,7 +111,7 @@ fn search(cols: &[&[f32]], p: &Params) -> Found {
 }
 
 /// A query's search result: the cheapest starts (cost, start, velocity) and the second-best cost.
-type Found = (Vec<(f64, usize, usize)>, f64);
+pub type Found = (Vec<(f64, usize, usize)>, f64);
 
 /// What [`seqslam`] returns.
 #[derive(Clone, Debug)]
