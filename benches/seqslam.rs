@@ -1,11 +1,12 @@
 //! SeqSLAM on the CPU at route scale: `cargo bench --bench seqslam [-- N]` runs the whole
 //! `seqslam::seqslam` (patch normalisation, difference matrix, enhancement, trajectory
-//! search) on N × N random 64×32 frames (default 4000) and prints wall and CPU seconds,
-//! peak resident memory and the wall time scaled to 28 000 × 28 000 (the work is
-//! quadratic in N); then the difference matrix alone on each SIMD path this CPU has, side by
-//! side, for 512 queries × N references.
+//! search) on N × N random 64×32 frames (default 4000), on f32 and then on quantised
+//! frames (`--quantise`), and prints wall and CPU seconds, peak resident memory and the
+//! wall time scaled to 28 000 × 28 000 (the work is quadratic in N); then the difference
+//! matrix alone on each SIMD path this CPU has, f32 and quantised, side by side, for 512
+//! queries × N references.
 
-use loopgan::cpu::{difference, gemm::Isa};
+use loopgan::cpu::{difference, difference_u8, gemm::Isa};
 use loopgan::place::{seqslam, Descriptors};
 use loopgan::Backend;
 use std::time::Instant;
@@ -39,18 +40,22 @@ fn main() {
     let n: usize = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(4000);
     let (q, r) = (frames(n, 1), frames(n, 2));
     println!("SeqSLAM, {n} x {n} frames of 64x32, {} rayon threads", rayon::current_num_threads());
-    let (t, c) = (Instant::now(), cpu_seconds());
-    let out = seqslam::seqslam(&q, &r, (32, 64), &Default::default(), Backend::Cpu, None).unwrap();
-    let (wall, cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
-    let scale = (28000.0 / n as f64).powi(2);
-    println!(
-        "whole seqslam: {wall:.2} s wall, {cpu:.2} s CPU ({} matched); at 28000 x 28000: {:.0} s wall, {:.0} s CPU; \
-         peak RSS {:.2} GiB",
-        out.matches.iter().flatten().count(),
-        wall * scale,
-        cpu * scale,
-        peak_rss_gib()
-    );
+    for quantise in [false, true] {
+        let p = seqslam::Params { quantise, ..Default::default() };
+        let (t, c) = (Instant::now(), cpu_seconds());
+        let out = seqslam::seqslam(&q, &r, (32, 64), &p, Backend::Cpu, None).unwrap();
+        let (wall, cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
+        let scale = (28000.0 / n as f64).powi(2);
+        println!(
+            "whole seqslam{}: {wall:.2} s wall, {cpu:.2} s CPU ({} matched); at 28000 x 28000: {:.0} s wall, {:.0} s CPU; \
+             peak RSS so far {:.2} GiB",
+            if quantise { " --quantise" } else { "" },
+            out.matches.iter().flatten().count(),
+            wall * scale,
+            cpu * scale,
+            peak_rss_gib()
+        );
+    }
     let nq = 512.min(n);
     let d = difference::matrix(q.rows(0..nq), &r.data, 2048);
     let t = Instant::now();
@@ -75,6 +80,21 @@ fn main() {
         let cells = (nq * n) as f64;
         println!(
             "difference matrix {nq} x {n} on the {:<8} path: {:.3} s, {:.2} G|a-b| per s; 28000^2 would take {:.0} s",
+            isa.describe(),
+            s,
+            cells * 2048.0 / s / 1e9,
+            s * 28000.0 * 28000.0 / cells
+        );
+    }
+    let norm = |d: &Descriptors| difference_u8::quantise(&seqslam::patch_normalise(d.rows(0..d.len()), 32, 64, 8));
+    let (qu, ru) = (norm(&q), norm(&r));
+    for isa in Isa::available() {
+        let t = Instant::now();
+        std::hint::black_box(difference_u8::matrix_isa(isa, &qu[..nq * 2048], &ru, 2048));
+        let s = t.elapsed().as_secs_f64();
+        let cells = (nq * n) as f64;
+        println!(
+            "quantised matrix  {nq} x {n} on the {:<8} path: {:.3} s, {:.2} G|a-b| per s; 28000^2 would take {:.0} s",
             isa.describe(),
             s,
             cells * 2048.0 / s / 1e9,

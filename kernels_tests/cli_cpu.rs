@@ -86,3 +86,25 @@ fn a_forced_sgemm_path_is_checked_and_reported() {
         assert!(!o.status.success() && text(&o).contains("cannot run"), "{}", text(&o));
     }
 }
+
+#[test]
+fn seqslam_quantise_is_said_in_the_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let route = tmp.path().join("route");
+    let synth = run(&["synth", "--out", route.to_str().unwrap(), "--frames", "30"], &[]);
+    assert!(synth.status.success(), "{}", text(&synth));
+    let (s, w) = (route.join("summer"), route.join("winter"));
+    for quantise in [false, true] {
+        let out = tmp.path().join(format!("report-{quantise}"));
+        let mut args = vec!["seqslam", "--query", w.to_str().unwrap(), "--reference", s.to_str().unwrap()];
+        args.extend(["--out", out.to_str().unwrap(), "--seq", "1", "--ds", "4", "--backend", "cpu"]);
+        if quantise {
+            args.push("--quantise");
+        }
+        let o = run(&args, &[]);
+        assert!(o.status.success(), "loopgan {}:\n{}", args.join(" "), text(&o));
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        assert_eq!(md.contains("SeqSLAM on quantised frames"), quantise, "{md}");
+        assert!(md.contains("| seqslam-raw | 4 |"), "{md}");
+    }
+}

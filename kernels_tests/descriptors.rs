@@ -241,7 +241,7 @@ fn every_descriptor_matches_a_frame_with_itself() {
 }
 
 fn lengths() -> Lengths {
-    Lengths { seqs: vec![1, 3], ds: vec![4], tolerance: 1 }
+    Lengths { seqs: vec![1, 3], ds: vec![4], tolerance: 1, quantise: false }
 }
 
 #[test]

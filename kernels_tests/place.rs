@@ -249,26 +249,71 @@ fn seqslam_recovers_a_known_alignment_at_0_8_1_0_and_1_2_speed() {
     }
 }
 
+/// On f32 and on quantised frames (`--quantise`: the GPU runs its f32 kernel on the
+/// dequantised values).
 #[test]
 fn seqslam_beats_single_frames_and_runs_the_same_on_the_gpu() {
     // queries 1:1 with references: metrics' identity ground truth applies directly
     let (q, r, _) = route(12, 80, 80, 1.0);
-    let out = seqslam::seqslam(&q, &r, (16, 16), &Default::default(), Backend::Cpu, None).unwrap();
-    let m = evaluate(&out.matches, 1);
-    assert!(close(m.recall_at_1, 70.0 / 80.0), "all 70 matched queries right: {}", m.recall_at_1);
-    if common::gpu_available() {
-        let g = seqslam::seqslam(&q, &r, (16, 16), &Default::default(), Backend::Gpu, None).unwrap();
-        for (a, b) in out.matches.iter().zip(&g.matches) {
-            let (a, b) = (
-                a.as_ref().map(|a| (a.candidates[0], a.confidence)),
-                b.as_ref().map(|b| (b.candidates[0], b.confidence)),
-            );
-            assert_eq!(a.map(|a| a.0), b.map(|b| b.0));
-            if let (Some(a), Some(b)) = (a, b) {
-                assert!((a.1 - b.1).abs() < 1e-4, "confidence CPU {} vs GPU {}", a.1, b.1);
+    for quantise in [false, true] {
+        let p = seqslam::Params { quantise, ..Default::default() };
+        let out = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Cpu, None).unwrap();
+        let m = evaluate(&out.matches, 1);
+        assert!(
+            close(m.recall_at_1, 70.0 / 80.0),
+            "quantise {quantise}: all 70 matched queries right: {}",
+            m.recall_at_1
+        );
+        if common::gpu_available() {
+            let g = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Gpu, None).unwrap();
+            for (a, b) in out.matches.iter().zip(&g.matches) {
+                let (a, b) = (
+                    a.as_ref().map(|a| (a.candidates[0], a.confidence)),
+                    b.as_ref().map(|b| (b.candidates[0], b.confidence)),
+                );
+                assert_eq!(a.map(|a| a.0), b.map(|b| b.0), "quantise {quantise}");
+                if let (Some(a), Some(b)) = (a, b) {
+                    assert!((a.1 - b.1).abs() < 1e-4, "quantise {quantise}: confidence CPU {} vs GPU {}", a.1, b.1);
+                }
             }
         }
     }
+}
+
+/// `--quantise` on synthetic routes: the known alignment still found at 0.8, 1.0 and 1.2×
+/// speed, and against SeqSLAM on f32 frames over more queries than one streamed block, the
+/// same best match for every query but at most 1% and confidences within 0.02 (measured: all
+/// 590 the same, within 7.3e-4; on Nordland's 2103 kept frames at ds 10, 2082 of 2093 the same,
+/// within 8e-3); frames too long for exact sums are refused with the fix.
+#[test]
+fn quantised_seqslam_keeps_the_alignment_and_the_f32_matches() {
+    let p = seqslam::Params { quantise: true, ..Default::default() };
+    for speed in [1.0, 0.8, 1.2] {
+        let (hits, matched, _) = seqslam_hits(speed, &p);
+        assert_eq!((hits, matched), (50, 50), "speed {speed}: {hits} of {matched} within ±1 frame");
+    }
+    let (q, r, _) = route(21, 612, 600, 1.0);
+    let f = seqslam::seqslam(&q, &r, (16, 16), &Default::default(), Backend::Cpu, None).unwrap();
+    let u = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Cpu, None).unwrap();
+    let (mut n, mut same, mut d_conf) = (0, 0, 0.0f64);
+    for (a, b) in f.matches.iter().zip(&u.matches) {
+        assert_eq!(a.is_some(), b.is_some());
+        if let (Some(a), Some(b)) = (a, b) {
+            n += 1;
+            same += (a.candidates[0] == b.candidates[0]) as usize;
+            d_conf = d_conf.max((a.confidence - b.confidence).abs());
+        }
+    }
+    eprintln!("quantised vs f32: {same} of {n} best matches the same, worst confidence {d_conf:.1e}");
+    assert!(n == 590 && same * 100 >= n * 99 && d_conf <= 0.02, "{same} of {n} the same, confidence {d_conf:e}");
+    let big = Descriptors {
+        dim: 2 * loopgan::cpu::difference_u8::MAX_DIM,
+        data: vec![0.0; 4 * loopgan::cpu::difference_u8::MAX_DIM],
+    };
+    let e = seqslam::seqslam(&big, &big, (2, loopgan::cpu::difference_u8::MAX_DIM), &p, Backend::Cpu, None)
+        .map(|_| ())
+        .unwrap_err();
+    assert!(e.to_string().contains("leave --quantise off"), "{e}");
 }
 
 #[test]
@@ -434,6 +479,63 @@ fn difference_matrix_paths_give_the_same_bits() {
             assert!(bad.is_none(), "{} path, {nq}x{nr}x{dim}: element {bad:?} differs", isa.name());
         }
     }
+}
+
+/// Quantised frames: every byte path (scalar, AVX2) gives the bits of the per-pair integer
+/// sum and of the f32 kernels on the dequantised values, on every f32 path (tolerance 0: the
+/// f32 sums of multiples of 1/16 are exact) — awkward sizes (a tail past the 32-byte chunks,
+/// counts that are not multiples of the 3 × 3 blocks, more references than one tile), values
+/// past the saturation, and rows of `MAX_DIM` at both extremes, the exactness limit.
+#[test]
+fn quantised_difference_gives_the_f32_kernels_bits() {
+    use loopgan::cpu::{difference, difference_u8 as u8d, gemm::Isa};
+    let mut rng = ChaCha8Rng::seed_from_u64(14);
+    let mut cases: Vec<(usize, Vec<u8>, Vec<u8>)> =
+        [(1, 1, 1), (7, 131, 37), (13, 300, 256), (5, 9, 2048), (4, 130, 1100)]
+            .into_iter()
+            .map(|(nq, nr, dim)| {
+                let (q, r) = (random(&mut rng, nq, dim, -9.0, 9.0), random(&mut rng, nr, dim, -9.0, 9.0));
+                (dim, u8d::quantise(&q.data), u8d::quantise(&r.data))
+            })
+            .collect();
+    let dim = u8d::MAX_DIM;
+    let mut q = vec![0u8; 2 * dim];
+    q[dim..].iter_mut().for_each(|v| *v = rng.gen());
+    cases.push((dim, q, vec![255u8; 3 * dim]));
+    for (dim, q, r) in &cases {
+        let (nq, nr) = (q.len() / dim, r.len() / dim);
+        let want: Vec<f32> = (0..nq)
+            .flat_map(|i| (0..nr).map(move |j| u8d::mean_abs_diff(&q[i * dim..][..*dim], &r[j * dim..][..*dim])))
+            .collect();
+        let (fq, fr) = (u8d::dequantise(q), u8d::dequantise(r));
+        for isa in Isa::available() {
+            for (what, got) in [
+                ("bytes", u8d::matrix_isa(isa, q, r, *dim)),
+                ("f32 of the dequantised", difference::matrix_isa(isa, &fq, &fr, *dim)),
+            ] {
+                let bad = got.iter().zip(&want).position(|(a, b)| a.to_bits() != b.to_bits());
+                assert!(bad.is_none(), "{what}, {} path, {nq}x{nr}x{dim}: element {bad:?} differs", isa.name());
+            }
+        }
+    }
+    // all −8 against all 127/16
+    assert_eq!(cases[5].1.len(), 2 * dim);
+    assert_eq!(u8d::mean_abs_diff(&cases[5].1[..dim], &cases[5].2[..dim]), 255.0 / 16.0);
+}
+
+/// Quantisation by hand: multiples of 1/16, halves away from zero, saturation at −8 and
+/// 127/16; every byte survives a round trip, and values in range move by at most 1/32.
+#[test]
+fn quantise_rounds_to_sixteenths_and_saturates() {
+    use loopgan::cpu::difference_u8 as u8d;
+    let x = [0.0, 0.03, 0.032, -0.03125, 0.03125, 7.9375, 7.97, 100.0, -8.0, -8.5, -1e9, f32::INFINITY];
+    assert_eq!(u8d::quantise(&x), [128, 128, 129, 127, 129, 255, 255, 255, 0, 0, 0, 255]);
+    let all: Vec<u8> = (0..=255).collect();
+    assert_eq!(u8d::quantise(&u8d::dequantise(&all)), all);
+    let mut rng = ChaCha8Rng::seed_from_u64(15);
+    let v = random(&mut rng, 1, 10_000, -8.0, 7.9375).data;
+    let worst = u8d::dequantise(&u8d::quantise(&v)).iter().zip(&v).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(worst <= 1.0 / 32.0, "worst rounding {worst}");
 }
 
 /// The difference matrix against the f64 mean absolute difference, within 1e-5·scale +

@@ -299,6 +299,10 @@ struct PlaceArgs {
     /// A match is correct within ± this many frames.
     #[arg(long, default_value_t = 1)]
     tolerance: usize,
+    /// SeqSLAM on patch-normalised values rounded to 1/16 and stored as bytes: ~3× faster
+    /// on the CPU; the matches may differ from OpenSeqSLAM's f32 ones (see the README).
+    #[arg(long)]
+    quantise: bool,
     /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
     #[arg(long)]
     frames: Option<FrameRange>,
@@ -314,13 +318,14 @@ struct PlaceArgs {
 
 impl PlaceArgs {
     fn config(self, seqs: Vec<usize>) -> anyhow::Result<baseline::Config> {
-        let PlaceArgs { query, reference, ds, tolerance, frames, skip_bad, backend, out } = self;
+        let PlaceArgs { query, reference, ds, tolerance, quantise, frames, skip_bad, backend, out } = self;
         Ok(baseline::Config {
             query,
             reference,
             seqs,
             ds,
             tolerance,
+            quantise,
             frames,
             skip_bad,
             backend: resolve(backend)?,

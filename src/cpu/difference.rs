@@ -139,14 +139,19 @@ pub fn matrix_isa(isa: Isa, q: &[f32], r: &[f32], dim: usize) -> Vec<f32> {
     let (nq, nr) = (q.len() / dim, r.len() / dim);
     let (sq, sr) = (row_sums(q, dim), row_sums(r, dim));
     let q = Rows { x: q, sums: &sq };
-    // each tile `[nq, ≤ TILE_R]` on its own, then gathered row by row
+    tiled(nq, nr, |(r0, r1), d| tile(isa, q, Rows { x: &r[r0 * dim..r1 * dim], sums: &sr[r0..r1] }, dim, d, r1 - r0))
+}
+
+/// The matrix `[nq, nr]` from tiles of [`TILE_R`] references run in parallel:
+/// `tile((r0, r1), d)` fills `d: [nq, r1 − r0]` (row-major), then the tiles are gathered
+/// row by row.
+pub(crate) fn tiled(nq: usize, nr: usize, tile: impl Fn((usize, usize), &mut [f32]) + Sync) -> Vec<f32> {
     let tiles: Vec<Vec<f32>> = (0..nr.div_ceil(TILE_R))
         .into_par_iter()
         .map(|t| {
             let (r0, r1) = (t * TILE_R, ((t + 1) * TILE_R).min(nr));
             let mut d = vec![0.0f32; nq * (r1 - r0)];
-            let rt = Rows { x: &r[r0 * dim..r1 * dim], sums: &sr[r0..r1] };
-            tile(isa, q, rt, dim, &mut d, r1 - r0);
+            tile((r0, r1), &mut d);
             d
         })
         .collect();

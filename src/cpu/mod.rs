@@ -8,6 +8,7 @@ pub mod augment;
 pub mod batch_norm;
 pub mod conv;
 pub mod difference;
+pub mod difference_u8;
 pub mod direct;
 pub mod direct_image;
 pub mod elementwise;

@@ -77,6 +77,7 @@ impl Experiment {
             seqs: self.seqs.clone(),
             ds: self.ds.clone(),
             tolerance: self.tolerance,
+            quantise: false,
             frames: Some(self.split.test),
             skip_bad: self.train.skip_bad,
             backend: self.train.backend,

@@ -77,7 +77,9 @@ pub fn cosine_method(
         .collect()
 }
 
-/// SeqSLAM for each ds in `ds_list` on grey frames `q: [Nq, H·W]`, `r: [Nr, H·W]`.
+/// SeqSLAM for each ds in `ds_list` on grey frames `q: [Nq, H·W]`, `r: [Nr, H·W]`, on
+/// quantised frames with `quantise` ([`seqslam::Params::quantise`]).
+#[allow(clippy::too_many_arguments)]
 pub fn seqslam_method(
     method: &str,
     q: &Descriptors,
@@ -85,9 +87,12 @@ pub fn seqslam_method(
     hw: (usize, usize),
     ds_list: &[usize],
     tolerance: usize,
+    quantise: bool,
     backend: Backend,
 ) -> Result<Vec<MethodResult>> {
-    per_ds(method, (q.len(), r.len()), ds_list, tolerance, |p, grid| seqslam::seqslam(q, r, hw, p, backend, Some(grid)))
+    per_ds(method, (q.len(), r.len()), ds_list, tolerance, |p, grid| {
+        seqslam::seqslam(q, r, hw, &seqslam::Params { quantise, ..p.clone() }, backend, Some(grid))
+    })
 }
 
 /// One result per ds in `ds_list`: `search` runs SeqSLAM's search with those parameters on
@@ -163,6 +168,8 @@ pub struct Config {
     /// Trajectory lengths ds for `seqslam-raw`.
     pub ds: Vec<usize>,
     pub tolerance: usize,
+    /// SeqSLAM on frames quantised to bytes ([`seqslam::Params::quantise`]).
+    pub quantise: bool,
     pub frames: Option<FrameRange>,
     pub skip_bad: bool,
     pub backend: Backend,
@@ -232,7 +239,7 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
         cfg.reference.display(),
         cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
-    );
+    ) + if cfg.quantise { "; SeqSLAM on quantised frames (`--quantise`)" } else { "" };
     let (report, files) = write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped })
@@ -267,7 +274,7 @@ pub fn methods_named(f: &Frames, cfg: &Config, names: &[&str]) -> Result<Vec<Met
         results.extend(cosine_method(PATCHNORM_STD, &sq, &sr, &cfg.seqs, cfg.tolerance, cfg.backend)?);
     }
     if names.contains(&SEQSLAM_RAW) {
-        results.extend(seqslam_method(SEQSLAM_RAW, &q, &r, hw, &cfg.ds, cfg.tolerance, cfg.backend)?);
+        results.extend(seqslam_method(SEQSLAM_RAW, &q, &r, hw, &cfg.ds, cfg.tolerance, cfg.quantise, cfg.backend)?);
     }
     Ok(results)
 }

@@ -170,6 +170,8 @@ pub struct Lengths {
     pub ds: Vec<usize>,
     /// A match is correct within ± this many frames.
     pub tolerance: usize,
+    /// SeqSLAM on frames quantised to bytes ([`super::seqslam::Params::quantise`]).
+    pub quantise: bool,
 }
 
 /// Descriptors of `queries` (already translated or raw, as `recipe` says) and of `references`
@@ -260,7 +262,9 @@ pub fn evaluate(
         results.extend(match *matcher {
             Matcher::Cosine => baseline::cosine_method(name, q, r, &lengths.seqs, tol, backend)?,
             Matcher::Sequence { enhance } => baseline::sequence_method(name, q, r, &lengths.ds, enhance, tol, backend)?,
-            Matcher::SeqSlam => baseline::seqslam_method(name, q, r, (h, w), &lengths.ds, tol, backend)?,
+            Matcher::SeqSlam => {
+                baseline::seqslam_method(name, q, r, (h, w), &lengths.ds, tol, lengths.quantise, backend)?
+            }
         });
     }
     Ok(results)
@@ -312,7 +316,8 @@ pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<
     let (mut gan, ckpt) = Gan::load(checkpoint, cfg.backend)?;
     let (queries, refs) = model_frames(&f, &cfg.query, &cfg.reference, &gan.config, cfg.frames, cfg.skip_bad)?;
     let rest: Vec<&str> = methods.iter().copied().filter(|m| !BASELINES.contains(m)).collect();
-    let lengths = Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance };
+    let lengths =
+        Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance, quantise: cfg.quantise };
     results.extend(evaluate(&mut gan, &queries, &refs, &rest, &lengths)?);
     // report order: the order of METHODS
     results.sort_by_key(|m| METHODS.iter().position(|&n| n == m.method).unwrap_or(usize::MAX));

@@ -55,11 +55,23 @@ pub struct Params {
     pub match_window: usize,
     /// Candidates kept per query (for R@5).
     pub k: usize,
+    /// Round the patch-normalised values to multiples of 1/16 (bytes) before the difference
+    /// matrix ([`crate::cpu::difference_u8`]): each value off by at most 1/32, the whole SeqSLAM
+    /// ~3× faster on the CPU (README: measured on Zen 1). Off by default (OpenSeqSLAM's f32).
+    pub quantise: bool,
 }
 
 impl Default for Params {
     fn default() -> Self {
-        Params { patch: 8, enhance_window: 10, ds: 10, velocities: vec![80, 90, 100, 110, 120], match_window: 10, k: 5 }
+        Params {
+            patch: 8,
+            enhance_window: 10,
+            ds: 10,
+            velocities: vec![80, 90, 100, 110, 120],
+            match_window: 10,
+            k: 5,
+            quantise: false,
+        }
     }
 }
 
@@ -445,9 +457,27 @@ pub fn seqslam(
     if p.ds == 0 || p.velocities.is_empty() || p.patch == 0 {
         return Err(Error::Invalid("seqslam: ds, patch size and velocities must be positive".into()));
     }
-    let qn = Descriptors { dim: q.dim, data: patch_normalise(&q.data, h, w, p.patch) };
-    let rn = Descriptors { dim: r.dim, data: patch_normalise(&r.data, h, w, p.patch) };
-    sequence_search(q.len(), r.len(), p, true, |c0, c1| difference_rows(&qn, &rn, c0, c1, backend), grid)
+    let (dim, nq, nr) = (q.dim, q.len(), r.len());
+    let normalise = |d: &Descriptors| patch_normalise(&d.data, h, w, p.patch);
+    let (qn, rn) = if p.quantise {
+        if dim > cpu::difference_u8::MAX_DIM {
+            return Err(Error::Invalid(format!(
+                "seqslam --quantise: frames of {dim} values, at most {} (leave --quantise off)",
+                cpu::difference_u8::MAX_DIM
+            )));
+        }
+        let (qu, ru) = (cpu::difference_u8::quantise(&normalise(q)), cpu::difference_u8::quantise(&normalise(r)));
+        if backend == Backend::Cpu {
+            let rows = |c0: usize, c1: usize| Ok(cpu::difference_u8::matrix(&qu[c0 * dim..c1 * dim], &ru, dim));
+            return sequence_search(nq, nr, p, true, rows, grid);
+        }
+        // the GPU's f32 kernel on the dequantised values: its sums of multiples of 1/16 are exact
+        (cpu::difference_u8::dequantise(&qu), cpu::difference_u8::dequantise(&ru))
+    } else {
+        (normalise(q), normalise(r))
+    };
+    let (qn, rn) = (Descriptors { dim, data: qn }, Descriptors { dim, data: rn });
+    sequence_search(nq, nr, p, true, |c0, c1| difference_rows(&qn, &rn, c0, c1, backend), grid)
 }
 
 /// SeqSLAM's steps 3–5 on any `nq × nr` difference or distance matrix (lower = more alike):

@@ -98,7 +98,7 @@ impl Validation {
 
     /// Evaluates `gan` (batch norm on running statistics).
     pub fn evaluate(&self, gan: &mut Gan, step: u64) -> Result<ValRow> {
-        let lengths = gan::Lengths { seqs: vec![1, 10], ds: vec![10], tolerance: self.tolerance };
+        let lengths = gan::Lengths { seqs: vec![1, 10], ds: vec![10], tolerance: self.tolerance, quantise: false };
         let results = gan::evaluate(gan, &self.queries, &self.references, &METHODS, &lengths)?;
         let recalls: Vec<f64> = COLUMNS
             .iter()
