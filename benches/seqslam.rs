@@ -3,7 +3,7 @@
 //! search) on N × N random 64×32 frames (default 4000), on f32 and then on quantised
 //! frames (`--quantise`), and prints wall and CPU seconds, peak resident memory and the
 //! wall time scaled to 28 000 × 28 000 (the work is quadratic in N); then the difference
-//! matrix alone on each SIMD path this CPU has, f32 and quantised, side by side, for 512
+//! matrix alone on each SIMD path this CPU has, f32 and quantised, alternated, for 512
 //! queries × N references.
 
 use loopgan::cpu::{difference, difference_u8, gemm::Isa};
@@ -73,32 +73,23 @@ fn main() {
         e / nq as f64 * 1e6,
         s / (nq - p.ds) as f64 * 1e6
     );
+    let norm = |d: &Descriptors| difference_u8::quantise(&seqslam::patch_normalise(d.rows(0..d.len()), 32, 64, 8));
+    let (qu, ru) = (norm(&q), norm(&r));
+    let cells = (nq * n) as f64;
+    let rate = |what: &str, isa: Isa, s: f64| {
+        println!(
+            "{what} {nq} x {n} on the {:<8} path: {s:.3} s, {:.2} G|a-b| per s; 28000^2 would take {:.0} s",
+            isa.describe(),
+            cells * 2048.0 / s / 1e9,
+            s * 28000.0 * 28000.0 / cells
+        )
+    };
     for isa in Isa::available() {
         let t = Instant::now();
         std::hint::black_box(difference::matrix_isa(isa, q.rows(0..nq), &r.data, 2048));
-        let s = t.elapsed().as_secs_f64();
-        let cells = (nq * n) as f64;
-        println!(
-            "difference matrix {nq} x {n} on the {:<8} path: {:.3} s, {:.2} G|a-b| per s; 28000^2 would take {:.0} s",
-            isa.describe(),
-            s,
-            cells * 2048.0 / s / 1e9,
-            s * 28000.0 * 28000.0 / cells
-        );
-    }
-    let norm = |d: &Descriptors| difference_u8::quantise(&seqslam::patch_normalise(d.rows(0..d.len()), 32, 64, 8));
-    let (qu, ru) = (norm(&q), norm(&r));
-    for isa in Isa::available() {
+        rate("difference matrix", isa, t.elapsed().as_secs_f64());
         let t = Instant::now();
         std::hint::black_box(difference_u8::matrix_isa(isa, &qu[..nq * 2048], &ru, 2048));
-        let s = t.elapsed().as_secs_f64();
-        let cells = (nq * n) as f64;
-        println!(
-            "quantised matrix  {nq} x {n} on the {:<8} path: {:.3} s, {:.2} G|a-b| per s; 28000^2 would take {:.0} s",
-            isa.describe(),
-            s,
-            cells * 2048.0 / s / 1e9,
-            s * 28000.0 * 28000.0 / cells
-        );
+        rate("quantised matrix ", isa, t.elapsed().as_secs_f64());
     }
 }
