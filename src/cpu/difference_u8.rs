@@ -1,6 +1,6 @@
-//! SeqSLAM's difference matrix on frames quantised to bytes: the opt-in fast path of
-//! `seqslam --quantise` (the CPU function; on the GPU the same values run through
-//! `shaders/difference.wgsl`, see below).
+//! SeqSLAM's difference matrix on frames quantised to bytes: the CPU kernel of the opt-in
+//! `seqslam --quantise` (on the GPU backend, SeqSLAM runs `shaders/difference.wgsl`'s f32
+//! kernel on the [`dequantise`]d values instead, whose sums are exact as below).
 //!
 //! Patch-normalised values lie within ±√63 ≈ ±7.94 (an 8×8 patch of zero mean and unit
 //! standard deviation), so [`quantise`] rounds them to multiples of [`STEP`] = 1/16 and
@@ -54,7 +54,7 @@ fn finish(sum: u64, dim: usize) -> f32 {
 }
 
 /// The difference matrix `[nq, nr]`, query-major, of quantised `q: [nq, dim]` against
-/// `r: [nr, dim]` on the fastest path this CPU has.
+/// `r: [nr, dim]` on the fastest path this CPU has (the sgemm's [`super::gemm::active_isa`]).
 pub fn matrix(q: &[u8], r: &[u8], dim: usize) -> Vec<f32> {
     matrix_isa(super::gemm::active_isa(), q, r, dim)
 }
@@ -97,8 +97,8 @@ mod simd {
     const QB: usize = 3;
     const RB: usize = 3;
 
-    /// `Σ|q_i − r_j|` for `QB'` queries × `RB'` references over the rows' first `chunks`
-    /// 32-byte chunks.
+    /// `Σ|q_i − r_j|` for `QN` ≤ [`QB`] queries × `RN` ≤ [`RB`] references over the rows'
+    /// first `chunks` 32-byte chunks.
     #[allow(clippy::needless_range_loop)] // index loops keep the accumulators in registers
     #[target_feature(enable = "avx2")]
     unsafe fn block<const QN: usize, const RN: usize>(
