@@ -172,13 +172,20 @@ fn a_run_writes_its_folder_and_resumes() {
         assert!(rep.join(f).exists(), "{f} missing");
     }
     // --methods: a chosen few, or all; an unknown name says which there are
-    let eval = |methods: &str, out: &str| {
+    let eval_with = |methods: &str, out: &str, extra: &[&str]| {
         let out = tmp.path().join(out);
         let args =
             ["eval", "--checkpoint", p(&ckpt), "--query", p(&b), "--reference", p(&a), "--seq", "1", "--ds", "4"];
-        let o = loopgan(&[&args[..], &["--out", p(&out), "--backend", "cpu", "--methods", methods]].concat());
+        let o = loopgan(&[&args[..], &["--out", p(&out), "--backend", "cpu", "--methods", methods], extra].concat());
         (o, out)
     };
+    let eval = |methods: &str, out: &str| eval_with(methods, out, &[]);
+    // --quantise: SeqSLAM on byte frames, raw and translated, said in the report
+    let (o, out) = eval_with("seqslam-raw,seqslam-generated", "quantised", &["--quantise"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("SeqSLAM on quantised frames") && md.contains("| seqslam-generated | 4 |"), "{md}");
+    assert!(!std::fs::read_to_string(rep.join("report.md")).unwrap().contains("quantised"));
     let (o, out) = eval("seqslam-gan-conv-std,gan-conv", "some");
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value =

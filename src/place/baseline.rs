@@ -239,10 +239,19 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
         cfg.reference.display(),
         cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
-    ) + if cfg.quantise { "; SeqSLAM on quantised frames (`--quantise`)" } else { "" };
+    ) + quantise_note(cfg);
     let (report, files) = write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped })
+}
+
+/// What the report's setting line adds when `cfg` runs SeqSLAM on quantised frames.
+pub fn quantise_note(cfg: &Config) -> &'static str {
+    if cfg.quantise {
+        "; SeqSLAM on quantised frames (`--quantise`)"
+    } else {
+        ""
+    }
 }
 
 /// Checks the lengths and loads the frame pair of `cfg`.

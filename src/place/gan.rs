@@ -345,7 +345,7 @@ pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<
         cfg.reference.display(),
         cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
-    );
+    ) + baseline::quantise_note(cfg);
     let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped })
