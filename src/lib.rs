@@ -5,7 +5,7 @@
 //! [`gpu`] (wgpu context and kernel launchers), [`tensor`] and [`ops`] (the
 //! dispatch layer), [`audit`] (kernel verification against the reference and
 //! against golden files from other frameworks), [`data`] (folders of frames) and
-//! [`place`] (distances, sequences, SeqSLAM, metrics, reports); [`bench`] times
+//! [`place`] (distances, sequences, SeqSLAM, metrics, reports); [`mod@bench`] times
 //! the kernels, a training step and inference at the model's shapes.
 
 pub mod audit;

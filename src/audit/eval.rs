@@ -149,7 +149,7 @@ fn push_conv(out: &mut Outputs<f32>, y: Tensor, g: ops::ConvGrads) -> Result<()>
     Ok(())
 }
 
-/// Forward and backward of `case` through [`direct`]'s f64 loops.
+/// Forward and backward of `case` through [`mod@direct`]'s f64 loops.
 pub fn direct(case: &OpCase, inp: &Inputs) -> Result<Outputs<f64>> {
     let mut out: Outputs<f64> = Vec::new();
     let bias = inp.bias.as_deref().map(w);

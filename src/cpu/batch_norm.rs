@@ -5,7 +5,7 @@
 //! deviations — so an input with a large mean keeps its variance) and the normalisation
 //! (+ activation); backward, the two sums and the input gradient. The f64 sums run in
 //! eight lanes in a fixed order ([`Sum8`]), compiled for the widest vector path
-//! ([`multiversion!`]): the order depends on the shape alone, so results do not depend
+//! (`multiversion!`): the order depends on the shape alone, so results do not depend
 //! on the thread count. `saved` holds per channel the mean and 1/σ that normalised the
 //! input: `[2·c]` as `[mean_0, invstd_0, mean_1, …]`.
 

@@ -10,13 +10,13 @@
 //! fixed order, so results do not depend on the thread count.
 //!
 //! The copies around the GEMMs are most of what is not GEMM: im2col and col2im work on
-//! the input's stride² phases ([`Phases`]), so a strided conv copies and adds contiguous
-//! runs, and the scratch matrices come from a pool ([`Scratch`]) instead of a fresh
+//! the input's stride² phases (`Phases`), so a strided conv copies and adds contiguous
+//! runs, and the scratch matrices come from a pool (`Scratch`) instead of a fresh
 //! zero-filled allocation per call. Where the out-side rows are no wider than a kernel row
 //! (the 4×4 → 8×8 layers), the input gradient forms its unrolled matrix as rows and adds
-//! them back window by window ([`row2im`]): the GEMM runs faster in that layout and
+//! them back window by window (`row2im`): the GEMM runs faster in that layout and
 //! col2im's runs would be as short. Each of these passes is metered for `loopgan bench`'s
-//! breakdown ([`pass`]), as every sgemm call is.
+//! breakdown (`pass`), as every sgemm call is.
 
 use super::gemm::{sgemm, Mat};
 use super::pool;

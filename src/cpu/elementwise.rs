@@ -2,7 +2,7 @@
 //! gradient accumulation, and broadcasting a scalar.
 //!
 //! The training step's hot ones (add, gradient accumulation, the tanh and sigmoid
-//! backward passes) are [`multiversion!`] chunk kernels, so they run the widest vector
+//! backward passes) are `multiversion!` chunk kernels, so they run the widest vector
 //! path; [`map`] and [`zip`] take any closure and run the baseline's 4 lanes.
 
 use super::simd::multiversion;

@@ -1,6 +1,6 @@
 //! Leaky ReLU on the CPU: `y = x` for `x > 0`, else `slope·x`; ReLU is slope 0.
 //!
-//! The chunk loops are [`multiversion!`] kernels with `slope` passed by value: as closures
+//! The chunk loops are `multiversion!` kernels with `slope` passed by value: as closures
 //! over a captured `slope`, they compiled to a scalar loop with a branch on the sign, which
 //! mispredicts on every other element of a real activation (the backward ran at ~5 GB/s
 //! inside a training step). Both sides of the select are computed, so the copies are

@@ -1,6 +1,6 @@
 //! Optimizer updates on the CPU, in place.
 //!
-//! Adam's update is a [`multiversion!`] kernel (its square roots and divisions run the
+//! Adam's update is a `multiversion!` kernel (its square roots and divisions run the
 //! widest vector path; both are exactly rounded, so every copy gives the same bits).
 
 use super::simd::multiversion;

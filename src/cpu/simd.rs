@@ -1,14 +1,14 @@
 //! Elementwise kernels compiled for the widest vector path the CPU has.
 //!
 //! The crate builds for baseline x86-64 (SSE2), so a plain loop over slices runs 4 f32
-//! lanes even on an AVX-512 machine. [`multiversion!`] compiles one function body three
+//! lanes even on an AVX-512 machine. `multiversion!` compiles one function body three
 //! times — AVX-512F, AVX2 + FMA, baseline — and calls the copy for the sgemm's path
 //! ([`super::gemm::active_isa`], so `LOOPGAN_SGEMM_ISA` forces it too). The body is the
 //! same Rust in all three: the compiler never reorders float sums nor fuses a multiply
 //! and an add without being told, so every copy gives the same bits; only the width of
 //! the registers differs.
 //!
-//! [`Planes`] hands out the planes of one channel of `[n, c, plane]` as disjoint mutable
+//! `Planes` hands out the planes of one channel of `[n, c, plane]` as disjoint mutable
 //! slices, so per-channel kernels (batch norm) can write their outputs in parallel.
 
 /// Defines `fn name(args) -> ret { body }` that runs `body` compiled for AVX-512F, for

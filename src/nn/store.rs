@@ -1,5 +1,5 @@
 //! Saving and restoring a set of parameters, their optimizer state and other named
-//! tensors (batch-norm running statistics) through [`checkpoint`](super::checkpoint).
+//! tensors (batch-norm running statistics) through [`checkpoint`].
 //!
 //! Names: parameters and buffers as given (`g_ab.enc1.conv.weight`); optimizer
 //! state as `adam.<name>.m` / `adam.<name>.v`; the optimizer's step count in the

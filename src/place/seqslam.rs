@@ -128,7 +128,7 @@ pub fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize, b
 ///
 /// Each cell's window sums Σd and Σd² are taken in f64 over its window in order (no
 /// running prefix sums along the column: the cells are independent, so the unclipped
-/// interior runs as vector code, [`enhance_interior`]; the work is O(window) a cell, fine for
+/// interior runs as vector code, `enhance_interior`; the work is O(window) a cell, fine for
 /// OpenSeqSLAM's R = 10); μ and σ² in f64, then `(d − μ) / σ` in f32, which the result is
 /// rounded to anyway (f32 division and square root run at twice the lanes and several times
 /// the rate of f64's). Where σ² is positive but outside f32's normal range (σ below ~1e-19 or
@@ -326,8 +326,8 @@ cpu::simd::multiversion! {
 ///
 /// A trajectory's cost is its ds + 1 cells added in f64 in column order; each start tries the
 /// velocities in order and keeps the first cheapest. The starts run in blocks of
-/// [`STARTS_PER_BLOCK`]: each column's stretch that any velocity reaches from the block is
-/// widened to f64 once, then every velocity sums it ([`trajectory_block`], on the widest
+/// `STARTS_PER_BLOCK`: each column's stretch that any velocity reaches from the block is
+/// widened to f64 once, then every velocity sums it (`trajectory_block`, on the widest
 /// vector path).
 pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     SCRATCH.with(|s| search_in(cols, p, &mut s.borrow_mut()))
