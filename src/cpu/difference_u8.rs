@@ -1,6 +1,8 @@
 //! SeqSLAM's difference matrix on frames quantised to bytes: the CPU kernel of the opt-in
 //! `seqslam --quantise` (on the GPU backend, SeqSLAM runs `shaders/difference.wgsl`'s f32
-//! kernel on the [`dequantise`]d values instead, whose sums are exact as below).
+//! kernel on the [`dequantise`]d values instead: its sums of `|a − b|` ≤ 255/16 are exact up
+//! to 65 793 values a row, but it scales them by an f32 `1/dim`, so its results are within
+//! f32 rounding of these, not the same bits).
 //!
 //! Patch-normalised values lie within ±√63 ≈ ±7.94 (an 8×8 patch of zero mean and unit
 //! standard deviation), so [`quantise`] rounds them to multiples of [`STEP`] = 1/16 and
@@ -11,8 +13,8 @@
 //! The result `[nq, nr]` is `(S · 1/16) / dim` rounded once to f32, `S` the exact integer
 //! sum: the same bits as [`super::difference::matrix`] of the dequantised frames (for
 //! `dim` ≤ 131 072 every partial sum of multiples of 1/16 that kernel forms is exact in
-//! f32, and it divides in f64 the same way), so every path here, and the f32 kernels on
-//! [`dequantise`]d values, agree (the tests check it bit for bit on the CPU). What
+//! f32, and it divides in f64 the same way), so every path here, and the CPU's f32 kernels
+//! on [`dequantise`]d values, agree bit for bit (the tests check it). What
 //! quantising changes is the input: each value moves by at most 1/32.
 //!
 //! Paths: AVX2 register blocks of 3 × 3 pairs over whole rows (also on AVX-512 CPUs:

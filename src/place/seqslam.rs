@@ -471,7 +471,7 @@ pub fn seqslam(
             let rows = |c0: usize, c1: usize| Ok(cpu::difference_u8::matrix(&qu[c0 * dim..c1 * dim], &ru, dim));
             return sequence_search(nq, nr, p, true, rows, grid);
         }
-        // the GPU's f32 kernel on the dequantised values: its sums of multiples of 1/16 are exact
+        // the GPU's f32 kernel on the dequantised values (within f32 rounding of the CPU's bytes)
         (cpu::difference_u8::dequantise(&qu), cpu::difference_u8::dequantise(&ru))
     } else {
         (normalise(q), normalise(r))
