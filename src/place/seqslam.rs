@@ -248,48 +248,148 @@ cpu::simd::multiversion! {
 /// to f64 once for all the velocities (11 × ~2 KiB), stays in L1 while they are summed.
 const STARTS_PER_BLOCK: usize = 256;
 
-/// Starts per register group of [`trajectory_block`]: on AVX-512 their sums stay in eight
-/// registers of f64 while the ds + 1 columns are added — eight independent chains of
-/// additions, where two (16 starts) waited on each add's latency (on AVX2 the 64 sums fill
-/// all 16 registers and partly spill; measured no slower there). Measured on the Xeon
-/// (AVX-512F), one thread, 28 000 references: 302–324 µs a query against 350–399 for 16 and
-/// 335–431 for 32; on its AVX2 path (16 registers) 440–454 µs for 16, 32 and 64 alike.
-const STARTS_PER_GROUP: usize = 64;
+/// Starts per register group of [`trajectory_sums`] on AVX-512: their sums stay in eight
+/// registers of f64 while a chain's columns are added — eight independent chains of additions,
+/// where two (16 starts) waited on each add's latency. Measured on the Xeon (AVX-512F), one
+/// thread, 28 000 references: 302–324 µs a query against 350–399 for 16 and 335–431 for 32.
+const GROUP_AVX512: usize = 64;
+/// The same on the other paths: on AVX2, 64 sums fill all 16 registers and spill; measured on
+/// Zen 1 (EPYC, AVX2), one thread, 28 000 references, with the trie: 544–563 µs a query for 32
+/// against 568–616 for 64 (on the Xeon's AVX2 path 16, 32 and 64 measured alike).
+const GROUP_OTHER: usize = 32;
+
+/// A chain of the trajectory trie: the cells (offsets into the widened stretches) that a set
+/// of velocities visits after its parent chain's cells, in column order, and the velocities
+/// (indices into the velocity list) whose trajectories end here. OpenSeqSLAM's five
+/// velocities share most of their cells (0.8 and 0.9 their first six, 1.0 and 1.1 their first
+/// ten), so a start's five sums take 33 additions instead of 55, each the same addition in the
+/// same order as in the velocity's own sum from zero: the same bits.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Chain {
+    parent: Option<usize>,
+    cells: Vec<usize>,
+    ends: Vec<usize>,
+}
+
+/// The trie of `paths` (each velocity's cells, all of one length), parents before children.
+pub(crate) fn trie(paths: &[Vec<usize>]) -> Vec<Chain> {
+    fn grow(paths: &[Vec<usize>], set: Vec<usize>, k: usize, parent: Option<usize>, out: &mut Vec<Chain>) {
+        let (first, len) = (&paths[set[0]], paths[set[0]].len());
+        let mut end = k;
+        while end < len && set.iter().all(|&i| paths[i][end] == first[end]) {
+            end += 1;
+        }
+        let at = out.len();
+        let ends = if end == len { set.clone() } else { Vec::new() };
+        out.push(Chain { parent, cells: first[k..end].to_vec(), ends });
+        if end < len {
+            // the paths that go on to the same cell, in the order they first appear
+            let mut groups: Vec<(usize, Vec<usize>)> = Vec::new();
+            for &i in &set {
+                match groups.iter_mut().find(|g| g.0 == paths[i][end]) {
+                    Some(g) => g.1.push(i),
+                    None => groups.push((paths[i][end], vec![i])),
+                }
+            }
+            for (_, g) in groups {
+                grow(paths, g, end, Some(at), out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    if !paths.is_empty() {
+        grow(paths, (0..paths.len()).collect(), 0, None, &mut out);
+    }
+    out
+}
 
 cpu::simd::multiversion! {
-    /// `acc.len()` starts at velocity `v`: `acc[s] = Σ_k cells[offsets[k] + s]` in f64, column
-    /// by column in order (column k's cells from `offsets[k]`), then each start's `(cost, vel)`
-    /// keeps the cheaper of itself and `(acc, v)`. The starts go in groups of
-    /// [`STARTS_PER_GROUP`] whose sums stay in registers (on AVX-512) over all the columns (one load and one
-    /// add per cell).
-    fn trajectory_block / trajectory_block_on(
+    /// Every velocity's trajectory sums for `len` starts: `sums[v·len + s] = Σ_o cells[o + s]`
+    /// over velocity v's cells o, in f64 and column order, walking the trie `chains` (each
+    /// chain goes on from its parent's sums, kept in `saved: [chains, group]`). The starts go
+    /// in groups of `group` ([`GROUP_AVX512`] or [`GROUP_OTHER`]) whose sums stay in registers
+    /// along a chain (one load and one add per cell).
+    fn trajectory_sums / trajectory_sums_on(
         cells: &[f64],
-        offsets: &[usize],
-        v: usize,
-        acc: &mut [f64],
-        cost: &mut [f64],
-        vel: &mut [usize],
+        chains: &[Chain],
+        len: usize,
+        group: usize,
+        saved: &mut [f64],
+        sums: &mut [f64],
     ) {
-        const G: usize = STARTS_PER_GROUP;
-        let len = acc.len();
-        let whole = len / G * G;
-        for g in (0..whole).step_by(G) {
+        if group == GROUP_AVX512 {
+            sums_in_groups::<GROUP_AVX512>(cells, chains, len, saved, sums)
+        } else {
+            sums_in_groups::<GROUP_OTHER>(cells, chains, len, saved, sums)
+        }
+    }
+}
+
+/// [`trajectory_sums`] in groups of `G` starts (compiled into each of its copies).
+#[inline(always)]
+fn sums_in_groups<const G: usize>(cells: &[f64], chains: &[Chain], len: usize, saved: &mut [f64], sums: &mut [f64]) {
+    let whole = len / G * G;
+    for g in (0..whole).step_by(G) {
+        for (n, ch) in chains.iter().enumerate() {
             let mut a = [0.0f64; G];
-            for &off in offsets {
+            if let Some(p) = ch.parent {
+                a.copy_from_slice(&saved[p * G..][..G]);
+            }
+            for &off in &ch.cells {
                 let c = &cells[off + g..][..G];
                 for l in 0..G {
                     a[l] += c[l];
                 }
             }
-            acc[g..g + G].copy_from_slice(&a);
+            saved[n * G..][..G].copy_from_slice(&a);
+            for &v in &ch.ends {
+                sums[v * len + g..][..G].copy_from_slice(&a);
+            }
+        }
+    }
+    for s in whole..len {
+        for (n, ch) in chains.iter().enumerate() {
+            let a0 = ch.parent.map_or(0.0, |p| saved[p * G]);
+            let a = ch.cells.iter().fold(a0, |a, &off| a + cells[off + s]);
+            saved[n * G] = a;
+            for &v in &ch.ends {
+                sums[v * len + s] = a;
+            }
+        }
+    }
+}
+
+cpu::simd::multiversion! {
+    /// Each start's cheapest velocity: `cost[s], vel[s]` = the first smallest of
+    /// `sums[i·len + s]` over the velocities `vels[i]` in order (∞ and 0 if none is below ∞;
+    /// a NaN sum is never the cheapest). The costs are written whole and never read: an in-place
+    /// update (`cost = if a < cost { a } else { cost }`) became a masked store (`vmaskmovpd`,
+    /// microcoded on Zen 1; a third of the search's time there).
+    fn cheapest / cheapest_on(sums: &[f64], vels: &[usize], len: usize, cost: &mut [f64], vel: &mut [usize]) {
+        const L: usize = 8;
+        let whole = len / L * L;
+        for s0 in (0..whole).step_by(L) {
+            let (mut c, mut w) = ([f64::INFINITY; L], [0usize; L]);
+            for (i, &v) in vels.iter().enumerate() {
+                let a = &sums[i * len + s0..][..L];
+                for l in 0..L {
+                    let better = a[l] < c[l];
+                    c[l] = if better { a[l] } else { c[l] };
+                    w[l] = if better { v } else { w[l] };
+                }
+            }
+            cost[s0..s0 + L].copy_from_slice(&c);
+            vel[s0..s0 + L].copy_from_slice(&w);
         }
         for s in whole..len {
-            acc[s] = offsets.iter().fold(0.0f64, |a, &off| a + cells[off + s]);
-        }
-        for ((b, w), &a) in cost.iter_mut().zip(vel.iter_mut()).zip(acc.iter()) {
-            let better = a < *b;
-            *b = if better { a } else { *b };
-            *w = if better { v } else { *w };
+            let (mut c, mut w) = (f64::INFINITY, 0usize);
+            for (i, &v) in vels.iter().enumerate() {
+                let a = sums[i * len + s];
+                if a < c {
+                    (c, w) = (a, v);
+                }
+            }
+            (cost[s], vel[s]) = (c, w);
         }
     }
 }
@@ -327,8 +427,9 @@ cpu::simd::multiversion! {
 /// A trajectory's cost is its ds + 1 cells added in f64 in column order; each start tries the
 /// velocities in order and keeps the first cheapest. The starts run in blocks of
 /// `STARTS_PER_BLOCK`: each column's stretch that any velocity reaches from the block is
-/// widened to f64 once, then every velocity sums it (`trajectory_block`, on the widest
-/// vector path).
+/// widened to f64 once, then the velocities' sums walk the trie of their cells
+/// (`trajectory_sums`, on the widest vector path) and each start keeps its cheapest
+/// (`cheapest`).
 pub fn search(cols: &[&[f32]], p: &Params) -> Found {
     SCRATCH.with(|s| search_in(cols, p, &mut s.borrow_mut()))
 }
@@ -342,6 +443,7 @@ struct Scratch {
     vel: Vec<usize>,
     wide: Vec<f64>,
     acc: Vec<f64>,
+    saved: Vec<f64>,
 }
 
 thread_local! {
@@ -350,9 +452,8 @@ thread_local! {
 
 fn search_in(cols: &[&[f32]], p: &Params, s: &mut Scratch) -> Found {
     let nr = cols[0].len();
-    // each start's cheapest cost and its velocity (two arrays, so the update vectorises);
-    // a start's velocity is read only where its cost is finite, so `vel` keeps old values
-    // until then, and the costs are set to ∞ block by block, just before they are summed
+    // each start's cheapest cost and its velocity (two arrays, so the update vectorises),
+    // written block by block; a start's velocity is read only where its cost is finite
     let (cost, vel) = (&mut s.cost, &mut s.vel);
     cost.resize(nr, f64::INFINITY);
     vel.resize(nr, 0);
@@ -374,20 +475,25 @@ fn search_in(cols: &[&[f32]], p: &Params, s: &mut Scratch) -> Found {
         .collect();
     let starts = live.iter().map(|l| l.1).max().unwrap_or(0);
     cost[starts..].fill(f64::INFINITY);
-    let acc = &mut s.acc;
-    acc.resize(STARTS_PER_BLOCK, 0.0);
+    // every velocity's sums of a block, one row each, from the trie of their cells
+    let (nv, vels) = (live.len(), live.iter().map(|l| l.0).collect::<Vec<usize>>());
+    let chains = trie(&live.iter().map(|l| l.2.clone()).collect::<Vec<_>>());
+    let group = if cpu::gemm::active_isa() == cpu::gemm::Isa::Avx512 { GROUP_AVX512 } else { GROUP_OTHER };
+    let (acc, saved) = (&mut s.acc, &mut s.saved);
+    acc.resize(STARTS_PER_BLOCK * nv, 0.0);
+    saved.resize(chains.len() * group, 0.0);
     for s0 in (0..starts).step_by(STARTS_PER_BLOCK) {
-        let s1 = (s0 + STARTS_PER_BLOCK).min(starts);
-        cost[s0..s1].fill(f64::INFINITY);
+        let (s1, len) = ((s0 + STARTS_PER_BLOCK).min(starts), (s0 + STARTS_PER_BLOCK).min(starts) - s0);
         for (k, (w, col)) in wide.chunks_exact_mut(stride).zip(cols).enumerate() {
             widen(&col[lo[k] + s0..(k * vmax / 100 + s1).min(nr)], w);
         }
-        for (v, valid, offsets) in &live {
-            let e = s1.min(*valid);
-            if e > s0 {
-                trajectory_block(wide, offsets, *v, &mut acc[..e - s0], &mut cost[s0..e], &mut vel[s0..e]);
-            }
+        // (a velocity's sums past its last start read stale cells of `wide`, then become ∞)
+        trajectory_sums(wide, &chains, len, group, saved, &mut acc[..nv * len]);
+        for (i, (_, valid, _)) in live.iter().enumerate() {
+            let e = s1.min(*valid).max(s0) - s0;
+            acc[i * len + e..(i + 1) * len].fill(f64::INFINITY);
         }
+        cheapest(&acc[..nv * len], &vels, len, &mut cost[s0..s1], &mut vel[s0..s1]);
     }
     let (cost, vel) = (&cost[..nr], &vel[..nr]);
     // the k cheapest starts by (cost, start), in one pass (starts arrive in order, so a tie
@@ -582,39 +688,100 @@ mod tests {
     use crate::cpu::gemm::Isa;
     use crate::cpu::simd::testing::{bits, values, LENGTHS};
 
-    /// Every compiled copy of the trajectory sums and of the enhancement's interior gives the
-    /// scalar copy's bits (the `multiversion!` promise), at lengths below, at and past the
-    /// vector widths, with a start block that begins past the first reference.
+    /// The trie of OpenSeqSLAM's velocities at ds = 10 holds 33 of their 55 cells, and every
+    /// velocity's chains, root to leaf, are its own cells in order — also for a velocity
+    /// given twice, descending lists and one velocity.
+    #[test]
+    fn the_trie_holds_every_path_once() {
+        let paths = |vs: &[usize], ds: usize| -> Vec<Vec<usize>> {
+            vs.iter().map(|&v| (0..=ds).map(|k| k * 1000 + k * v / 100).collect()).collect()
+        };
+        for (vs, ds, cells) in [
+            (&[80, 90, 100, 110, 120][..], 10, 33),
+            (&[120, 110, 100, 90, 80][..], 10, 33),
+            (&[100, 100, 90][..], 4, 1 + 4 + 4),
+            (&[100][..], 3, 4),
+        ] {
+            let p = paths(vs, ds);
+            let chains = trie(&p);
+            assert_eq!(chains.iter().map(|c| c.cells.len()).sum::<usize>(), cells, "{vs:?}");
+            for (i, want) in p.iter().enumerate() {
+                let leaf = chains.iter().position(|c| c.ends.contains(&i)).unwrap();
+                let mut got = Vec::new();
+                let mut at = Some(leaf);
+                while let Some(n) = at {
+                    assert!(chains[n].parent.is_none_or(|p| p < n), "parents first");
+                    got.splice(0..0, chains[n].cells.iter().copied());
+                    at = chains[n].parent;
+                }
+                assert_eq!(&got, want, "{vs:?}: velocity {i}");
+            }
+        }
+    }
+
+    /// Every compiled copy of the trajectory sums, of the cheapest velocity and of the
+    /// enhancement's interior gives the scalar copy's bits (the `multiversion!` promise), at
+    /// lengths below, at and past the vector widths and both start groups; the sums are each
+    /// velocity's own sum from zero, and the cheapest is the first smallest (ties, ∞ and NaN).
     #[test]
     fn every_isa_copy_gives_the_same_bits() {
         for len in LENGTHS {
             // five columns of len + 12 cells, one after another
             let cells: Vec<f64> = (0..5).flat_map(|k| values(len + 12, k)).map(|x| x as f64).collect();
-            // a start block that begins past each column's first cell
-            let offsets: Vec<usize> = [5, 6, 7, 7, 8].iter().enumerate().map(|(k, o)| k * (len + 12) + o).collect();
-            let run_block = |isa: Isa| {
-                // starts that any sum beats and starts that none does
-                let mut cost: Vec<f64> =
-                    (0..len).map(|i| if i % 2 == 0 { f64::INFINITY } else { f64::NEG_INFINITY }).collect();
-                let (mut acc, mut vel) = (vec![0.0f64; len], vec![7usize; len]);
-                trajectory_block_on(isa, &cells, &offsets, 90, &mut acc, &mut cost, &mut vel);
-                (
-                    acc.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                    cost.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                    vel,
-                )
+            // three velocities' cells from the start of each column, two of them sharing three
+            let paths: Vec<Vec<usize>> = [[5, 6, 7, 7, 8], [5, 6, 7, 8, 9], [5, 7, 8, 9, 10]]
+                .iter()
+                .map(|o| o.iter().enumerate().map(|(k, o)| k * (len + 12) + o).collect())
+                .collect();
+            let chains = trie(&paths);
+            let own: Vec<u64> = paths
+                .iter()
+                .flat_map(|p| (0..len).map(|s| p.iter().fold(0.0f64, |a, &o| a + cells[o + s]).to_bits()))
+                .collect();
+            let run_sums = |isa: Isa, group: usize| {
+                let (mut saved, mut sums) = (vec![0.0f64; chains.len() * group], vec![f64::NAN; 3 * len]);
+                trajectory_sums_on(isa, &cells, &chains, len, group, &mut saved, &mut sums);
+                sums.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
             };
+            // rows with ties (on a grid of halves), ∞ and NaN
+            let sums: Vec<f64> = (0..3 * len)
+                .map(|i| match i % 11 {
+                    3 => f64::INFINITY,
+                    7 => f64::NAN,
+                    _ => ((i * 7919) % 5) as f64 * 0.5,
+                })
+                .collect();
+            let run_cheapest = |isa: Isa| {
+                let (mut cost, mut vel) = (vec![-1.0f64; len], vec![9usize; len]);
+                cheapest_on(isa, &sums, &[90, 100, 80], len, &mut cost, &mut vel);
+                (cost.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), vel)
+            };
+            let want_cheapest: (Vec<u64>, Vec<usize>) = (0..len)
+                .map(|s| {
+                    (0..3).fold((f64::INFINITY, 0), |(c, w), i| {
+                        let a = sums[i * len + s];
+                        if a < c {
+                            (a, [90, 100, 80][i])
+                        } else {
+                            (c, w)
+                        }
+                    })
+                })
+                .map(|(c, w)| (c.to_bits(), w))
+                .unzip();
             let d = values(len + 10, 9);
             let run_enhance = |isa: Isa| {
                 let mut out = vec![f32::NAN; len];
                 let flagged = enhance_interior_on(isa, &d, 5, &mut out);
                 (bits(&out), flagged)
             };
-            let (block, enhanced) = (run_block(Isa::Scalar), run_enhance(Isa::Scalar));
-            let want: Vec<usize> = (0..len).map(|i| if i % 2 == 0 { 90 } else { 7 }).collect();
-            assert_eq!(block.2, want, "len {len}");
+            let enhanced = run_enhance(Isa::Scalar);
+            assert_eq!(run_cheapest(Isa::Scalar), want_cheapest, "len {len}");
             for isa in Isa::available() {
-                assert_eq!(run_block(isa), block, "{}: len {len}", isa.describe());
+                for group in [GROUP_AVX512, GROUP_OTHER] {
+                    assert_eq!(run_sums(isa, group), own, "{}: group {group}, len {len}", isa.describe());
+                }
+                assert_eq!(run_cheapest(isa), want_cheapest, "{}: len {len}", isa.describe());
                 assert_eq!(run_enhance(isa), enhanced, "{}: len {len}", isa.describe());
             }
         }
