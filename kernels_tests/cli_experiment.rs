@@ -57,11 +57,17 @@ fn experiment_splits_trains_and_evaluates() {
     );
 
     // resuming continues the same run and evaluates again
+    let md = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(!md.contains("quantised"), "{md}");
     args[6] = "4";
     args.push("--resume");
+    // and its SeqSLAM on quantised frames, said in the report
+    args.push("--quantise");
     let o = loopgan(&args);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("steps 2..4"), "{}", text(&o));
+    let md = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(md.contains("SeqSLAM on quantised frames"), "{md}");
 
     // a split whose parts overlap is refused before anything is trained
     let o = loopgan(&[

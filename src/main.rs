@@ -208,6 +208,10 @@ enum Cmd {
         /// A match is correct within ± this many frames.
         #[arg(long, default_value_t = 1)]
         tolerance: usize,
+        /// SeqSLAM on patch-normalised values rounded to 1/16 and stored as bytes: ~3× faster
+        /// on the CPU; the matches may differ from OpenSeqSLAM's f32 ones (see the README).
+        #[arg(long)]
+        quantise: bool,
         #[command(flatten)]
         run: RunArgs,
     },
@@ -696,7 +700,21 @@ fn main() -> anyhow::Result<()> {
         Cmd::Train { a, b, out, steps, frames, frames_a, frames_b, val, run } => {
             train(run.spec((a, b, out), steps, [frames_a.or(frames), frames_b.or(frames)], val)?).map(|_| ())
         }
-        Cmd::Experiment { data, out, test, train_a, train_b, val, steps, minutes, seq, ds, tolerance, run } => {
+        Cmd::Experiment {
+            data,
+            out,
+            test,
+            train_a,
+            train_b,
+            val,
+            steps,
+            minutes,
+            seq,
+            ds,
+            tolerance,
+            quantise,
+            run,
+        } => {
             let (summer, winter) = (data.join("summer"), data.join("winter"));
             let split = experiment::resolve_split(&summer, &winter, [test, train_a, train_b, val])?;
             eprintln!("split: {}", split.describe());
@@ -704,7 +722,7 @@ fn main() -> anyhow::Result<()> {
             let mut spec = run.spec((summer, winter, out), steps, frames, Some(split.val))?;
             spec.time_limit = minutes.map(minutes_to_duration).transpose()?;
             let ds = ds.unwrap_or_else(|| seq.iter().copied().filter(|&n| n > 1).collect());
-            let e = experiment::Experiment { train: spec, split, seqs: seq, ds, tolerance };
+            let e = experiment::Experiment { train: spec, split, seqs: seq, ds, tolerance, quantise };
             run_experiment(&e)
         }
         Cmd::Demo { out, backend, minutes } => {

@@ -68,5 +68,5 @@ pub fn prepare(out: &Path, backend: Backend, minutes: f64) -> Result<Experiment>
         eval_every: 100,
         time_limit: None,
     };
-    Ok(Experiment { train, split: SPLIT, seqs: vec![1, 5, 10, 20], ds: vec![5, 10, 20], tolerance: 1 })
+    Ok(Experiment { train, split: SPLIT, seqs: vec![1, 5, 10, 20], ds: vec![5, 10, 20], tolerance: 1, quantise: false })
 }

@@ -28,6 +28,8 @@ pub struct Experiment {
     /// SeqSLAM trajectory lengths ds.
     pub ds: Vec<usize>,
     pub tolerance: usize,
+    /// SeqSLAM on quantised frames (`--quantise`, [`crate::place::seqslam::Params::quantise`]).
+    pub quantise: bool,
 }
 
 /// Counts the frames of both folders (which must match) and fills the parts of the split
@@ -77,7 +79,7 @@ impl Experiment {
             seqs: self.seqs.clone(),
             ds: self.ds.clone(),
             tolerance: self.tolerance,
-            quantise: false,
+            quantise: self.quantise,
             frames: Some(self.split.test),
             skip_bad: self.train.skip_bad,
             backend: self.train.backend,
