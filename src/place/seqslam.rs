@@ -265,14 +265,14 @@ const GROUP_OTHER: usize = 32;
 /// ten), so a start's five sums take 33 additions instead of 55, each the same addition in the
 /// same order as in the velocity's own sum from zero: the same bits.
 #[derive(Clone, Debug, PartialEq)]
-pub(crate) struct Chain {
+struct Chain {
     parent: Option<usize>,
     cells: Vec<usize>,
     ends: Vec<usize>,
 }
 
 /// The trie of `paths` (each velocity's cells, all of one length), parents before children.
-pub(crate) fn trie(paths: &[Vec<usize>]) -> Vec<Chain> {
+fn trie(paths: &[Vec<usize>]) -> Vec<Chain> {
     fn grow(paths: &[Vec<usize>], set: Vec<usize>, k: usize, parent: Option<usize>, out: &mut Vec<Chain>) {
         let (first, len) = (&paths[set[0]], paths[set[0]].len());
         let mut end = k;
@@ -364,7 +364,7 @@ cpu::simd::multiversion! {
     /// `sums[i·len + s]` over the velocities `vels[i]` in order (∞ and 0 if none is below ∞;
     /// a NaN sum is never the cheapest). The costs are written whole and never read: an in-place
     /// update (`cost = if a < cost { a } else { cost }`) became a masked store (`vmaskmovpd`,
-    /// microcoded on Zen 1; a third of the search's time there).
+    /// microcoded on Zen 1; about a quarter of the search's time there).
     fn cheapest / cheapest_on(sums: &[f64], vels: &[usize], len: usize, cost: &mut [f64], vel: &mut [usize]) {
         const L: usize = 8;
         let whole = len / L * L;
@@ -483,7 +483,8 @@ fn search_in(cols: &[&[f32]], p: &Params, s: &mut Scratch) -> Found {
     acc.resize(STARTS_PER_BLOCK * nv, 0.0);
     saved.resize(chains.len() * group, 0.0);
     for s0 in (0..starts).step_by(STARTS_PER_BLOCK) {
-        let (s1, len) = ((s0 + STARTS_PER_BLOCK).min(starts), (s0 + STARTS_PER_BLOCK).min(starts) - s0);
+        let s1 = (s0 + STARTS_PER_BLOCK).min(starts);
+        let len = s1 - s0;
         for (k, (w, col)) in wide.chunks_exact_mut(stride).zip(cols).enumerate() {
             widen(&col[lo[k] + s0..(k * vmax / 100 + s1).min(nr)], w);
         }
