@@ -5,7 +5,8 @@
 #                                    # Vulkan loader's packages into .gl/ (both git-ignored)
 #   bash benches/device.sh run       # there, from the repo root, with .dev and .gl carried:
 #                                    # adapters, the GPU audit, the paper-size step at batch
-#                                    # 16 and 64, the conv layers; every result under $OUT
+#                                    # 16 and 64, the conv layers, the GEMM tiles; every
+#                                    # result under $OUT
 #
 # The device machines have no Rust toolchain, so everything runs from binaries built here
 # (x86-64, glibc 2.36: they run on newer systems). LOOPGAN_DEVICE_QUICK=1 runs the same
@@ -14,12 +15,12 @@
 set -uo pipefail
 
 prepare() {
-    cargo build --release --bin loopgan --bench conv || exit 1
+    cargo build --release --bin loopgan --bench conv --bench gemm || exit 1
     mkdir -p .dev .gl /tmp/amd64/partial
     for d in /.dev/ /.gl/; do grep -qxF "$d" .git/info/exclude 2>/dev/null || echo "$d" >>.git/info/exclude; done
     cp target/release/loopgan .dev/loopgan
-    # the newest conv bench binary cargo built (its name carries a hash)
-    cp "$(ls -t target/release/deps/conv-* | grep -v '\.d$' | head -1)" .dev/conv-bench
+    # the newest bench binaries cargo built (their names carry a hash)
+    for b in conv gemm; do cp "$(ls -t target/release/deps/$b-* | grep -v '\.d$' | head -1)" ".dev/$b-bench"; done
     local o='-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/amd64'
     # shellcheck disable=SC2086 # $o is several options
     if ! ls .gl/*.deb >/dev/null 2>&1; then
@@ -30,7 +31,7 @@ prepare() {
 }
 
 run() {
-    local out=${OUT:-target/device-out} bin=.dev/loopgan conv=.dev/conv-bench
+    local out=${OUT:-target/device-out} bin=.dev/loopgan
     mkdir -p "$out"
     [ -x "$bin" ] || { echo "no $bin: run 'bash benches/device.sh prepare' here first and carry .dev"; exit 1; }
     if ls .gl/*.deb >/dev/null 2>&1 && ! ldconfig -p | grep -q libvulkan; then
@@ -45,10 +46,12 @@ run() {
     fi
     # paper size (3×64×64, base 64) unless quick; at most 8 files come back from $OUT
     local model=(--size 64x64 --channels 3 --base-channels 64) batches=(16 64) layers=(enc1 enc2 enc3 enc4 --direct)
+    local gemm_size=(2048)
     if [ "${LOOPGAN_DEVICE_QUICK:-0}" = 1 ]; then
         model=(--size 32x32 --channels 1 --base-channels 8 --feature-dim 16 --reps 1)
         batches=(2)
         layers=(enc4)
+        gemm_size=(256)
     fi
     {
         date -u
@@ -65,8 +68,11 @@ run() {
         "$bin" bench --backend gpu --batch "$b" "${model[@]}" >"$out/bench-b$b.txt" 2>&1
         echo "bench batch $b: rc $?"
     done
-    "$conv" "${layers[@]}" >"$out/conv.txt" 2>&1
+    .dev/conv-bench "${layers[@]}" >"$out/conv.txt" 2>&1
     echo "conv: rc $?"
+    # the WGSL GEMM tiles side by side, the workgroup-tiled one among them
+    .dev/gemm-bench "${gemm_size[@]}" >"$out/gemm.txt" 2>&1
+    echo "gemm: rc $?"
     ls -la "$out"
 }
 

@@ -33,6 +33,7 @@ fn main() {
         ("gemm.wgsl 4x4 vec4", gemm::Block::B4x4),
         ("gemm.wgsl 8x8 vec4", gemm::Block::B8x8),
         ("gemm.wgsl 16x16 vec4", gemm::Block::B16x16),
+        ("gemm.wgsl 64x64 workgroup", gemm::Block::Wg64),
     ];
     for (name, block) in blocks {
         let s = time(3, || drop(gemm::gemm(ctx, block, d, &a, &b)));

@@ -114,8 +114,10 @@ fn gemm_variants_match_direct_sum() {
     }
     let ctx = loopgan::gpu::context().unwrap();
     // (m, n, r, splits, chunk, bias, plane): plane > 0 selects the conv epilogue
-    let shapes: [(usize, usize, usize, usize, usize, bool, usize); 5] = [
+    let shapes: [(usize, usize, usize, usize, usize, bool, usize); 6] = [
         (37, 53, 19, 1, 19, false, 0),
+        // more than one 64 × 64 workgroup tile each way, a reduction not a multiple of 16
+        (130, 150, 41, 1, 41, true, 0),
         (5, 3, 1, 1, 1, true, 0),
         (1, 70, 300, 3, 128, false, 0),
         (19, 30, 7, 2, 4, true, 6),

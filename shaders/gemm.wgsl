@@ -6,7 +6,8 @@
 // A is [r_total, mp] and B is [r_total, np] with mp, np multiples of 4 (the padding
 // columns hold anything; they only reach outputs that are never stored), so each
 // reduction step loads vec4s of A along m and of B along n with no bounds checks.
-// No workgroup memory or barriers: they are costly on lavapipe (DESIGN.md §2).
+// No workgroup memory or barriers: they are costly on lavapipe (DESIGN.md §2) — except in
+// gemm_wg64 at the end, the workgroup-tiled variant for real GPUs.
 //
 // Tile size: a thread owning a×b outputs loads a + b values per reduction step for a·b
 // FMAs. On lavapipe (Mesa 22.3) every storage-buffer load is a per-invocation scalar
@@ -406,3 +407,62 @@ fn gemm_16x16(@builtin(global_invocation_id) gid: vec3<u32>) {
     store_row(m0 + 15u, o3, c15_3);
 }
 
+
+// Workgroup-tiled: 16×16 threads share a 64 (m) × 64 (n) output tile, 4×4 per thread.
+// Each 16-deep step of the reduction stages A's [16, 64] and B's [16, 64] slices in
+// workgroup memory (one vec4 of each per thread), then every thread reads its 4 rows and
+// 4 columns from there: 2 global loads per thread per 16 steps instead of 32 for gemm_4x4.
+// For real GPUs (on lavapipe barriers are costly, see the header); `Block::for_adapter`
+// picks it only once it has been measured there. x (+ z % z_tiles): column tiles of the
+// workgroup, y: row tiles, z / z_tiles: the split. mp4 and np4 are multiples of 1.
+var<workgroup> wa: array<vec4<f32>, 256>;
+var<workgroup> wb: array<vec4<f32>, 256>;
+
+@compute @workgroup_size(16, 16, 1)
+fn gemm_wg64(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let split = wid.z / P.z_tiles;
+    let n4 = (wid.x + (wid.z % P.z_tiles) * P.groups_x) * 16u + lid.x;
+    let m4 = wid.y * 16u + lid.y;
+    // the columns and rows this thread stages (the same vec4 index along the tile)
+    let n4_load = n4;
+    let m4_load = wid.y * 16u + lid.x;
+    let r0 = split * P.chunk;
+    let r1 = min(P.r_total, r0 + P.chunk);
+    var c0 = vec4<f32>(0.0);
+    var c1 = vec4<f32>(0.0);
+    var c2 = vec4<f32>(0.0);
+    var c3 = vec4<f32>(0.0);
+    for (var rk = r0; rk < r1; rk += 16u) {
+        // thread (x, y) stages row rk + y: A's vec4 x of the tile, B's vec4 x of the tile
+        let r = rk + lid.y;
+        var av = vec4<f32>(0.0);
+        var bv = vec4<f32>(0.0);
+        if (r < r1 && m4_load < P.mp4) {
+            av = a[r * P.mp4 + m4_load];
+        }
+        if (r < r1 && n4_load < P.np4) {
+            bv = b[r * P.np4 + n4_load];
+        }
+        wa[lid.y * 16u + lid.x] = av;
+        wb[lid.y * 16u + lid.x] = bv;
+        workgroupBarrier();
+        for (var k = 0u; k < 16u; k++) {
+            let x = wa[k * 16u + lid.y];
+            let y = wb[k * 16u + lid.x];
+            c0 += x.x * y;
+            c1 += x.y * y;
+            c2 += x.z * y;
+            c3 += x.w * y;
+        }
+        workgroupBarrier();
+    }
+    if (n4 >= P.np4 || m4 >= P.mp4) {
+        return;
+    }
+    let m0 = m4 * 4u;
+    let o = col_offsets(n4 * 4u, split);
+    store_row(m0 + 0u, o, c0);
+    store_row(m0 + 1u, o, c1);
+    store_row(m0 + 2u, o, c2);
+    store_row(m0 + 3u, o, c3);
+}

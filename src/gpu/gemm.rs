@@ -11,6 +11,9 @@ pub const GEMM_4X4: Kernel = Kernel { file: "gemm.wgsl", source: SRC, entry: "ge
 pub const GEMM_8X8: Kernel = Kernel { file: "gemm.wgsl", source: SRC, entry: "gemm_8x8" };
 /// 16×16 outputs per thread.
 pub const GEMM_16X16: Kernel = Kernel { file: "gemm.wgsl", source: SRC, entry: "gemm_16x16" };
+/// Workgroup-tiled: 64×64 outputs per workgroup of 16×16 threads (4×4 each), operands staged
+/// in workgroup memory.
+pub const GEMM_WG64: Kernel = Kernel { file: "gemm.wgsl", source: SRC, entry: "gemm_wg64" };
 
 /// Mirrors `Params` in gemm.wgsl.
 #[repr(C)]
@@ -32,17 +35,20 @@ struct Params {
     _p: [u32; 3],
 }
 
-/// Outputs per thread, m × n (gemm.wgsl's header has the measured rates).
+/// Outputs per thread, m × n (gemm.wgsl's header has the measured rates); `Wg64`: 4 × 4 per
+/// thread in 64 × 64 workgroup tiles staged in workgroup memory (for real GPUs; not yet
+/// measured on one, so [`Block::for_adapter`] does not pick it).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Block {
     B4x4,
     B8x8,
     B16x16,
+    Wg64,
 }
 
 impl Block {
     /// Every variant (the tests run them all).
-    pub const ALL: [Block; 3] = [Block::B4x4, Block::B8x8, Block::B16x16];
+    pub const ALL: [Block; 4] = [Block::B4x4, Block::B8x8, Block::B16x16, Block::Wg64];
 
     /// The variant for an adapter: lavapipe (a CPU adapter, where loads dominate) the
     /// biggest tile, a real GPU the 4×4 one.
@@ -57,7 +63,7 @@ impl Block {
     /// The multiple A's padded width `mp` must have (rows of m per thread).
     pub fn m_align(self) -> usize {
         match self {
-            Block::B4x4 => 4,
+            Block::B4x4 | Block::Wg64 => 4,
             Block::B8x8 => 8,
             Block::B16x16 => 16,
         }
@@ -65,7 +71,7 @@ impl Block {
     /// The multiple B's padded width `np` must have (columns of n per thread).
     pub fn n_align(self) -> usize {
         match self {
-            Block::B4x4 => 4,
+            Block::B4x4 | Block::Wg64 => 4,
             Block::B8x8 => 8,
             Block::B16x16 => 16,
         }
@@ -75,6 +81,14 @@ impl Block {
             Block::B4x4 => &GEMM_4X4,
             Block::B8x8 => &GEMM_8X8,
             Block::B16x16 => &GEMM_16X16,
+            Block::Wg64 => &GEMM_WG64,
+        }
+    }
+    /// Threads a workgroup spans along m (its `workgroup_size` y): 16 for the workgroup tile.
+    fn wg_rows(self) -> usize {
+        match self {
+            Block::Wg64 => 16,
+            _ => 4,
         }
     }
 }
@@ -125,7 +139,7 @@ pub fn gemm_into(
     assert!(a.len() >= d.r * d.mp && b.len() >= d.r * d.np && splits * chunk >= d.r);
     let (np4, mp4) = (d.np / 4, d.mp / 4);
     let (gx, zt) = split_groups((d.np / block.n_align()).div_ceil(16));
-    let gy = (d.mp / block.m_align()).div_ceil(4);
+    let gy = (d.mp / block.m_align()).div_ceil(block.wg_rows());
     assert!(gy <= MAX_GROUPS as usize && splits * zt as usize <= MAX_GROUPS as usize);
     let u = |v: usize| v as u32;
     let p = Params {
