@@ -1,7 +1,8 @@
-"""Time one paper-size loopgan training step in JAX/XLA on the CPU (the issue-7 baseline).
+"""Time one paper-size loopgan training step in JAX/XLA on the CPU (the baseline `loopgan bench` is compared with).
 
-What it measures: one full DiscoGAN training step exactly as DESIGN.md §4/§5 and
-data/gan_step/make_gan_step.py define it, in float32 under a single jax.jit:
+What it measures: one full DiscoGAN training step of the paper's recipe, with the layers
+and the model of data/gan_step/make_gan_step.py (the reference loopgan's gradients are
+checked against), in float32 under a single jax.jit:
 
 - the forward of both generators (g_ab(a), g_ba(g_ab(a)), g_ba(b), g_ab(g_ba(b))) and of
   both discriminators (d_b(fake_b), d_a(fake_a), d_a(a), d_b(b)), each discriminator call
@@ -20,8 +21,9 @@ warm-up step, then reports the median of --steps timed steps (block_until_ready 
 clock stops) and images/s (batch / seconds per step), plus XLA's own FLOP count of the
 compiled step when available.
 
-Run it side by side with our CPU backend, in one session, one after the other (the
-machines are shared and noisy; compare the ratio, DESIGN.md §10):
+Run it side by side with our CPU backend, in one session, one after the other, and
+compare the ratio: the machines are shared and noisy and their CPUs differ, so only
+figures measured in the same run on the same CPU compare:
 
     cargo run --release -- bench --backend cpu --batch 16 --json ours.json
     python3 benches/jax_step.py --batch 16 --json jax.json
@@ -40,6 +42,7 @@ import argparse
 import json
 import os
 import statistics
+import sys
 import time
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -48,103 +51,30 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-EPS = 1e-5  # batch norm
-MOMENTUM = 0.1  # batch-norm running statistics
-SLOPE = 0.2  # leaky ReLU
-CYCLE_WEIGHT = 1.0  # λ
+# The layers and the model are the gradient reference's, so the benchmark times the model
+# that loopgan's gradients are checked against; from there too: batch-norm momentum 0.1 and
+# the cycle weight λ = 1 (batch-norm ε 1e-5 and the leaky ReLU's slope 0.2 act inside the model)
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "data", "gan_step"))
+from make_gan_step import CYCLE_WEIGHT, MOMENTUM, bce_with_logits, discriminator, generator, mse  # noqa: E402
+
 LR, BETA1, BETA2, ADAM_EPS = 2e-4, 0.5, 0.999, 1e-8
 DTYPE = jnp.float32
+# The model's convolutions and products at XLA's default precision, as a JAX user would
+# run them (the reference's HIGHEST is for its float64 gradients)
+PRECISION = None
 
 LOSS_TERMS = ["g_adv_ab", "g_adv_ba", "cycle_a", "cycle_b", "g_total", "d_a", "d_b", "d_total"]
 
 
 # ---------------------------------------------------------------------------
-# Layers, PyTorch semantics (NCHW); adapted from data/gan_step/make_gan_step.py
+# Initial parameters
 # ---------------------------------------------------------------------------
-
-
-def conv2d(x, w):
-    """k4 s2 p1, no bias; w [out, in, 4, 4] (cross-correlation, as PyTorch)."""
-    return jax.lax.conv_general_dilated(x, w, (2, 2), [(1, 1), (1, 1)], dimension_numbers=("NCHW", "OIHW", "NCHW"))
-
-
-def conv_transpose2d(x, w):
-    """k4 s2 p1; w in PyTorch's [in, out, 4, 4] layout: the adjoint of conv2d (read as
-    OIHW, w is a conv2d from `out` to `in` channels; its input gradient maps `in` to
-    `out` channels — exactly PyTorch's conv_transpose2d). XLA lowers it to one conv."""
-    n, _, h, wd = x.shape
-    z = jnp.zeros((n, w.shape[1], 2 * h, 2 * wd), x.dtype)
-    _, pullback = jax.vjp(lambda z_: conv2d(z_, w), z)
-    return pullback(x)[0]
-
-
-def batch_norm_train(x, gamma, beta):
-    """Batch statistics, biased variance; returns y and (mean, biased var, count)."""
-    mean = jnp.mean(x, axis=(0, 2, 3))
-    var = jnp.mean((x - mean[None, :, None, None]) ** 2, axis=(0, 2, 3))
-    xhat = (x - mean[None, :, None, None]) / jnp.sqrt(var + EPS)[None, :, None, None]
-    count = x.shape[0] * x.shape[2] * x.shape[3]
-    return xhat * gamma[None, :, None, None] + beta[None, :, None, None], (mean, var, count)
-
-
-def leaky_relu(x, slope):
-    return jnp.where(x > 0, x, slope * x)
-
-
-def bce_with_logits(x, t):
-    """Mean over the batch of the stable form max(x, 0) − x·t + log(1 + e^−|x|)."""
-    return jnp.mean(jnp.maximum(x, 0) - x * t + jnp.log1p(jnp.exp(-jnp.abs(x))))
-
-
-def mse(a, b):
-    return jnp.mean((a - b) ** 2)
-
-
-# ---------------------------------------------------------------------------
-# The model (DESIGN.md §4)
-# ---------------------------------------------------------------------------
-
-
-def encoder(p, net, x, stats):
-    """enc1 = LReLU(conv), enc2..4 = LReLU(BN(conv)); the four outputs."""
-    outs = []
-    h = x
-    for i in range(1, 5):
-        pre = f"{net}.enc{i}"
-        h = conv2d(h, p[f"{pre}.conv.weight"])
-        if i > 1:
-            h, s = batch_norm_train(h, p[f"{pre}.bn.weight"], p[f"{pre}.bn.bias"])
-            stats.append((pre, s))
-        h = leaky_relu(h, SLOPE)
-        outs.append(h)
-    return outs
-
-
-def generator(p, net, x, stats):
-    e = encoder(p, net, x, stats)
-    h = e[3]
-    for i in range(1, 4):
-        pre = f"{net}.dec{i}"
-        h = conv_transpose2d(h, p[f"{pre}.conv.weight"])
-        h, s = batch_norm_train(h, p[f"{pre}.bn.weight"], p[f"{pre}.bn.bias"])
-        stats.append((pre, s))
-        # skip connections: dec1 + enc3, dec2 + enc2, dec3 + enc1
-        h = jnp.maximum(h, 0) + e[3 - i]
-    y = conv_transpose2d(h, p[f"{net}.dec4.conv.weight"]) + p[f"{net}.dec4.conv.bias"][None, :, None, None]
-    return jnp.tanh(y)
-
-
-def discriminator(p, net, x, stats):
-    e = encoder(p, net, x, stats)
-    flat = e[3].reshape(e[3].shape[0], -1)  # row-major NCHW
-    features = jnp.dot(flat, p[f"{net}.fc1.weight"].T) + p[f"{net}.fc1.bias"]
-    h = leaky_relu(features, SLOPE)
-    return jnp.dot(h, p[f"{net}.fc2.weight"].T) + p[f"{net}.fc2.bias"]
 
 
 def init_params(key, channels, size, base, feature_dim):
-    """DCGAN init (DESIGN.md §4): conv N(0, 0.02), BN γ N(1, 0.02) β 0, linear N(0, 0.02),
-    biases 0. Trainable parameters and the batch-norm running statistics, apart."""
+    """DCGAN init (src/nn/init.rs's distributions, not its draws): conv N(0, 0.02), BN γ
+    N(1, 0.02) β 0, linear N(0, 0.02), biases 0. Trainable parameters and the batch-norm
+    running statistics, apart."""
     w = base
     params, running = {}, {}
     shapes = {}
@@ -183,7 +113,7 @@ def init_params(key, channels, size, base, feature_dim):
 
 
 # ---------------------------------------------------------------------------
-# One training step (DESIGN.md §5)
+# One training step: both losses at the same parameters, then one simultaneous update
 # ---------------------------------------------------------------------------
 
 
@@ -199,19 +129,19 @@ def step_objective(params, a, b):
     d = {k: v for k, v in params.items() if k.startswith("d_")}
     d_frozen = {k: sg(v) for k, v in d.items()}
     stats = []
-    fake_b = generator(g, "g_ab", a, stats)
-    rec_a = generator(g, "g_ba", fake_b, stats)
-    fake_a = generator(g, "g_ba", b, stats)
-    rec_b = generator(g, "g_ab", fake_a, stats)
+    fake_b = generator(g, "g_ab", a, stats, PRECISION)
+    rec_a = generator(g, "g_ba", fake_b, stats, PRECISION)
+    fake_a = generator(g, "g_ba", b, stats, PRECISION)
+    rec_b = generator(g, "g_ab", fake_a, stats, PRECISION)
     # G loss: gradients into the generators only
-    d_fake_b_g = discriminator(d_frozen, "d_b", fake_b, [])
-    d_fake_a_g = discriminator(d_frozen, "d_a", fake_a, [])
+    d_fake_b_g = discriminator(d_frozen, "d_b", fake_b, [], PRECISION)
+    d_fake_a_g = discriminator(d_frozen, "d_a", fake_a, [], PRECISION)
     # D loss: fakes detached, gradients into the discriminators only; the batch-norm
     # statistics are those of train_step's d_b(fake_b), d_a(fake_a), d_a(a), d_b(b)
-    d_fake_b = discriminator(d, "d_b", sg(fake_b), stats)
-    d_fake_a = discriminator(d, "d_a", sg(fake_a), stats)
-    d_real_a = discriminator(d, "d_a", a, stats)
-    d_real_b = discriminator(d, "d_b", b, stats)
+    d_fake_b = discriminator(d, "d_b", sg(fake_b), stats, PRECISION)
+    d_fake_a = discriminator(d, "d_a", sg(fake_a), stats, PRECISION)
+    d_real_a = discriminator(d, "d_a", a, stats, PRECISION)
+    d_real_b = discriminator(d, "d_b", b, stats, PRECISION)
     t = {}
     t["g_adv_ab"] = bce_with_logits(d_fake_b_g, 1.0)
     t["g_adv_ba"] = bce_with_logits(d_fake_a_g, 1.0)

@@ -5,8 +5,8 @@ mod common;
 
 use loopgan::nn::checkpoint;
 use loopgan::nn::optim::{Optimizer, OptimizerKind};
-use loopgan::nn::param::Param;
 use loopgan::nn::store;
+use loopgan::tape::Param;
 use loopgan::{Backend, Error, Tensor};
 use serde_json::json;
 use std::path::Path;

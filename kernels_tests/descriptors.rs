@@ -8,12 +8,12 @@ mod common;
 
 use loopgan::audit::{compare, compare::widen, Tol};
 use loopgan::data::synth::{self, SynthConfig};
+use loopgan::data::Domain;
 use loopgan::nn::model::{Gan, ModelConfig};
 use loopgan::place::baseline;
 use loopgan::place::descriptor::{self, Pool};
 use loopgan::place::gan::{self, Lengths, Recipe, Source};
 use loopgan::place::{distance, seqslam, Descriptors};
-use loopgan::train::Domain;
 use loopgan::Backend;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,7 +1,9 @@
 //! One training step against an external reference: `loopgan train --optimizer sgd
 //! --lr 1 --batch N --steps 1` on the fixture's folders of N images must change every
-//! weight by exactly the gradient of DESIGN.md §5 — the G loss into the generators,
-//! the D loss into the discriminators — that `data/gan_step/make_gan_step.py`
+//! weight by exactly the gradient of the step's losses, both taken at the same parameters —
+//! the G loss (both translations' BCE against "real" plus the cycle MSEs) into the
+//! generators, the D loss (BCE of the real and the detached fake images) into the
+//! discriminators — that `data/gan_step/make_gan_step.py`
 //! computed in JAX (float64). Batch-norm running statistics are buffers, not
 //! parameters: they must move by the momentum update instead, checked against the
 //! same reference. Runs the real binary; needs no Python (the fixture is committed).

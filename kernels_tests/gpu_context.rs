@@ -7,9 +7,10 @@ mod common;
 
 use common::gpu_available;
 use loopgan::data::synth::{generate, SynthConfig};
+use loopgan::data::Domain;
 use loopgan::nn::model::{Gan, ModelConfig};
 use loopgan::shape::Conv2d;
-use loopgan::train::{Domain, TrainOptions, Trainer};
+use loopgan::train::{TrainOptions, Trainer};
 use loopgan::{ops, Backend, Error, Tensor};
 
 fn step() -> Vec<f32> {

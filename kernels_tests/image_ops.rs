@@ -14,7 +14,7 @@ mod common;
 
 use common::{assert_rows, cases_of, check_cases, gpu_available};
 use loopgan::audit::cases::{make_inputs, OpCase, ReduceKind};
-use loopgan::audit::image::{self, ImageCase};
+use loopgan::audit::{cases::ImageCase, image};
 use loopgan::audit::{compare, compare::widen, eval, Tol};
 use loopgan::cpu::direct_image as direct;
 use loopgan::tape::Tape;

@@ -4,15 +4,15 @@
 //! Nothing here reads `../shared`.
 
 mod common;
-#[path = "common/seqslam_today.rs"]
-mod seqslam_today;
+#[path = "common/seqslam_plain.rs"]
+mod seqslam_plain;
 
 use loopgan::audit::{compare, compare::widen, Tol};
 use loopgan::data::{load_folder, Channels, FrameRange, ImageSet, LoadOptions};
 use loopgan::place::distance::{self, Grid};
 use loopgan::place::metrics::{evaluate, motion_filter, QueryMatch};
 use loopgan::place::report::{Report, ResultRow};
-use loopgan::place::{seqslam, sequence, Descriptors};
+use loopgan::place::{kernels, seqslam, sequence, Descriptors};
 use loopgan::{Backend, Error};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -188,8 +188,8 @@ fn gpu_difference_matrix_matches_cpu() {
     }
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let (q, r) = (random(&mut rng, 23, 64, -2.0, 2.0), random(&mut rng, 41, 64, -2.0, 2.0));
-    let cpu = seqslam::difference_rows(&q, &r, 3, 23, Backend::Cpu).unwrap();
-    let gpu = seqslam::difference_rows(&q, &r, 3, 23, Backend::Gpu).unwrap();
+    let cpu = kernels::difference_rows(&q, &r, 3, 23, Backend::Cpu).unwrap();
+    let gpu = kernels::difference_rows(&q, &r, 3, 23, Backend::Gpu).unwrap();
     let direct: Vec<f64> = (3..23)
         .flat_map(|i| {
             let (q, r) = (&q, &r);
@@ -583,7 +583,7 @@ fn difference_matrix_matches_f64_on_normalised_and_raw_frames() {
     }
 }
 
-/// SeqSLAM against the implementation before issue 12 (frozen in common/seqslam_today.rs),
+/// SeqSLAM against the straightforward implementation (common/seqslam_plain.rs),
 /// over more queries than one streamed block: the same candidates for every query, and the
 /// confidences and global minimum within 1e-5, the heatmap within 1e-5 + 1e-5·max|ref| (the
 /// difference matrix now sums `2·max(a, b) − a − b` instead of `|a − b|`, so they differ in
@@ -596,7 +596,7 @@ fn seqslam_matches_the_implementation_before_issue_12() {
         let p = seqslam::Params { ds, ..Default::default() };
         let (mut g_new, mut g_old) = (Grid::even(q.len(), r.len(), 50), Grid::even(q.len(), r.len(), 50));
         let new = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Cpu, Some(&mut g_new)).unwrap();
-        let old = seqslam_today::seqslam(&q, &r, (16, 16), &p, Some(&mut g_old));
+        let old = seqslam_plain::seqslam(&q, &r, (16, 16), &p, Some(&mut g_old));
         let d_min = (new.min_enhanced - old.min_enhanced).abs();
         assert_eq!(new.matches.len(), old.matches.len());
         let mut d_conf = 0.0f64;
@@ -640,7 +640,7 @@ fn trajectory_search_gives_the_bits_before_issue_12() {
                 (0..=ds).map(|_| (0..nr).map(|_| rng.gen_range(-8i32..8) as f32 * 0.25).collect()).collect();
             let cols: Vec<&[f32]> = cols.iter().map(Vec::as_slice).collect();
             let p = seqslam::Params { ds, velocities: velocities.to_vec(), ..Default::default() };
-            let (got, want) = (seqslam::search(&cols, &p), seqslam_today::search(&cols, &p));
+            let (got, want) = (seqslam::search(&cols, &p), seqslam_plain::search(&cols, &p));
             assert_eq!(got, want, "velocities {velocities:?}, ds {ds}, {nr} references");
         }
     }

@@ -5,9 +5,10 @@
 mod common;
 
 use loopgan::data::synth::{generate, SynthConfig};
+use loopgan::data::Domain;
 use loopgan::nn::model::{Gan, ModelConfig};
 use loopgan::nn::optim::OptimizerKind;
-use loopgan::train::{Domain, TrainOptions, Trainer};
+use loopgan::train::{TrainOptions, Trainer};
 use loopgan::Backend;
 
 const CFG: ModelConfig =

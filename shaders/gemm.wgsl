@@ -6,18 +6,25 @@
 // A is [r_total, mp] and B is [r_total, np] with mp, np multiples of 4 (the padding
 // columns hold anything; they only reach outputs that are never stored), so each
 // reduction step loads vec4s of A along m and of B along n with no bounds checks.
-// No workgroup memory or barriers: they are costly on lavapipe (DESIGN.md §2) — except in
-// gemm_wg64 at the end, the workgroup-tiled variant for real GPUs.
+//
+// Entry points (names give the outputs a thread owns, m × n; `Block` in src/gpu/gemm.rs
+// picks one):
+//   gemm_4x4    4×4 per thread, few registers: the default on real GPUs.
+//   gemm_8x8    8×8 per thread: the middle size, never picked by default; tested and
+//               benchmarked beside the others to show how the rate follows the tile.
+//   gemm_16x16  16×16 per thread: the default on lavapipe (a CPU adapter).
+//   gemm_wg64   64×64 per workgroup of 16×16 threads, 4×4 each, with the operands staged in
+//               workgroup memory: for real GPUs, where workgroup tiling wins; not picked
+//               by default until it has been measured on one.
+// The first three use no workgroup memory and no barriers, which are costly on lavapipe.
 //
 // Tile size: a thread owning a×b outputs loads a + b values per reduction step for a·b
 // FMAs. On lavapipe (Mesa 22.3) every storage-buffer load is a per-invocation scalar
-// loop with a bounds check, so loads, not FMAs, set the rate. Measured at 1024³ on the
-// shared 2-core AVX2 host (benches/gemm.rs, GFLOP/s): linear.wgsl's scalar-load 4×4 0.37,
-// gemm_4x4 0.39, 8×4 0.46, 8×8 0.76, 16×8 1.0, 32×8 1.24, gemm_16x16 1.51; variants with
-// one column per invocation and rows shared by the workgroup (uniform loads) 0.17.
-// A 32×16 tile measured 1.31 against 16×16's 1.21 in another run: not worth padding m to 32.
-// So lavapipe gets gemm_16x16; gemm_4x4 (few registers) is for real GPUs, where a
-// workgroup-tiled variant would do better still. Entry names give m×n per thread.
+// loop with a bounds check, so loads, not FMAs, set the rate and bigger tiles run faster.
+// Measured at 1024³ on a shared 2-core AVX2 host (benches/gemm.rs, GFLOP/s): linear.wgsl's
+// scalar-load 4×4 0.37, gemm_4x4 0.39, gemm_8x8 0.76, gemm_16x16 1.51; one column per
+// invocation with rows shared by the workgroup (uniform loads) 0.17. A 32×16 tile gains
+// little over 16×16 (1.31 against 1.21 in another run), not enough to pad m to 32.
 //
 // The epilogue stores C[m, n] for m < m_total, n < n_total at
 //   split·out_split + m·out_m + (n / out_nd)·out_nq + n % out_nd,

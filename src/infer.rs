@@ -37,7 +37,7 @@ pub enum Direction {
 
 /// Translates every frame of `d` (in [−1, 1]) with the chosen generator, in batches;
 /// returns `[N, C, H, W]` values in [−1, 1] on the host.
-pub fn translate_all(gan: &mut crate::nn::model::Gan, dir: Direction, d: &crate::train::Domain) -> Result<Vec<f32>> {
+pub fn translate_all(gan: &mut crate::nn::model::Gan, dir: Direction, d: &crate::data::Domain) -> Result<Vec<f32>> {
     let mut out = Vec::with_capacity(d.data.len());
     for start in (0..d.n).step_by(BATCH) {
         let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
@@ -52,7 +52,7 @@ pub fn translate_all(gan: &mut crate::nn::model::Gan, dir: Direction, d: &crate:
 }
 
 /// fc1 descriptors of every frame of `d` by `d_a` (`domain_a`) or `d_b`, in batches: `[N, F]`.
-pub fn describe_all(gan: &mut crate::nn::model::Gan, domain_a: bool, d: &crate::train::Domain) -> Result<Vec<f32>> {
+pub fn describe_all(gan: &mut crate::nn::model::Gan, domain_a: bool, d: &crate::data::Domain) -> Result<Vec<f32>> {
     let mut out = Vec::with_capacity(d.n * gan.config.feature_dim);
     for start in (0..d.n).step_by(BATCH) {
         let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
@@ -71,7 +71,7 @@ pub fn activations_all(
     gan: &mut crate::nn::model::Gan,
     domain_a: bool,
     layer: usize,
-    d: &crate::train::Domain,
+    d: &crate::data::Domain,
 ) -> Result<(Vec<f32>, [usize; 3])> {
     if !(1..=4).contains(&layer) {
         return Err(crate::error::Error::Invalid(format!("encoder layer must be 1..=4 (enc1..enc4), got {layer}")));

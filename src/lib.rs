@@ -9,6 +9,7 @@
 //! the kernels, a training step and inference at the model's shapes.
 
 pub mod audit;
+pub mod backend;
 pub mod bench;
 pub mod cpu;
 pub mod data;
@@ -26,5 +27,6 @@ pub mod tape;
 pub mod tensor;
 pub mod train;
 
+pub use backend::Backend;
 pub use error::{Error, Result};
-pub use tensor::{Backend, Tensor};
+pub use tensor::Tensor;

@@ -529,9 +529,10 @@ struct InferArgs {
 
 impl InferArgs {
     /// The checkpoint's model and the input folder at its size, in [−1, 1].
-    fn load(&self) -> anyhow::Result<(loopgan::nn::model::Gan, loopgan::train::Domain, Vec<String>, usize)> {
-        let gan = session::load_model(&self.checkpoint, resolve(self.backend)?)?;
-        let (d, names, skipped) = session::load_for_model(&self.input, &gan.config, self.frames, self.skip_bad)?;
+    fn load(&self) -> anyhow::Result<(loopgan::nn::model::Gan, loopgan::data::Domain, Vec<String>, usize)> {
+        let gan = loopgan::nn::model::Gan::load(&self.checkpoint, resolve(self.backend)?)?.0;
+        let (d, names, skipped) =
+            loopgan::data::domain::load(&self.input, gan.config.image_shape(), self.frames, self.skip_bad)?;
         Ok((gan, d, names, skipped))
     }
 }

@@ -18,7 +18,7 @@
 //! passes between their GEMMs (im2col, col2im, the layout copies, …) are metered the same
 //! way ([`pass_scope`], [`last_passes`]): the thread time of what is neither GEMM nor idle.
 
-use crate::tensor::Backend;
+use crate::backend::Backend;
 use serde::Serialize;
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -26,6 +26,14 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 static RECORDING: AtomicBool = AtomicBool::new(false);
+/// Waits for the GPU; installed by the GPU context when it is made (the profile sits below
+/// the GPU layer, so the layer above hands it the wait rather than the profile reaching up).
+static GPU_SYNC: std::sync::OnceLock<fn()> = std::sync::OnceLock::new();
+
+/// Installs the wait a GPU scope runs before its clock stops (once; later calls are ignored).
+pub fn set_gpu_sync(sync: fn()) {
+    let _ = GPU_SYNC.set(sync);
+}
 static TOTALS: Mutex<Vec<OpTotal>> = Mutex::new(Vec::new());
 static LAST_GEMM: Mutex<GemmTotal> = Mutex::new(GemmTotal::ZERO);
 static GEMM_SHAPES: Mutex<Vec<GemmShapeTotal>> = Mutex::new(Vec::new());
@@ -294,8 +302,8 @@ impl Drop for Scope {
             return;
         }
         if self.backend == Backend::Gpu {
-            if let Ok(ctx) = crate::gpu::context() {
-                let _ = ctx.sync();
+            if let Some(sync) = GPU_SYNC.get() {
+                sync();
             }
         }
         let share = BRANCH.with(Cell::get).map_or(1.0, |(threads, total)| threads as f64 / total.max(1) as f64);

@@ -280,3 +280,17 @@ impl BnGeom {
         self.n * self.hw
     }
 }
+
+/// Adam hyper-parameters and the step's bias corrections.
+#[derive(Clone, Copy, Debug)]
+pub struct AdamStep {
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    /// L2 penalty added to the gradient (PyTorch `Adam(weight_decay=…)`).
+    pub weight_decay: f32,
+    /// `1 − β1^t` and `1 − β2^t` for the step number t ≥ 1.
+    pub bias1: f32,
+    pub bias2: f32,
+}

@@ -6,23 +6,7 @@
 use crate::error::{shape_err, Error, Result};
 use crate::gpu::{self, GpuBuffer};
 
-/// Where a tensor's values live.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Backend {
-    /// Host memory; ops run on the rayon reference.
-    Cpu,
-    /// A wgpu buffer; ops run as WGSL kernels.
-    Gpu,
-}
-
-impl std::fmt::Display for Backend {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Backend::Cpu => "cpu",
-            Backend::Gpu => "gpu",
-        })
-    }
-}
+pub use crate::backend::Backend;
 
 /// The values of a tensor, row-major.
 pub enum Storage {

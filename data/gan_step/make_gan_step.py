@@ -1,4 +1,4 @@
-"""Reference gradients of one loopgan training step (DESIGN.md §4, §5) in JAX.
+"""Reference gradients of one loopgan training step (the coupled GANs' G and D losses) in JAX.
 
 Reads the fixture's initial checkpoint and its two PNG folders, runs the coupled
 GANs' forward in float64, and writes
@@ -17,6 +17,10 @@ perturbed away from their DCGAN values (0, 0, 0 / 1), so that the check also
 covers the paths an all-zero bias would hide.
 
 See README.md for how the fixture is regenerated.
+
+Importing this file has no side effects (benches/jax_step.py imports its layers and
+model): float64 is switched on in main(), and the checkpoint and PNG libraries are
+imported where they are used, so an importer needs only jax and numpy.
 """
 
 import argparse
@@ -27,11 +31,6 @@ import zlib
 import jax
 import jax.numpy as jnp
 import numpy as np
-from PIL import Image
-from safetensors import safe_open
-from safetensors.numpy import save_file
-
-jax.config.update("jax_enable_x64", True)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 EPS = 1e-5
@@ -47,6 +46,8 @@ HI = jax.lax.Precision.HIGHEST
 
 
 def read_ckpt(path):
+    from safetensors import safe_open
+
     with safe_open(path, "np") as f:
         meta = f.metadata() or {}
         tensors = {k: f.get_tensor(k) for k in f.keys()}
@@ -63,6 +64,8 @@ def crc32_of(tensors):
 
 
 def write_ckpt(path, tensors, meta):
+    from safetensors.numpy import save_file
+
     tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in tensors.items()}
     meta = dict(meta)
     meta["crc32"] = crc32_of(tensors)
@@ -94,20 +97,25 @@ def perturb(tensors, seed=11):
 # ---------------------------------------------------------------------------
 
 
-def conv2d(x, w):
+# `precision` (here and in the model below): HIGHEST for this reference, so that no backend
+# rounds the products below float64; benches/jax_step.py passes None, XLA's default, to
+# time the step as a JAX user would run it.
+
+
+def conv2d(x, w, precision=HI):
     """k4 s2 p1, no bias; w [out, in, 4, 4] (cross-correlation, as PyTorch)."""
     return jax.lax.conv_general_dilated(
-        x, w, (2, 2), [(1, 1), (1, 1)], dimension_numbers=("NCHW", "OIHW", "NCHW"), precision=HI
+        x, w, (2, 2), [(1, 1), (1, 1)], dimension_numbers=("NCHW", "OIHW", "NCHW"), precision=precision
     )
 
 
-def conv_transpose2d(x, w):
+def conv_transpose2d(x, w, precision=HI):
     """k4 s2 p1; w in PyTorch's [in, out, 4, 4] layout. Defined as the adjoint of
     conv2d: read as OIHW, w is a conv2d from `out` to `in` channels, and its input
     gradient maps `in` to `out` channels — exactly PyTorch's conv_transpose2d."""
     n, _, h, wd = x.shape
     z = jnp.zeros((n, w.shape[1], 2 * h, 2 * wd), x.dtype)
-    y, pullback = jax.vjp(lambda z_: conv2d(z_, w), z)
+    y, pullback = jax.vjp(lambda z_: conv2d(z_, w, precision), z)
     assert y.shape == x.shape, (y.shape, x.shape)
     return pullback(x)[0]
 
@@ -135,17 +143,17 @@ def mse(a, b):
 
 
 # ---------------------------------------------------------------------------
-# The model (DESIGN.md §4, src/nn/model.rs)
+# The model (as src/nn/model.rs builds it)
 # ---------------------------------------------------------------------------
 
 
-def encoder(p, net, x, stats):
+def encoder(p, net, x, stats, precision=HI):
     """enc1 = LReLU(conv), enc2..4 = LReLU(BN(conv)); the four outputs."""
     outs = []
     h = x
     for i in range(1, 5):
         pre = f"{net}.enc{i}"
-        h = conv2d(h, p[f"{pre}.conv.weight"])
+        h = conv2d(h, p[f"{pre}.conv.weight"], precision)
         if i > 1:
             h, s = batch_norm_train(h, p[f"{pre}.bn.weight"], p[f"{pre}.bn.bias"])
             stats.append((pre, s))
@@ -154,26 +162,26 @@ def encoder(p, net, x, stats):
     return outs
 
 
-def generator(p, net, x, stats):
-    e = encoder(p, net, x, stats)
+def generator(p, net, x, stats, precision=HI):
+    e = encoder(p, net, x, stats, precision)
     h = e[3]
     for i in range(1, 4):
         pre = f"{net}.dec{i}"
-        h = conv_transpose2d(h, p[f"{pre}.conv.weight"])
+        h = conv_transpose2d(h, p[f"{pre}.conv.weight"], precision)
         h, s = batch_norm_train(h, p[f"{pre}.bn.weight"], p[f"{pre}.bn.bias"])
         stats.append((pre, s))
         # skip connections: dec1 + enc3, dec2 + enc2, dec3 + enc1
         h = jnp.maximum(h, 0) + e[3 - i]
-    y = conv_transpose2d(h, p[f"{net}.dec4.conv.weight"]) + p[f"{net}.dec4.conv.bias"][None, :, None, None]
+    y = conv_transpose2d(h, p[f"{net}.dec4.conv.weight"], precision) + p[f"{net}.dec4.conv.bias"][None, :, None, None]
     return jnp.tanh(y)
 
 
-def discriminator(p, net, x, stats):
-    e = encoder(p, net, x, stats)
+def discriminator(p, net, x, stats, precision=HI):
+    e = encoder(p, net, x, stats, precision)
     flat = e[3].reshape(e[3].shape[0], -1)  # row-major NCHW
-    features = jnp.dot(flat, p[f"{net}.fc1.weight"].T, precision=HI) + p[f"{net}.fc1.bias"]
+    features = jnp.dot(flat, p[f"{net}.fc1.weight"].T, precision=precision) + p[f"{net}.fc1.bias"]
     h = leaky_relu(features, SLOPE)
-    return jnp.dot(h, p[f"{net}.fc2.weight"].T, precision=HI) + p[f"{net}.fc2.bias"]
+    return jnp.dot(h, p[f"{net}.fc2.weight"].T, precision=precision) + p[f"{net}.fc2.bias"]
 
 
 def step_losses(p, a, b):
@@ -245,6 +253,8 @@ def self_check():
 
 def load_folder(d, channels):
     """Sorted PNGs as [N, C, H, W] in [−1, 1] (v/255·2 − 1)."""
+    from PIL import Image
+
     names = sorted(f for f in os.listdir(d) if f.lower().endswith(".png"))
     imgs = []
     for n in names:
@@ -257,6 +267,9 @@ def load_folder(d, channels):
 
 
 def main():
+    from safetensors.numpy import save_file
+
+    jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--base", help="a `loopgan train --steps 0` checkpoint to perturb into init.safetensors")
     ap.add_argument("--dir", default=HERE, help="the fixture folder (init.safetensors, a/, b/)")

@@ -27,8 +27,8 @@ pub enum OpCase {
     Reduce { x: Vec<usize>, f: ReduceKind },
     /// `steps` optimizer steps on a parameter of `len` values with a fixed gradient.
     Optimizer { len: usize, adam: bool, steps: i32 },
-    /// Augmentation, patch normalisation and upsampling (see [`super::image`]).
-    Image(super::image::ImageCase),
+    /// Augmentation, patch normalisation and upsampling (run by [`super::image`]).
+    Image(ImageCase),
 }
 
 /// Elementwise functions audited through [`OpCase::Unary`].
@@ -308,4 +308,84 @@ pub fn awkward_cases() -> Vec<(String, OpCase)> {
         ("adam 3 steps".into(), OpCase::Optimizer { len: 1037, adam: true, steps: 3 }),
         ("sgd 2 steps".into(), OpCase::Optimizer { len: 301, adam: false, steps: 2 }),
     ]
+}
+
+/// Named results, in the names golden files use (`y`, `grad_x`, `grad_weight`,
+/// `grad_bias`, `new_running_mean`, `new_running_var`).
+pub type Outputs<T> = Vec<(&'static str, Vec<T>)>;
+
+/// An image op, its input shape `x: [N, C, H, W]` and its parameters.
+#[derive(Clone, Debug)]
+pub enum ImageCase {
+    Translate { x: Vec<usize>, shifts: Vec<(i32, i32)> },
+    Cutout { x: Vec<usize>, boxes: Vec<(i32, i32, usize, usize)> },
+    BrightnessContrast { x: Vec<usize>, b: Vec<f32>, c: Vec<f32> },
+    Saturation { x: Vec<usize>, s: Vec<f32> },
+    PatchNorm { x: Vec<usize>, patch: usize, eps: f32 },
+    UpsampleNearest2x { x: Vec<usize> },
+}
+
+impl ImageCase {
+    /// The op's name, as the tape method: `translate`, `cutout`, `brightness_contrast`, ….
+    pub fn op_name(&self) -> &'static str {
+        match self {
+            ImageCase::Translate { .. } => "translate",
+            ImageCase::Cutout { .. } => "cutout",
+            ImageCase::BrightnessContrast { .. } => "brightness_contrast",
+            ImageCase::Saturation { .. } => "saturation",
+            ImageCase::PatchNorm { .. } => "patch_norm",
+            ImageCase::UpsampleNearest2x { .. } => "upsample_nearest2x",
+        }
+    }
+
+    /// The input shape.
+    pub fn x(&self) -> &[usize] {
+        match self {
+            ImageCase::Translate { x, .. }
+            | ImageCase::Cutout { x, .. }
+            | ImageCase::BrightnessContrast { x, .. }
+            | ImageCase::Saturation { x, .. }
+            | ImageCase::PatchNorm { x, .. }
+            | ImageCase::UpsampleNearest2x { x } => x,
+        }
+    }
+
+    /// Shapes and parameters for the audit table.
+    pub fn describe(&self) -> String {
+        let x = self.x();
+        match self {
+            ImageCase::Translate { shifts, .. } => format!("x{x:?} (dy,dx) {shifts:?}"),
+            ImageCase::Cutout { boxes, .. } => format!("x{x:?} (y0,x0,h,w) {boxes:?}"),
+            ImageCase::BrightnessContrast { b, c, .. } => format!("x{x:?} b {b:?} c {c:?}"),
+            ImageCase::Saturation { s, .. } => format!("x{x:?} s {s:?}"),
+            ImageCase::PatchNorm { patch, eps, .. } => format!("x{x:?} patch {patch} eps {eps:e}"),
+            ImageCase::UpsampleNearest2x { .. } => format!("x{x:?}"),
+        }
+    }
+
+    /// The output's length.
+    fn y_len(&self) -> usize {
+        let n: usize = self.x().iter().product();
+        if matches!(self, ImageCase::UpsampleNearest2x { .. }) {
+            4 * n
+        } else {
+            n
+        }
+    }
+
+    /// Seeded inputs: x ~ U(−1, 1) + 0.3 (an offset the colour ops must carry through)
+    /// and an upstream gradient ~ U(−1, 1).
+    pub fn make_inputs(&self, rng: &mut ChaCha8Rng) -> Inputs {
+        let n: usize = self.x().iter().product();
+        Inputs {
+            x: (0..n).map(|_| rng.gen_range(-1.0f32..1.0) + 0.3).collect(),
+            grad_y: (0..self.y_len()).map(|_| rng.gen_range(-1.0f32..1.0)).collect(),
+            ..Default::default()
+        }
+    }
+
+    pub(super) fn dims(&self) -> [usize; 4] {
+        let x = self.x();
+        [x[0], x[1], x[2], x[3]]
+    }
 }

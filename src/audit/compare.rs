@@ -1,6 +1,7 @@
 //! Comparing a result against a reference with a stated tolerance.
 
-/// Tolerance `atol + rtol·max|ref|` on the largest absolute error (DESIGN.md §9).
+/// Tolerance on the largest absolute error: a result passes when
+/// `max |got − ref| ≤ atol + rtol·max |ref|`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Tol {
     pub atol: f64,

@@ -1,18 +1,14 @@
 //! Running one case: on a backend through `ops`, or through the direct f64 loops.
 
-use super::cases::{Inputs, OpCase, ReduceKind, Unary, OPT_LR, OPT_WEIGHT_DECAY};
+use super::cases::{Inputs, OpCase, Outputs, ReduceKind, Unary, OPT_LR, OPT_WEIGHT_DECAY};
 use super::compare::widen as w;
 use crate::cpu::direct;
 use crate::nn::optim::{Optimizer, OptimizerKind};
-use crate::nn::param::Param;
 use crate::ops;
 use crate::shape::{BatchNorm2d, BnGeom, ConvGeom};
+use crate::tape::Param;
 use crate::tensor::{Backend, Tensor};
 use crate::Result;
-
-/// Named results, in the names golden files use (`y`, `grad_x`, `grad_weight`,
-/// `grad_bias`, `new_running_mean`, `new_running_var`).
-pub type Outputs<T> = Vec<(&'static str, Vec<T>)>;
 
 fn t(shape: &[usize], v: &[f32], b: Backend) -> Result<Tensor> {
     Tensor::new(shape, v.to_vec(), b)

@@ -1,4 +1,5 @@
-//! Golden cases: `*.safetensors` files made by another framework (DESIGN.md §9).
+//! Golden cases: `*.safetensors` files made by another framework (PyTorch, JAX, …), which
+//! `loopgan audit --golden DIR` checks the kernels against.
 //!
 //! Metadata `op` (conv2d, conv_transpose2d, batch_norm2d, leaky_relu, linear) and the op's parameters as decimal strings; input tensors `x`,
 //! `weight`, `bias`, `running_mean`, `running_var`, `grad_y`; expected tensors
@@ -27,7 +28,7 @@ pub struct GoldenCase {
 /// Names of expected tensors, in report order.
 pub const EXPECTED: [&str; 6] = ["y", "grad_x", "grad_weight", "grad_bias", "new_running_mean", "new_running_var"];
 
-/// Tolerance of an expected tensor (DESIGN.md §9): rtol 1e-4, atol 1e-5; batch-norm gradients rtol 1e-3.
+/// Tolerance of an expected tensor: rtol 1e-4, atol 1e-5; batch-norm gradients rtol 1e-3.
 pub fn tolerance(op: &OpCase, tensor: &str) -> Tol {
     match op {
         OpCase::BatchNorm2d { .. } if tensor.starts_with("grad_") => Tol::new(1e-5, 1e-3),

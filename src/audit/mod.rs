@@ -1,4 +1,4 @@
-//! `loopgan audit`: every kernel checked against a reference (DESIGN.md §9).
+//! `loopgan audit`: every kernel checked against a reference, forward and backward.
 //!
 //! Without golden files, each case runs forward and backward on the tested
 //! backend and on its reference: the GPU against the CPU backend, the CPU
@@ -17,7 +17,7 @@ use crate::Result;
 pub use compare::{compare, Comparison, Tol};
 use serde_json::json;
 
-/// Tolerance for the kernel table: as for golden cases (DESIGN.md §9).
+/// Tolerance for the kernel table: the same as for golden cases ([`golden::tolerance`]).
 pub fn kernel_tolerance(op: &cases::OpCase, tensor: &str) -> Tol {
     golden::tolerance(op, tensor)
 }
@@ -75,7 +75,7 @@ pub fn check_case(name: &str, case: &cases::OpCase, seed: u64, backend: Backend)
     let run = || -> Result<Vec<Row>> {
         let inputs = cases::make_inputs(case, seed)?;
         let got = eval::on_backend(case, &inputs, backend)?;
-        let want: eval::Outputs<f64> = match backend {
+        let want: cases::Outputs<f64> = match backend {
             Backend::Gpu => eval::on_backend(case, &inputs, Backend::Cpu)?
                 .into_iter()
                 .map(|(n, v)| (n, compare::widen(&v)))

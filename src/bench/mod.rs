@@ -1,5 +1,6 @@
-//! `loopgan bench`: speed and memory of one backend at the model's shapes
-//! (DESIGN.md §10, issue 7).
+//! `loopgan bench`: speed and memory of one backend at the model's shapes. Machines
+//! are shared and noisy and their CPUs differ, so its figures compare only side by side
+//! within one run, as ratios (on the CPU, against the sgemm reference it measures too).
 //!
 //! One [`Run`] per backend holds:
 //! - every kernel of the model ([`shapes::model_kernels`]: conv2d and

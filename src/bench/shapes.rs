@@ -1,5 +1,5 @@
-//! The kernel shapes of one model (DESIGN.md §4) at one batch size, each distinct
-//! shape once, with the layers it serves.
+//! The kernel shapes of one model (the coupled GANs of `nn::model`) at one batch
+//! size, each distinct shape once, with the layers it serves.
 //!
 //! All four nets share the encoder's shapes (enc1..enc4) and both generators the
 //! decoder's (dec1..dec4), so a layer name stands for every net that has it.

@@ -7,11 +7,12 @@
 
 use super::timing::{median, sync};
 use super::{memory, BenchConfig};
+use crate::data::Domain;
 use crate::error::Result;
 use crate::infer;
 use crate::nn::model::{Gan, ModelConfig};
 use crate::tensor::{Backend, Tensor};
-use crate::train::{Domain, TrainOptions, Trainer};
+use crate::train::{TrainOptions, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;

@@ -3,13 +3,14 @@
 //!
 //! Two vector operations per value instead of three: `|a − b| = 2·max(a, b) − a − b`, so a
 //! pair's body is `2·Σ max(q, r) − Σq − Σr`, with each row's sum taken once, and only a
-//! `max` and an `add` run per value (before: a subtraction, an absolute value and an add).
+//! `max` and an `add` run per value (instead of a subtraction, an absolute value and an add).
 //! The maxima are exact, so each value is rounded once, when it is added. SeqSLAM's frames
 //! are patch-normalised (each 8×8 patch sums to ~0), so the row sums cancel nothing there;
 //! on raw data the subtraction of the row sums costs up to ~(mean value / mean difference) ×
 //! the f32 rounding of a sum (4e-5 relative for 0–255 frames ±2 apart). The tests hold the
 //! matrix to the f64 mean absolute difference on both kinds of data, and SeqSLAM to the
-//! same matches as the implementation before issue 12.
+//! same matches as the straightforward implementation they keep
+//! (`kernels_tests/common/seqslam_plain.rs`).
 //!
 //! Every pair's sum is the same arithmetic whatever path runs it: 16 partial f32 sums,
 //! lane `l` adding `max(q[16c + l], r[16c + l])` for c = 0, 1, … in order; the lanes then
@@ -25,8 +26,8 @@
 //! takes 8 queries at a time and their values in slices of 512: a slice of the 8 queries
 //! (16 KiB) and of 3 references stay in L1 while the tile's references stream past from L2,
 //! in register blocks of 8 × 3 pairs whose lanes wait in memory between slices (measured
-//! 1.19–1.35× the previous kernel — three operations per value, 4 × 4 blocks over whole
-//! rows — on an AVX-512 Xeon). The AVX2 path runs 2 × 2 blocks over whole rows.
+//! 1.19–1.35× as fast as three operations per value in 4 × 4 blocks over whole rows, on
+//! an AVX-512 Xeon). The AVX2 path runs 2 × 2 blocks over whole rows.
 
 use super::gemm::Isa;
 use rayon::prelude::*;
@@ -180,6 +181,16 @@ mod simd {
 
     /// Pairs of `QB` queries × `RB` references over chunks `c0..c1`, 16 lanes each in one
     /// register, added to the partial lanes `part: [QB·RB]` (zero when `c0 = 0`).
+    ///
+    /// # Safety
+    /// - The CPU must have AVX-512F.
+    /// - `q` must be valid for reading `QB` rows `dim` apart, each from its start through
+    ///   value `16·c1` (`q + i·dim + 16·c + l` for i < `QB`, c in `c0..c1`, l < 16: at least
+    ///   `(QB − 1)·dim + 16·c1` values), and `r` likewise for `RB` rows.
+    /// - `part` must be valid for writing `QB·RB` vectors, and when `c0 > 0` for reading them
+    ///   too, initialised (the partial lanes this block's previous slice stored).
+    ///
+    /// No alignment is needed: every load and store is unaligned (`loadu` / `storeu`).
     #[allow(clippy::needless_range_loop)] // index loops keep the accumulators in registers
     #[target_feature(enable = "avx512f")]
     unsafe fn block512<const QB: usize, const RB: usize>(
@@ -222,7 +233,12 @@ mod simd {
     /// kept in `part` between slices and reduced once at the end.
     ///
     /// # Safety
-    /// The CPU must have AVX-512F; `q`, `r` hold `nq`, `nr` rows of `dim`.
+    /// - The CPU must have AVX-512F and AVX2 (for [`tree`]): `Isa::Avx512.is_available()`.
+    /// - `q.x` must hold at least `nq·dim` values and `r.x` at least `nr·dim`: the raw loads
+    ///   read the first `dim / 16 · 16` values of rows `0..nq` and `0..nr`.
+    ///
+    /// The sums and `out` are indexed with bounds checks (a short one panics), and no
+    /// alignment is needed.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn tile_avx512(q: Rows, r: Rows, dim: usize, nq: usize, nr: usize, out: &mut [f32], ldo: usize) {
         let chunks = dim / LANES;
@@ -267,6 +283,9 @@ mod simd {
 
     /// [`super::lane_sum`] of the 16 lanes `lo` (0–7) and `hi` (8–15), in registers: the same
     /// halving order, so the same bits.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2. It touches no memory, so that is the whole contract.
     #[inline]
     #[target_feature(enable = "avx2")]
     unsafe fn tree(lo: __m256, hi: __m256) -> f32 {
@@ -276,7 +295,15 @@ mod simd {
         _mm_cvtss_f32(_mm_add_ss(w, _mm_shuffle_ps(w, w, 1)))
     }
 
-    /// Pairs of `QB` queries × `RB` references, 16 lanes each in two registers.
+    /// Pairs of `QB` queries × `RB` references, 16 lanes each in two registers, over the
+    /// rows' first `chunks` chunks of 16 values.
+    ///
+    /// # Safety
+    /// - The CPU must have AVX2.
+    /// - `q` must be valid for reading `QB` rows `dim` apart, the first `16·chunks` values of
+    ///   each (at least `(QB − 1)·dim + 16·chunks` values), and `r` likewise for `RB` rows.
+    ///
+    /// No alignment is needed: every load is unaligned.
     #[allow(clippy::needless_range_loop)]
     #[target_feature(enable = "avx2")]
     unsafe fn block256<const QB: usize, const RB: usize>(
@@ -334,7 +361,12 @@ mod simd {
     /// at the tile's edges).
     ///
     /// # Safety
-    /// The CPU must have AVX2; `q`, `r` hold `nq`, `nr` rows of `dim`.
+    /// - The CPU must have AVX2.
+    /// - `q.x` must hold at least `nq·dim` values and `r.x` at least `nr·dim`: the raw loads
+    ///   read the first `dim / 16 · 16` values of rows `0..nq` and `0..nr`.
+    ///
+    /// The sums and `out` are indexed with bounds checks (a short one panics), and no
+    /// alignment is needed.
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn tile_avx2(q: Rows, r: Rows, dim: usize, nq: usize, nr: usize, out: &mut [f32], ldo: usize) {
         let chunks = dim / LANES;

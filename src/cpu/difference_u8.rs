@@ -101,6 +101,13 @@ mod simd {
 
     /// `Σ|q_i − r_j|` for `QN` ≤ [`QB`] queries × `RN` ≤ [`RB`] references over the rows'
     /// first `chunks` 32-byte chunks.
+    ///
+    /// # Safety
+    /// - The CPU must have AVX2.
+    /// - `q` must be valid for reading `QN` rows `dim` bytes apart, the first `32·chunks` bytes
+    ///   of each (at least `(QN − 1)·dim + 32·chunks` bytes), and `r` likewise for `RN` rows.
+    ///
+    /// No alignment is needed: every load is unaligned (`loadu`).
     #[allow(clippy::needless_range_loop)] // index loops keep the accumulators in registers
     #[target_feature(enable = "avx2")]
     unsafe fn block<const QN: usize, const RN: usize>(
@@ -137,7 +144,12 @@ mod simd {
     /// The AVX2 tile: `d[i·nr + j] = mean |q_i − r_j|` for `q: [nq, dim]`, `r: [nr, dim]`.
     ///
     /// # Safety
-    /// The CPU must have AVX2; `q`, `r` hold whole rows of `dim` and `d` holds `nq · nr`.
+    /// The CPU must have AVX2. That is the whole contract: `nq` and `nr` are `q.len() / dim`
+    /// and `r.len() / dim`, so the raw loads (the first `dim / 32 · 32` bytes of each whole
+    /// row) stay inside `q` and `r`, and `d` is indexed with bounds checks.
+    ///
+    /// # Panics
+    /// If `dim` is 0 or `d` holds fewer than `nq · nr` values.
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn tile_avx2(q: &[u8], r: &[u8], dim: usize, d: &mut [f32]) {
         let (nq, nr) = (q.len() / dim, r.len() / dim);

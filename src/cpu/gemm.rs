@@ -311,8 +311,22 @@ macro_rules! drive {
 }
 
 impl Args {
+    /// Runs the driver on the problem the fields describe: `dst (+)= lhs · rhs` with `lhs`
+    /// `[m, k]`, `rhs` `[k, n]` and `dst` `[m, n]`, element (i, j) of each at
+    /// `ptr + i·rs + j·cs` (strides in elements); `read_dst` adds into `dst`.
+    ///
     /// # Safety
-    /// The pointers and strides must describe valid, non-aliasing matrices and `isa` must be available.
+    /// - `lhs + i·lhs_rs + p·lhs_cs` must be valid for reads for every i < m, p < k, and
+    ///   `rhs + p·rhs_rs + j·rhs_cs` for every p < k, j < n (each matrix inside one live
+    ///   allocation).
+    /// - `dst + i·dst_rs + j·dst_cs` must be valid for writes for every i < m, j < n, and
+    ///   for reads of initialised values when `read_dst`; distinct (i, j) must be distinct
+    ///   elements, since with `Parallelism::Rayon` several threads write tiles of `dst` at once.
+    /// - `dst` must not overlap `lhs` or `rhs`, and nothing else may read or write any of
+    ///   them during the call.
+    /// - The pointers need f32 alignment only (what slice pointers have): the microkernels
+    ///   load and store unaligned.
+    /// - The CPU must be able to run `isa` ([`Isa::is_available`]).
     unsafe fn run(self, isa: Isa) {
         use gemm_common::simd::MixedSimd;
         match isa {

@@ -4,21 +4,8 @@
 //! widest vector path; both are exactly rounded, so every copy gives the same bits).
 
 use super::simd::multiversion;
+use crate::shape::AdamStep;
 use rayon::prelude::*;
-
-/// Adam hyper-parameters and the step's bias corrections.
-#[derive(Clone, Copy, Debug)]
-pub struct AdamStep {
-    pub lr: f32,
-    pub beta1: f32,
-    pub beta2: f32,
-    pub eps: f32,
-    /// L2 penalty added to the gradient (PyTorch `Adam(weight_decay=…)`).
-    pub weight_decay: f32,
-    /// `1 − β1^t` and `1 − β2^t` for the step number t ≥ 1.
-    pub bias1: f32,
-    pub bias2: f32,
-}
 
 /// One Adam step: `g' = g + wd·w; m = β1·m + (1−β1)·g'; v = β2·v + (1−β2)·g'²;
 /// w −= lr·(m/bias1) / (√(v/bias2) + ε)`.

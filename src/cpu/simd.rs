@@ -17,6 +17,11 @@
 /// so tests can hold the copies against each other. The arguments must be plain
 /// (non-generic) types; the body may call `#[inline(always)]` helpers, which are compiled
 /// into each copy.
+///
+/// The body becomes a safe `fn`, sound for any arguments; the copies are `unsafe fn v4` /
+/// `v3` only because of their `#[target_feature]`, so each one's `# Safety` contract is
+/// the CPU features alone (AVX-512F + AVX2 + FMA, AVX2 + FMA), which `name_on` checks
+/// before it calls one.
 macro_rules! multiversion {
     ($(#[$meta:meta])* $vis:vis fn $name:ident / $on:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
@@ -35,10 +40,21 @@ macro_rules! multiversion {
             #[inline(always)]
             #[allow(clippy::too_many_arguments)]
             fn body($($arg: $ty),*) $(-> $ret)? $body
+            /// `body` compiled for AVX-512F (with AVX2 and FMA).
+            ///
+            /// # Safety
+            /// The CPU must have AVX-512F, AVX2 and FMA (`Isa::Avx512.is_available()`).
+            /// That is the whole contract: `body` is a safe `fn`, so there are no lengths,
+            /// strides or alignment for the caller to vouch for.
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,avx2,fma")]
             #[allow(clippy::too_many_arguments)]
             unsafe fn v4($($arg: $ty),*) $(-> $ret)? { body($($arg),*) }
+            /// `body` compiled for AVX2 and FMA.
+            ///
+            /// # Safety
+            /// The CPU must have AVX2 and FMA (`Isa::Avx2.is_available()`); as for `v4`,
+            /// that is the whole contract.
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
             #[allow(clippy::too_many_arguments)]

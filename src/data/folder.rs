@@ -1,6 +1,6 @@
-//! Folders of frames (DESIGN.md §7): every PNG/JPEG in a folder, in sorted
-//! file-name order, optionally narrowed to `--frames FIRST:LAST`, converted to
-//! grey or colour and resized, as f32 values on the 0–255 scale.
+//! Folders of frames: every PNG/JPEG in a folder, in sorted file-name order,
+//! optionally narrowed to `--frames FIRST:LAST`, converted to grey or colour and
+//! resized, as f32 values on the 0–255 scale.
 //!
 //! Values stay on the 8-bit scale so that thresholds stated on that scale (the
 //! motion filter's 2.0) mean what they say; the model maps to [−1, 1] itself.

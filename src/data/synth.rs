@@ -1,7 +1,7 @@
-//! The synthetic two-season route (DESIGN.md §7): a procedurally generated
-//! railway line — skyline, trees, poles, buildings, rock cuts, lakes, tunnels —
-//! rendered along the track once per season from the same geometry, so frame i of
-//! `summer/` and of `winter/` show the same place.
+//! The synthetic two-season route: a procedurally generated railway line —
+//! skyline, trees, poles, buildings, rock cuts, lakes, tunnels — rendered along the
+//! track once per season from the same geometry, so frame i of `summer/` and of
+//! `winter/` show the same place.
 //!
 //! What changes between seasons is what defeats raw pixels: palettes (green
 //! ground and crowns against snow, bare deciduous trees, open water against ice),

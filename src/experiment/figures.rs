@@ -6,7 +6,6 @@ use super::Experiment;
 use crate::data::image_io;
 use crate::error::Result;
 use crate::infer::{self, Direction};
-use crate::train::session;
 use std::path::PathBuf;
 
 /// Rows in the grid, spread evenly over the test frames.
@@ -16,12 +15,14 @@ const MIN_WIDTH: usize = 256;
 
 /// Writes `translations.png` into the run folder and returns its path.
 pub fn translation_grid(e: &Experiment) -> Result<PathBuf> {
-    let mut gan = session::load_model(&e.checkpoint(), e.train.backend)?;
+    let mut gan = crate::nn::model::Gan::load(&e.checkpoint(), e.train.backend)?.0;
     let frames = Some(e.split.test);
     let pair = crate::place::baseline::load_pair(&e.train.b, &e.train.a, frames, e.train.skip_bad)?;
     let n = pair.kept.len();
     let pick: Vec<usize> = (0..ROWS.min(n)).map(|i| pair.kept[i * n / ROWS.min(n).max(1)]).collect();
-    let load = |dir: &std::path::Path| session::load_at(dir, &gan.config, frames, e.train.skip_bad, &pick);
+    let load = |dir: &std::path::Path| {
+        crate::data::domain::load_at(dir, gan.config.image_shape(), frames, e.train.skip_bad, &pick)
+    };
     let (q, r) = (load(&e.train.b)?, load(&e.train.a)?);
     let t = infer::translate_all(&mut gan, Direction::BToA, &q)?;
     let [c, h, w] = gan.config.image_shape();

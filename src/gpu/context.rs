@@ -1,6 +1,9 @@
 //! The process-wide wgpu context.
 //!
-//! Built once (adapter choice as DESIGN.md §2, `LOOPGAN_ADAPTER` to force one).
+//! Built once, on the first adapter in the order [`adapters`] lists them (discrete GPUs,
+//! then integrated, then virtual, then any other such as Mesa's lavapipe on the CPU;
+//! Vulkan first within each), or on the first whose name contains `LOOPGAN_ADAPTER`
+//! (ignoring case).
 //! Kernels are recorded into one open command encoder and submitted together
 //! on [`GpuContext::flush`] or when a result is read back, so a whole training
 //! step can be one submission. Buffers come from a pool keyed by size class;
@@ -154,7 +157,23 @@ static CONTEXT: OnceLock<Result<GpuContext>> = OnceLock::new();
 
 /// The process-wide context, built on first use. No adapter is [`Error::NoAdapter`].
 pub fn context() -> Result<&'static GpuContext> {
-    CONTEXT.get_or_init(build).as_ref().map_err(Clone::clone)
+    CONTEXT
+        .get_or_init(|| {
+            let built = build();
+            if built.is_ok() {
+                crate::profile::set_gpu_sync(sync_context);
+            }
+            built
+        })
+        .as_ref()
+        .map_err(Clone::clone)
+}
+
+/// The profile's wait for the device (see [`crate::profile::set_gpu_sync`]).
+fn sync_context() {
+    if let Some(Ok(ctx)) = CONTEXT.get() {
+        let _ = ctx.sync();
+    }
 }
 
 /// A pooled storage buffer of `len` f32 values; returns to the pool on drop.

@@ -1,7 +1,7 @@
 //! Launchers for optim.wgsl: in-place Adam and SGD.
 
 use super::context::{split_groups, GpuBuffer, GpuContext, Kernel};
-use crate::cpu::optim::AdamStep;
+use crate::shape::AdamStep;
 use bytemuck::{Pod, Zeroable};
 
 const SRC: &str = include_str!("../../shaders/optim.wgsl");

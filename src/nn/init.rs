@@ -1,4 +1,5 @@
-//! Seeded initialisation (DCGAN, DESIGN.md §4). Values are drawn on the host and
+//! Seeded initialisation (DCGAN: conv and linear weights N(0, 0.02), batch-norm γ
+//! N(1, 0.02) and β 0, biases 0). Values are drawn on the host and
 //! then placed on the backend, so one seed gives the same weights on both.
 
 use crate::error::Result;

@@ -2,9 +2,9 @@
 //! its named parameters (`<prefix>.conv.weight`, `<prefix>.bn.running_mean`, …).
 
 use super::init::Init;
-use super::param::Param;
 use crate::error::Result;
 use crate::shape::{BatchNorm2d, Conv2d, ConvTranspose2d, Mode};
+use crate::tape::Param;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
 

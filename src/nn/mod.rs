@@ -6,5 +6,4 @@ pub mod init;
 pub mod layers;
 pub mod model;
 pub mod optim;
-pub mod param;
 pub mod store;

@@ -1,4 +1,4 @@
-//! The coupled GANs of DESIGN.md §4: two generators with skip connections
+//! The coupled GANs: two generators with skip connections
 //! (`g_ab`: A→B, `g_ba`: B→A) and two discriminators (`d_a`, `d_b`) whose fc1
 //! output, before its activation, is the place descriptor.
 
@@ -6,10 +6,10 @@ use super::checkpoint::{self, Checkpoint};
 use super::init::Init;
 use super::layers::{BatchNorm, Conv, Linear};
 use super::optim::Optimizer;
-use super::param::Param;
 use super::store;
 use crate::error::{Error, Result};
 use crate::shape::Mode;
+use crate::tape::Param;
 use crate::tape::{Tape, Var};
 use crate::tensor::{Backend, Tensor};
 use serde::{Deserialize, Serialize};

@@ -1,10 +1,10 @@
 //! Optimizers: Adam (bias-corrected, optional L2 weight decay, PyTorch semantics)
 //! and plain SGD, on whichever backend the parameters live.
 
-use super::param::Param;
-use crate::cpu::optim::AdamStep;
 use crate::error::{Error, Result};
 use crate::ops;
+use crate::shape::AdamStep;
+use crate::tape::Param;
 use crate::tensor::Tensor;
 
 /// Which update rule, with its hyper-parameters.
@@ -15,7 +15,7 @@ pub enum OptimizerKind {
 }
 
 impl OptimizerKind {
-    /// DESIGN.md §5's default: Adam with lr 2e-4, β 0.5/0.999, ε 1e-8.
+    /// The default rule, DCGAN's Adam: β 0.5/0.999, ε 1e-8, at `lr` (training's default is 2e-4).
     pub fn adam(lr: f32) -> Self {
         OptimizerKind::Adam { lr, beta1: 0.5, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
     }
@@ -47,7 +47,7 @@ impl OptimizerKind {
         }
     }
 
-    /// The rule called `name` (`adam` with DESIGN.md's β and ε, or `sgd`) at `lr`.
+    /// The rule called `name` (`adam` with [`OptimizerKind::adam`]'s β and ε, or `sgd`) at `lr`.
     pub fn from_name(name: &str, lr: f32, weight_decay: f32) -> Result<Self> {
         match name {
             "adam" => Ok(OptimizerKind::adam(lr).with_weight_decay(weight_decay)),

@@ -7,8 +7,8 @@
 
 use super::checkpoint::{self, Checkpoint};
 use super::optim::Optimizer;
-use super::param::Param;
 use crate::error::{Error, Result};
+use crate::tape::Param;
 use crate::tensor::{Backend, Tensor};
 use std::path::Path;
 

@@ -1,9 +1,10 @@
 //! Optimizer updates in place on either backend.
 
 use super::expect_shape;
-use crate::cpu::{self, optim::AdamStep};
+use crate::cpu;
 use crate::error::Result;
 use crate::gpu;
+use crate::shape::AdamStep;
 use crate::tensor::{common_backend, Storage, Tensor};
 
 /// One Adam step on `w` (in place) with gradient `g` and moments `m`, `v` (in place).

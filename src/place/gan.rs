@@ -10,11 +10,10 @@
 use super::baseline::{self, Config, MethodResult, Outcome};
 use super::descriptor::{self, Pool};
 use super::{seqslam, Descriptors};
-use crate::data::FrameRange;
+use crate::data::{domain, Domain, FrameRange};
 use crate::error::{Error, Result};
 use crate::infer::{self, Direction};
 use crate::nn::model::{Gan, ModelConfig};
-use crate::train::{session, Domain};
 use std::path::Path;
 
 /// The paper's: cosine of the translated queries' grey pixels against the references'.
@@ -281,7 +280,7 @@ pub fn model_frames(
     frames: Option<FrameRange>,
     skip_bad: bool,
 ) -> Result<(Domain, Domain)> {
-    let load = |dir: &Path| session::load_at(dir, model, frames, skip_bad, &f.kept);
+    let load = |dir: &Path| domain::load_at(dir, model.image_shape(), frames, skip_bad, &f.kept);
     Ok((load(query)?, load(reference)?))
 }
 

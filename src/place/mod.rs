@@ -9,6 +9,7 @@ pub mod baseline;
 pub mod descriptor;
 pub mod distance;
 pub mod gan;
+pub mod kernels;
 pub mod metrics;
 pub mod plots;
 pub mod report;

@@ -8,32 +8,12 @@
 //! sums are the same bits.
 
 use super::fork::{self, Region};
+use super::sink::{accumulate, Sink};
+use super::Param;
 use super::{Op, Tape, Var};
 use crate::error::{shape_err, Result};
-use crate::nn::param::Param;
 use crate::ops;
 use crate::tensor::Tensor;
-
-/// Adds `g` into `slot` (a value used twice gets the sum of its gradients).
-pub(super) fn accumulate(slot: &mut Option<Tensor>, g: Tensor) -> Result<()> {
-    match slot {
-        Some(acc) => ops::add_assign(acc, &g),
-        None => {
-            *slot = Some(g);
-            Ok(())
-        }
-    }
-}
-
-/// Where a node's backward sends its gradients.
-pub(super) trait Sink {
-    /// The gradient of the input `v`.
-    fn var(&mut self, v: Var, g: Tensor) -> Result<()>;
-    /// The gradient of a parameter the node recorded.
-    fn param(&mut self, p: &Param, g: Tensor) -> Result<()>;
-    /// The gradient of a leaf that keeps it.
-    fn leaf(&mut self, v: Var, g: Tensor);
-}
 
 /// The sequential walk's sink: every slot of the tape, parameters updated at once.
 struct Direct<'a> {

@@ -11,10 +11,10 @@
 //! appended left branch first, so the tape, its values and its gradients are the same
 //! bits as if the two had been recorded one after the other.
 
-use super::backward::{accumulate, Sink};
+use super::sink::{accumulate, Sink};
+use super::Param;
 use super::{Node, Tape, Var};
 use crate::error::Result;
-use crate::nn::param::Param;
 use crate::tensor::{Backend, Tensor};
 use rayon::ThreadPool;
 use std::sync::Mutex;

@@ -9,12 +9,14 @@
 mod backward;
 mod fork;
 mod image;
+pub mod param;
+mod sink;
 
 use crate::error::{shape_err, Result};
-use crate::nn::param::{Param, ParamData};
 use crate::ops::{self, BnSaved};
 use crate::shape::{BatchNorm2d, Conv2d, ConvTranspose2d, Mode};
 use crate::tensor::{Backend, Tensor};
+pub use param::{Param, ParamData};
 use std::ops::Deref;
 use std::sync::{Arc, RwLockReadGuard};
 

@@ -19,6 +19,7 @@ pub mod sampler;
 pub mod session;
 pub mod validate;
 
+use crate::data::Domain;
 use crate::error::{Error, Result};
 use crate::nn::model::Gan;
 use crate::nn::optim::{Optimizer, OptimizerKind};
@@ -230,61 +231,6 @@ impl Losses {
     /// The first non-finite term, if any.
     pub fn non_finite(&self) -> Option<(&'static str, f32)> {
         LOSS_COLUMNS.iter().zip(self.values()).find(|(_, v)| !v.is_finite()).map(|(n, v)| (*n, v))
-    }
-}
-
-/// One domain's frames in the model's range, `[N, C, H, W]` in [−1, 1], on the host.
-#[derive(Clone, Debug)]
-pub struct Domain {
-    pub data: Vec<f32>,
-    pub n: usize,
-    /// `[C, H, W]`.
-    pub shape: [usize; 3],
-}
-
-impl Domain {
-    /// From 0–255 values `[N, C, H, W]`.
-    pub fn from_pixels(pixels: &[f32], shape: [usize; 3]) -> Result<Self> {
-        let len: usize = shape.iter().product();
-        if len == 0 || pixels.is_empty() || !pixels.len().is_multiple_of(len) {
-            return Err(Error::Invalid(format!("{} values do not make frames of {shape:?}", pixels.len())));
-        }
-        Ok(Domain { data: crate::data::image_io::to_unit(pixels), n: pixels.len() / len, shape })
-    }
-
-    /// The frames at `idx`, in that order.
-    pub fn select(&self, idx: &[usize]) -> Domain {
-        let len: usize = self.shape.iter().product();
-        Domain {
-            data: idx.iter().flat_map(|&i| self.data[i * len..][..len].iter().copied()).collect(),
-            n: idx.len(),
-            shape: self.shape,
-        }
-    }
-
-    /// Grey frames `[N, H·W]` in 0–255 (colour by luma), as SeqSLAM and pixel matching take them.
-    pub fn grey_pixels(&self) -> Vec<f32> {
-        let [c, h, w] = self.shape;
-        let plane = h * w;
-        (0..self.n)
-            .flat_map(|i| {
-                let f = &self.data[i * c * plane..][..c * plane];
-                (0..plane).map(move |p| {
-                    let v = if c == 3 { 0.299 * f[p] + 0.587 * f[plane + p] + 0.114 * f[2 * plane + p] } else { f[p] };
-                    (v + 1.0) / 2.0 * 255.0
-                })
-            })
-            .collect()
-    }
-
-    /// The frames at `idx` as a `[B, C, H, W]` tensor on the model's backend.
-    pub fn batch(&self, idx: &[usize], backend: crate::Backend) -> Result<Tensor> {
-        let len: usize = self.shape.iter().product();
-        let mut v = Vec::with_capacity(idx.len() * len);
-        for &i in idx {
-            v.extend_from_slice(&self.data[i * len..][..len]);
-        }
-        Tensor::new(&[idx.len(), self.shape[0], self.shape[1], self.shape[2]], v, backend)
     }
 }
 

@@ -7,8 +7,8 @@ use super::augment::Policy;
 use super::recipe::{self, Recipe};
 use super::run::RunFolder;
 use super::validate::{self, ValRow, Validation};
-use super::{plot, Domain, GanLoss, Losses, Recon, TrainOptions, Trainer};
-use crate::data::{load_folder, Channels, FrameRange, ImageSet, LoadOptions};
+use super::{plot, GanLoss, Losses, Recon, TrainOptions, Trainer};
+use crate::data::{domain, Domain, FrameRange};
 use crate::error::{Error, Result};
 use crate::nn::checkpoint::{self, Checkpoint};
 use crate::nn::model::{Gan, ModelConfig};
@@ -248,7 +248,7 @@ fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>, recipe: &Recipe) ->
 }
 
 fn load_domain(dir: &Path, cfg: &ModelConfig, frames: Option<FrameRange>, skip_bad: bool) -> Result<(Domain, usize)> {
-    let (d, _, skipped) = load_for_model(dir, cfg, frames, skip_bad)?;
+    let (d, _, skipped) = domain::load(dir, cfg.image_shape(), frames, skip_bad)?;
     Ok((d, skipped))
 }
 
@@ -387,54 +387,4 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         options,
         best,
     })
-}
-
-/// The frames at `positions` (among the folder's images, from the start of `frames`; see
-/// [`crate::data::ImageSet::positions`]) at a model's size, in [−1, 1]. A position that was
-/// skipped as unreadable is an error: pair positions come from a load that kept them.
-pub fn load_at(
-    dir: &Path,
-    cfg: &ModelConfig,
-    frames: Option<FrameRange>,
-    skip_bad: bool,
-    positions: &[usize],
-) -> Result<Domain> {
-    let (d, set) = load_set(dir, cfg, frames, skip_bad)?;
-    let idx: Vec<usize> = positions
-        .iter()
-        .map(|p| {
-            set.positions.binary_search(p).map_err(|_| Error::File {
-                path: dir.display().to_string(),
-                msg: format!("frame {} could not be read on a second pass; check the folder", p + 1),
-            })
-        })
-        .collect::<Result<_>>()?;
-    Ok(d.select(&idx))
-}
-
-fn load_set(dir: &Path, cfg: &ModelConfig, frames: Option<FrameRange>, skip_bad: bool) -> Result<(Domain, ImageSet)> {
-    let channels = if cfg.image_channels == 1 { Channels::Grey } else { Channels::Rgb };
-    let opts =
-        LoadOptions { channels, size: Some((cfg.image_width as u32, cfg.image_height as u32)), frames, skip_bad };
-    let mut set = load_folder(dir, &opts)?;
-    let d = Domain::from_pixels(&set.data, cfg.image_shape())?;
-    set.data = Vec::new();
-    Ok((d, set))
-}
-
-/// The model of a checkpoint on `backend`, for `translate`, `features` and `eval`.
-pub fn load_model(path: &Path, backend: Backend) -> Result<Gan> {
-    Ok(Gan::load(path, backend)?.0)
-}
-
-/// Loads a folder at a model's size and channels, in [−1, 1]; returns the file names and
-/// how many unreadable files `skip_bad` skipped.
-pub fn load_for_model(
-    dir: &Path,
-    cfg: &ModelConfig,
-    frames: Option<FrameRange>,
-    skip_bad: bool,
-) -> Result<(Domain, Vec<String>, usize)> {
-    let (d, set) = load_set(dir, cfg, frames, skip_bad)?;
-    Ok((d, set.names, set.skipped.len()))
 }

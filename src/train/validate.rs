@@ -12,7 +12,7 @@
 
 use super::csv_log;
 use super::run::RunFolder;
-use super::Domain;
+use crate::data::Domain;
 use crate::data::FrameRange;
 use crate::error::{Error, Result};
 use crate::nn::model::Gan;

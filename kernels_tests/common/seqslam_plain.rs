@@ -1,6 +1,11 @@
-//! SeqSLAM as the CPU backend computed it before issue 12 (commit aa1e9ba), frozen as the
-//! reference the SIMD difference matrix and the rewritten trajectory search are checked
-//! against: scalar mean absolute differences, per-column enhancement, the search.
+//! SeqSLAM written the straightforward way, kept as the reference the optimised
+//! `loopgan::place::seqslam` is held to: the difference matrix as plain sums of `|a − b|`
+//! (16 partial sums, no blocking), the enhancement column by column, and the trajectory
+//! search summing each velocity's trajectories from zero over whole columns.
+//!
+//! The search must give the optimised one's results bit for bit; the whole pipeline must
+//! give the same candidates, with confidences within f32 roundings (the optimised
+//! difference matrix sums `2·max(a, b) − a − b`, so its roundings differ).
 
 #![allow(dead_code)]
 
@@ -26,7 +31,7 @@ fn mean_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     (acc.iter().sum::<f32>() + tail) / a.len().max(1) as f32
 }
 
-/// Today's CPU difference matrix for queries `q0..q1`: `[q1 − q0, Nr]`.
+/// The difference matrix for queries `q0..q1`: `[q1 − q0, Nr]`, one pair at a time.
 fn difference_rows(q: &Descriptors, r: &Descriptors, q0: usize, q1: usize) -> Vec<f32> {
     let nr = r.len();
     let mut out = vec![0.0f32; (q1 - q0) * nr];
