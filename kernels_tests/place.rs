@@ -330,7 +330,7 @@ fn patch_normalisation_and_contrast_enhancement_by_hand() {
 }
 
 #[test]
-fn report_json_has_exactly_the_design_keys() {
+fn report_json_has_exactly_the_documented_keys() {
     let m = evaluate(&[m(&[0], 1.0)], 1);
     let rep = Report { queries: 1, references: 1, tolerance: 1, results: vec![ResultRow::new("pixel", 1, &m)] };
     let v: serde_json::Value = serde_json::to_value(&rep).unwrap();
@@ -586,11 +586,12 @@ fn difference_matrix_matches_f64_on_normalised_and_raw_frames() {
 /// SeqSLAM against the straightforward implementation (common/seqslam_plain.rs),
 /// over more queries than one streamed block: the same candidates for every query, and the
 /// confidences and global minimum within 1e-5, the heatmap within 1e-5 + 1e-5·max|ref| (the
-/// difference matrix now sums `2·max(a, b) − a − b` instead of `|a − b|`, so they differ in
-/// the f32 roundings only, which the enhancement's division by a local σ magnifies;
-/// measured worst: confidence 5.8e-7, minimum 2.4e-7, heatmap 1.5e-5 on values up to 5.6).
+/// optimised difference matrix sums `2·max(a, b) − a − b` where the plain one sums `|a − b|`,
+/// so they differ in the f32 roundings only, which the enhancement's division by a local σ
+/// magnifies; measured worst: confidence 5.8e-7, minimum 2.4e-7, heatmap 1.5e-5 on values up
+/// to 5.6).
 #[test]
-fn seqslam_matches_the_implementation_before_issue_12() {
+fn seqslam_matches_the_plain_implementation() {
     for (speed, ds, nq) in [(1.0, 10, 600), (0.8, 4, 90), (1.2, 7, 75)] {
         let (q, r, _) = route(21, (nq as f64 * speed) as usize + 12, nq, speed);
         let p = seqslam::Params { ds, ..Default::default() };
@@ -617,14 +618,15 @@ fn seqslam_matches_the_implementation_before_issue_12() {
     }
 }
 
-/// The trajectory search against the implementation before issue 12 (each velocity's sums
-/// from zero, column by column, over whole columns), bit for bit: velocity lists of several
-/// kinds (the defaults; descending, so the first velocity has the fewest starts; a velocity
-/// twice; off the tenths; one velocity; below and above the defaults' range), trajectory
-/// lengths 2 to 14, columns shorter than a block of starts and several blocks long, cells on a
-/// grid of quarters so that velocities tie and the first cheapest must win.
+/// The trajectory search against the plain implementation (common/seqslam_plain.rs: each
+/// velocity's sums from zero, column by column, over whole columns), bit for bit: velocity
+/// lists of several kinds (the defaults; descending, so the first velocity has the fewest
+/// starts; a velocity twice; off the tenths; one velocity; below and above the defaults'
+/// range), trajectory lengths 2 to 14, columns shorter than a block of starts and several
+/// blocks long, cells on a grid of quarters so that velocities tie and the first cheapest
+/// must win.
 #[test]
-fn trajectory_search_gives_the_bits_before_issue_12() {
+fn trajectory_search_gives_the_plain_implementations_bits() {
     let mut rng = ChaCha8Rng::seed_from_u64(31);
     let lists: [&[usize]; 6] = [
         &[80, 90, 100, 110, 120],

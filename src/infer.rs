@@ -26,13 +26,32 @@ pub fn describe(d: &mut Discriminator, x: Tensor) -> Result<Tensor> {
 /// Images per inference batch: bounds device memory whatever the folder's size.
 pub const BATCH: usize = 64;
 
-/// Which generator.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Which generator (`--direction a2b|b2a`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Direction {
     /// `g_ab`: summer → winter.
+    #[value(name = "a2b")]
     AToB,
     /// `g_ba`: winter → summer.
+    #[value(name = "b2a")]
     BToA,
+}
+
+/// Which domain's discriminator describes (`--domain a|b`): `d_a` (summer) or `d_b` (winter).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Side {
+    A,
+    B,
+}
+
+impl Side {
+    /// `a` or `b`, as the features file records it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Side::A => "a",
+            Side::B => "b",
+        }
+    }
 }
 
 /// Translates every frame of `d` (in [−1, 1]) with the chosen generator, in batches;
@@ -90,4 +109,88 @@ pub fn activations_all(
         out.extend(a.to_vec()?);
     }
     Ok((out, shape))
+}
+
+/// A folder's descriptors as `loopgan features` writes them: one safetensors file with
+/// `features: [N, F]` (row i describes file `names[i]`), the model's config, and the
+/// metadata `names` (a JSON list) and `domain` (`a` or `b`, the discriminator).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FeaturesFile {
+    pub names: Vec<String>,
+    pub side: Side,
+    /// F, the descriptor length.
+    pub dim: usize,
+    /// `[N, F]`, row-major.
+    pub features: Vec<f32>,
+}
+
+impl FeaturesFile {
+    /// Writes the file (atomically, as checkpoints are) with the model's `config`.
+    pub fn save(&self, path: &std::path::Path, config: &serde_json::Value) -> Result<()> {
+        if self.features.len() != self.names.len() * self.dim {
+            return Err(crate::error::Error::Invalid(format!(
+                "features: {} values for {} names of {} values",
+                self.features.len(),
+                self.names.len(),
+                self.dim
+            )));
+        }
+        let names = serde_json::to_string(&self.names).expect("a list of strings serialises");
+        let meta = vec![("names".to_string(), names), ("domain".to_string(), self.side.name().to_string())];
+        let tensors = [("features".to_string(), vec![self.names.len(), self.dim], self.features.clone())];
+        crate::nn::checkpoint::save(path, &tensors, config, 0, &meta)
+    }
+
+    /// Reads a file [`FeaturesFile::save`] wrote; anything else is an error naming the file.
+    pub fn load(path: &std::path::Path) -> Result<FeaturesFile> {
+        let bad = |msg: String| crate::error::Error::File { path: path.display().to_string(), msg };
+        let ck = crate::nn::checkpoint::load(path)?;
+        let Some((shape, features)) = ck.tensors.get("features") else {
+            return Err(bad("no `features` tensor: not a file written by `loopgan features`".into()));
+        };
+        let names: Vec<String> = ck
+            .metadata
+            .get("names")
+            .and_then(|n| serde_json::from_str(n).ok())
+            .ok_or_else(|| bad("metadata `names` is missing or not a JSON list of strings".into()))?;
+        let side = match ck.metadata.get("domain").map(String::as_str) {
+            Some("a") => Side::A,
+            Some("b") => Side::B,
+            other => return Err(bad(format!("metadata `domain` is {other:?}, expected \"a\" or \"b\""))),
+        };
+        match shape[..] {
+            [n, dim] if n == names.len() => Ok(FeaturesFile { names, side, dim, features: features.clone() }),
+            _ => Err(bad(format!("`features` has shape {shape:?} for {} names", names.len()))),
+        }
+    }
+}
+
+#[cfg(test)]
+mod features_tests {
+    use super::*;
+
+    /// A features file reads back as written; a wrong row count is refused before writing,
+    /// and a file without the metadata is an error that names it.
+    #[test]
+    fn a_features_file_round_trips_and_bad_ones_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f.safetensors");
+        let f = FeaturesFile {
+            names: vec!["a.png".into(), "sub/b.png".into(), "c.jpg".into()],
+            side: Side::B,
+            dim: 2,
+            features: vec![0.5, -1.0, 2.0, 3.0, 1e-3, -0.0],
+        };
+        let config = serde_json::json!({"feature_dim": 2});
+        f.save(&path, &config).unwrap();
+        assert_eq!(FeaturesFile::load(&path).unwrap(), f);
+        let short = FeaturesFile { features: vec![0.0; 5], ..f.clone() };
+        assert!(short.save(&dir.path().join("g.safetensors"), &config).is_err());
+        assert!(!dir.path().join("g.safetensors").exists());
+        let other = dir.path().join("h.safetensors");
+        crate::nn::checkpoint::save(&other, &[("features".into(), vec![1, 2], vec![1.0, 2.0])], &config, 0, &[])
+            .unwrap();
+        let e = FeaturesFile::load(&other).unwrap_err().to_string();
+        assert!(e.contains("h.safetensors") && e.contains("names"), "{e}");
+    }
 }

@@ -236,8 +236,8 @@ fn bn(x: Vec<usize>, mode: Mode, offset: f32) -> OpCase {
     OpCase::BatchNorm2d { x, eps: 1e-5, momentum: 0.1, mode, offset }
 }
 
-/// The model's layers (DESIGN.md §4, base 64) at batch `n`: the 3×64×64 paper size
-/// and the 1×32×64 Nordland frames.
+/// The model's layers (the paper's generator and discriminator, base 64) at batch `n`:
+/// the 3×64×64 paper size and the 1×32×64 Nordland frames.
 pub fn model_cases(n: usize) -> Vec<(String, OpCase)> {
     let mut v = Vec::new();
     let w = 64;

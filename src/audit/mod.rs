@@ -142,6 +142,34 @@ pub fn check_golden(case: &golden::GoldenCase, backend: Backend) -> Vec<Row> {
     }
 }
 
+/// Every generated case (unless `golden_only`) and every golden case in `golden` on each of
+/// `backends`, in that order; the caller fills in the adapter. The cases' seeds are fixed, so
+/// a run is repeatable.
+pub fn run(backends: &[Backend], batch: usize, golden: Option<&std::path::Path>, golden_only: bool) -> Result<Report> {
+    if golden_only && golden.is_none() {
+        return Err(crate::Error::Invalid("--golden-only needs --golden DIR".into()));
+    }
+    if batch == 0 {
+        return Err(crate::Error::Invalid("--batch must be at least 1".into()));
+    }
+    let mut report = Report::default();
+    let cases = if golden_only { Vec::new() } else { kernel_cases(batch) };
+    for &b in backends {
+        for (i, (name, case)) in cases.iter().enumerate() {
+            report.kernels.extend(check_case(name, case, 1000 + i as u64, b));
+        }
+    }
+    if let Some(dir) = golden {
+        let loaded = golden::list(dir)?.iter().map(|p| golden::load(p)).collect::<Result<Vec<_>>>()?;
+        for &b in backends {
+            for case in &loaded {
+                report.golden.extend(check_golden(case, b));
+            }
+        }
+    }
+    Ok(report)
+}
+
 /// Everything one `loopgan audit` run checked.
 #[derive(Default)]
 pub struct Report {

@@ -10,11 +10,26 @@ use image::imageops::FilterType;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
-/// A 1-based, inclusive range of positions in sorted file-name order (`--frames FIRST:LAST`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// A 1-based, inclusive range of positions in sorted file-name order (`--frames FIRST:LAST`;
+/// the same text in checkpoints).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "String", try_from = "String")]
 pub struct FrameRange {
     pub first: usize,
     pub last: usize,
+}
+
+impl From<FrameRange> for String {
+    fn from(r: FrameRange) -> String {
+        r.to_string()
+    }
+}
+
+impl TryFrom<String> for FrameRange {
+    type Error = crate::error::Error;
+    fn try_from(s: String) -> Result<FrameRange> {
+        s.parse()
+    }
 }
 
 impl std::fmt::Display for FrameRange {

@@ -1,7 +1,7 @@
 //! Writing frames and grids as PNG through the `image` crate.
 
 use crate::error::{Error, Result};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Saves one frame `[C, H, W]` (C = 1 or 3) of 0–255 values as an 8-bit PNG.
 pub fn save_png(path: &Path, chw: &[f32], c: usize, h: usize, w: usize) -> Result<()> {
@@ -53,4 +53,32 @@ pub fn grid(columns: &[&[f32]], rows: usize, c: usize, h: usize, w: usize) -> Ve
         }
     }
     out
+}
+
+/// Writes frames `values: [N, C, H, W]` in [−1, 1] as one PNG each into `dir`, named after
+/// `names` (their folders kept, the extension made `.png`). Names that would write one file
+/// twice (`a.jpg` and `a.png`) are refused before anything is written. Returns the paths.
+pub fn save_frames(dir: &Path, names: &[String], values: &[f32], [c, h, w]: [usize; 3]) -> Result<Vec<PathBuf>> {
+    let len = c * h * w;
+    if values.len() != names.len() * len {
+        return Err(Error::Invalid(format!("{} values for {} frames of {c}×{h}×{w}", values.len(), names.len())));
+    }
+    let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(Path::new(n).with_extension("png"))).collect();
+    let mut seen = std::collections::HashMap::new();
+    for (p, n) in paths.iter().zip(names) {
+        if let Some(first) = seen.insert(p.clone(), n) {
+            return Err(Error::Invalid(format!(
+                "{first} and {n} would both be written as {}; rename one of them",
+                p.display()
+            )));
+        }
+    }
+    for (i, png) in paths.iter().enumerate() {
+        if let Some(parent) = png.parent() {
+            std::fs::create_dir_all(parent)
+                .map_err(|e| Error::File { path: parent.display().to_string(), msg: format!("cannot create: {e}") })?;
+        }
+        save_png(png, &from_unit(&values[i * len..][..len]), c, h, w)?;
+    }
+    Ok(paths)
 }

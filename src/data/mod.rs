@@ -1,4 +1,5 @@
-//! Data: folders of frames (DESIGN.md §7), the synthetic route, PNG output.
+//! Data: folders of frames (PNG/JPEG in sorted file-name order, optionally narrowed by
+//! `--frames`, grey or colour, resized), the synthetic route, PNG output.
 
 pub mod domain;
 pub mod folder;

@@ -1,4 +1,4 @@
-//! The paper's split (DESIGN.md §6): test on one part of a frame-aligned route, train
+//! The paper's split (its §IV): test on one part of a frame-aligned route, train
 //! on disjoint parts — summer from one, winter from another — so no true pair is ever
 //! seen in training; and a validation part, disjoint from the test, that chooses the
 //! checkpoint.

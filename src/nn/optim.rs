@@ -7,6 +7,16 @@ use crate::shape::AdamStep;
 use crate::tape::Param;
 use crate::tensor::Tensor;
 
+/// The update rules by name: `adam` or `sgd`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerName {
+    /// Adam with [`OptimizerKind::adam`]'s β and ε.
+    Adam,
+    /// Plain SGD.
+    Sgd,
+}
+
 /// Which update rule, with its hyper-parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum OptimizerKind {
@@ -27,9 +37,17 @@ impl OptimizerKind {
 
     /// `adam` or `sgd`.
     pub fn name(&self) -> &'static str {
+        match self.rule() {
+            OptimizerName::Adam => "adam",
+            OptimizerName::Sgd => "sgd",
+        }
+    }
+
+    /// The rule without its hyper-parameters.
+    pub fn rule(&self) -> OptimizerName {
         match self {
-            OptimizerKind::Adam { .. } => "adam",
-            OptimizerKind::Sgd { .. } => "sgd",
+            OptimizerKind::Adam { .. } => OptimizerName::Adam,
+            OptimizerKind::Sgd { .. } => OptimizerName::Sgd,
         }
     }
 
@@ -47,12 +65,11 @@ impl OptimizerKind {
         }
     }
 
-    /// The rule called `name` (`adam` with [`OptimizerKind::adam`]'s β and ε, or `sgd`) at `lr`.
-    pub fn from_name(name: &str, lr: f32, weight_decay: f32) -> Result<Self> {
+    /// The rule `name` (`adam` with [`OptimizerKind::adam`]'s β and ε, or `sgd`) at `lr`.
+    pub fn new(name: OptimizerName, lr: f32, weight_decay: f32) -> Self {
         match name {
-            "adam" => Ok(OptimizerKind::adam(lr).with_weight_decay(weight_decay)),
-            "sgd" => Ok(OptimizerKind::sgd(lr).with_weight_decay(weight_decay)),
-            other => Err(Error::Invalid(format!("unknown optimizer {other:?}: use adam or sgd"))),
+            OptimizerName::Adam => OptimizerKind::adam(lr).with_weight_decay(weight_decay),
+            OptimizerName::Sgd => OptimizerKind::sgd(lr).with_weight_decay(weight_decay),
         }
     }
 

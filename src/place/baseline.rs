@@ -6,7 +6,7 @@
 
 use super::distance::{self, Grid};
 use super::metrics::{self, Metrics, QueryMatch};
-use super::report::{Report, ResultRow};
+use super::report::{Report, ResultRow, RouteInfo};
 use super::{descriptor, plots, seqslam, Descriptors};
 use crate::data::{self, Channels, FrameRange, ImageSet, LoadOptions};
 use crate::error::{Error, Result};
@@ -240,7 +240,7 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
         cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
     ) + quantise_note(cfg);
-    let (report, files) = write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting)?;
+    let (report, files) = write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting, None)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped })
 }
@@ -289,19 +289,22 @@ pub fn methods_named(f: &Frames, cfg: &Config, names: &[&str]) -> Result<Vec<Met
 }
 
 /// Writes `report.json`, `report.md`, `pr_curves.png` and one heatmap per result into `out`;
-/// returns the report and every file written. `setting` opens the report's description.
+/// returns the report and every file written. `setting` opens the report's description,
+/// after the route's name and source when `route` names them.
 pub fn write_outputs(
     out: &Path,
     f: &Frames,
     tolerance: usize,
     results: &[MethodResult],
     setting: &str,
+    route: Option<RouteInfo>,
 ) -> Result<(Report, Vec<PathBuf>)> {
     let report = Report {
         queries: f.query.len(),
         references: f.reference.len(),
         tolerance,
         results: results.iter().map(MethodResult::row).collect(),
+        route,
     };
     std::fs::create_dir_all(out)
         .map_err(|e| Error::File { path: out.display().to_string(), msg: format!("creating the folder: {e}") })?;

@@ -1,4 +1,4 @@
-//! The methods that need a checkpoint (`loopgan eval`, DESIGN.md §6 and beyond): winter
+//! The methods that need a checkpoint (`loopgan eval`, README § Methods): winter
 //! queries translated into summer by `g_ba`, then descriptors of the translated queries
 //! and of the references, matched by cosine distance (at each sequence length n) or by
 //! SeqSLAM's trajectory search — reported beside the baselines on the same frames.
@@ -9,6 +9,7 @@
 
 use super::baseline::{self, Config, MethodResult, Outcome};
 use super::descriptor::{self, Pool};
+use super::report::RouteInfo;
 use super::{seqslam, Descriptors};
 use crate::data::{domain, Domain, FrameRange};
 use crate::error::{Error, Result};
@@ -306,6 +307,12 @@ pub fn run(checkpoint: &Path, cfg: &Config) -> Result<Outcome> {
 /// the baselines on the frames at the folder's size (as `loopgan seqslam`), the rest through
 /// [`evaluate`]; writes the report and the figures into `cfg.out`.
 pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<Outcome> {
+    run_on_route(checkpoint, cfg, methods, None)
+}
+
+/// [`run_methods`], the report naming the route the frames come from (`route`: its name and
+/// source, as `loopgan experiment` and `loopgan demo` give it).
+pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Option<RouteInfo>) -> Result<Outcome> {
     for m in methods {
         method(m)?;
     }
@@ -345,7 +352,7 @@ pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<
         cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
     ) + baseline::quantise_note(cfg);
-    let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting)?;
+    let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting, route)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped })
 }

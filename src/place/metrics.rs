@@ -1,4 +1,4 @@
-//! Ground truth and metrics (DESIGN.md §6, VPR-Bench / VPR_Tutorial conventions).
+//! Ground truth and metrics (VPR-Bench / VPR_Tutorial conventions; README § Methods).
 //!
 //! Query i's true match is reference i (frame-aligned folders); a candidate is
 //! correct within ±`tolerance` frames. **Score convention:** every method gives
@@ -91,8 +91,9 @@ fn mean_abs(a: &[f32], b: &[f32]) -> f64 {
 
 /// The motion filter (paper §IV): indices of the frames to keep. A frame is dropped when
 /// the mean absolute grey difference to the previously *kept* frame is ≤ `threshold`
-/// (0–255 scale; DESIGN.md uses 2.0); the first frame is always kept. Run it on the
-/// reference folder and apply the indices to both folders, so they stay aligned.
+/// (0–255 scale; the commands use [`crate::place::baseline::MOTION_THRESHOLD`], 2.0); the
+/// first frame is always kept. Run it on the reference folder and apply the indices to both
+/// folders, so they stay aligned.
 /// Colour frames are compared on the mean of their channels.
 pub fn motion_filter(frames: &ImageSet, threshold: f64) -> Vec<usize> {
     let grey: Vec<Vec<f32>> = (0..frames.len()).map(|i| grey_frame(frames, i)).collect();

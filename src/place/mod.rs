@@ -1,5 +1,6 @@
-//! Place recognition (DESIGN.md §6): descriptors, cosine distances between
-//! queries and references, sequences, SeqSLAM, metrics and the report.
+//! Place recognition (the paper's §III-C and §IV; README § Methods): descriptors,
+//! cosine distances between queries and references, sequences, SeqSLAM, metrics
+//! and the report.
 //!
 //! Every method ends in one [`metrics::QueryMatch`] per query (candidates best
 //! first and a confidence, higher = more confident), so methods that arrive
@@ -52,8 +53,8 @@ impl Descriptors {
     }
 }
 
-/// `--backend auto|gpu|cpu` for place recognition.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// `--backend auto|gpu|cpu`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum BackendChoice {
     /// A real GPU (discrete, integrated or virtual) when there is one, else the CPU: on a
     /// CPU adapter such as lavapipe the rayon backend is the faster of the two.

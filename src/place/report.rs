@@ -1,4 +1,5 @@
-//! `report.json` (exactly the keys of DESIGN.md §6) and `report.md`.
+//! `report.json` (exactly the keys documented in the README under `loopgan seqslam`: a
+//! stable format that scripts read) and `report.md`.
 
 use super::metrics::Metrics;
 use crate::error::{Error, Result};
@@ -29,13 +30,29 @@ impl ResultRow {
     }
 }
 
+/// Where the frames of a report come from: the route's name and, for a published route,
+/// its source and licence (`loopgan experiment` and `loopgan demo` say it; `report.json`'s
+/// `route`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RouteInfo {
+    pub name: String,
+    /// The attribution line (who recorded and published the frames, under which licence),
+    /// absent for a route of the user's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
+}
+
 /// The whole report: `queries` and `references` count the frames after the motion filter.
+/// `route` is set by `loopgan experiment` and `loopgan demo` only, and `report.json` then
+/// has a `route` key beside the documented ones (none otherwise).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Report {
     pub queries: usize,
     pub references: usize,
     pub tolerance: usize,
     pub results: Vec<ResultRow>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub route: Option<RouteInfo>,
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {
@@ -66,6 +83,11 @@ impl Report {
     /// Writes `report.md` into `dir`: the table, the setting and the figures (`figures`: file names).
     pub fn write_markdown(&self, dir: &Path, setting: &str, figures: &[String]) -> Result<()> {
         let mut s = String::from("# Place recognition report\n\n");
+        if let Some(route) = &self.route {
+            s += &format!("Route: **{}**", route.name);
+            s += &route.source.as_ref().map(|a| format!(" — {a}")).unwrap_or_default();
+            s += ".\n\n";
+        }
         s += setting;
         s += &format!(
             "\n\n{} queries, {} references after the motion filter; a match is correct within ±{} frame(s).\n\n",

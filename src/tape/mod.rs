@@ -1,4 +1,4 @@
-//! The autograd tape (DESIGN.md §3).
+//! The autograd tape (README § The tape: training without a framework).
 //!
 //! Every op runs at once and is recorded in execution order with what its
 //! backward needs; [`Tape::backward`] walks the records once in reverse and adds

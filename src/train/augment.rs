@@ -21,8 +21,9 @@ use rand::Rng;
 use std::fmt;
 use std::str::FromStr;
 
-/// Which augmentations run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// Which augmentations run; as text (flags, checkpoints) `none` or e.g. `color,translation,cutout`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "String", try_from = "String")]
 pub struct Policy {
     pub color: bool,
     pub translation: bool,
@@ -80,6 +81,19 @@ impl FromStr for Policy {
     type Err = Error;
     fn from_str(s: &str) -> Result<Policy> {
         Policy::parse(s)
+    }
+}
+
+impl From<Policy> for String {
+    fn from(p: Policy) -> String {
+        p.to_string()
+    }
+}
+
+impl TryFrom<String> for Policy {
+    type Error = crate::error::Error;
+    fn try_from(s: String) -> Result<Policy> {
+        Policy::parse(&s)
     }
 }
 

@@ -17,6 +17,7 @@ pub mod recipe;
 pub mod run;
 pub mod sampler;
 pub mod session;
+pub mod settings;
 pub mod validate;
 
 use crate::data::Domain;
@@ -33,7 +34,8 @@ use sampler::Sampler;
 /// The adversarial loss: DiscoGAN's binary cross-entropy on logits, or least squares
 /// (LSGAN, Mao et al. 2017: `mean((D − target)²)`), which does not saturate when the
 /// discriminator wins.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum GanLoss {
     Bce,
     Lsgan,
@@ -47,19 +49,11 @@ impl GanLoss {
             GanLoss::Lsgan => "lsgan",
         }
     }
-
-    /// The loss called `name`.
-    pub fn from_name(name: &str) -> Result<Self> {
-        match name {
-            "bce" => Ok(GanLoss::Bce),
-            "lsgan" => Ok(GanLoss::Lsgan),
-            other => Err(Error::Invalid(format!("unknown GAN loss {other:?}: use bce or lsgan"))),
-        }
-    }
 }
 
 /// How a reconstruction is compared with its original (the cycle and identity terms).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Recon {
     /// Mean squared error (the paper's).
     Mse,
@@ -73,15 +67,6 @@ impl Recon {
         match self {
             Recon::Mse => "mse",
             Recon::L1 => "l1",
-        }
-    }
-
-    /// The distance called `name`.
-    pub fn from_name(name: &str) -> Result<Self> {
-        match name {
-            "mse" => Ok(Recon::Mse),
-            "l1" => Ok(Recon::L1),
-            other => Err(Error::Invalid(format!("unknown reconstruction loss {other:?}: use mse or l1"))),
         }
     }
 }

@@ -6,12 +6,11 @@
 
 use super::augment::Policy;
 use super::TrainOptions;
-use crate::error::{Error, Result};
 
 /// A recipe: training options and model sizes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Recipe {
-    pub name: &'static str,
+    pub name: RecipeName,
     pub options: TrainOptions,
     /// w: channel counts w, 2w, 4w, 8w.
     pub base_channels: usize,
@@ -21,13 +20,45 @@ pub struct Recipe {
     pub steps: u64,
 }
 
-/// The recipe names, the default first.
-pub const NAMES: [&str; 2] = ["loopgan", "paper"];
+/// The recipes by name; `loopgan` is the default.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecipeName {
+    /// The project's best on real frames ([`Recipe::loopgan`]).
+    #[default]
+    Loopgan,
+    /// Latif et al.'s DiscoGAN recipe ([`Recipe::paper`]).
+    Paper,
+}
+
+impl RecipeName {
+    /// `loopgan` or `paper`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RecipeName::Loopgan => "loopgan",
+            RecipeName::Paper => "paper",
+        }
+    }
+
+    /// The recipe of this name.
+    pub fn recipe(self) -> Recipe {
+        match self {
+            RecipeName::Loopgan => Recipe::loopgan(),
+            RecipeName::Paper => Recipe::paper(),
+        }
+    }
+}
 
 impl Recipe {
     /// The paper's recipe (DESIGN.md §5).
     pub fn paper() -> Recipe {
-        Recipe { name: "paper", options: TrainOptions::default(), base_channels: 64, feature_dim: 512, steps: 1000 }
+        Recipe {
+            name: RecipeName::Paper,
+            options: TrainOptions::default(),
+            base_channels: 64,
+            feature_dim: 512,
+            steps: 1000,
+        }
     }
 
     /// The project's default recipe, chosen on the validation frames of the dev split
@@ -38,7 +69,7 @@ impl Recipe {
     /// 1500 steps (10–17 minutes on 2 cores at Nordland's 64×32).
     pub fn loopgan() -> Recipe {
         Recipe {
-            name: "loopgan",
+            name: RecipeName::Loopgan,
             options: TrainOptions {
                 batch: 32,
                 d_lr: 5e-5,
@@ -51,15 +82,6 @@ impl Recipe {
             steps: 1500,
         }
     }
-
-    /// The recipe called `name`.
-    pub fn from_name(name: &str) -> Result<Recipe> {
-        match name {
-            "paper" => Ok(Recipe::paper()),
-            "loopgan" => Ok(Recipe::loopgan()),
-            other => Err(Error::Invalid(format!("unknown recipe {other:?}: use {}", NAMES.join(" or ")))),
-        }
-    }
 }
 
 #[cfg(test)]
@@ -68,11 +90,15 @@ mod tests {
 
     #[test]
     fn names_round_trip_and_unknown_names_are_refused() {
-        for n in NAMES {
-            assert_eq!(Recipe::from_name(n).unwrap().name, n);
+        use clap::ValueEnum;
+        for n in RecipeName::value_variants() {
+            assert_eq!(n.recipe().name, *n);
+            assert_eq!(RecipeName::from_str(n.name(), false), Ok(*n));
+            assert_eq!(serde_json::to_value(n).unwrap(), serde_json::json!(n.name()));
         }
-        let e = Recipe::from_name("cyclegan").unwrap_err().to_string();
-        assert!(e.contains("loopgan or paper"), "{e}");
+        assert!(RecipeName::from_str("cyclegan", false).is_err());
+        assert!(serde_json::from_value::<RecipeName>(serde_json::json!("cyclegan")).is_err());
+        assert_eq!(RecipeName::default(), RecipeName::Loopgan);
         assert_eq!(Recipe::paper().options, TrainOptions::default());
     }
 }

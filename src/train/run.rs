@@ -1,4 +1,4 @@
-//! The run folder (DESIGN.md §5): `checkpoint.safetensors`, `losses.csv`,
+//! The run folder (README § The coupled GANs): `checkpoint.safetensors`, `losses.csv`,
 //! `samples/` translation grids and `losses.png`.
 
 use super::{csv_log, Losses, FIRST_LOSS_COLUMNS, LOSS_COLUMNS};

@@ -1,4 +1,5 @@
-//! Batches as shuffled passes without replacement over a folder (DESIGN.md §5).
+//! Batches as shuffled passes without replacement over a folder (an epoch each), so that
+//! with batch = folder size a step sees every image once.
 //!
 //! Sample k of the whole run is a pure function of (seed, k): pass ⌊k/N⌋ is a
 //! permutation seeded by (seed, pass), so a resumed run draws exactly the batches

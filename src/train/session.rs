@@ -3,16 +3,15 @@
 //! keep the run folder up to date. Ctrl-C (the `stop` flag) ends the run with a
 //! checkpoint; a diverging run ends with an error and keeps the last good one.
 
-use super::augment::Policy;
-use super::recipe::{self, Recipe};
+use super::recipe::Recipe;
 use super::run::RunFolder;
+pub use super::settings::{RunRecord, Settings};
 use super::validate::{self, ValRow, Validation};
-use super::{plot, GanLoss, Losses, Recon, TrainOptions, Trainer};
+use super::{plot, Losses, TrainOptions, Trainer};
 use crate::data::{domain, Domain, FrameRange};
 use crate::error::{Error, Result};
 use crate::nn::checkpoint::{self, Checkpoint};
 use crate::nn::model::{Gan, ModelConfig};
-use crate::nn::optim::OptimizerKind;
 use crate::tensor::Backend;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -57,106 +56,6 @@ pub struct TrainSpec {
     pub time_limit: Option<std::time::Duration>,
 }
 
-/// Training settings as given on the command line; None: from the resumed run's
-/// checkpoint, else from the recipe.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Settings {
-    /// `loopgan` (the default) or `paper` ([`Recipe`]).
-    pub recipe: Option<&'static str>,
-    pub batch: Option<usize>,
-    /// `adam` or `sgd`.
-    pub optimizer: Option<&'static str>,
-    pub lr: Option<f32>,
-    /// The discriminators' learning rate (default: the generators').
-    pub d_lr: Option<f32>,
-    pub weight_decay: Option<f32>,
-    /// `bce` or `lsgan`.
-    pub gan_loss: Option<&'static str>,
-    pub cycle_weight: Option<f32>,
-    /// `mse` or `l1`: the cycle and identity distance.
-    pub recon: Option<&'static str>,
-    pub identity_weight: Option<f32>,
-    pub pool: Option<usize>,
-    pub augment: Option<Policy>,
-    pub structure_weight: Option<f32>,
-    pub seed: Option<u64>,
-}
-
-impl Settings {
-    /// The recipe: the flag's, else the resumed run's, else `paper` for a resumed run that
-    /// predates recipes (its settings were the paper's), else the default.
-    /// A resumed run keeps its recipe: a `--recipe` that names another is refused.
-    pub fn recipe(&self, saved: Option<&serde_json::Value>) -> Result<Recipe> {
-        let saved_name = saved.map(|v| v.get("recipe").and_then(|r| r.as_str()).unwrap_or("paper"));
-        if let (Some(given), Some(saved)) = (self.recipe, saved_name) {
-            if given != saved {
-                return Err(Error::Invalid(format!(
-                    "--recipe {given} differs from the resumed run's recipe {saved}; drop --recipe \
-                     (single flags still override single settings) or start a new run in another --out"
-                )));
-            }
-        }
-        Recipe::from_name(self.recipe.or(saved_name).unwrap_or(recipe::NAMES[0]))
-    }
-
-    /// Fills what is None from `saved` (a resumed run's checkpoint config), then from the
-    /// recipe; a setting a resumed run's config lacks predates that setting, so it is off.
-    pub fn resolve(&self, saved: Option<&serde_json::Value>) -> Result<TrainOptions> {
-        let d = self.recipe(saved)?.options;
-        // the recipe's weight, or off for a resumed run saved before the setting existed
-        let resumed = saved.is_some();
-        let weight = |recipe: f32| if resumed { 0.0 } else { recipe };
-        let get = |k: &str| saved.and_then(|v| v.get(k));
-        let f = |k: &str| get(k).and_then(|v| v.as_f64()).map(|v| v as f32);
-        let u = |k: &str| get(k).and_then(|v| v.as_u64());
-        let name = |k: &str| get(k).and_then(|v| v.as_str()).map(String::from);
-        let opt = self.optimizer.map(str::to_string).or_else(|| name("optimizer"));
-        let lr = self.lr.or(f("lr")).unwrap_or(d.optimizer.lr());
-        let wd = self.weight_decay.or(f("weight_decay")).unwrap_or(d.optimizer.weight_decay());
-        let gan_loss = self.gan_loss.map(str::to_string).or_else(|| name("gan_loss"));
-        let recon = self.recon.map(str::to_string).or_else(|| name("recon"));
-        Ok(TrainOptions {
-            batch: self.batch.or(u("batch").map(|v| v as usize)).unwrap_or(d.batch),
-            optimizer: OptimizerKind::from_name(opt.as_deref().unwrap_or(d.optimizer.name()), lr, wd)?,
-            // `--lr` alone sets both; a run saved before d_lr existed trained both at lr
-            d_lr: self.d_lr.or(f("d_lr")).unwrap_or(if self.lr.is_some() || saved.is_some() { lr } else { d.d_lr }),
-            gan_loss: gan_loss.as_deref().map_or(Ok(d.gan_loss), GanLoss::from_name)?,
-            cycle_weight: self.cycle_weight.or(f("cycle_weight")).unwrap_or(d.cycle_weight),
-            recon: recon.as_deref().map_or(Ok(d.recon), Recon::from_name)?,
-            identity_weight: self.identity_weight.or(f("identity_weight")).unwrap_or(weight(d.identity_weight)),
-            pool: self.pool.or(u("pool").map(|v| v as usize)).unwrap_or(if resumed { 0 } else { d.pool }),
-            augment: match (self.augment, name("augment")) {
-                (Some(p), _) => p,
-                (None, Some(saved)) => Policy::parse(&saved)?,
-                (None, None) if resumed => Policy::NONE,
-                (None, None) => d.augment,
-            },
-            structure_weight: self.structure_weight.or(f("structure_weight")).unwrap_or(weight(d.structure_weight)),
-            seed: self.seed.or(u("seed")).unwrap_or(d.seed),
-        })
-    }
-
-    /// The resolved settings as checkpoint config keys.
-    pub fn to_json(recipe: &Recipe, o: &TrainOptions) -> serde_json::Value {
-        serde_json::json!({
-            "recipe": recipe.name,
-            "seed": o.seed,
-            "batch": o.batch,
-            "optimizer": o.optimizer.name(),
-            "lr": o.optimizer.lr(),
-            "d_lr": o.d_lr,
-            "weight_decay": o.optimizer.weight_decay(),
-            "gan_loss": o.gan_loss.name(),
-            "cycle_weight": o.cycle_weight,
-            "recon": o.recon.name(),
-            "identity_weight": o.identity_weight,
-            "pool": o.pool,
-            "augment": o.augment.to_string(),
-            "structure_weight": o.structure_weight,
-        })
-    }
-}
-
 /// Progress after one step.
 #[derive(Clone, Copy, Debug)]
 pub struct StepReport {
@@ -189,19 +88,13 @@ fn conflict(ck: &Path, what: &str, theirs: String, ours: String) -> Error {
     ))
 }
 
-/// The frame range a resumed run recorded under `key` (in its checkpoint config), which a
-/// given range must equal (a run that changed its data midway would train, or be scored,
-/// on something else than it says); a fresh run, or one that recorded none, keeps `given`.
-fn keep_range(
-    saved: Option<&serde_json::Value>,
-    key: &str,
-    what: &str,
-    given: Option<FrameRange>,
-) -> Result<Option<FrameRange>> {
-    let Some(recorded) = saved.and_then(|c| c.get(key)).and_then(|v| v.as_str()) else {
+/// The frame range a resumed run recorded (`recorded`), which a given range must equal (a
+/// run that changed its data midway would train, or be scored, on something else than it
+/// says); a fresh run, or one that recorded none, keeps `given`.
+fn keep_range(recorded: Option<FrameRange>, what: &str, given: Option<FrameRange>) -> Result<Option<FrameRange>> {
+    let Some(recorded) = recorded else {
         return Ok(given);
     };
-    let recorded: FrameRange = recorded.parse()?;
     match given {
         Some(g) if g != recorded => Err(Error::Invalid(format!(
             "{what} {g} differ from the resumed run's {recorded}; give the run's frames ({recorded}) \
@@ -260,14 +153,19 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     } else {
         spec.init.as_deref().map(checkpoint::load).transpose()?
     };
-    let saved = ckpt.as_ref().filter(|_| spec.resume).map(|c| &c.config);
+    let saved = match ckpt.as_ref().filter(|_| spec.resume) {
+        Some(c) => Some(RunRecord::from_config(&c.config, &c.path)?),
+        None => None,
+    };
+    let saved_settings = saved.as_ref().map(|r| &r.settings);
     // a resumed run keeps its data: the frames it trained on and validates on
-    let frames_a = keep_range(saved, "frames_a", "A's training frames", spec.frames_a)?;
-    let frames_b = keep_range(saved, "frames_b", "B's training frames", spec.frames_b)?;
-    let val_frames = keep_range(saved, "val", "the validation frames (--val)", spec.val)?;
-    let recipe = spec.settings.recipe(saved)?;
+    let recorded = |f: fn(&RunRecord) -> Option<FrameRange>| saved.as_ref().and_then(f);
+    let frames_a = keep_range(recorded(|r| r.frames_a), "A's training frames", spec.frames_a)?;
+    let frames_b = keep_range(recorded(|r| r.frames_b), "B's training frames", spec.frames_b)?;
+    let val_frames = keep_range(recorded(|r| r.val), "the validation frames (--val)", spec.val)?;
+    let recipe = spec.settings.recipe(saved_settings)?;
     let config = model_config(spec, ckpt.as_ref(), &recipe)?;
-    let options = spec.settings.resolve(saved)?;
+    let options = spec.settings.resolve(saved_settings)?;
     config.validate()?;
     let (a, skipped_a) = load_domain(&spec.a, &config, frames_a, spec.skip_bad)?;
     let (b, skipped_b) = load_domain(&spec.b, &config, frames_b, spec.skip_bad)?;
@@ -287,20 +185,21 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         // a run that died before its first checkpoint may have left rows behind
         folder.reset_losses()?;
     }
-    let mut extra = Settings::to_json(&recipe, &options);
-    extra["a"] = serde_json::json!(spec.a.display().to_string());
-    extra["b"] = serde_json::json!(spec.b.display().to_string());
-    for (key, r) in [("frames_a", frames_a), ("frames_b", frames_b), ("val", val_frames)] {
-        if let Some(r) = r {
-            extra[key] = serde_json::json!(r.to_string());
-        }
-    }
     // a resumed run keeps its step total unless --steps gives a new one
-    let saved_steps = saved.and_then(|c| c.get("steps")).and_then(|v| v.as_u64());
+    let saved_steps = saved.as_ref().and_then(|r| r.steps);
     let total = spec.steps.or(saved_steps).unwrap_or(if spec.time_limit.is_some() { u64::MAX } else { recipe.steps });
-    if total != u64::MAX {
-        extra["steps"] = serde_json::json!(total);
-    }
+    let record = RunRecord {
+        settings: Settings::resolved(&recipe, &options),
+        a: Some(spec.a.display().to_string()),
+        b: Some(spec.b.display().to_string()),
+        frames_a,
+        frames_b,
+        val: val_frames,
+        steps: (total != u64::MAX).then_some(total),
+        val_step: None,
+        val_score: None,
+    };
+    let extra = record.to_json();
     let val = match val_frames {
         Some(frames) => Some(Validation::load(&trainer.gan, &spec.b, &spec.a, frames, spec.skip_bad)?),
         None => None,
@@ -342,10 +241,8 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         val_rows.push(row.clone());
         validate::val_png(&folder.val_png(), &val_rows)?;
         if best.as_ref().is_none_or(|b| row.score > b.score) {
-            let mut e = extra.clone();
-            e["val_step"] = serde_json::json!(row.step);
-            e["val_score"] = serde_json::json!(row.score);
-            t.gan.save(&folder.best(), t.step, None, &e)?;
+            let e = RunRecord { val_step: Some(row.step), val_score: Some(row.score), ..record.clone() };
+            t.gan.save(&folder.best(), t.step, None, &e.to_json())?;
             *best = Some(row);
         }
         Ok(())

@@ -1,4 +1,4 @@
-//! SeqSLAM as in OpenSeqSLAM (Milford & Wyeth 2012; DESIGN.md §6).
+//! SeqSLAM as in OpenSeqSLAM (Milford & Wyeth 2012; README § Methods).
 //!
 //! 1. Patch normalisation: each 8×8 patch of a grey frame to zero mean and unit
 //!    standard deviation (a constant patch becomes 0; edge patches of frames whose

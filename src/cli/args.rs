@@ -1,0 +1,324 @@
+//! What several commands share: the place-recognition inputs, the training settings,
+//! the inference inputs, the backend choice and the printing of a report's outcome.
+
+use loopgan::data::{domain, Domain, FrameRange};
+use loopgan::nn::model::Gan;
+use loopgan::nn::optim::OptimizerName;
+use loopgan::place::{self, baseline, BackendChoice};
+use loopgan::train::augment::Policy;
+use loopgan::train::recipe::RecipeName;
+use loopgan::train::session::{Settings, TrainSpec};
+use loopgan::train::{GanLoss, Recon};
+use loopgan::{gpu, Backend};
+use std::path::PathBuf;
+
+/// `WIDTHxHEIGHT`, e.g. `64x32`.
+pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("size {s:?} must look like 64x32 (WIDTHxHEIGHT)");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let num = |v: &str| v.trim().parse::<usize>().map_err(|_| bad());
+    Ok((num(w)?, num(h)?))
+}
+
+/// `--backend gpu|cpu|all` of `audit` and `bench`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backends {
+    Gpu,
+    Cpu,
+    All,
+}
+
+impl Backends {
+    /// The backends, `all` in the order given.
+    pub fn list(self, all: [Backend; 2]) -> Vec<Backend> {
+        match self {
+            Backends::Gpu => vec![Backend::Gpu],
+            Backends::Cpu => vec![Backend::Cpu],
+            Backends::All => all.to_vec(),
+        }
+    }
+}
+
+/// The backend `choice` resolves to, said on stderr.
+pub fn resolve(choice: BackendChoice) -> anyhow::Result<Backend> {
+    let backend = place::resolve_backend(choice)?;
+    if backend == Backend::Gpu {
+        eprintln!("backend: gpu ({})", gpu::context()?.adapter_name());
+    } else {
+        eprintln!(
+            "backend: cpu ({} threads, sgemm path {})",
+            rayon::current_num_threads(),
+            loopgan::cpu::gemm::active_isa().describe()
+        );
+    }
+    Ok(backend)
+}
+
+/// ` (N unreadable images skipped)`, or nothing.
+pub fn skipped_note(n: usize) -> String {
+    if n > 0 {
+        format!(" ({n} unreadable images skipped)")
+    } else {
+        String::new()
+    }
+}
+
+/// Prints a place-recognition run's table and files.
+pub fn print_outcome(o: &baseline::Outcome, started: std::time::Instant) {
+    if o.skipped > 0 {
+        eprintln!("skipped {} unreadable images (--skip-bad)", o.skipped);
+    }
+    println!(
+        "{} queries, {} references after the motion filter; tolerance ±{}; {:.1} s",
+        o.report.queries,
+        o.report.references,
+        o.report.tolerance,
+        started.elapsed().as_secs_f64()
+    );
+    print!("{}", o.report.table());
+    let times: Vec<String> = o.results.iter().map(|m| format!("{} {} {:.1} s", m.method, m.seq, m.seconds)).collect();
+    eprintln!("time per method and length: {}", times.join(", "));
+    println!("wrote:");
+    for f in &o.files {
+        println!("  {}", f.display());
+    }
+}
+
+/// What place recognition reads and writes (`seqslam`, `eval`).
+#[derive(clap::Args)]
+pub struct PlaceArgs {
+    /// Folder of query frames (winter).
+    #[arg(long)]
+    query: PathBuf,
+    /// Folder of reference frames (summer, the map), frame-aligned with the queries.
+    #[arg(long)]
+    reference: PathBuf,
+    /// SeqSLAM trajectory lengths ds.
+    #[arg(long, default_value = "10", value_delimiter = ',')]
+    ds: Vec<usize>,
+    /// A match is correct within ± this many frames.
+    #[arg(long, default_value_t = 1)]
+    tolerance: usize,
+    /// SeqSLAM on patch-normalised values rounded to 1/16 and stored as bytes: ~3× faster
+    /// on the CPU; the matches may differ from OpenSeqSLAM's f32 ones (see the README).
+    #[arg(long)]
+    quantise: bool,
+    /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    /// Skip (and count) images that do not decode instead of failing.
+    #[arg(long)]
+    skip_bad: bool,
+    /// auto: a real GPU if there is one, else the CPU (on lavapipe the CPU is faster).
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendChoice,
+    /// Folder for report.json, report.md and the figures.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl PlaceArgs {
+    /// The run with sequence lengths `seqs`.
+    pub fn config(self, seqs: Vec<usize>) -> anyhow::Result<baseline::Config> {
+        let PlaceArgs { query, reference, ds, tolerance, quantise, frames, skip_bad, backend, out } = self;
+        Ok(baseline::Config {
+            query,
+            reference,
+            seqs,
+            ds,
+            tolerance,
+            quantise,
+            frames,
+            skip_bad,
+            backend: resolve(backend)?,
+            out,
+        })
+    }
+}
+
+/// The model and training settings `train` and `experiment` share.
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// A named set of defaults for every setting below: loopgan (the project's best on real
+    /// frames) or paper (Latif et al.'s DiscoGAN recipe); flags override it.
+    #[arg(long, value_enum)]
+    recipe: Option<RecipeName>,
+    /// Model image size WIDTHxHEIGHT, multiples of 16 (default: the frames' size, or the checkpoint's).
+    #[arg(long, value_parser = parse_size)]
+    size: Option<(usize, usize)>,
+    /// 1 (grey) or 3 (colour) (default: grey for grey frames, or the checkpoint's).
+    #[arg(long)]
+    channels: Option<usize>,
+    /// w: channel counts w, 2w, 4w, 8w (default: the recipe's, or the checkpoint's).
+    #[arg(long)]
+    base_channels: Option<usize>,
+    /// F: the descriptor length (default: the recipe's, or the checkpoint's).
+    #[arg(long)]
+    feature_dim: Option<usize>,
+    /// Images per domain per step (default: the recipe's, or the resumed run's).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Learning rate (of both networks unless --d-lr is given; default 2e-4, or the resumed run's).
+    #[arg(long)]
+    lr: Option<f32>,
+    /// The discriminators' learning rate (default: --lr).
+    #[arg(long)]
+    d_lr: Option<f32>,
+    /// adam (β 0.5/0.999, ε 1e-8) or sgd (default adam, or the resumed run's).
+    #[arg(long, value_enum)]
+    optimizer: Option<OptimizerName>,
+    /// L2 weight decay added to the gradients (default 0, or the resumed run's).
+    #[arg(long)]
+    weight_decay: Option<f32>,
+    /// The adversarial loss: bce (the paper's) or lsgan (least squares).
+    #[arg(long, value_enum)]
+    gan_loss: Option<GanLoss>,
+    /// λ, the weight of the cycle-consistency terms (default: the recipe's, or the resumed run's).
+    #[arg(long)]
+    cycle_weight: Option<f32>,
+    /// The distance of the cycle (and identity) terms: mse (the paper's) or l1.
+    #[arg(long, value_enum)]
+    cycle_loss: Option<Recon>,
+    /// Weight of the identity terms |g_ab(b) − b| + |g_ba(a) − a| (0: off).
+    #[arg(long)]
+    identity_weight: Option<f32>,
+    /// Past fakes the discriminators also see (CycleGAN's image pool uses 50; 0: off).
+    #[arg(long)]
+    pool: Option<usize>,
+    /// Differentiable augmentation of every discriminator input (DiffAugment): `none` or a
+    /// comma-separated list of color, translation, cutout.
+    #[arg(long)]
+    augment: Option<Policy>,
+    /// Weight of the structure terms: the cycle distance between the patch-normalised
+    /// translation and its input, both directions (0: off).
+    #[arg(long)]
+    structure_weight: Option<f32>,
+    /// Start from this checkpoint's weights (its config decides the model).
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Continue the run in --out: its step count and optimizer state.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendChoice,
+    /// Seeds the initial weights and the batch order (default 1, or the resumed run's).
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    skip_bad: bool,
+    /// A sample grid every this many steps (0: only at the end).
+    #[arg(long, default_value_t = 100)]
+    sample_every: u64,
+    /// The checkpoint and losses.png every this many steps (0: only at the end).
+    #[arg(long, default_value_t = 100)]
+    checkpoint_every: u64,
+    /// Evaluate on the validation frames every this many steps (and at the end; 0: only at the end).
+    #[arg(long, default_value_t = 100)]
+    eval_every: u64,
+}
+
+impl RunArgs {
+    /// The training run on folders `a`, `b` into `out`.
+    pub fn spec(
+        self,
+        (a, b, out): (PathBuf, PathBuf, PathBuf),
+        steps: Option<u64>,
+        frames: [Option<FrameRange>; 2],
+        val: Option<FrameRange>,
+    ) -> anyhow::Result<TrainSpec> {
+        let RunArgs {
+            recipe,
+            size,
+            channels,
+            base_channels,
+            feature_dim,
+            batch,
+            lr,
+            d_lr,
+            optimizer,
+            weight_decay,
+            gan_loss,
+            cycle_weight,
+            cycle_loss,
+            identity_weight,
+            pool,
+            augment,
+            structure_weight,
+            init,
+            resume,
+            backend,
+            seed,
+            skip_bad,
+            sample_every,
+            checkpoint_every,
+            eval_every,
+        } = self;
+        if init.is_some() && resume {
+            anyhow::bail!("--init and --resume exclude each other: --resume continues the run in --out");
+        }
+        let settings = Settings {
+            recipe,
+            seed,
+            batch,
+            optimizer,
+            lr,
+            d_lr,
+            weight_decay,
+            gan_loss,
+            cycle_weight,
+            recon: cycle_loss,
+            identity_weight,
+            pool,
+            augment,
+            structure_weight,
+        };
+        Ok(TrainSpec {
+            a,
+            b,
+            out,
+            size,
+            channels,
+            base_channels,
+            feature_dim,
+            steps,
+            settings,
+            init,
+            resume,
+            backend: resolve(backend)?,
+            frames_a: frames[0],
+            frames_b: frames[1],
+            skip_bad,
+            sample_every,
+            checkpoint_every,
+            val,
+            eval_every,
+            time_limit: None,
+        })
+    }
+}
+
+/// What inference from a checkpoint reads (`translate`, `features`).
+#[derive(clap::Args)]
+pub struct InferArgs {
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long)]
+    input: PathBuf,
+    /// Only frames FIRST..=LAST (1-based, sorted order).
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    #[arg(long)]
+    skip_bad: bool,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendChoice,
+}
+
+impl InferArgs {
+    /// The checkpoint's model and the input folder at its size, in [−1, 1]; the file names
+    /// and how many unreadable files were skipped.
+    pub fn load(&self) -> anyhow::Result<(Gan, Domain, Vec<String>, usize)> {
+        let gan = Gan::load(&self.checkpoint, resolve(self.backend)?)?.0;
+        let (d, names, skipped) = domain::load(&self.input, gan.config.image_shape(), self.frames, self.skip_bad)?;
+        Ok((gan, d, names, skipped))
+    }
+}

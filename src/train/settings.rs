@@ -1,0 +1,192 @@
+//! A run's training settings as one typed record: what the flags give (None: not given),
+//! what a checkpoint's config records of its run (the same keys, read back by serde), and
+//! how the two and the recipe resolve into the options the run trains with.
+
+use super::augment::Policy;
+use super::recipe::{Recipe, RecipeName};
+use super::{GanLoss, Recon, TrainOptions};
+use crate::data::FrameRange;
+use crate::error::{Error, Result};
+use crate::nn::optim::{OptimizerKind, OptimizerName};
+use serde::{Deserialize, Serialize};
+
+/// Training settings; None: from the resumed run's checkpoint, else from the recipe. In a
+/// checkpoint's config every one is given (the run's resolved settings).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Settings {
+    /// `loopgan` (the default) or `paper`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recipe: Option<RecipeName>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub batch: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub optimizer: Option<OptimizerName>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lr: Option<f32>,
+    /// The discriminators' learning rate (default: the generators').
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub d_lr: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub weight_decay: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gan_loss: Option<GanLoss>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cycle_weight: Option<f32>,
+    /// The cycle and identity distance.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recon: Option<Recon>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub identity_weight: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pool: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub augment: Option<Policy>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub structure_weight: Option<f32>,
+}
+
+/// What a checkpoint's config records of its run, beside the model's own keys: the resolved
+/// settings, the folders, the frames it trained and validates on, its step total, and (in
+/// `best.safetensors`) the validation row it holds.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RunRecord {
+    #[serde(flatten)]
+    pub settings: Settings,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub a: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub b: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames_a: Option<FrameRange>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames_b: Option<FrameRange>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub val: Option<FrameRange>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub steps: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub val_step: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub val_score: Option<f64>,
+}
+
+impl RunRecord {
+    /// The record in a checkpoint's config (`path` names it in the error).
+    pub fn from_config(config: &serde_json::Value, path: &std::path::Path) -> Result<RunRecord> {
+        serde_json::from_value(config.clone()).map_err(|e| Error::File {
+            path: path.display().to_string(),
+            msg: format!("the config's training settings do not read back ({e}); use a checkpoint written by loopgan"),
+        })
+    }
+
+    /// As checkpoint config keys.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).expect("a run record always serialises")
+    }
+}
+
+impl Settings {
+    /// The recipe: the flag's, else the resumed run's, else `paper` for a resumed run that
+    /// predates recipes (its settings were the paper's), else the default.
+    /// A resumed run keeps its recipe: a `--recipe` that names another is refused.
+    pub fn recipe(&self, saved: Option<&Settings>) -> Result<Recipe> {
+        let saved_name = saved.map(|s| s.recipe.unwrap_or(RecipeName::Paper));
+        if let (Some(given), Some(saved)) = (self.recipe, saved_name) {
+            if given != saved {
+                return Err(Error::Invalid(format!(
+                    "--recipe {} differs from the resumed run's recipe {}; drop --recipe \
+                     (single flags still override single settings) or start a new run in another --out",
+                    given.name(),
+                    saved.name()
+                )));
+            }
+        }
+        Ok(self.recipe.or(saved_name).unwrap_or_default().recipe())
+    }
+
+    /// Fills what is None from `saved` (a resumed run's settings), then from the recipe; a
+    /// setting a resumed run's config lacks predates that setting, so it is off.
+    pub fn resolve(&self, saved: Option<&Settings>) -> Result<TrainOptions> {
+        let d = self.recipe(saved)?.options;
+        // the recipe's weight, or off for a resumed run saved before the setting existed
+        let resumed = saved.is_some();
+        let weight = |recipe: f32| if resumed { 0.0 } else { recipe };
+        let s = saved.copied().unwrap_or_default();
+        let lr = self.lr.or(s.lr).unwrap_or(d.optimizer.lr());
+        let wd = self.weight_decay.or(s.weight_decay).unwrap_or(d.optimizer.weight_decay());
+        Ok(TrainOptions {
+            batch: self.batch.or(s.batch).unwrap_or(d.batch),
+            optimizer: OptimizerKind::new(self.optimizer.or(s.optimizer).unwrap_or(d.optimizer.rule()), lr, wd),
+            // `--lr` alone sets both; a run saved before d_lr existed trained both at lr
+            d_lr: self.d_lr.or(s.d_lr).unwrap_or(if self.lr.is_some() || resumed { lr } else { d.d_lr }),
+            gan_loss: self.gan_loss.or(s.gan_loss).unwrap_or(d.gan_loss),
+            cycle_weight: self.cycle_weight.or(s.cycle_weight).unwrap_or(d.cycle_weight),
+            recon: self.recon.or(s.recon).unwrap_or(d.recon),
+            identity_weight: self.identity_weight.or(s.identity_weight).unwrap_or(weight(d.identity_weight)),
+            pool: self.pool.or(s.pool).unwrap_or(if resumed { 0 } else { d.pool }),
+            augment: self.augment.or(s.augment).unwrap_or(if resumed { Policy::NONE } else { d.augment }),
+            structure_weight: self.structure_weight.or(s.structure_weight).unwrap_or(weight(d.structure_weight)),
+            seed: self.seed.or(s.seed).unwrap_or(d.seed),
+        })
+    }
+
+    /// The resolved settings, every one given (what a checkpoint records).
+    pub fn resolved(recipe: &Recipe, o: &TrainOptions) -> Settings {
+        Settings {
+            recipe: Some(recipe.name),
+            seed: Some(o.seed),
+            batch: Some(o.batch),
+            optimizer: Some(o.optimizer.rule()),
+            lr: Some(o.optimizer.lr()),
+            d_lr: Some(o.d_lr),
+            weight_decay: Some(o.optimizer.weight_decay()),
+            gan_loss: Some(o.gan_loss),
+            cycle_weight: Some(o.cycle_weight),
+            recon: Some(o.recon),
+            identity_weight: Some(o.identity_weight),
+            pool: Some(o.pool),
+            augment: Some(o.augment),
+            structure_weight: Some(o.structure_weight),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A record written from resolved settings reads back equal, keeps the names the flags
+    /// use, and a config with a misspelt value is an error that names the file.
+    #[test]
+    fn a_record_round_trips_through_a_checkpoint_config() {
+        let recipe = Recipe::loopgan();
+        let settings = Settings::resolved(&recipe, &recipe.options);
+        let record = RunRecord {
+            settings,
+            a: Some("summer".into()),
+            frames_a: Some("3:40".parse().unwrap()),
+            steps: Some(1500),
+            ..RunRecord::default()
+        };
+        let mut json = record.to_json();
+        assert_eq!(json["recipe"], "loopgan");
+        assert_eq!(json["optimizer"], "adam");
+        assert_eq!(json["gan_loss"], "bce");
+        assert_eq!(json["recon"], "mse");
+        assert_eq!(json["augment"], "color,translation,cutout");
+        assert_eq!(json["frames_a"], "3:40");
+        assert!(json.get("frames_b").is_none() && json.get("val_step").is_none());
+        // a model's own keys beside the record are ignored
+        json["image_width"] = serde_json::json!(64);
+        let back = RunRecord::from_config(&json, std::path::Path::new("ck.safetensors")).unwrap();
+        assert_eq!(back, record);
+        assert_eq!(back.settings.resolve(None).unwrap(), recipe.options);
+        json["gan_loss"] = serde_json::json!("wgan");
+        let e = RunRecord::from_config(&json, std::path::Path::new("ck.safetensors")).unwrap_err().to_string();
+        assert!(e.contains("ck.safetensors") && e.contains("wgan"), "{e}");
+    }
+}
