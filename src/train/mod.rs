@@ -1,4 +1,4 @@
-//! The coupled-GAN training step (DESIGN.md §5) and the loop around it.
+//! The coupled-GAN training step (DiscoGAN-style: adversarial and cycle terms, both directions) and the loop around it.
 //!
 //! One forward per step: a → g_ab → g_ba and b → g_ba → g_ab, each discriminator
 //! once on its real batch and once on the fake one (never concatenated, batch
@@ -99,7 +99,7 @@ pub struct TrainOptions {
 }
 
 impl Default for TrainOptions {
-    /// DESIGN.md §5's recipe (the paper's).
+    /// The paper's recipe (see [`recipe::Recipe::paper`]).
     fn default() -> Self {
         TrainOptions {
             batch: 64,

@@ -1,5 +1,5 @@
 //! Recipes: named sets of training settings and model sizes. `paper` is the paper's
-//! (DESIGN.md §5: DiscoGAN's BCE, MSE cycle terms with λ = 1, Adam 2e-4, batch 64,
+//! (Latif et al.: DiscoGAN's BCE, MSE cycle terms with λ = 1, Adam 2e-4, batch 64,
 //! base 64); `loopgan` is the project's default, the recipe that measured best on the
 //! dev split of real Nordland frames with checkpoints chosen on validation frames
 //! (README "Training recipe"). Every setting a flag gives overrides the recipe's.
@@ -50,7 +50,7 @@ impl RecipeName {
 }
 
 impl Recipe {
-    /// The paper's recipe (DESIGN.md §5).
+    /// The paper's recipe: DiscoGAN's BCE, MSE cycle terms with λ = 1, Adam 2e-4, batch 64, base 64.
     pub fn paper() -> Recipe {
         Recipe {
             name: RecipeName::Paper,
