@@ -1,10 +1,12 @@
-//! `loopgan experiment` and `loopgan demo` end to end through the binary: the split,
+//! `loopgan experiment` and `loopgan demo` end to end through the binary (on the synthetic
+//! route and on the Nordland sample in data/nordland_sample/): the split,
 //! training, the evaluation of every method into one run folder, and their errors.
 
 mod common;
 
 use common::{loopgan, text};
 use loopgan::data::synth::{write, SynthConfig};
+use loopgan::experiment::demo;
 use loopgan::place::report::Report;
 use std::path::Path;
 
@@ -97,7 +99,7 @@ fn experiment_splits_trains_and_evaluates() {
 fn demo_runs_end_to_end_on_the_synthetic_route() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
-    let o = loopgan(&["demo", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
+    let o = loopgan(&["demo", "--synthetic", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
     assert!(o.status.success(), "{}", text(&o));
     let r = report(&out);
     for m in METHODS {
@@ -108,11 +110,189 @@ fn demo_runs_end_to_end_on_the_synthetic_route() {
         assert!(out.join(f).exists(), "{f} missing");
     }
     assert!(text(&o).contains("R@1 by sequence length"), "{}", text(&o));
+    assert!(text(&o).contains("Route: synthetic two-season route"), "{}", text(&o));
+    assert_eq!(r.route.as_ref().map(|x| x.name.as_str()), Some(demo::SYNTHETIC_NAME));
     // 0.05 nominal minutes at 250 steps a minute
     assert!(text(&o).contains("trained steps 0..13 "), "{}", text(&o));
     // a second demo into the same folder refuses instead of overwriting the run
-    let o = loopgan(&["demo", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
+    let o = loopgan(&["demo", "--synthetic", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
     assert!(!o.status.success() && text(&o).contains("already holds a demo run"), "{}", text(&o));
     let o = loopgan(&["demo", "--out", p(&tmp.path().join("x")), "--minutes=0"]);
     assert!(!o.status.success() && text(&o).contains("--minutes must be a positive"), "{}", text(&o));
+}
+
+/// The Nordland sample shipped in data/nordland_sample/ (real frames, NRK, CC BY 4.0).
+fn sample() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("data").join("nordland_sample")
+}
+
+#[test]
+fn the_nordland_sample_is_whole_and_attributed() {
+    assert_eq!(demo::sample_dir(), sample());
+    let names = |season: &str| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(sample().join(season))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        v.sort();
+        v
+    };
+    let want: Vec<String> = (1..=demo::SAMPLE_FRAMES).map(|i| format!("images-{:05}.png", 10 * i)).collect();
+    assert_eq!(names("summer"), want, "the trimmed route's first 1200 frames");
+    assert_eq!(names("winter"), want, "frame-aligned: the same names in both seasons");
+    let readme = std::fs::read_to_string(sample().join("README.md")).unwrap();
+    for needle in ["NRK", "CC BY 4.0", "OpenSeqSLAM", "00010", "12000"] {
+        assert!(readme.contains(needle), "README.md lacks {needle}");
+    }
+    // real frames: 64×32 grey (three equal channels) and not all alike
+    let frame = |season: &str, n: usize| image::open(sample().join(season).join(&want[n - 1])).unwrap().to_rgb8();
+    let f = frame("winter", 300);
+    assert_eq!(f.dimensions(), (64, 32));
+    assert!(f.pixels().all(|p| p[0] == p[1] && p[1] == p[2]));
+    assert_ne!(frame("summer", 300).into_raw(), frame("winter", 300).into_raw());
+}
+
+#[test]
+fn demo_prepares_the_nordland_sample_by_default() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let e = demo::prepare(&out, loopgan::Backend::Cpu, demo::MINUTES).unwrap();
+    // read where it lies, split as `experiment` splits 1200 frames, no true pair trained on
+    assert_eq!((e.train.a.clone(), e.train.b.clone()), (sample().join("summer"), sample().join("winter")));
+    assert_eq!(e.split.describe(), "test 1:300, summer 421:810, winter 811:1200, validation 301:420");
+    assert_eq!(
+        (e.train.frames_a, e.train.frames_b, e.train.val),
+        (Some(e.split.train_a), Some(e.split.train_b), Some(e.split.val))
+    );
+    assert_eq!(e.eval_config().frames, Some(e.split.test));
+    // batch 32 on the sample: 125 steps a nominal minute, the images of 250 at batch 16
+    assert_eq!((e.train.steps, e.train.settings.batch), (Some(750), Some(32)));
+    let route = e.route();
+    assert_eq!(route.name, demo::NORDLAND_NAME);
+    assert!(route.source.as_deref().is_some_and(|s| s.contains("NRK") && s.contains("CC BY 4.0")), "{route:?}");
+    assert!(!out.join("route").exists(), "nothing is rendered for the sample");
+
+    // a sample that is not there, or not whole, is named in the error
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(empty.join("summer")).unwrap();
+    let err = demo::check_sample(&empty).unwrap_err().to_string();
+    assert!(
+        err.contains(empty.to_str().unwrap()) && err.contains("data/nordland_sample") && err.contains("winter"),
+        "{err}"
+    );
+    std::fs::create_dir_all(empty.join("winter")).unwrap();
+    let err = demo::check_sample(&empty).unwrap_err().to_string();
+    assert!(err.contains("no PNG or JPEG images") && err.contains("data/nordland_sample"), "{err}");
+    for i in 1..=3 {
+        for season in ["summer", "winter"] {
+            let png = empty.join(season).join(format!("images-{:05}.png", 10 * i));
+            std::fs::copy(sample().join(season).join(png.file_name().unwrap()), png).unwrap();
+        }
+    }
+    let err = demo::check_sample(&empty).unwrap_err().to_string();
+    assert!(err.contains("summer/ has 3 frames where the sample has 1200"), "{err}");
+
+    // --synthetic renders its route into the run folder, and says so
+    let syn = demo::prepare_on(demo::Route::Synthetic, &tmp.path().join("syn"), loopgan::Backend::Cpu, 0.1).unwrap();
+    assert_eq!(syn.train.a, tmp.path().join("syn").join("route").join("summer"));
+    assert!(syn.train.a.join("images-00001.png").exists());
+    assert_eq!(syn.split, demo::SPLIT);
+    assert_eq!((syn.train.steps, syn.train.settings.batch), (Some(25), Some(16)), "250 steps of batch 16 a minute");
+    assert_eq!(syn.route().name, demo::SYNTHETIC_NAME);
+    // any other folder is named as itself, with no source
+    let other = loopgan::experiment::Experiment {
+        train: loopgan::train::session::TrainSpec { a: tmp.path().join("x").join("summer"), ..syn.train.clone() },
+        ..syn
+    };
+    assert_eq!(other.route().name, format!("the frames in {}", tmp.path().join("x").display()));
+    assert_eq!(other.route().source, None);
+}
+
+/// The whole pipeline on real frames, kept short: `experiment` on a slice of the sample (60
+/// test pairs, 30 validation pairs, 60 training frames a season) with a tiny model for 2 steps.
+#[test]
+fn experiment_on_the_nordland_sample_names_the_route_and_reads_real_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let data = sample();
+    let mut args = vec!["experiment", "--data", p(&data), "--out", p(&run), "--steps", "2", "--backend", "cpu"];
+    args.extend_from_slice(&["--test", "1:60", "--val", "61:90", "--train-a", "421:480", "--train-b", "811:870"]);
+    args.extend_from_slice(&[
+        "--base-channels",
+        "4",
+        "--feature-dim",
+        "8",
+        "--batch",
+        "4",
+        "--seq",
+        "1,5",
+        "--sample-every",
+        "0",
+    ]);
+    let o = loopgan(&args);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    // the headline names the route and its source, then compares
+    assert!(out.contains(&format!("Route: {}\n  ({})\n", demo::NORDLAND_NAME, demo::NORDLAND_SOURCE)), "{out}");
+    assert!(out.contains("The best GAN method against the strongest baseline: "), "{out}");
+    for f in [
+        "report.json",
+        "report.md",
+        "pr_curves.png",
+        "pr_seq1.png",
+        "pr_seq5.png",
+        "translations.png",
+        "best.safetensors",
+        "val.csv",
+    ] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let r = report(&run);
+    let route = r.route.clone().expect("the report names the route");
+    assert_eq!(route.name, demo::NORDLAND_NAME);
+    assert_eq!(route.source.as_deref(), Some(demo::NORDLAND_SOURCE));
+    let md = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(md.contains(&format!("Route: **{}** — {}.", demo::NORDLAND_NAME, demo::NORDLAND_SOURCE)), "{md}");
+    // real frames were read: of the sample's first 60 pairs the motion filter keeps 44 (the
+    // first 17 stand at the start: summer black, winter still), where a synthetic route keeps all
+    assert_eq!((r.queries, r.references), (44, 44));
+    assert!(md.contains("44 of 60 frame pairs kept by the motion filter"), "{md}");
+    for m in METHODS {
+        assert!(r.results.iter().any(|x| x.method == m), "{m} missing from the report");
+    }
+    for x in &r.results {
+        for v in [x.recall_at_1, x.recall_at_5, x.auc_pr, x.recall_at_100_precision] {
+            assert!((0.0..=1.0).contains(&v), "{} seq {}: {v} outside [0, 1]", x.method, x.seq);
+        }
+    }
+    // the baselines need no checkpoint, so on these frames they are what `loopgan seqslam`
+    // gives on the sample's frames 1:60: patchnorm 17 of 44 at n = 1, SeqSLAM 35 of 44 at ds 5
+    let r1 = |m: &str, n: usize| r.results.iter().find(|x| x.method == m && x.seq == n).unwrap().recall_at_1;
+    assert!((r1("patchnorm", 1) - 17.0 / 44.0).abs() < 1e-9, "{}", r1("patchnorm", 1));
+    assert!((r1("seqslam-raw", 5) - 35.0 / 44.0).abs() < 1e-9, "{}", r1("seqslam-raw", 5));
+}
+
+/// `loopgan demo` with no route flag: the Nordland sample end to end (13 steps), its headline
+/// naming the route, its report counting the sample's real test frames.
+#[test]
+fn demo_runs_on_the_nordland_sample_by_default() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = loopgan(&["demo", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    // 0.05 nominal minutes at 125 steps of batch 32 a minute
+    assert!(log.contains("trained steps 0..6 ") && log.contains("validation (frames 301:420"), "{log}");
+    assert!(log.contains(&format!("Route: {}\n", demo::NORDLAND_NAME)), "{log}");
+    let r = report(&out);
+    assert_eq!(r.route.map(|x| x.name), Some(demo::NORDLAND_NAME.to_string()));
+    // the test part, frames 1:300 of the sample: 202 pairs after the motion filter
+    assert_eq!((r.queries, r.references), (202, 202));
+    for m in METHODS {
+        assert!(r.results.iter().any(|x| x.method == m), "{m} missing from the report");
+    }
+    for f in ["report.md", "translations.png", "best.safetensors", "val.csv"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    assert!(!out.join("route").exists(), "the sample is read where it lies");
 }

@@ -11,7 +11,7 @@ use loopgan::audit::{compare, compare::widen, Tol};
 use loopgan::data::{load_folder, Channels, FrameRange, ImageSet, LoadOptions};
 use loopgan::place::distance::{self, Grid};
 use loopgan::place::metrics::{evaluate, motion_filter, QueryMatch};
-use loopgan::place::report::{Report, ResultRow};
+use loopgan::place::report::{Report, ResultRow, RouteInfo};
 use loopgan::place::{kernels, seqslam, sequence, Descriptors};
 use loopgan::{Backend, Error};
 use rand::{Rng, SeedableRng};
@@ -332,7 +332,8 @@ fn patch_normalisation_and_contrast_enhancement_by_hand() {
 #[test]
 fn report_json_has_exactly_the_documented_keys() {
     let m = evaluate(&[m(&[0], 1.0)], 1);
-    let rep = Report { queries: 1, references: 1, tolerance: 1, results: vec![ResultRow::new("pixel", 1, &m)] };
+    let rep =
+        Report { queries: 1, references: 1, tolerance: 1, results: vec![ResultRow::new("pixel", 1, &m)], route: None };
     let v: serde_json::Value = serde_json::to_value(&rep).unwrap();
     let keys = |o: &serde_json::Value| {
         let mut k: Vec<String> = o.as_object().unwrap().keys().cloned().collect();
@@ -344,6 +345,14 @@ fn report_json_has_exactly_the_documented_keys() {
         keys(&v["results"][0]),
         ["auc_pr", "method", "recall_at_1", "recall_at_100_precision", "recall_at_5", "seq"]
     );
+    // `experiment` and `demo` add the route the frames come from, and read back the same
+    let named = Report { route: Some(RouteInfo { name: "r".into(), source: Some("s".into()) }), ..rep.clone() };
+    let v: serde_json::Value = serde_json::to_value(&named).unwrap();
+    assert_eq!(keys(&v), ["queries", "references", "results", "route", "tolerance"]);
+    assert_eq!(v["route"], serde_json::json!({"name": "r", "source": "s"}));
+    assert_eq!(serde_json::from_value::<Report>(v).unwrap(), named);
+    let mine = Report { route: Some(RouteInfo { name: "r".into(), source: None }), ..rep };
+    assert_eq!(keys(&serde_json::to_value(&mine).unwrap()["route"]), ["name"]);
 }
 
 fn write_png(path: &std::path::Path, w: u32, h: u32, v: u8) {

@@ -1,8 +1,9 @@
-//! The paper's protocol end to end (DESIGN.md §6): a frame-aligned route split into a
+//! The paper's protocol end to end (Latif et al., ICRA 2018, §IV): a frame-aligned route split into a
 //! test part and two disjoint training parts, the coupled GANs trained on the unpaired
 //! training parts, and every place-recognition method evaluated on the test part, into
 //! one run folder. `loopgan experiment` runs it on a folder of the user's; `loopgan demo`
-//! ([`demo`]) on the synthetic route.
+//! ([`demo`]) on the sample of the real Nordland route in `data/nordland_sample/` (or, with
+//! `--synthetic`, on the synthetic route).
 
 pub mod demo;
 pub mod figures;
@@ -13,7 +14,7 @@ pub use split::Split;
 use crate::data::{list_images, FrameRange};
 use crate::error::{Error, Result};
 use crate::place::baseline::{self, Outcome};
-use crate::place::report::Report;
+use crate::place::report::{Report, RouteInfo};
 use crate::train::session::TrainSpec;
 use std::path::{Path, PathBuf};
 
@@ -87,6 +88,17 @@ impl Experiment {
         }
     }
 
+    /// The route its frames come from, as its report and headline name it: the demo's routes
+    /// ([`demo::Route::of_folder`]: the Nordland sample with its attribution, or the synthetic
+    /// route), else the data folder (the parent of the summer folder).
+    pub fn route(&self) -> RouteInfo {
+        let data = self.train.a.parent().unwrap_or(Path::new("."));
+        match demo::Route::of_folder(data, &self.train.out) {
+            Some(route) => route.info(),
+            None => RouteInfo { name: format!("the frames in {}", data.display()), source: None },
+        }
+    }
+
     /// The checkpoint the test is evaluated on: `best.safetensors` (chosen on the validation
     /// frames) when the run validated, else the latest `checkpoint.safetensors`.
     pub fn checkpoint(&self) -> PathBuf {
@@ -100,9 +112,11 @@ impl Experiment {
 }
 
 /// Evaluates every method with the run's chosen checkpoint (after training) and writes
-/// the report, the figures and `translations.png` into the run folder.
+/// the report (naming [`Experiment::route`]), the figures and `translations.png` into the
+/// run folder.
 pub fn evaluate(e: &Experiment) -> Result<Outcome> {
-    let mut eval = crate::place::gan::run(&e.checkpoint(), &e.eval_config())?;
+    let methods = crate::place::gan::DEFAULT_METHODS;
+    let mut eval = crate::place::gan::run_on_route(&e.checkpoint(), &e.eval_config(), &methods, Some(e.route()))?;
     eval.files.push(figures::translation_grid(e)?);
     Ok(eval)
 }
@@ -124,9 +138,11 @@ fn best_of(report: &Report, seq: usize, gan: bool) -> Option<(&str, f64)> {
         })
 }
 
-/// The headline at each sequence length (R@1): the best GAN method against `patchnorm` and
-/// against the strongest baseline, then the paper's two comparisons — `gan-features` against `pixel`, and
-/// `seqslam-generated` against `seqslam-raw` (ds = n).
+/// The headline: the route (when the report names it), then at each sequence length (R@1) the
+/// best GAN method against `patchnorm` and against the strongest baseline, summed up in one
+/// line (where it is ahead, level or behind the strongest baseline), then the paper's two
+/// comparisons — `gan-features` against `pixel`, and `seqslam-generated` against
+/// `seqslam-raw` (ds = n).
 pub fn headline(report: &Report) -> String {
     let mut seqs: Vec<usize> = report.results.iter().map(|r| r.seq).collect();
     seqs.sort_unstable();
@@ -138,11 +154,19 @@ pub fn headline(report: &Report) -> String {
         (Some(_), Some(_)) => "behind",
         _ => "",
     };
-    let mut s = format!(
+    let mut s = match &report.route {
+        Some(r) => {
+            format!("Route: {}{}\n", r.name, r.source.as_ref().map(|a| format!("\n  ({a})")).unwrap_or_default())
+        }
+        None => String::new(),
+    };
+    s += &format!(
         "R@1 by sequence length n (SeqSLAM: ds = n): the best GAN method against patchnorm and \
          against the strongest baseline\n{:>4} {:>24} {:>6} {:>10} {:>7} {:>20} {:>6} {:>7}\n",
         "n", "best GAN method", "R@1", "patchnorm", "", "strongest baseline", "R@1", ""
     );
+    // n by the best GAN method's standing against the strongest baseline, in order of first appearance
+    let mut standing: Vec<(&str, Vec<usize>)> = Vec::new();
     for &n in &seqs {
         let (b, g) = (best_of(report, n, false), best_of(report, n, true));
         let pn = r1(report, "patchnorm", n);
@@ -156,6 +180,19 @@ pub fn headline(report: &Report) -> String {
             cell(b.map(|x| x.1)),
             mark(g.map(|x| x.1), b.map(|x| x.1)),
         );
+        let m = mark(g.map(|x| x.1), b.map(|x| x.1));
+        match standing.iter_mut().find(|(k, _)| *k == m) {
+            Some((_, ns)) => ns.push(n),
+            None if !m.is_empty() => standing.push((m, vec![n])),
+            None => {}
+        }
+    }
+    if !standing.is_empty() {
+        let parts: Vec<String> = standing
+            .iter()
+            .map(|(m, ns)| format!("{m} at n = {}", ns.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")))
+            .collect();
+        s += &format!("The best GAN method against the strongest baseline: {}.\n", parts.join("; "));
     }
     s += &format!(
         "\nThe paper's comparisons\n{:>4} {:>8} {:>13} {:>7} {:>12} {:>18} {:>7}\n",
@@ -210,6 +247,7 @@ mod tests {
                 row("gan-features", 10, 0.5),
                 row("seqslam-generated", 10, 0.95),
             ],
+            route: None,
         };
         let h = headline(&report);
         let line = |n: &str| h.lines().find(|l| l.trim_start().starts_with(n)).unwrap().to_string();
@@ -220,5 +258,20 @@ mod tests {
         // the paper's comparisons follow: gan-features against pixel at n = 1 is ahead
         let paper = &h[h.find("The paper's comparisons").expect("second table")..];
         assert!(paper.lines().nth(2).unwrap().contains("ahead"), "{h}");
+        // the first table summed up; no route named, no route line
+        assert!(h.contains("strongest baseline: behind at n = 1; ahead at n = 10.\n"), "{h}");
+        assert!(!h.contains("Route:"), "{h}");
+    }
+
+    #[test]
+    fn headline_names_the_route_and_its_source() {
+        let route = RouteInfo { name: "Somewhere".into(), source: Some("recorded by someone, CC BY".into()) };
+        let results = vec![row("patchnorm-std", 1, 0.4), row("gan-conv-std", 1, 0.4), row("fused-std", 1, 0.3)];
+        let report = Report { queries: 3, references: 3, tolerance: 1, results, route: Some(route) };
+        let h = headline(&report);
+        assert!(h.starts_with("Route: Somewhere\n  (recorded by someone, CC BY)\nR@1 by sequence length"), "{h}");
+        assert!(h.contains("strongest baseline: level at n = 1.\n"), "{h}");
+        let mine = Report { route: Some(RouteInfo { name: "the frames in x".into(), source: None }), ..report };
+        assert!(headline(&mine).starts_with("Route: the frames in x\nR@1"), "{}", headline(&mine));
     }
 }
