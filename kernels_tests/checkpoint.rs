@@ -166,3 +166,26 @@ fn checkpoint_without_optimizer_state_starts_the_optimizer_fresh() {
     assert!(fresh.iter().all(|p| p.borrow().state.is_empty()));
     assert_eq!(bits(&fresh[0].borrow().value), bits(&ps[0].borrow().value));
 }
+
+/// The same tensors and metadata give the same file, byte for byte, with the metadata keys in
+/// sorted order (safetensors takes them as a HashMap, whose order changes from map to map).
+#[test]
+fn a_checkpoint_is_the_same_bytes_every_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ps, opt) = trained(Backend::Cpu);
+    let rm = Tensor::from_vec(&[5], vec![0.5; 5]).unwrap();
+    let files: Vec<Vec<u8>> = (0..8)
+        .map(|i| {
+            let path = dir.path().join(format!("{i}.safetensors"));
+            save(&path, &ps, Some(&opt), &rm);
+            std::fs::read(&path).unwrap()
+        })
+        .collect();
+    assert!(files.iter().all(|f| f == &files[0]), "the saves differ");
+    let n = u64::from_le_bytes(files[0][..8].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&files[0][8..8 + n]).unwrap();
+    let at = |key: &str| header.find(&format!("\"{key}\":")).unwrap_or_else(|| panic!("{key} missing: {header}"));
+    let keys = ["config", "crc32", "optimizer_steps", "step"];
+    assert!(keys.windows(2).all(|w| at(w[0]) < at(w[1])), "metadata keys not sorted: {header}");
+    assert!(checkpoint::load(&dir.path().join("0.safetensors")).is_ok());
+}

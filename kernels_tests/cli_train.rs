@@ -409,3 +409,221 @@ fn augmented_structure_runs_resume_exactly() {
     let o = train(&a, &b, &tmp.path().join("bad"), &["--augment", "colour", "--steps", "1"]);
     assert!(!o.status.success() && text(&o).contains("color, translation, cutout"), "{}", text(&o));
 }
+
+/// The names of `dir`'s temp files (`.NAME.tmp-PID`), sorted.
+fn temp_files(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.contains(".tmp-"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// Rows of a run's `losses.csv` (0 before it exists).
+fn loss_rows(run: &Path) -> usize {
+    std::fs::read_to_string(run.join("losses.csv")).map_or(0, |t| t.lines().count().saturating_sub(1))
+}
+
+/// A run folder takes one run at a time: while a run (in this process or another) holds it, a
+/// second `train`, fresh or `--resume`, is refused with the holder's PID and writes nothing;
+/// once the holder ends (even by kill -9) the folder is free again.
+#[test]
+fn a_run_folder_takes_one_run_at_a_time() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let run = tmp.path().join("run");
+    let held = loopgan::train::run::RunFolder::open(&run, false).unwrap();
+    let o = train(&a, &b, &run, &[&TINY[..], &["--steps", "1"]].concat());
+    let msg = text(&o);
+    assert!(!o.status.success(), "{msg}");
+    assert!(msg.contains(p(&run)) && msg.contains(&format!("PID {}", std::process::id())), "{msg}");
+    assert!(msg.contains("wait") && msg.contains("another --out"), "{msg}");
+    assert!(!run.join("losses.csv").exists() && !run.join("checkpoint.safetensors").exists(), "it wrote");
+    drop(held);
+    let o = train(&a, &b, &run, &[&TINY[..], &["--steps", "2"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+
+    // a run in another process, resumed, checkpointing every step
+    let mut child = Command::new(env!("CARGO_BIN_EXE_loopgan"))
+        .args(["train", "--a", p(&a), "--b", p(&b), "--out", p(&run), "--backend", "cpu", "--resume"])
+        .args(["--steps", "1000000", "--checkpoint-every", "1", "--sample-every", "0"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while loss_rows(&run) < 5 {
+        assert!(t0.elapsed().as_secs() < 120, "the resumed run never stepped");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    for extra in [&["--resume", "--steps", "3"][..], &["--steps", "3"]] {
+        let o = train(&a, &b, &run, extra);
+        assert!(!o.status.success() && text(&o).contains(&format!("PID {}", child.id())), "{extra:?}: {}", text(&o));
+    }
+    let kill = format!("kill -KILL {}", child.id());
+    assert!(Command::new("sh").args(["-c", &kill]).status().unwrap().success());
+    child.wait().unwrap();
+    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
+    let steps = (ck.step + 1).to_string();
+    let o = train(&a, &b, &run, &["--resume", "--steps", &steps]);
+    assert!(o.status.success(), "kill -9 left the folder locked: {}", text(&o));
+    assert_eq!(loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap().step, ck.step + 1);
+    assert_eq!(temp_files(&run), Vec::<String>::new(), "the killed run's temp files are swept");
+}
+
+/// Temp files of processes that are gone are removed when the folder is next opened (those of
+/// a live process are kept), a losses.csv row cut short is dropped on resuming, and a write
+/// that fails removes its temp file.
+#[test]
+fn temp_files_do_not_outlive_their_writes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let run = tmp.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    let dead = {
+        let mut c = Command::new("true").spawn().unwrap();
+        let id = c.id();
+        c.wait().unwrap();
+        id
+    };
+    let live = std::process::id();
+    let planted = [
+        (format!(".checkpoint.safetensors.tmp-{dead}"), &b"partial"[..], false),
+        (format!(".losses.csv.tmp-{dead}"), &b""[..], false),
+        (format!(".checkpoint.safetensors.tmp-{live}"), &b"being written"[..], true),
+        (format!("notes.tmp-{dead}"), &b"not one of ours"[..], true),
+    ];
+    for (name, bytes, _) in &planted {
+        std::fs::write(run.join(name), bytes).unwrap();
+    }
+    let o = train(&a, &b, &run, &[&TINY[..], &["--steps", "1"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    for (name, _, kept) in &planted {
+        assert_eq!(run.join(name).exists(), *kept, "{name}");
+    }
+    // a row cut short by the same crash is dropped when the run resumes
+    let mut f = std::fs::OpenOptions::new().append(true).open(run.join("losses.csv")).unwrap();
+    std::io::Write::write_all(&mut f, b"2,0.69,0.6").unwrap();
+    drop(f);
+    let o = train(&a, &b, &run, &["--resume", "--steps", "2"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
+    let steps: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(steps, ["1", "2"], "{csv}");
+    assert!(csv.lines().all(|l| l.split(',').count() == 11), "{csv}");
+
+    // a checkpoint that does not fit (the file size limit stands in for a full disk)
+    let full = tmp.path().join("full");
+    let o = Command::new(env!("CARGO_BIN_EXE_loopgan"))
+        .args(["train", "--a", p(&a), "--b", p(&b), "--out", p(&full), "--backend", "cpu"])
+        .args(TINY)
+        .args(["--steps", "2", "--checkpoint-every", "1", "--sample-every", "0"])
+        .env("RUST_BACKTRACE", "0")
+        .output_with_limit(300_000);
+    assert!(!o.status.success() && text(&o).contains("checkpoint.safetensors"), "{}", text(&o));
+    assert_eq!(temp_files(&full), Vec::<String>::new(), "{}", text(&o));
+    assert!(!full.join("checkpoint.safetensors").exists());
+}
+
+/// Runs the command with files limited to `bytes` (SIGXFSZ ignored, so a write past it fails
+/// with EFBIG as on a full disk).
+trait OutputWithLimit {
+    fn output_with_limit(&mut self, bytes: u64) -> Output;
+}
+
+impl OutputWithLimit for Command {
+    fn output_with_limit(&mut self, bytes: u64) -> Output {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: setrlimit and signal are async-signal-safe and touch only the child
+        unsafe {
+            self.pre_exec(move || {
+                let lim = libc::rlimit { rlim_cur: bytes, rlim_max: bytes };
+                if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+                Ok(())
+            });
+        }
+        self.output().unwrap()
+    }
+}
+
+/// A resumed run keeps the frames and the folders it recorded: frames where it recorded none,
+/// or another --a / --b folder, are refused with both and the fix; the same folder spelt
+/// another way is the same folder.
+#[test]
+fn a_resumed_run_keeps_its_frames_and_folders() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let (other_a, other_b) = route(&tmp.path().join("other"));
+    let run = tmp.path().join("run");
+    let o = train(&a, &b, &run, &[&TINY[..], &["--steps", "1"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    for flag in ["--frames", "--frames-a", "--frames-b", "--val"] {
+        let o = train(&a, &b, &run, &["--resume", "--steps", "2", flag, "1:12"]);
+        let msg = text(&o);
+        assert!(!o.status.success() && msg.contains("1:12") && msg.contains("resumed run"), "{flag}: {msg}");
+        assert!(msg.contains("another --out"), "{flag}: {msg}");
+    }
+    let o = train(&a, &other_b, &run, &["--resume", "--steps", "2"]);
+    let msg = text(&o);
+    assert!(!o.status.success() && msg.contains(p(&other_b)) && msg.contains(p(&b)), "{msg}");
+    assert!(msg.contains("--b"), "{msg}");
+    let o = train(&other_a, &b, &run, &["--resume", "--steps", "2"]);
+    assert!(!o.status.success() && text(&o).contains("--a") && text(&o).contains(p(&other_a)), "{}", text(&o));
+    assert_eq!(loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap().step, 1);
+    let same_a = a.join("..").join("summer");
+    let o = train(&same_a, &b, &run, &["--resume", "--steps", "2"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
+    assert_eq!(ck.step, 2);
+    assert!(ck.config.get("frames_a").is_none() && ck.config.get("val").is_none(), "{}", ck.config);
+}
+
+/// Divergence is caught in the step where it happens, in the weights, the running statistics
+/// or the optimizer state, not when saving: the run stops with the tensor, the step and the
+/// learning rate to lower, and the last good checkpoint stays as it was.
+#[test]
+fn a_diverging_run_stops_at_once_and_keeps_its_last_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let run = tmp.path().join("run");
+    let opts = [&TINY[..], &["--lr", "1e9", "--steps", "30", "--sample-every", "0"]].concat();
+    let o = train(&a, &b, &run, &[&opts[..], &["--checkpoint-every", "1"]].concat());
+    let msg = text(&o);
+    assert!(!o.status.success() && msg.contains("diverged at step") && msg.contains("tensor `"), "{msg}");
+    assert!(msg.contains("--lr") && !msg.contains("refusing to save"), "{msg}");
+    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
+    assert!(msg.contains(&format!("diverged at step {}", ck.step + 1)), "{msg}");
+    assert!(msg.contains(&format!("step {}", ck.step)) && msg.contains("checkpoint.safetensors"), "{msg}");
+    assert_eq!(loss_rows(&run) as u64, ck.step, "losses.csv ends at the checkpoint");
+    assert_eq!(temp_files(&run), Vec::<String>::new());
+
+    // without checkpoints along the way it stops as soon, and says that nothing was kept
+    let run = tmp.path().join("run0");
+    let o = train(&a, &b, &run, &[&opts[..], &["--checkpoint-every", "0"]].concat());
+    let msg = text(&o);
+    assert!(!o.status.success() && msg.contains("diverged at step"), "{msg}");
+    assert_eq!(loss_rows(&run) as u64, ck.step, "{msg}");
+    assert!(!run.join("checkpoint.safetensors").exists());
+}
+
+/// Two identical runs write the same checkpoint, byte for byte.
+#[test]
+fn identical_runs_write_identical_checkpoints() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = route(tmp.path());
+    let bytes = |name: &str| {
+        let run = tmp.path().join(name);
+        let o = train(&a, &b, &run, &[&TINY[..], &["--steps", "2", "--sample-every", "0"]].concat());
+        assert!(o.status.success(), "{}", text(&o));
+        std::fs::read(run.join("checkpoint.safetensors")).unwrap()
+    };
+    let first = bytes("one");
+    for name in ["two", "three"] {
+        assert!(bytes(name) == first, "run {name} wrote another checkpoint");
+    }
+}

@@ -173,3 +173,167 @@ fn cli_audit_writes_documented_json() {
     assert!(!out.status.success(), "a corrupted expected value must fail the audit");
     assert!(String::from_utf8_lossy(&out.stdout).contains("FAILED"), "the table says what failed");
 }
+
+/// A real case's metadata and tensors (name, shape, values), to modify and write back.
+type Tensors = Vec<(String, Vec<usize>, Vec<f32>)>;
+
+fn read_case(file: &str) -> (std::collections::HashMap<String, String>, Tensors) {
+    let bytes = std::fs::read(golden_dir().join(file)).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut tensors: Tensors = st
+        .tensors()
+        .into_iter()
+        .map(|(name, v)| {
+            let data = v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            (name, v.shape().to_vec(), data)
+        })
+        .collect();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    (header.metadata().clone().unwrap_or_default(), tensors)
+}
+
+fn write_owned(dir: &Path, name: &str, meta: &std::collections::HashMap<String, String>, tensors: &Tensors) -> PathBuf {
+    let meta: Vec<(&str, &str)> = meta.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+    let tensors: Vec<(&str, Vec<usize>, Vec<f32>)> =
+        tensors.iter().map(|(n, s, v)| (n.as_str(), s.clone(), v.clone())).collect();
+    write_case(dir, name, &meta, &tensors)
+}
+
+fn tensor_mut<'a>(tensors: &'a mut Tensors, name: &str) -> &'a mut (String, Vec<usize>, Vec<f32>) {
+    tensors.iter_mut().find(|t| t.0 == name).unwrap()
+}
+
+/// What a row says: its comparison (with the reason it failed) and its error.
+fn message(r: &loopgan::audit::Row) -> String {
+    format!("{} {}", r.cmp.as_ref().map(|c| c.to_string()).unwrap_or_default(), r.error.as_deref().unwrap_or(""))
+}
+
+/// The failed rows of a case file checked on the CPU backend.
+fn failed_rows(path: &Path) -> Vec<loopgan::audit::Row> {
+    check_golden(&golden::load(path).unwrap(), Backend::Cpu).into_iter().filter(|r| !r.pass()).collect()
+}
+
+fn audit_cli(dir: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_loopgan"))
+        .args(["audit", "--backend", "cpu", "--golden-only", "--golden"])
+        .arg(dir)
+        .env_remove("LOOPGAN_SGEMM_ISA")
+        .output()
+        .unwrap()
+}
+
+/// A real case written back unchanged by the helpers above still passes (so the failures
+/// below come from the change alone).
+#[test]
+fn rewritten_golden_case_still_passes() {
+    common::poison_pool();
+    let dir = tempfile::tempdir().unwrap();
+    let (meta, tensors) = read_case("conv_transpose2d_k4s2p1_bias.safetensors");
+    let p = write_owned(dir.path(), "unchanged", &meta, &tensors);
+    let rows = check_golden(&golden::load(&p).unwrap(), Backend::Cpu);
+    assert_eq!(rows.len(), 4);
+    assert_rows(&rows);
+    let out = audit_cli(dir.path());
+    assert!(out.status.success(), "{}", common::text(&out));
+}
+
+/// An infinite expected value made the bound infinite, so any kernel output passed.
+#[test]
+fn infinite_expected_value_fails_naming_the_tensor() {
+    common::poison_pool();
+    let dir = tempfile::tempdir().unwrap();
+    let (meta, mut tensors) = read_case("conv2d_k4s2p1_bias.safetensors");
+    let y = tensor_mut(&mut tensors, "y");
+    y.2.iter_mut().for_each(|v| *v += 1e6);
+    y.2[7] = f32::INFINITY;
+    let p = write_owned(dir.path(), "inf_y", &meta, &tensors);
+    let bad = failed_rows(&p);
+    assert_eq!(bad.len(), 1, "{:?}", bad.iter().map(message).collect::<Vec<_>>());
+    let msg = message(&bad[0]);
+    assert_eq!(bad[0].tensor, "y");
+    assert!(msg.contains("`y`") && msg.contains("[7]") && msg.contains("finite"), "{msg}");
+
+    let out = audit_cli(dir.path());
+    let text = common::text(&out);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(text.contains("FAILED") && text.contains("`y`") && text.contains("finite"), "{text}");
+}
+
+#[test]
+fn nan_expected_value_fails() {
+    common::poison_pool();
+    let dir = tempfile::tempdir().unwrap();
+    for (file, tensor) in [("leaky_relu_slope0p2.safetensors", "grad_x"), ("batch_norm2d_train.safetensors", "y")] {
+        let (meta, mut tensors) = read_case(file);
+        tensor_mut(&mut tensors, tensor).2[3] = f32::NAN;
+        let p = write_owned(dir.path(), "nan", &meta, &tensors);
+        let bad = failed_rows(&p);
+        assert_eq!(bad.len(), 1, "{file}: {:?}", bad.iter().map(message).collect::<Vec<_>>());
+        assert_eq!(bad[0].tensor, tensor);
+        let msg = message(&bad[0]);
+        assert!(msg.contains(&format!("`{tensor}`")) && msg.contains("[3]") && msg.contains("NaN"), "{msg}");
+    }
+}
+
+/// An expected tensor with the right element count but another shape used to pass; one
+/// with another count failed as "max |err| inf" without naming the shapes.
+#[test]
+fn expected_tensor_of_another_shape_fails_naming_both_shapes() {
+    common::poison_pool();
+    let dir = tempfile::tempdir().unwrap();
+    let (meta, tensors) = read_case("conv_transpose2d_k4s2p1_bias.safetensors");
+    let mut flat = tensors.clone();
+    tensor_mut(&mut flat, "grad_x").1 = vec![160];
+    let p = write_owned(dir.path(), "flat_grad_x", &meta, &flat);
+    let bad = failed_rows(&p);
+    assert_eq!(bad.len(), 1, "{:?}", bad.iter().map(message).collect::<Vec<_>>());
+    assert_eq!(bad[0].tensor, "grad_x");
+    let msg = message(&bad[0]);
+    assert!(msg.contains("shape [160] expected, the kernel gives [2, 5, 4, 4]"), "{msg}");
+
+    let mut short = tensors.clone();
+    let gw = tensor_mut(&mut short, "grad_weight");
+    gw.1 = vec![5, 3, 4, 3];
+    gw.2.truncate(180);
+    let p = write_owned(dir.path(), "short_grad_weight", &meta, &short);
+    let bad = failed_rows(&p);
+    assert_eq!(bad.len(), 1);
+    let msg = message(&bad[0]);
+    assert!(msg.contains("[5, 3, 4, 3]") && msg.contains("[5, 3, 4, 4]"), "{msg}");
+
+    let out = audit_cli(dir.path());
+    let text = common::text(&out);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(text.contains("shape [160] expected, the kernel gives [2, 5, 4, 4]"), "{text}");
+}
+
+/// Inputs whose shapes do not fit the op are refused when the file is loaded, naming the tensor.
+#[test]
+fn inputs_that_do_not_fit_the_op_are_load_errors() {
+    common::poison_pool();
+    let dir = tempfile::tempdir().unwrap();
+    let cases: [(&str, &str, Vec<usize>, usize); 5] = [
+        ("conv2d_k4s2p1_bias.safetensors", "weight", vec![5, 3, 16], 240),
+        ("conv2d_k4s2p1_bias.safetensors", "bias", vec![1, 5], 5),
+        ("conv2d_k4s2p1_bias.safetensors", "grad_y", vec![2, 5, 8, 2], 160),
+        ("batch_norm2d_train.safetensors", "running_var", vec![1, 3], 3),
+        ("linear_bias.safetensors", "x", vec![0], 0),
+    ];
+    for (file, tensor, shape, len) in cases {
+        let (meta, mut tensors) = read_case(file);
+        let t = tensor_mut(&mut tensors, tensor);
+        t.1 = shape.clone();
+        t.2.resize(len, 0.5);
+        let p = write_owned(dir.path(), "misfit", &meta, &tensors);
+        let e = file_error(&p);
+        assert!(e.contains(&format!("`{tensor}`")) && e.contains(&format!("{shape:?}")), "{file} {tensor}: {e}");
+    }
+    // batch norm on an x that is not 4-D used to panic in the audit
+    let (meta, mut tensors) = read_case("batch_norm2d_train.safetensors");
+    for name in ["x", "grad_y", "y", "grad_x"] {
+        tensor_mut(&mut tensors, name).1 = vec![360];
+    }
+    let e = file_error(&write_owned(dir.path(), "flat_bn", &meta, &tensors));
+    assert!(e.contains("`x`") && e.contains("[360]"), "{e}");
+}

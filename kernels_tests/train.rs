@@ -199,3 +199,30 @@ fn the_step_is_the_same_bits_on_one_thread_and_on_two() {
     let differ: Vec<_> = one.1.iter().filter(|(k, v)| two.1.get(*k) != Some(v)).map(|(k, _)| k.clone()).collect();
     assert!(differ.is_empty(), "tensors that differ between one thread and two: {differ:?}");
 }
+
+/// A non-finite value in the optimizer state is divergence in the step it appears, though the
+/// losses are finite (Adam's update is 0 where v is inf): the error names the tensor, the step
+/// and the learning rates to lower, with their values.
+#[test]
+fn non_finite_optimizer_state_is_divergence() {
+    let backends = if common::gpu_available() { &[Backend::Cpu, Backend::Gpu][..] } else { &[Backend::Cpu] };
+    for (&backend, net) in backends.iter().flat_map(|b| [(b, 0), (b, 1)]) {
+        let mut t = trainer(backend, 4);
+        t.train_step().unwrap();
+        let p = if net == 0 { t.gan.g_ba.params()[2].clone() } else { t.gan.d_b.params()[1].clone() };
+        let name = p.name();
+        {
+            let mut d = p.borrow_mut();
+            let (k, v) = &mut d.state[1];
+            assert_eq!(*k, "v");
+            let mut vals = v.to_vec().unwrap();
+            vals[0] = f32::INFINITY;
+            *v = loopgan::Tensor::new(v.shape(), vals, backend).unwrap();
+        }
+        let e = t.train_step().unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, loopgan::Error::Diverged { step: 2, .. }), "{backend}: {msg}");
+        assert!(msg.contains(&format!("`adam.{name}.v`")) && msg.contains("is inf"), "{msg}");
+        assert!(msg.contains("--lr (now 2e-3") && msg.contains("--d-lr (now 2e-4"), "{msg}");
+    }
+}

@@ -34,16 +34,44 @@ pub enum Error {
     #[error("{path}: {msg}")]
     File { path: String, msg: String },
 
-    /// Training produced a non-finite loss.
+    /// Training produced a non-finite loss, weight, batch-norm running statistic or optimizer
+    /// state: the run stops at that step without saving it.
+    #[error("training diverged at step {step}: {what} is {value}; {}", diverged_advice(lower, kept.as_deref()))]
+    Diverged {
+        step: u64,
+        /// What held the value: "loss `g_total`", "a value of tensor `adam.d_a.fc1.weight.v`".
+        what: String,
+        value: f32,
+        /// The learning rates to lower, with their values.
+        lower: String,
+        /// The last good checkpoint, as "PATH (step N)", when the run saved one.
+        kept: Option<String>,
+    },
+
+    /// Another run (this process's or another's) holds the run folder.
     #[error(
-        "training diverged at step {step}: loss `{term}` is {value}; the last checkpoint was kept \
-         (try a lower --lr, or resume from the checkpoint)"
+        "{dir} is in use by another run ({}); wait for it to finish, or choose another --out",
+        holder(*pid)
     )]
-    Diverged { step: u64, term: &'static str, value: f32 },
+    FolderInUse { dir: String, pid: Option<u32> },
 
     /// Bad user input that is not about shapes (CLI values, configs).
     #[error("{0}")]
     Invalid(String),
+}
+
+fn diverged_advice(lower: &str, kept: Option<&str>) -> String {
+    match kept {
+        Some(ck) => format!("{ck} was kept; resume from it with lower {lower}, or start again"),
+        None => format!(
+            "nothing of the diverged state was saved; start again with lower {lower} \
+             (or resume from an earlier checkpoint with them)"
+        ),
+    }
+}
+
+fn holder(pid: Option<u32>) -> String {
+    pid.map_or("PID unknown".into(), |p| format!("PID {p}"))
 }
 
 /// Shorthand for the library's results.

@@ -4,11 +4,16 @@
 //! Metadata `op` (conv2d, conv_transpose2d, batch_norm2d, leaky_relu, linear) and the op's parameters as decimal strings; input tensors `x`,
 //! `weight`, `bias`, `running_mean`, `running_var`, `grad_y`; expected tensors
 //! `y`, `grad_x`, `grad_weight`, `grad_bias`, `new_running_mean`, `new_running_var`.
+//!
+//! Loading checks that the inputs fit the op (ranks, channels, the bias's and batch
+//! norm's per-channel shapes, `grad_y` of the output's shape) and that every expected
+//! tensor is one the op gives; the audit then compares each expected tensor's shape and
+//! values with what the kernel gives ([`super::compare::compare_tensors`]).
 
 use super::cases::{Inputs, OpCase};
 use super::compare::Tol;
 use crate::error::{Error, Result};
-use crate::shape::{Conv2d, ConvTranspose2d, Mode};
+use crate::shape::{BnGeom, Conv2d, ConvGeom, ConvTranspose2d, Mode};
 use safetensors::{Dtype, SafeTensors};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -23,6 +28,59 @@ pub struct GoldenCase {
     pub inputs: Inputs,
     /// Expected tensors by name, in file order of [`EXPECTED`].
     pub expected: Vec<(&'static str, Vec<f32>)>,
+    /// The stored shape of each expected tensor (compared with the shape the kernel gives).
+    pub expected_shapes: HashMap<&'static str, Vec<usize>>,
+}
+
+/// The largest integer parameter (stride, padding, …) a golden case may give.
+pub const MAX_PARAM: usize = 1 << 16;
+
+/// The most values an op's output may hold in a golden case (2^24, 64 MiB of f32).
+pub const MAX_OUTPUT: usize = 1 << 24;
+
+/// The shape `op` gives for output `tensor` (`y`, `grad_x`, …), or `None` when it gives no
+/// such tensor (or its shapes do not fit).
+pub fn output_shape(op: &OpCase, tensor: &str) -> Option<Vec<usize>> {
+    match op {
+        OpCase::Conv2d { x, weight, bias, p } => {
+            let g = ConvGeom::conv2d(x, weight, None, p).ok()?;
+            match tensor {
+                "y" => Some(g.out_shape()),
+                "grad_x" => Some(x.clone()),
+                "grad_weight" => Some(weight.clone()),
+                "grad_bias" if *bias => Some(vec![g.c_out]),
+                _ => None,
+            }
+        }
+        OpCase::ConvTranspose2d { x, weight, bias, p } => {
+            let g = ConvGeom::conv_transpose2d(x, weight, None, p).ok()?;
+            match tensor {
+                "y" => Some(g.image_shape()),
+                "grad_x" => Some(x.clone()),
+                "grad_weight" => Some(weight.clone()),
+                "grad_bias" if *bias => Some(vec![g.c_in]),
+                _ => None,
+            }
+        }
+        OpCase::BatchNorm2d { x, .. } => match tensor {
+            "y" | "grad_x" => Some(x.clone()),
+            "grad_weight" | "grad_bias" | "new_running_mean" | "new_running_var" => Some(vec![*x.get(1)?]),
+            _ => None,
+        },
+        OpCase::LeakyRelu { x, .. } => matches!(tensor, "y" | "grad_x").then(|| x.clone()),
+        OpCase::Linear { x, weight, bias } => match tensor {
+            "y" => Some(vec![*x.first()?, *weight.first()?]),
+            "grad_x" => Some(x.clone()),
+            "grad_weight" => Some(weight.clone()),
+            "grad_bias" if *bias => Some(vec![*weight.first()?]),
+            _ => None,
+        },
+        _ => None,
+    }
+}
+
+fn numel(shape: &[usize]) -> usize {
+    shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).unwrap_or(usize::MAX)
 }
 
 /// Names of expected tensors, in report order.
@@ -80,8 +138,15 @@ pub fn load(path: &Path) -> Result<GoldenCase> {
     let int = |key: &str, default: usize| -> Result<usize> {
         match num(key)? {
             None => Ok(default),
-            Some(v) if v >= 0.0 && v.fract() == 0.0 => Ok(v as usize),
-            Some(v) => ferr(path, format!("metadata `{key}` = {v} must be a non-negative integer")),
+            Some(v) if v >= 0.0 && v.fract() == 0.0 && v <= MAX_PARAM as f64 => Ok(v as usize),
+            Some(v) => ferr(path, format!("metadata `{key}` = {v} must be a whole number from 0 to {MAX_PARAM}")),
+        }
+    };
+    let float = |key: &str, default: f32| -> Result<f32> {
+        match num(key)? {
+            None => Ok(default),
+            Some(v) if (v as f32).is_finite() => Ok(v as f32),
+            Some(v) => ferr(path, format!("metadata `{key}` = {v} must be a finite number")),
         }
     };
     let shape = |t: &str| -> Result<Vec<usize>> {
@@ -122,20 +187,14 @@ pub fn load(path: &Path) -> Result<GoldenCase> {
             };
             OpCase::BatchNorm2d {
                 x: shape("x")?,
-                eps: num("eps")?.unwrap_or(1e-5) as f32,
-                momentum: num("momentum")?.unwrap_or(0.1) as f32,
+                eps: float("eps", 1e-5)?,
+                momentum: float("momentum", 0.1)?,
                 mode,
                 offset: 0.0,
             }
         }
-        "leaky_relu" => OpCase::LeakyRelu { x: shape("x")?, slope: num("negative_slope")?.unwrap_or(0.01) as f32 },
-        "linear" => {
-            let (x, weight) = (shape("x")?, shape("weight")?);
-            if x.len() != 2 || weight.len() != 2 {
-                return ferr(path, format!("linear needs x [N, in] and weight [out, in], got {x:?} and {weight:?}"));
-            }
-            OpCase::Linear { x, weight, bias: tensors.contains_key("bias") }
-        }
+        "leaky_relu" => OpCase::LeakyRelu { x: shape("x")?, slope: float("negative_slope", 0.01)? },
+        "linear" => OpCase::Linear { x: shape("x")?, weight: shape("weight")?, bias: tensors.contains_key("bias") },
         other => {
             return ferr(
                 path,
@@ -143,21 +202,17 @@ pub fn load(path: &Path) -> Result<GoldenCase> {
             )
         }
     };
-    let x = data("x").unwrap_or_default();
+    let shapes: HashMap<&str, &[usize]> = tensors.iter().map(|(k, v)| (k.as_str(), v.0.as_slice())).collect();
+    let y_shape = check_fit(path, &op, &shapes)?;
     let inputs = Inputs {
-        grad_y: data("grad_y").unwrap_or_else(|| vec![0.0; tensors.get("y").map_or(x.len(), |t| t.1.len())]),
-        x,
+        grad_y: data("grad_y").unwrap_or_else(|| vec![0.0; y_shape.as_deref().map_or(0, numel)]),
+        x: data("x").unwrap_or_default(),
         weight: data("weight").unwrap_or_default(),
         bias: data("bias"),
         running_mean: data("running_mean").unwrap_or_default(),
         running_var: data("running_var").unwrap_or_default(),
         target: Vec::new(),
     };
-    if matches!(op, OpCase::BatchNorm2d { .. }) {
-        for t in ["weight", "bias", "running_mean", "running_var"] {
-            shape(t)?;
-        }
-    }
     let expected: Vec<(&'static str, Vec<f32>)> = EXPECTED.iter().filter_map(|&t| data(t).map(|v| (t, v))).collect();
     if expected.is_empty() {
         return ferr(path, format!("no expected tensors (any of {EXPECTED:?})"));
@@ -165,5 +220,93 @@ pub fn load(path: &Path) -> Result<GoldenCase> {
     if !tensors.contains_key("grad_y") && expected.iter().any(|(t, _)| t.starts_with("grad_")) {
         return ferr(path, "expected gradients need the upstream gradient tensor `grad_y`");
     }
-    Ok(GoldenCase { name, path: path.to_path_buf(), op, inputs, expected })
+    for (t, _) in &expected {
+        if output_shape(&op, t).is_none() && y_shape.is_some() {
+            let why = if t.ends_with("bias") { " (the case has no `bias`)" } else { "" };
+            return ferr(path, format!("expected tensor `{t}` is not an output of {}{why}", op.op_name()));
+        }
+    }
+    let expected_shapes = expected.iter().map(|(t, _)| (*t, tensors[*t].0.clone())).collect();
+    Ok(GoldenCase { name, path: path.to_path_buf(), op, inputs, expected, expected_shapes })
+}
+
+/// Checks that the input tensors' shapes fit `op` (ranks, channels, the bias's and the
+/// per-channel tensors' shapes, `grad_y` of the output's shape) and returns the output
+/// `y`'s shape, or `None` when the op's parameters are unsupported (the audit then
+/// reports the op's own error). `shapes`: every tensor of the file.
+fn check_fit(path: &Path, op: &OpCase, shapes: &HashMap<&str, &[usize]>) -> Result<Option<Vec<usize>>> {
+    let misfit = |t: &str, s: &[usize], want: String| -> Result<()> {
+        ferr(path, format!("input `{t}` has shape {s:?}, but {} needs {want}", op.op_name()))
+    };
+    let rank = |t: &str, r: usize, want: &str| -> Result<()> {
+        match shapes.get(t) {
+            Some(s) if s.len() != r => misfit(t, s, want.into()),
+            _ => Ok(()),
+        }
+    };
+    let exact = |t: &str, want: &[usize]| -> Result<()> {
+        match shapes.get(t) {
+            Some(s) if *s != want => misfit(t, s, format!("{want:?}")),
+            _ => Ok(()),
+        }
+    };
+    let geom = |r: Result<ConvGeom>| -> Result<Option<ConvGeom>> {
+        match r {
+            Ok(g) => Ok(Some(g)),
+            Err(Error::Unsupported { .. }) => Ok(None),
+            Err(e) => ferr(path, format!("the inputs do not fit the op: {e}")),
+        }
+    };
+    let y = match op {
+        OpCase::Conv2d { x, weight, p, .. } => {
+            rank("x", 4, "a 4-D [N, C_in, H, W]")?;
+            rank("weight", 4, "a 4-D [C_out, C_in, kh, kw]")?;
+            if weight[1] != x[1] {
+                misfit("weight", weight, format!("[C_out, {}, kh, kw] for input `x` {x:?}", x[1]))?;
+            }
+            exact("bias", &[weight[0]])?;
+            geom(ConvGeom::conv2d(x, weight, None, p))?.map(|g| g.out_shape())
+        }
+        OpCase::ConvTranspose2d { x, weight, p, .. } => {
+            rank("x", 4, "a 4-D [N, C_in, H, W]")?;
+            rank("weight", 4, "a 4-D [C_in, C_out, kh, kw]")?;
+            if weight[0] != x[1] {
+                misfit("weight", weight, format!("[{}, C_out, kh, kw] for input `x` {x:?}", x[1]))?;
+            }
+            exact("bias", &[weight[1]])?;
+            geom(ConvGeom::conv_transpose2d(x, weight, None, p))?.map(|g| g.image_shape())
+        }
+        OpCase::BatchNorm2d { x, mode, .. } => {
+            rank("x", 4, "a 4-D [N, C, H, W]")?;
+            for t in ["weight", "bias", "running_mean", "running_var"] {
+                match shapes.get(t) {
+                    None => return ferr(path, format!("missing input tensor `{t}`")),
+                    Some(_) => exact(t, &[x[1]])?,
+                }
+            }
+            BnGeom::new(x, &[], *mode).or_else(|e| ferr(path, format!("input `x` does not fit the op: {e}")))?;
+            Some(x.clone())
+        }
+        OpCase::LeakyRelu { x, .. } => Some(x.clone()),
+        OpCase::Linear { x, weight, .. } => {
+            rank("x", 2, "a 2-D [N, in]")?;
+            rank("weight", 2, "a 2-D [out, in]")?;
+            if weight[1] != x[1] {
+                misfit("weight", weight, format!("[out, {}] for input `x` {x:?}", x[1]))?;
+            }
+            if x.contains(&0) || weight.contains(&0) {
+                return ferr(path, format!("inputs `x` {x:?} and `weight` {weight:?} must not be empty"));
+            }
+            exact("bias", &[weight[0]])?;
+            Some(vec![x[0], weight[0]])
+        }
+        _ => None,
+    };
+    if let Some(y) = &y {
+        if numel(y) > MAX_OUTPUT {
+            return ferr(path, format!("the op's output {y:?} would hold more than {MAX_OUTPUT} values"));
+        }
+        exact("grad_y", y)?;
+    }
+    Ok(y)
 }

@@ -95,7 +95,9 @@ pub fn check_case(name: &str, case: &cases::OpCase, seed: u64, backend: Backend)
                     backend,
                     reference,
                     tol,
-                    cmp: Some(compare(&compare::widen(g), w, tol)),
+                    // the same rule as for golden cases; both sides come from one case, so
+                    // their shapes agree when their lengths do
+                    cmp: Some(compare::compare_tensors(tensor, &[g.len()], &compare::widen(g), &[w.len()], w, tol)),
                     error: None,
                 }
             })
@@ -122,9 +124,23 @@ pub fn check_golden(case: &golden::GoldenCase, backend: Backend) -> Vec<Row> {
             .iter()
             .map(|(tensor, want)| {
                 let tol = golden::tolerance(&case.op, tensor);
-                let cmp = match got.iter().find(|(n, _)| n == tensor) {
-                    Some((_, g)) => compare(&compare::widen(g), &compare::widen(want), tol),
-                    None => compare(&[], &compare::widen(want), tol),
+                let want_shape = case.expected_shapes.get(tensor).cloned().unwrap_or_else(|| vec![want.len()]);
+                let cmp = match (got.iter().find(|(n, _)| n == tensor), golden::output_shape(&case.op, tensor)) {
+                    (Some((_, g)), Some(got_shape)) => compare::compare_tensors(
+                        tensor,
+                        &got_shape,
+                        &compare::widen(g),
+                        &want_shape,
+                        &compare::widen(want),
+                        tol,
+                    ),
+                    _ => {
+                        let mut c = compare(&[], &[], tol);
+                        c.pass = false;
+                        c.max_abs_err = f64::INFINITY;
+                        c.reason = Some(format!("`{tensor}` expected, but {} gives no such tensor", case.op.op_name()));
+                        c
+                    }
                 };
                 Row {
                     case: case.name.clone(),
@@ -253,6 +269,9 @@ impl Report {
             }
             if let Some(e) = &r.error {
                 v["error"] = json!(e);
+            }
+            if let Some(why) = c.and_then(|c| c.reason.as_ref()) {
+                v["reason"] = json!(why);
             }
             v
         };

@@ -20,6 +20,8 @@ pub struct Args {
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
         let (mut gan, d, names, skipped) = self.io.load()?;
+        // refused before any work: two inputs that would write one file
+        image_io::png_paths(&self.out, &names)?;
         let y = infer::translate_all(&mut gan, self.direction, &d)?;
         std::fs::create_dir_all(&self.out).with_context(|| format!("creating {}", self.out.display()))?;
         image_io::save_frames(&self.out, &names, &y, gan.config.image_shape())?;

@@ -44,7 +44,7 @@ impl std::str::FromStr for FrameRange {
 
     /// Parses `FIRST:LAST` (both ≥ 1, FIRST ≤ LAST).
     fn from_str(s: &str) -> Result<Self> {
-        let bad = |why: &str| Error::Invalid(format!("--frames {s:?}: {why} (expected FIRST:LAST, e.g. 1:600)"));
+        let bad = |why: &str| Error::Invalid(format!("frame range {s:?}: {why} (expected FIRST:LAST, e.g. 1:600)"));
         let (a, b) = s.split_once(':').ok_or_else(|| bad("no ':'"))?;
         let first: usize = a.trim().parse().map_err(|_| bad("FIRST is not a whole number"))?;
         let last: usize = b.trim().parse().map_err(|_| bad("LAST is not a whole number"))?;
@@ -245,17 +245,40 @@ pub fn common_positions(a: &[usize], b: &[usize]) -> (Vec<usize>, Vec<usize>) {
 
 /// What the first frame of a folder (or of `frames` in it) looks like: its native
 /// (width, height) and whether it is grey (a one-channel format, or colour channels that
-/// are equal everywhere, as in Nordland's trimmed PNGs).
-pub fn probe(dir: &Path, frames: Option<FrameRange>) -> Result<(usize, usize, bool)> {
+/// are equal everywhere, as in Nordland's trimmed PNGs). With `skip_bad`, unreadable files
+/// are passed over as the loader passes over them, and the first readable one is probed.
+pub fn probe(dir: &Path, frames: Option<FrameRange>, skip_bad: bool) -> Result<(usize, usize, bool)> {
     let files = list_images(dir)?;
-    let path = &files[frames.map_or(0, |r| r.first - 1).min(files.len() - 1)];
-    let img = image::ImageReader::open(path)
-        .and_then(|r| r.with_guessed_format())
-        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?
-        .decode()
-        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("not a readable image ({e})") })?;
-    let grey = img.color().channel_count() <= 2 || img.to_rgb8().pixels().all(|p| p[0] == p[1] && p[1] == p[2]);
-    Ok((img.width() as usize, img.height() as usize, grey))
+    let (first, last) = frames.map_or((0, files.len()), |r| (r.first - 1, r.last.min(files.len())));
+    let open = |path: &Path| {
+        image::ImageReader::open(path)
+            .and_then(|r| r.with_guessed_format())
+            .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?
+            .decode()
+            .map_err(|e| Error::File {
+                path: path.display().to_string(),
+                msg: format!("not a readable image ({e}); fix or remove it, or pass --skip-bad to skip such files"),
+            })
+    };
+    let mut last_err = None;
+    for path in files.get(first.min(files.len() - 1)..last.max(first + 1).min(files.len())).unwrap_or_default() {
+        match open(path) {
+            Ok(img) => {
+                let grey =
+                    img.color().channel_count() <= 2 || img.to_rgb8().pixels().all(|p| p[0] == p[1] && p[1] == p[2]);
+                return Ok((img.width() as usize, img.height() as usize, grey));
+            }
+            Err(e) if skip_bad => last_err = Some(e),
+            Err(e) => return Err(e),
+        }
+    }
+    Err(match last_err {
+        Some(e) => Error::File {
+            path: dir.display().to_string(),
+            msg: format!("no readable image among the frames asked for (the last: {e})"),
+        },
+        None => Error::File { path: dir.display().to_string(), msg: "no images among the frames asked for".into() },
+    })
 }
 
 fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
@@ -309,10 +332,11 @@ pub fn load_folder(dir: &Path, opts: &LoadOptions) -> Result<ImageSet> {
     if let Some(r) = opts.frames {
         if r.last > files.len() {
             return Err(Error::Invalid(format!(
-                "--frames {}:{}: {} holds only {} images",
+                "frames {}:{} asked for, but {} holds only {} images; give a range within 1:{}",
                 r.first,
                 r.last,
                 dir.display(),
+                files.len(),
                 files.len()
             )));
         }
@@ -346,7 +370,8 @@ pub fn load_folder(dir: &Path, opts: &LoadOptions) -> Result<ImageSet> {
             return Err(Error::File {
                 path: path.display().to_string(),
                 msg: format!(
-                    "is {w}×{h} but earlier frames are {}×{}; give a size to resize every frame",
+                    "is {w}×{h} but earlier frames are {}×{}; frames compared at their own size (seqslam, \
+                     eval, the references) must all have one size: resize the folder's frames to one size",
                     set.width, set.height
                 ),
             });

@@ -55,14 +55,9 @@ pub fn grid(columns: &[&[f32]], rows: usize, c: usize, h: usize, w: usize) -> Ve
     out
 }
 
-/// Writes frames `values: [N, C, H, W]` in [−1, 1] as one PNG each into `dir`, named after
-/// `names` (their folders kept, the extension made `.png`). Names that would write one file
-/// twice (`a.jpg` and `a.png`) are refused before anything is written. Returns the paths.
-pub fn save_frames(dir: &Path, names: &[String], values: &[f32], [c, h, w]: [usize; 3]) -> Result<Vec<PathBuf>> {
-    let len = c * h * w;
-    if values.len() != names.len() * len {
-        return Err(Error::Invalid(format!("{} values for {} frames of {c}×{h}×{w}", values.len(), names.len())));
-    }
+/// The PNG each of `names` is written to in `dir` (its folders kept, the extension made
+/// `.png`); names that would write one file twice (`a.jpg` and `a.png`) are an error naming both.
+pub fn png_paths(dir: &Path, names: &[String]) -> Result<Vec<PathBuf>> {
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(Path::new(n).with_extension("png"))).collect();
     let mut seen = std::collections::HashMap::new();
     for (p, n) in paths.iter().zip(names) {
@@ -73,6 +68,18 @@ pub fn save_frames(dir: &Path, names: &[String], values: &[f32], [c, h, w]: [usi
             )));
         }
     }
+    Ok(paths)
+}
+
+/// Writes frames `values: [N, C, H, W]` in [−1, 1] as one PNG each into `dir`, named after
+/// `names` ([`png_paths`]: names that would write one file twice are refused before anything
+/// is written). Returns the paths.
+pub fn save_frames(dir: &Path, names: &[String], values: &[f32], [c, h, w]: [usize; 3]) -> Result<Vec<PathBuf>> {
+    let len = c * h * w;
+    if values.len() != names.len() * len {
+        return Err(Error::Invalid(format!("{} values for {} frames of {c}×{h}×{w}", values.len(), names.len())));
+    }
+    let paths = png_paths(dir, names)?;
     for (i, png) in paths.iter().enumerate() {
         if let Some(parent) = png.parent() {
             std::fs::create_dir_all(parent)

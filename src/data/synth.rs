@@ -510,6 +510,13 @@ fn check(cfg: &SynthConfig) -> Result<()> {
     if ![1, 3].contains(&cfg.channels) {
         return Err(Error::Invalid(format!("synth channels must be 1 or 3, got {}", cfg.channels)));
     }
+    if cfg.width > 4096 || cfg.height > 4096 || cfg.frames > 1_000_000 {
+        return Err(Error::Invalid(format!(
+            "synth renders at most 1 000 000 frames of at most 4096×4096 pixels, got {} frames of {}×{}; \
+             give a smaller --frames or --size",
+            cfg.frames, cfg.width, cfg.height
+        )));
+    }
     Ok(())
 }
 

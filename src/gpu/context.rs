@@ -117,6 +117,32 @@ fn enumerate() -> Vec<wgpu::Adapter> {
     all
 }
 
+/// Gives the process a private `XDG_RUNTIME_DIR` (`$TMPDIR/loopgan-runtime-UID`, mode 0700)
+/// when it has none or a missing one: Mesa's drivers print "error: XDG_RUNTIME_DIR is invalid
+/// or not set in the environment." while probing window systems, which loopgan never draws
+/// on, and a successful run should print no error line. A valid folder is left as it is.
+///
+/// The binary calls it first thing, before any thread starts: changing the environment while
+/// other threads may read it is a data race.
+pub fn quiet_window_system_probe() {
+    let valid = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if valid {
+        return;
+    }
+    // SAFETY: getuid has no preconditions and cannot fail
+    let uid = unsafe { libc::getuid() };
+    let dir = std::env::temp_dir().join(format!("loopgan-runtime-{uid}"));
+    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+    let made = std::fs::DirBuilder::new().recursive(true).mode(0o700).create(&dir).is_ok();
+    let ours = std::fs::metadata(&dir).is_ok_and(|m| {
+        use std::os::unix::fs::MetadataExt;
+        m.is_dir() && m.uid() == uid && m.permissions().mode() & 0o077 == 0
+    });
+    if made && ours {
+        std::env::set_var("XDG_RUNTIME_DIR", &dir);
+    }
+}
+
 /// The adapters loopgan can use, in the order it prefers them.
 pub fn adapters() -> Vec<wgpu::AdapterInfo> {
     enumerate().iter().map(|a| a.get_info()).collect()

@@ -17,4 +17,4 @@ pub mod patch_norm;
 pub mod reduce;
 pub mod upsample;
 
-pub use context::{adapters, context, GpuBuffer, GpuContext, Kernel};
+pub use context::{adapters, context, quiet_window_system_probe, GpuBuffer, GpuContext, Kernel};

@@ -1,15 +1,17 @@
 //! Checkpoints: one safetensors file of named f32 tensors with metadata `config`
-//! (JSON), `step` and a CRC-32 of the tensor data, written atomically (a temp file
-//! in the same folder, synced, then renamed over the old one), so a crash never
-//! leaves a broken checkpoint. Loading checks names, shapes, the checksum and
+//! (JSON), `step` and a CRC-32 of the tensor data, the same bytes for the same model,
+//! written atomically (a temp file in the same folder, synced, then renamed over the old
+//! one), so a crash never leaves a broken checkpoint. Loading checks names, shapes, the checksum and
 //! finiteness, and every error names the file and the tensor.
 
 use crate::error::{Error, Result};
-use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+
+/// What [`write_atomic`]'s temp files are named: `.NAME.tmp-PID`, PID the writer's.
+const TEMP_MARK: &str = ".tmp-";
 
 /// A loaded checkpoint.
 #[derive(Clone, Debug)]
@@ -58,38 +60,88 @@ pub fn save(
             return Err(ferr(path, format!("refusing to save: tensor `{name}` holds {} at index {i}", v[i])));
         }
     }
-    let bytes: Vec<Vec<u8>> = sorted.iter().map(|t| bytemuck::cast_slice::<f32, u8>(&t.2).to_vec()).collect();
-    let crc = crc_of(sorted.iter().zip(&bytes).map(|(t, b)| (t.0.as_str(), b.as_slice())));
-    let mut meta: HashMap<String, String> = extra.iter().cloned().collect();
+    let bytes: Vec<&[u8]> = sorted.iter().map(|t| bytemuck::cast_slice::<f32, u8>(&t.2)).collect();
+    let crc = crc_of(sorted.iter().zip(&bytes).map(|(t, b)| (t.0.as_str(), *b)));
+    let mut meta: BTreeMap<String, String> = extra.iter().cloned().collect();
     meta.insert("config".into(), config.to_string());
     meta.insert("step".into(), step.to_string());
     meta.insert("crc32".into(), format!("{crc:08x}"));
-    let views: Vec<(String, TensorView)> = sorted
-        .iter()
-        .zip(&bytes)
-        .map(|(t, b)| {
-            TensorView::new(Dtype::F32, t.1.clone(), b).map(|v| (t.0.clone(), v)).map_err(|e| ferr(path, e.to_string()))
-        })
-        .collect::<Result<_>>()?;
-    let data = safetensors::serialize(views, &Some(meta)).map_err(|e| ferr(path, format!("serialising: {e}")))?;
+    let tensors: Vec<(&str, &[usize], &[u8])> =
+        sorted.iter().zip(&bytes).map(|(t, b)| (t.0.as_str(), t.1.as_slice(), *b)).collect();
+    let data = serialize(path, &tensors, &meta)?;
     write_atomic(path, &data)
 }
 
-/// Writes `data` to a temp file beside `path`, syncs it, and renames it over `path`.
+/// The safetensors file of F32 `tensors` (sorted by name) with metadata `meta`, in the layout
+/// `safetensors::serialize` writes (the header's length as 8 little-endian bytes, the JSON
+/// header padded with spaces to a multiple of 8, the data in tensor order) but the same bytes
+/// every time: safetensors takes the metadata as a HashMap, whose key order changes from map
+/// to map, so two saves of one model would differ. Here the header's keys come in a fixed
+/// order. The result is parsed back before it is returned.
+fn serialize(path: &Path, tensors: &[(&str, &[usize], &[u8])], meta: &BTreeMap<String, String>) -> Result<Vec<u8>> {
+    const METADATA: &str = "__metadata__";
+    let mut header = serde_json::Map::new();
+    header.insert(METADATA.into(), serde_json::json!(meta));
+    let mut offset = 0;
+    for &(name, shape, data) in tensors {
+        if name == METADATA {
+            return Err(ferr(path, format!("a tensor may not be named `{METADATA}`")));
+        }
+        let info = serde_json::json!({"dtype": "F32", "shape": shape, "data_offsets": [offset, offset + data.len()]});
+        header.insert(name.to_string(), info);
+        offset += data.len();
+    }
+    let mut header = serde_json::Value::Object(header).to_string().into_bytes();
+    header.resize(header.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + header.len() + offset);
+    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    out.extend_from_slice(&header);
+    for &(_, _, data) in tensors {
+        out.extend_from_slice(data);
+    }
+    SafeTensors::deserialize(&out).map_err(|e| ferr(path, format!("serialising: {e}")))?;
+    Ok(out)
+}
+
+/// The PID in the name of a temp file of [`write_atomic`] (`.NAME.tmp-PID`), if `file_name` is one.
+pub fn temp_file_pid(file_name: &str) -> Option<u32> {
+    let (stem, pid) = file_name.strip_prefix('.')?.rsplit_once(TEMP_MARK)?;
+    if stem.is_empty() || pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    pid.parse().ok()
+}
+
+/// Removes the temp file when dropped, unless it was renamed into place.
+struct TempFile<'a> {
+    path: &'a Path,
+    placed: bool,
+}
+
+impl Drop for TempFile<'_> {
+    fn drop(&mut self) {
+        if !self.placed {
+            let _ = std::fs::remove_file(self.path);
+        }
+    }
+}
+
+/// Writes `data` to a temp file beside `path` (`.NAME.tmp-PID`), syncs it, and renames it over
+/// `path`. A write that fails (a full disk) removes its temp file; one cut short by the process
+/// dying leaves it for [`temp_file_pid`]'s callers to sweep (the run folder, when next opened).
 pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().ok_or_else(|| ferr(path, "not a file path"))?.to_string_lossy();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let tmp = dir.join(format!(".{name}{TEMP_MARK}{}", std::process::id()));
     let io = |what: &str, e: std::io::Error| ferr(path, format!("{what}: {e}"));
+    let mut temp = TempFile { path: &tmp, placed: false };
     {
         let mut f = std::fs::File::create(&tmp).map_err(|e| io("creating a temp file beside it", e))?;
         f.write_all(data).map_err(|e| io("writing", e))?;
         f.sync_all().map_err(|e| io("syncing", e))?;
     }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io("renaming the temp file into place", e)
-    })?;
+    std::fs::rename(&tmp, path).map_err(|e| io("renaming the temp file into place", e))?;
+    temp.placed = true;
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();
     }

@@ -27,6 +27,14 @@ pub struct ModelConfig {
     pub feature_dim: usize,
 }
 
+/// The largest image side a model is built for: its activations at batch 64 stay within a
+/// few GiB, and a larger request is a typo more often than a wish.
+pub const MAX_SIDE: usize = 1024;
+/// The largest base channel count w (the widest layer has 8w channels).
+pub const MAX_BASE_CHANNELS: usize = 512;
+/// The largest descriptor length F.
+pub const MAX_FEATURE_DIM: usize = 65_536;
+
 impl ModelConfig {
     /// Checks C ∈ {1, 3}, H and W positive multiples of 16, w ≥ 1, F ≥ 1.
     pub fn validate(&self) -> Result<()> {
@@ -39,8 +47,21 @@ impl ModelConfig {
                 return bad(format!("image {what} must be a positive multiple of 16 (four stride-2 layers), got {v}"));
             }
         }
+        if self.image_height > MAX_SIDE || self.image_width > MAX_SIDE {
+            return bad(format!(
+                "image size {}x{} is above the largest loopgan trains ({MAX_SIDE}x{MAX_SIDE}); give a smaller --size \
+                 (frames are resized to it)",
+                self.image_width, self.image_height
+            ));
+        }
         if self.base_channels == 0 || self.feature_dim == 0 {
             return bad("base channels and feature dim must be at least 1".into());
+        }
+        if self.base_channels > MAX_BASE_CHANNELS || self.feature_dim > MAX_FEATURE_DIM {
+            return bad(format!(
+                "base channels {} and feature dim {} must be at most {MAX_BASE_CHANNELS} and {MAX_FEATURE_DIM}",
+                self.base_channels, self.feature_dim
+            ));
         }
         Ok(())
     }
@@ -160,6 +181,10 @@ impl Generator {
     fn bns_mut(&mut self) -> Vec<&mut BatchNorm> {
         self.enc.bns.iter_mut().chain(self.dec_bns.iter_mut()).collect()
     }
+
+    fn bns(&self) -> Vec<&BatchNorm> {
+        self.enc.bns.iter().chain(self.dec_bns.iter()).collect()
+    }
 }
 
 #[cfg(test)]
@@ -228,6 +253,26 @@ impl Discriminator {
     fn bns_mut(&mut self) -> Vec<&mut BatchNorm> {
         self.enc.bns.iter_mut().collect()
     }
+
+    fn bns(&self) -> Vec<&BatchNorm> {
+        self.enc.bns.iter().collect()
+    }
+}
+
+/// A divergence check of a model's state in flight ([`Gan::state_check`]).
+pub struct StateCheck {
+    /// A non-finite CPU tensor already found: (name, value).
+    found: Option<(String, f32)>,
+    /// The GPU tensors' names and their flags, in order.
+    names: Vec<String>,
+    flags: Vec<Tensor>,
+}
+
+impl StateCheck {
+    /// The one-value flags to read back (0 when the tensor is finite, NaN otherwise).
+    pub fn flags(&self) -> Vec<&Tensor> {
+        self.flags.iter().collect()
+    }
 }
 
 /// The four networks.
@@ -271,6 +316,82 @@ impl Gan {
         v.extend(self.d_a.bns_mut());
         v.extend(self.d_b.bns_mut());
         v
+    }
+
+    fn bns(&self) -> Vec<&BatchNorm> {
+        let mut v = self.g_ab.bns();
+        v.extend(self.g_ba.bns());
+        v.extend(self.d_a.bns());
+        v.extend(self.d_b.bns());
+        v
+    }
+
+    /// Calls `f` with every tensor of the model's state under its checkpoint name: the
+    /// parameters, their optimizer state (`adam.<name>.m` / `.v`, once a step has made it)
+    /// and the batch-norm running statistics.
+    pub fn for_each_state(&self, mut f: impl FnMut(&str, &Tensor) -> Result<()>) -> Result<()> {
+        for p in self.generator_params().iter().chain(&self.discriminator_params()) {
+            let d = p.borrow();
+            f(&d.name, &d.value)?;
+            for (k, t) in &d.state {
+                f(&format!("{}{}.{k}", store::OPTIMIZER_PREFIX, d.name), t)?;
+            }
+        }
+        for bn in self.bns() {
+            for (name, t) in bn.buffers() {
+                f(&name, t)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Starts the divergence check of the model's state ([`Gan::for_each_state`]): CPU tensors
+    /// are scanned now; each GPU tensor is reduced on the device to one flag
+    /// ([`store::finite_flag`]), to be read back with whatever else the caller reads
+    /// ([`StateCheck::flags`]) and handed to [`Gan::non_finite_state`].
+    pub fn state_check(&self) -> Result<StateCheck> {
+        let mut check = StateCheck { found: None, names: Vec::new(), flags: Vec::new() };
+        self.for_each_state(|name, t| {
+            if let Some(v) = t.cpu_data() {
+                if check.found.is_none() {
+                    check.found = store::first_non_finite(v).map(|(_, x)| (name.to_string(), x));
+                }
+            } else if t.numel() > 0 {
+                check.names.push(name.to_string());
+                check.flags.push(store::finite_flag(t)?);
+            }
+            Ok(())
+        })?;
+        Ok(check)
+    }
+
+    /// The first tensor of the state that holds a non-finite value, with that value, given the
+    /// values of `check`'s flags as read back (in [`StateCheck::flags`] order). A flagged GPU
+    /// tensor is downloaded to find its value (the rare path).
+    pub fn non_finite_state(&self, check: StateCheck, flags: &[f32]) -> Result<Option<(String, f32)>> {
+        if check.found.is_some() {
+            return Ok(check.found);
+        }
+        let Some(i) = flags.iter().position(|f| !f.is_finite()) else { return Ok(None) };
+        let name = &check.names[i];
+        let mut value = flags[i];
+        self.for_each_state(|n, t| {
+            if n == name {
+                if let Some((_, x)) = store::first_non_finite(&t.to_vec()?) {
+                    value = x;
+                }
+            }
+            Ok(())
+        })?;
+        Ok(Some((name.clone(), value)))
+    }
+
+    /// The first tensor of the state that holds a non-finite value, with that value (one
+    /// readback of one value per GPU tensor).
+    pub fn first_non_finite(&self) -> Result<Option<(String, f32)>> {
+        let check = self.state_check()?;
+        let flags = Tensor::to_vec_many(&check.flags())?.into_iter().map(|v| v[0]).collect::<Vec<_>>();
+        self.non_finite_state(check, &flags)
     }
 
     /// The config as checkpoint JSON, with `extra` keys (seed, training settings) merged in.

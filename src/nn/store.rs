@@ -3,7 +3,8 @@
 //!
 //! Names: parameters and buffers as given (`g_ab.enc1.conv.weight`); optimizer
 //! state as `adam.<name>.m` / `adam.<name>.v`; the optimizer's step count in the
-//! metadata `optimizer_steps`.
+//! metadata `optimizer_steps`. [`first_non_finite`] and [`finite_flag`] check such tensors for
+//! divergence.
 
 use super::checkpoint::{self, Checkpoint};
 use super::optim::Optimizer;
@@ -82,4 +83,30 @@ pub fn restore(ckpt: &Checkpoint, params: &[Param], optimizer: Option<&mut Optim
 /// Loads a named buffer (e.g. a running mean) of `shape` onto `backend`.
 pub fn restore_buffer(ckpt: &Checkpoint, name: &str, shape: &[usize], backend: Backend) -> Result<Tensor> {
     Tensor::new(shape, ckpt.get(name, shape)?.to_vec(), backend)
+}
+
+/// The first non-finite value of `v` and its index: a vectorised pass over blocks (large
+/// tensors' spans on several threads), the position only searched in the block that fails.
+pub fn first_non_finite(v: &[f32]) -> Option<(usize, f32)> {
+    use rayon::prelude::*;
+    const BLOCK: usize = 256;
+    const SPAN: usize = 1 << 16;
+    let serial = |v: &[f32]| {
+        v.chunks(BLOCK).enumerate().find(|(_, b)| !b.iter().fold(true, |ok, x| ok & x.is_finite())).map(|(i, b)| {
+            let j = b.iter().position(|x| !x.is_finite()).expect("the block holds one");
+            (i * BLOCK + j, b[j])
+        })
+    };
+    if v.len() <= SPAN {
+        return serial(v);
+    }
+    v.par_chunks(SPAN).enumerate().find_map_first(|(i, span)| serial(span).map(|(j, x)| (i * SPAN + j, x)))
+}
+
+/// One value on `t`'s backend that is 0 when every value of `t` is finite and NaN otherwise:
+/// mean |t − t| (inf − inf and NaN − NaN are NaN, and a finite x − x is exactly 0, so a large
+/// finite tensor cannot overflow it as a plain sum could). On the GPU it is two small
+/// dispatches whose one value can be read back with others in one submission.
+pub fn finite_flag(t: &Tensor) -> Result<Tensor> {
+    crate::ops::l1(t, t)
 }

@@ -258,7 +258,33 @@ pub fn quantise_note(cfg: &Config) -> &'static str {
 pub fn load_checked(cfg: &Config) -> Result<Frames> {
     check_lengths("--seq", &cfg.seqs)?;
     check_lengths("--ds", &cfg.ds)?;
-    load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)
+    let f = load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)?;
+    check_route(f.query.len(), f.loaded, &cfg.seqs, &cfg.ds)?;
+    Ok(f)
+}
+
+/// A route of `n` frame pairs (after the motion filter, of `loaded`) must leave every query
+/// length something to match: at least two pairs, sequences no longer than the route, and a
+/// SeqSLAM trajectory of ds + 1 queries that fits in it (else every query would go unmatched
+/// and the report would read as a failure of the method, not of the input).
+fn check_route(n: usize, loaded: usize, seqs: &[usize], ds: &[usize]) -> Result<()> {
+    let kept = format!("{n} frame pairs are left after the motion filter ({loaded} loaded)");
+    if n < 2 {
+        return Err(Error::Invalid(format!(
+            "{kept}; place recognition needs at least 2: give a longer route (or a wider --frames)"
+        )));
+    }
+    if let Some(&s) = seqs.iter().find(|&&s| s > n) {
+        return Err(Error::Invalid(format!("--seq {s} is longer than the route: {kept}; give a --seq of at most {n}")));
+    }
+    if let Some(&d) = ds.iter().find(|&&d| d + 1 > n) {
+        return Err(Error::Invalid(format!(
+            "--ds {d} needs {} frame pairs (a trajectory of ds + 1 queries) but {kept}; give a --ds of at most {}",
+            d + 1,
+            n - 1
+        )));
+    }
+    Ok(())
 }
 
 /// `pixel`, `patchnorm` and `patchnorm-std` at each sequence length and `seqslam-raw` at each ds.

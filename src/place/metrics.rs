@@ -79,7 +79,9 @@ pub fn evaluate(matches: &[Option<QueryMatch>], tolerance: usize) -> Metrics {
         }
         pr.push(PrPoint { threshold: thr, precision: tp as f64 / accepted as f64, recall: tp as f64 / total });
     }
-    let auc_pr = pr.windows(2).map(|w| (w[1].recall - w[0].recall) * (w[0].precision + w[1].precision) / 2.0).sum();
+    // + 0.0 turns an empty sum's −0 into 0 (a report that says "-0.000" reads as a bug)
+    let auc_pr =
+        pr.windows(2).map(|w| (w[1].recall - w[0].recall) * (w[0].precision + w[1].precision) / 2.0).sum::<f64>() + 0.0;
     let recall_at_100_precision = pr.iter().filter(|p| p.precision == 1.0).map(|p| p.recall).fold(0.0, f64::max);
     Metrics { recall_at_1: at(1), recall_at_5: at(5), auc_pr, recall_at_100_precision, pr }
 }

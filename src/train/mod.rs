@@ -118,6 +118,18 @@ impl Default for TrainOptions {
 }
 
 impl TrainOptions {
+    /// What to lower when the run diverges, with the rates it ran at: both flags (a resumed
+    /// run keeps its recorded --d-lr unless given one, and either network can drive the other
+    /// into overflow through the adversarial terms).
+    fn lower(&self) -> String {
+        let (lr, d_lr) = (self.optimizer.lr(), self.d_lr);
+        if lr == d_lr {
+            format!("--lr and --d-lr (both now {lr:e})")
+        } else {
+            format!("--lr (now {lr:e}, the generators') or --d-lr (now {d_lr:e}, the discriminators')")
+        }
+    }
+
     /// Refuses settings that would train nonsense rather than let them mean "off" or
     /// diverge: learning rates must be positive and finite, loss weights finite and ≥ 0.
     pub fn check(&self) -> Result<()> {
@@ -278,8 +290,10 @@ impl Trainer {
         Ok(())
     }
 
-    /// One training step; returns its losses. A non-finite loss is [`Error::Diverged`]:
-    /// the caller must not save the (already updated) weights.
+    /// One training step; returns its losses. A non-finite loss, or a non-finite value
+    /// anywhere in the updated state (weights, batch-norm running statistics, optimizer
+    /// state; [`Gan::state_check`]), is [`Error::Diverged`] naming it: the caller must not
+    /// save the (already updated) state.
     pub fn train_step(&mut self) -> Result<Losses> {
         let backend = self.gan.backend;
         let o = self.options;
@@ -366,18 +380,33 @@ impl Trainer {
         self.opt_g.step()?;
         self.opt_d.step()?;
 
+        // the updated state's divergence check: CPU tensors scanned here, one flag per GPU
+        // tensor read back with the losses
+        let check = {
+            let _p = crate::profile::scope("finite_check", backend);
+            self.gan.state_check()?
+        };
         let vars = [g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total];
         let optional = [identity, structure];
         let values: Vec<_> = vars.iter().chain(optional.iter().flatten()).map(|&v| t.value(v)).collect();
-        let refs: Vec<&Tensor> = values.iter().map(|v| &**v).collect();
+        let mut refs: Vec<&Tensor> = values.iter().map(|v| &**v).collect();
+        let n_losses = refs.len();
+        refs.extend(check.flags());
         let _p = crate::profile::scope("loss_readback", backend);
         let mut got = Tensor::to_vec_many(&refs)?.into_iter().map(|v| v[0]);
         let mut scalars: Vec<f32> = got.by_ref().take(vars.len()).collect();
         scalars.extend(optional.iter().map(|v| if v.is_some() { got.next().unwrap_or(0.0) } else { 0.0 }));
+        let flags: Vec<f32> = got.collect();
+        debug_assert_eq!(flags.len() + n_losses, refs.len());
         let losses = Losses::from_values(&scalars);
         self.step += 1;
+        let diverged =
+            |what: String, value: f32| Error::Diverged { step: self.step, what, value, lower: o.lower(), kept: None };
         if let Some((name, v)) = losses.non_finite() {
-            return Err(Error::Diverged { step: self.step, term: name, value: v });
+            return Err(diverged(format!("loss `{name}`"), v));
+        }
+        if let Some((name, v)) = self.gan.non_finite_state(check, &flags)? {
+            return Err(diverged(format!("a value of tensor `{name}`"), v));
         }
         Ok(losses)
     }

@@ -88,25 +88,54 @@ fn conflict(ck: &Path, what: &str, theirs: String, ours: String) -> Error {
     ))
 }
 
-/// The frame range a resumed run recorded (`recorded`), which a given range must equal (a
+/// The frame range a resumed run recorded (`recorded`: None for a fresh run, Some(None) for a
+/// resumed run that recorded none, which `none` describes), which a given range must equal (a
 /// run that changed its data midway would train, or be scored, on something else than it
-/// says); a fresh run, or one that recorded none, keeps `given`.
-fn keep_range(recorded: Option<FrameRange>, what: &str, given: Option<FrameRange>) -> Result<Option<FrameRange>> {
+/// says); a fresh run keeps `given`.
+fn keep_range(
+    recorded: Option<Option<FrameRange>>,
+    what: &str,
+    none: &str,
+    given: Option<FrameRange>,
+) -> Result<Option<FrameRange>> {
     let Some(recorded) = recorded else {
         return Ok(given);
     };
-    match given {
-        Some(g) if g != recorded => Err(Error::Invalid(format!(
-            "{what} {g} differ from the resumed run's {recorded}; give the run's frames ({recorded}) \
+    match (recorded, given) {
+        (Some(r), Some(g)) if g != r => Err(Error::Invalid(format!(
+            "{what} {g} differ from the resumed run's {r}; give the run's frames ({r}) or none, \
              or start a new run in another --out"
         ))),
-        _ => Ok(Some(recorded)),
+        (None, Some(g)) => Err(Error::Invalid(format!(
+            "{what} {g} differ from the resumed run's, which {none}; drop the flag, \
+             or start a new run in another --out"
+        ))),
+        (r, _) => Ok(r),
     }
+}
+
+/// A resumed run reads the folders it recorded (`recorded`, as given then): `given` must be
+/// the same folder, however spelt. Where either cannot be resolved (a folder that moved, a
+/// relative path recorded from elsewhere) there is nothing to compare, and a missing `given`
+/// is the data loader's error.
+fn keep_folder(recorded: Option<&str>, flag: &str, what: &str, given: &Path) -> Result<()> {
+    let Some(recorded) = recorded.map(Path::new) else { return Ok(()) };
+    let (Ok(r), Ok(g)) = (recorded.canonicalize(), given.canonicalize()) else { return Ok(()) };
+    if r == g {
+        return Ok(());
+    }
+    Err(Error::Invalid(format!(
+        "{flag} {} is not the folder the resumed run trained {what} on, {}; give that folder \
+         ({flag} {}), or start a new run in another --out",
+        given.display(),
+        recorded.display(),
+        recorded.display()
+    )))
 }
 
 fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>, recipe: &Recipe) -> Result<ModelConfig> {
     let Some(ck) = ckpt else {
-        let (w, h, grey) = crate::data::probe(&spec.a, spec.frames_a)?;
+        let (w, h, grey) = crate::data::probe(&spec.a, spec.frames_a, spec.skip_bad)?;
         let (w, h) = spec.size.unwrap_or(ModelConfig::size_for_frames(w, h));
         return Ok(ModelConfig {
             image_channels: spec.channels.unwrap_or(if grey { 1 } else { 3 }),
@@ -158,11 +187,15 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         None => None,
     };
     let saved_settings = saved.as_ref().map(|r| &r.settings);
-    // a resumed run keeps its data: the frames it trained on and validates on
-    let recorded = |f: fn(&RunRecord) -> Option<FrameRange>| saved.as_ref().and_then(f);
-    let frames_a = keep_range(recorded(|r| r.frames_a), "A's training frames", spec.frames_a)?;
-    let frames_b = keep_range(recorded(|r| r.frames_b), "B's training frames", spec.frames_b)?;
-    let val_frames = keep_range(recorded(|r| r.val), "the validation frames (--val)", spec.val)?;
+    // a resumed run keeps its data: the folders and the frames it trained on and validates on
+    if let Some(r) = &saved {
+        keep_folder(r.a.as_deref(), "--a", "A", &spec.a)?;
+        keep_folder(r.b.as_deref(), "--b", "B", &spec.b)?;
+    }
+    let recorded = |f: fn(&RunRecord) -> Option<FrameRange>| saved.as_ref().map(f);
+    let frames_a = keep_range(recorded(|r| r.frames_a), "A's training frames", "trained on all of A", spec.frames_a)?;
+    let frames_b = keep_range(recorded(|r| r.frames_b), "B's training frames", "trained on all of B", spec.frames_b)?;
+    let val_frames = keep_range(recorded(|r| r.val), "the validation frames (--val)", "did not validate", spec.val)?;
     let recipe = spec.settings.recipe(saved_settings)?;
     let config = model_config(spec, ckpt.as_ref(), &recipe)?;
     let options = spec.settings.resolve(saved_settings)?;
@@ -220,6 +253,8 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
             .cloned()
     });
     let first_step = trainer.step;
+    // the step of the checkpoint in the folder, which a diverging run leaves as it is
+    let mut saved_step = ckpt.as_ref().filter(|_| spec.resume).map(|c| c.step);
     let started = Instant::now();
     let mut last_losses = None;
     let mut interrupted = false;
@@ -253,7 +288,13 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
             break;
         }
         let t0 = Instant::now();
-        let losses = trainer.train_step()?;
+        let losses = trainer.train_step().map_err(|e| match e {
+            Error::Diverged { step, what, value, lower, kept: None } => {
+                let kept = saved_step.map(|s| format!("{} (step {s})", folder.checkpoint().display()));
+                Error::Diverged { step, what, value, lower, kept }
+            }
+            e => e,
+        })?;
         folder.append_losses(trainer.step, &losses)?;
         last_losses = Some(losses);
         let images_per_s = (2 * options.batch) as f64 / t0.elapsed().as_secs_f64();
@@ -263,6 +304,7 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         }
         if spec.checkpoint_every > 0 && trainer.step % spec.checkpoint_every == 0 {
             save(&mut trainer)?;
+            saved_step = Some(trainer.step);
         }
         if spec.eval_every > 0 && trainer.step % spec.eval_every == 0 {
             validate(&mut trainer, &mut best)?;

@@ -231,7 +231,7 @@ mod tests {
     #[test]
     fn val_csv_round_trips_truncates_and_survives_a_cut_last_line() {
         let tmp = tempfile::tempdir().unwrap();
-        let folder = RunFolder { dir: tmp.path().to_path_buf() };
+        let folder = RunFolder::open(tmp.path(), false).unwrap();
         for (s, v) in [(2, 0.25), (4, 0.5), (6, 0.125)] {
             folder.append_val(&row(s, v)).unwrap();
         }
