@@ -9,6 +9,8 @@ mod demo;
 mod eval;
 mod experiment;
 mod features;
+mod index;
+mod matching;
 mod seqslam;
 mod synth;
 mod train;
@@ -43,8 +45,8 @@ enum Cmd {
     Train(train::Args),
     /// The paper's protocol on a frame-aligned route: split, train, evaluate every method.
     Experiment(experiment::Args),
-    /// The main job on the embedded default: a route, a model trained for a few minutes,
-    /// every method evaluated; prints the headline table.
+    /// The main job on real frames that ship with loopgan (a Nordland sample): a model trained
+    /// for a few minutes, every method evaluated; prints the headline table.
     Demo(demo::Args),
     /// Translate a folder with a checkpoint's generator (batch norm on running statistics).
     Translate(translate::Args),
@@ -52,6 +54,10 @@ enum Cmd {
     Bench(bench::Args),
     /// Describe a folder with a discriminator's fc1 features (safetensors `features` [N, F]).
     Features(features::Args),
+    /// Describe a reference traverse once with a checkpoint: a map file for `loopgan match`.
+    Index(index::Args),
+    /// Match a stream of query frames against a map, one frame at a time: matches.csv.
+    Match(matching::Args),
 }
 
 impl Cli {
@@ -69,6 +75,8 @@ impl Cli {
             Cmd::Translate(a) => a.run(),
             Cmd::Bench(a) => a.run(),
             Cmd::Features(a) => a.run(),
+            Cmd::Index(a) => a.run(),
+            Cmd::Match(a) => a.run(),
         }
     }
 }

@@ -1,0 +1,564 @@
+//! Maps and online matching (`loopgan index`, `loopgan match`): end to end through the binary
+//! on the synthetic route with a model trained two steps, and the library's parts (the map's
+//! descriptors against `loopgan eval`'s, the file round trip, the online matcher on
+//! descriptors whose answers are known).
+
+mod common;
+
+use common::{loopgan, text};
+use loopgan::data::{domain, Domain};
+use loopgan::nn::model::{Gan, ModelConfig};
+use loopgan::place::map::{self, CheckpointId, Describer, Map, QueryStats, Stats};
+use loopgan::place::online::{Online, Options};
+use loopgan::place::{descriptor, gan, Descriptors};
+use loopgan::Backend;
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+/// A synthetic route of `frames` frame pairs (64×32 grey) and a tiny model trained two steps
+/// on it, made through the binary: (route folder, checkpoint).
+fn fixture(dir: &Path, frames: usize, seed: u64) -> (PathBuf, PathBuf) {
+    let route = dir.join("route");
+    if !route.exists() {
+        let o = loopgan(&["synth", "--out", p(&route), "--frames", &frames.to_string()]);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let run = dir.join(format!("run{seed}"));
+    let o = loopgan(&[
+        "train",
+        "--a",
+        p(&route.join("summer")),
+        "--b",
+        p(&route.join("winter")),
+        "--out",
+        p(&run),
+        "--base-channels",
+        "2",
+        "--feature-dim",
+        "4",
+        "--batch",
+        "4",
+        "--steps",
+        "2",
+        "--seed",
+        &seed.to_string(),
+        "--sample-every",
+        "0",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    (route, run.join("checkpoint.safetensors"))
+}
+
+fn index(ck: &Path, reference: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args =
+        vec!["index", "--checkpoint", p(ck), "--reference", p(reference), "--out", p(out), "--backend", "cpu"];
+    args.extend_from_slice(extra);
+    loopgan(&args)
+}
+
+fn matches(map: &Path, ck: &Path, query: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args =
+        vec!["match", "--map", p(map), "--checkpoint", p(ck), "--query", p(query), "--out", p(out), "--backend", "cpu"];
+    args.extend_from_slice(extra);
+    loopgan(&args)
+}
+
+/// One row of matches.csv.
+#[derive(Debug, PartialEq)]
+struct Row {
+    query: usize,
+    query_name: String,
+    reference: usize,
+    reference_name: String,
+    distance: f64,
+    confidence: f64,
+    frames: usize,
+    closure: Option<bool>,
+    line: String,
+}
+
+fn read_csv(path: &Path) -> (String, Vec<Row>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().to_string();
+    let rows = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            assert!(f.len() == 7 || f.len() == 8, "{l}");
+            Row {
+                query: f[0].parse().unwrap(),
+                query_name: f[1].into(),
+                reference: f[2].parse().unwrap(),
+                reference_name: f[3].into(),
+                distance: f[4].parse().unwrap(),
+                confidence: f[5].parse().unwrap(),
+                frames: f[6].parse().unwrap(),
+                closure: f.get(7).map(|c| c.parse().unwrap()),
+                line: l.to_string(),
+            }
+        })
+        .collect();
+    (header, rows)
+}
+
+fn frame_name(i: usize) -> String {
+    format!("images-{:05}.png", i + 1)
+}
+
+/// Fraction of rows whose match is the query's own frame (query folder = reference folder).
+fn self_recall(rows: &[Row]) -> f64 {
+    rows.iter().filter(|r| r.reference == r.query).count() as f64 / rows.len() as f64
+}
+
+#[test]
+fn index_then_match_writes_one_row_per_query_frame() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck) = fixture(tmp.path(), 40, 1);
+    let m = tmp.path().join("map.safetensors");
+    let o = index(&ck, &route.join("summer"), &m, &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("40 references of fused-std"), "the default method: {}", text(&o));
+    // the file: metadata and tensors as documented
+    let ckf = loopgan::nn::checkpoint::load(&m).unwrap();
+    assert_eq!(ckf.metadata["format"], map::FORMAT);
+    assert_eq!(ckf.metadata["method"], "fused-std");
+    let crc = format!("{:08x}", crc32fast::hash(&std::fs::read(&ck).unwrap()));
+    assert_eq!(ckf.metadata["checkpoint_crc32"], crc);
+    let names: Vec<String> = serde_json::from_str(&ckf.metadata["names"]).unwrap();
+    assert_eq!(names, (0..40).map(frame_name).collect::<Vec<_>>());
+    assert_eq!(ckf.config["base_channels"], 2);
+    // fused-std: patchnorm-std (64·32) and d_a.enc4 of base 2 (16·2·4), both standardised
+    assert_eq!(ckf.tensors["references"].0, vec![40, 2048 + 128]);
+    assert_eq!(ckf.tensors["stats.0.mean"].0, vec![2048]);
+    assert_eq!(ckf.tensors["stats.1.scale"].0, vec![128]);
+
+    for (extra, name) in [(&[][..], "single"), (&["--seq", "5", "--threshold", "0.2"][..], "seq")] {
+        let out = tmp.path().join(format!("{name}.csv"));
+        let o = matches(&m, &ck, &route.join("winter"), &out, extra);
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(text(&o).contains("time per query frame (describe + match)"), "{}", text(&o));
+        assert!(text(&o).contains("ms"), "{}", text(&o));
+        let (header, rows) = read_csv(&out);
+        let closure = if name == "seq" { ",closure" } else { "" };
+        assert_eq!(header, format!("query,query_name,reference,reference_name,distance,confidence,frames{closure}"));
+        assert_eq!(rows.len(), 40);
+        for (t, r) in rows.iter().enumerate() {
+            assert_eq!((r.query, r.query_name.as_str()), (t, frame_name(t).as_str()));
+            assert!(r.reference < 40, "{r:?}");
+            assert_eq!(r.reference_name, frame_name(r.reference), "{r:?}");
+            assert!((0.0..=2.0).contains(&r.distance) && r.confidence <= 1.0, "{r:?}");
+            let n = if name == "seq" { (t + 1).min(5) } else { 1 };
+            assert_eq!(r.frames, n, "{r:?}");
+            assert_eq!(r.closure, (name == "seq").then_some(r.confidence >= 0.2), "{r:?}");
+        }
+    }
+}
+
+/// With query = reference, the match finds each frame itself: exactly (distance 0) for the
+/// methods that describe queries as they describe references (patchnorm-std, pixel), also on a
+/// map scanned in principal directions (re-ranked, and not), in sequences and with the
+/// running statistics; and for the default, fused-std, whose patchnorm-std half is exact
+/// there (its other half describes g_ba's translation of the query, which a model trained two
+/// steps makes nothing like the frame; the GAN descriptors are held to `loopgan eval`'s below).
+#[test]
+fn on_its_own_route_the_match_finds_each_frame_itself() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck) = fixture(tmp.path(), 48, 1);
+    let summer = route.join("summer");
+    for (method, dims) in [
+        ("patchnorm-std", "none"),
+        ("pixel", "none"),
+        ("patchnorm-std", "16"),
+        ("fused-std", "none"),
+        ("fused-std", "16"),
+    ] {
+        let m = tmp.path().join(format!("{method}-{dims}.safetensors"));
+        let o = index(&ck, &summer, &m, &["--method", method, "--dims", dims]);
+        assert!(o.status.success(), "{}", text(&o));
+        let mut runs: Vec<(&str, Vec<&str>)> = vec![("single", vec![])];
+        match (method, dims) {
+            // 16 directions of a descriptor half made of a random translation say little
+            ("fused-std", "16") => {}
+            (_, "none") => runs.extend([("seq", vec!["--seq", "4"]), ("running", vec!["--query-stats", "running"])]),
+            _ => runs.extend([("seq", vec!["--seq", "4"]), ("no re-rank", vec!["--rerank", "0"])]),
+        }
+        for (what, extra) in runs {
+            let out = tmp.path().join("self.csv");
+            let o = matches(&m, &ck, &summer, &out, &extra);
+            assert!(o.status.success(), "{}", text(&o));
+            let (_, rows) = read_csv(&out);
+            let r1 = self_recall(&rows);
+            eprintln!("{method} dims {dims} {what}: R@1 {r1:.3} on its own route");
+            // running statistics standardise a frame unlike its reference until the stream has
+            // seen enough of the route; 16 of ~2000 directions do not single out every frame
+            let want = match (method, what) {
+                (_, "no re-rank") => 0.6,
+                ("fused-std", _) | (_, "running") => 0.9,
+                _ => 0.97,
+            };
+            assert!(r1 >= want, "{method} dims {dims} {what}: R@1 {r1:.3} on its own route");
+            if method != "fused-std" && what == "single" {
+                let own: Vec<&Row> = rows.iter().filter(|r| r.reference == r.query).collect();
+                assert!(own.iter().all(|r| r.distance < 1e-4), "{method}: a frame's distance to itself");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_map_is_refused_with_another_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck1) = fixture(tmp.path(), 24, 1);
+    let (_, ck2) = fixture(tmp.path(), 24, 2);
+    let m = tmp.path().join("map.safetensors");
+    assert!(index(&ck1, &route.join("summer"), &m, &[]).status.success());
+    let out = tmp.path().join("m.csv");
+    let o = matches(&m, &ck2, &route.join("winter"), &out, &[]);
+    assert!(!o.status.success());
+    let e = text(&o);
+    assert!(e.contains(p(&ck1)) && e.contains(p(&ck2)) && e.contains("CRC-32") && e.contains("loopgan index"), "{e}");
+    assert!(!out.exists(), "nothing written on a refusal");
+    // the same weights in a copied file are the same checkpoint
+    let copy = tmp.path().join("copy.safetensors");
+    std::fs::copy(&ck1, &copy).unwrap();
+    assert!(matches(&m, &copy, &route.join("winter"), &out, &[]).status.success());
+}
+
+/// The match of frame t reads frames 0..=t only: the rows of a folder cut after frame t are
+/// the first t + 1 rows of the whole folder's, byte for byte — single frames, sequences (with
+/// and without the enhancement), the running statistics, and a projected map.
+#[test]
+fn a_sequence_match_never_reads_a_future_frame() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck) = fixture(tmp.path(), 36, 1);
+    let winter = route.join("winter");
+    let cut = 13;
+    let short = tmp.path().join("short");
+    std::fs::create_dir_all(&short).unwrap();
+    for i in 0..cut {
+        std::fs::copy(winter.join(frame_name(i)), short.join(frame_name(i))).unwrap();
+    }
+    // frames after the cut that differ from the route's: a changed future must not matter either
+    let changed = tmp.path().join("changed");
+    std::fs::create_dir_all(&changed).unwrap();
+    for i in 0..36 {
+        let from = if i < cut { winter.join(frame_name(i)) } else { route.join("summer").join(frame_name(35 - i)) };
+        std::fs::copy(from, changed.join(frame_name(i))).unwrap();
+    }
+    for dims in ["none", "24"] {
+        let m = tmp.path().join(format!("map-{dims}.safetensors"));
+        assert!(index(&ck, &route.join("summer"), &m, &["--dims", dims]).status.success());
+        for extra in [
+            &["--seq", "6"][..],
+            &["--seq", "6", "--no-enhance"],
+            &["--seq", "6", "--query-stats", "running"],
+            &["--query-stats", "running"],
+            &[],
+        ] {
+            let run = |q: &Path, name: &str| {
+                let out = tmp.path().join(name);
+                let o = matches(&m, &ck, q, &out, extra);
+                assert!(o.status.success(), "{}", text(&o));
+                read_csv(&out).1.into_iter().map(|r| r.line).collect::<Vec<_>>()
+            };
+            let (all, part, other) = (run(&winter, "all.csv"), run(&short, "short.csv"), run(&changed, "changed.csv"));
+            assert_eq!((all.len(), part.len()), (36, cut));
+            assert_eq!(part[..], all[..cut], "dims {dims} {extra:?}: rows of frames 1..{cut} depend on later frames");
+            assert_eq!(other[..cut], all[..cut], "dims {dims} {extra:?}: other future frames changed earlier rows");
+            assert_ne!(
+                other[cut..],
+                all[cut..],
+                "dims {dims} {extra:?}: the changed frames should change their own rows"
+            );
+        }
+    }
+}
+
+#[test]
+fn bad_inputs_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck) = fixture(tmp.path(), 24, 1);
+    let (summer, winter) = (route.join("summer"), route.join("winter"));
+    let m = tmp.path().join("map.safetensors");
+    assert!(index(&ck, &summer, &m, &[]).status.success());
+    let out = tmp.path().join("m.csv");
+    let fails = |map: &Path, q: &Path, extra: &[&str], want: &[&str]| {
+        let o = matches(map, &ck, q, &out, extra);
+        assert!(!o.status.success(), "should fail: {}", text(&o));
+        let e = text(&o);
+        for w in want {
+            assert!(e.contains(w), "wanted {w:?} in: {e}");
+        }
+    };
+    // a checkpoint, a features file and no file at all as --map
+    fails(&ck, &winter, &[], &["not a map", "--checkpoint", p(&ck)]);
+    let feats = tmp.path().join("f.safetensors");
+    let o = loopgan(&[
+        "features",
+        "--checkpoint",
+        p(&ck),
+        "--domain",
+        "a",
+        "--input",
+        p(&summer),
+        "--out",
+        p(&feats),
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    fails(&feats, &winter, &[], &["not a map", "features"]);
+    fails(&tmp.path().join("none.safetensors"), &winter, &[], &["no such map file", "loopgan index"]);
+    // a truncated map, and one with a changed byte
+    let bytes = std::fs::read(&m).unwrap();
+    let cut = tmp.path().join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    fails(&cut, &winter, &[], &["cut.safetensors", "truncated or corrupted"]);
+    let mut flipped = bytes.clone();
+    let at = flipped.len() - 100;
+    flipped[at] ^= 0x55;
+    let bad = tmp.path().join("flipped.safetensors");
+    std::fs::write(&bad, &flipped).unwrap();
+    fails(&bad, &winter, &[], &["flipped.safetensors", "corrupted"]);
+    // a query folder that is missing, empty, or holds a file that is no image
+    fails(&m, &tmp.path().join("nowhere"), &[], &["nowhere"]);
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    fails(&m, &empty, &[], &["empty", "no PNG or JPEG"]);
+    let broken = tmp.path().join("broken");
+    std::fs::create_dir_all(&broken).unwrap();
+    std::fs::copy(winter.join(frame_name(0)), broken.join(frame_name(0))).unwrap();
+    std::fs::write(broken.join(frame_name(1)), b"not a png").unwrap();
+    fails(&m, &broken, &[], &[&frame_name(1), "--skip-bad"]);
+    // ... which --skip-bad skips
+    let o = matches(&m, &ck, &broken, &out, &["--skip-bad"]);
+    assert!(o.status.success() && read_csv(&out).1.len() == 1, "{}", text(&o));
+    // a sequence longer than the map, a threshold that is no number
+    fails(&m, &winter, &["--seq", "40"], &["--seq 40", "24"]);
+    fails(&m, &winter, &["--threshold", "nan"], &["--threshold"]);
+    // index: an unknown method lists the methods; a sequence method points to --seq
+    let o = index(&ck, &summer, &tmp.path().join("x.safetensors"), &["--method", "nope"]);
+    assert!(
+        !o.status.success() && text(&o).contains("patchnorm-std") && text(&o).contains("gan-conv-std"),
+        "{}",
+        text(&o)
+    );
+    let o = index(&ck, &summer, &tmp.path().join("x.safetensors"), &["--method", "seqslam-fused-std"]);
+    assert!(!o.status.success() && text(&o).contains("`fused-std`") && text(&o).contains("--seq"), "{}", text(&o));
+    let o = index(&ck, &summer, &tmp.path().join("x.safetensors"), &["--dims", "5000"]);
+    assert!(!o.status.success() && text(&o).contains("--dims 5000"), "{}", text(&o));
+    // query frames of another size are resized to the model's
+    let big = tmp.path().join("big");
+    let o = loopgan(&["synth", "--out", p(&big), "--frames", "8", "--size", "96x48", "--channels", "3"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = matches(&m, &ck, &big.join("winter"), &out, &["--seq", "3"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (_, rows) = read_csv(&out);
+    assert_eq!(rows.len(), 8);
+    assert!(rows.iter().all(|r| r.reference < 24));
+}
+
+/// A tiny random model and the synthetic route's frames at its size: (model, summer, winter, names).
+fn library_fixture(dir: &Path, frames: usize) -> (Gan, Domain, Domain, Vec<String>) {
+    let cfg = loopgan::data::synth::SynthConfig { frames, width: 64, height: 32, channels: 1, seed: 3 };
+    loopgan::data::synth::write(&cfg, dir).unwrap();
+    let mc = ModelConfig { image_channels: 1, image_height: 32, image_width: 64, base_channels: 2, feature_dim: 4 };
+    let g = Gan::new(mc, 5, Backend::Cpu).unwrap();
+    let (s, names, _) = domain::load(&dir.join("summer"), mc.image_shape(), None, false).unwrap();
+    let (w, _, _) = domain::load(&dir.join("winter"), mc.image_shape(), None, false).unwrap();
+    (g, s, w, names)
+}
+
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+/// The map's references are `loopgan eval`'s reference descriptors of the same method (each
+/// row to unit length), its statistics are `descriptor::standardise`'s, and its queries are
+/// eval's but standardised with the references' statistics. The file round-trips.
+#[test]
+fn the_map_holds_the_methods_descriptors_and_round_trips() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (mut g, summer, winter, names) = library_fixture(tmp.path(), 30);
+    let ck = tmp.path().join("ck.safetensors");
+    std::fs::write(&ck, b"stand-in bytes").unwrap();
+    let id = CheckpointId::of(&ck, 7).unwrap();
+    for method in ["fused-std", "patchnorm-std", "gan-conv-std", "gan-features-std", "pixel-generated"] {
+        let m = Map::build(&mut g, id.clone(), method, &summer, names.clone(), "summer", None).unwrap();
+        let parts = map::parts_of(method).unwrap();
+        assert_eq!(m.references.dim, map::descriptor_width(&parts, &g.config), "{method}");
+        // eval's descriptors of the references (and of the translated queries, own statistics)
+        let pairs: Vec<(Descriptors, Descriptors)> = parts
+            .iter()
+            .map(|&r| {
+                let q = if r.translated {
+                    let t = loopgan::infer::translate_all(&mut g, loopgan::infer::Direction::BToA, &winter).unwrap();
+                    Domain { data: t, ..winter.clone() }
+                } else {
+                    winter.clone()
+                };
+                gan::describe_pair(&mut g, &q, &summer, r).unwrap()
+            })
+            .collect();
+        let join = |v: Vec<&Descriptors>| {
+            descriptor::unit_rows(&if v.len() == 1 { v[0].clone() } else { descriptor::fuse(&v).unwrap() })
+        };
+        let eval_refs = join(pairs.iter().map(|p| &p.1).collect());
+        let e = max_abs_diff(&m.references.data, &eval_refs.data);
+        assert!(e < 1e-5, "{method}: references differ from eval's by {e}");
+        // the queries: eval's raw parts, standardised with the map's statistics
+        let q = m.describe(&mut g, &winter).unwrap();
+        let raw = m.describe_raw(&mut g, &winter).unwrap();
+        let with_map: Vec<Descriptors> = m
+            .parts
+            .iter()
+            .zip(&raw)
+            .map(|(p, r)| p.stats.as_ref().map_or(r.clone(), |s| s.apply(r).unwrap()))
+            .collect();
+        assert_eq!(q, join(with_map.iter().collect()), "{method}");
+        for (p, r) in m.parts.iter().zip(&raw) {
+            if let Some(s) = &p.stats {
+                // the statistics standardise the references as descriptor::standardise does
+                let refs_raw = map::describe_source(&mut g, &summer, p.recipe.source).unwrap();
+                let e = max_abs_diff(&s.apply(&refs_raw).unwrap().data, &descriptor::standardise(&refs_raw).data);
+                assert!(e < 1e-4, "{method}: standardisation differs by {e}");
+                assert_eq!(s, &Stats::of(&refs_raw).unwrap());
+            }
+            assert_eq!(r.len(), 30);
+        }
+        // one frame at a time gives the batch's rows (within the roundings of another batch size)
+        let one = m.describe(&mut g, &winter.select(&[4])).unwrap();
+        assert!(max_abs_diff(one.row(0), q.row(4)) < 1e-5, "{method}");
+        // the file
+        let path = tmp.path().join(format!("{method}.safetensors"));
+        m.save(&path).unwrap();
+        assert_eq!(Map::load(&path).unwrap(), m, "{method}");
+    }
+    let m = Map::build(&mut g, id.clone(), "fused-std", &summer, names.clone(), "summer", Some(12)).unwrap();
+    let pr = m.projection.as_ref().unwrap();
+    assert_eq!((pr.basis.len(), pr.basis.dim, pr.references.len()), (12, m.references.dim, 30));
+    let path = tmp.path().join("projected.safetensors");
+    m.save(&path).unwrap();
+    assert_eq!(Map::load(&path).unwrap(), m);
+}
+
+/// The running statistics are causal within a batch too: frames described together give the
+/// rows they give one at a time.
+#[test]
+fn running_statistics_take_the_frames_in_order() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (mut g, summer, winter, names) = library_fixture(tmp.path(), 20);
+    let ck = tmp.path().join("ck.safetensors");
+    std::fs::write(&ck, b"x").unwrap();
+    let m = Map::build(&mut g, CheckpointId::of(&ck, 0).unwrap(), "fused-std", &summer, names, "s", None).unwrap();
+    let mut all = Describer::new(&m, QueryStats::Running);
+    let batch = all.describe(&mut g, &winter).unwrap();
+    let mut one = Describer::new(&m, QueryStats::Running);
+    for t in 0..winter.n {
+        let e = max_abs_diff(one.describe(&mut g, &winter.select(&[t])).unwrap().row(0), batch.row(t));
+        assert!(e < 1e-4, "frame {t}: {e}");
+    }
+    // and they differ from the map's statistics once the stream has its own
+    let fixed = m.describe(&mut g, &winter).unwrap();
+    assert!(max_abs_diff(fixed.row(19), batch.row(19)) > 1e-2);
+}
+
+/// `n` values drawn from N(0, 1), seeded.
+fn gaussian(n: usize, seed: u64) -> Vec<f32> {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n).map(|_| rand_distr::StandardNormal.sample(&mut rng)).collect()
+}
+
+/// Unit descriptors that are noisy copies of `base`'s rows `idx`: each row plus N(0, noise²/D)
+/// per value (noise = the noise's expected length against the unit row).
+fn noisy(base: &Descriptors, idx: &[usize], noise: f32, seed: u64) -> Descriptors {
+    let g = gaussian(idx.len() * base.dim, seed);
+    let s = noise / (base.dim as f32).sqrt();
+    let data = idx.iter().enumerate().flat_map(|(t, &i)| (0..base.dim).map(move |j| (t, i, j)));
+    let data = data.map(|(t, i, j)| base.row(i)[j] + s * g[t * base.dim + j]).collect();
+    descriptor::unit_rows(&Descriptors::new(base.dim, data).unwrap())
+}
+
+/// A map of random unit references (no model), as the online matcher sees it.
+fn synthetic_map(n: usize, dim: usize) -> Map {
+    let references = descriptor::unit_rows(&Descriptors::new(dim, gaussian(n * dim, 9)).unwrap());
+    let recipe = map::parts_of("gan-features").unwrap()[0];
+    Map {
+        method: "gan-features".into(),
+        checkpoint: CheckpointId { path: "ck".into(), crc32: "00000000".into(), bytes: 0, step: 0 },
+        config: ModelConfig {
+            image_channels: 1,
+            image_height: 16,
+            image_width: 16,
+            base_channels: 1,
+            feature_dim: dim,
+        },
+        names: (0..n).map(|i| i.to_string()).collect(),
+        reference_dir: "refs".into(),
+        parts: vec![map::Part { recipe, dim, stats: None }],
+        references,
+        projection: None,
+    }
+}
+
+/// On descriptors whose truth is known: single frames find the copied reference with
+/// confidence 1 − best/second; a sequence along references 100, 101, … whose frames are too
+/// noisy alone is found by the trajectory search, and the reference reported is the one at the
+/// current frame, also when the route goes at 1.2 references a frame.
+#[test]
+fn the_online_matcher_finds_known_answers() {
+    let m = synthetic_map(600, 32);
+    let mut single = Online::new(&m, Options::default()).unwrap();
+    let q = noisy(&m.references, &[17, 300, 599], 0.05, 1);
+    for (t, want) in [17, 300, 599].into_iter().enumerate() {
+        let r = single.push(q.row(t)).unwrap();
+        assert_eq!((r.reference, r.frames), (want, 1));
+        let d: Vec<f32> = (0..m.len())
+            .map(|j| 1.0 - q.row(t).iter().zip(m.references.row(j)).map(|(a, b)| a * b).sum::<f32>())
+            .collect();
+        let second =
+            d.iter().enumerate().filter(|(j, _)| j.abs_diff(want) > 5).map(|(_, &v)| v).fold(f32::MAX, f32::min);
+        assert!((r.distance - d[want]).abs() < 1e-5);
+        assert!((r.confidence - (1.0 - d[want] as f64 / second as f64)).abs() < 1e-5, "{r:?}");
+    }
+    for (speed, noise) in [(100usize, 1.5f32), (120, 1.5)] {
+        let idx: Vec<usize> = (0..30).map(|t| 100 + t * speed / 100).collect();
+        let q = noisy(&m.references, &idx, noise, 2);
+        let alone = {
+            let mut o = Online::new(&m, Options::default()).unwrap();
+            (0..30).filter(|&t| o.push(q.row(t)).unwrap().reference == idx[t]).count()
+        };
+        let mut seq = Online::new(&m, Options { seq: 10, ..Options::default() }).unwrap();
+        let found: Vec<usize> = (0..30).map(|t| seq.push(q.row(t)).unwrap().reference).collect();
+        let right = (9..30).filter(|&t| found[t].abs_diff(idx[t]) <= 1).count();
+        eprintln!("speed {speed}: sequences of 10 found {right} of 21, single frames {alone} of 30");
+        assert!(
+            right >= 19,
+            "speed {speed}: sequences found {right} of 21 ({found:?} for {idx:?}), single frames {alone}"
+        );
+        assert!(alone < 25, "the test needs frames too noisy alone ({alone} of 30)");
+    }
+    // a projected map re-ranks on the full descriptors: the same answers as the full map
+    let mut pm = m.clone();
+    let basis = loopgan::place::pca::principal_directions(&m.references, 8, 1).unwrap();
+    let projected = loopgan::place::pca::project(&m.references, &basis).unwrap();
+    pm.projection = Some(map::Projection { basis, references: projected });
+    let q = noisy(&m.references, &(0..40).map(|i| i * 15).collect::<Vec<_>>(), 0.3, 3);
+    let (mut full, mut proj) =
+        (Online::new(&m, Options::default()).unwrap(), Online::new(&pm, Options::default()).unwrap());
+    let agree =
+        (0..40).filter(|&t| full.push(q.row(t)).unwrap().reference == proj.push(q.row(t)).unwrap().reference).count();
+    eprintln!("a projected map with re-ranking agreed with the full one on {agree} of 40");
+    assert!(agree >= 36, "projected map with re-ranking agreed on {agree} of 40");
+    // too long a sequence for the map is refused
+    assert!(Online::new(&m, Options { seq: 600, ..Options::default() }).is_err());
+}

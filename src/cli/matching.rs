@@ -1,0 +1,170 @@
+//! `loopgan match`: a stream of query frames matched against a map, one frame at a time.
+
+use super::args::{resolve, skipped_note};
+use anyhow::Context;
+use loopgan::bench::{self, machine::Reading};
+use loopgan::data::{domain, FrameRange};
+use loopgan::nn::model::Gan;
+use loopgan::place::map::{CheckpointId, Describer, Map, QueryStats};
+use loopgan::place::online::{Online, Options};
+use loopgan::place::BackendChoice;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The map from `loopgan index`.
+    #[arg(long)]
+    map: PathBuf,
+    /// The checkpoint the map was built with (another one is refused).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Folder of query frames, matched in sorted file-name order as a stream; frames of
+    /// another size are resized to the model's.
+    #[arg(long)]
+    query: PathBuf,
+    /// The CSV to write, one row per query frame: query (0-based, in stream order), query_name,
+    /// reference (0-based row of the map), reference_name, distance (cosine, whole
+    /// descriptors), confidence (1 − best / best outside ± --window), frames (in the sequence
+    /// used), and with --threshold closure (true/false).
+    #[arg(long)]
+    out: PathBuf,
+    /// Match sequences of the current and the N − 1 previous frames (1: single frames).
+    #[arg(long, default_value_t = 1)]
+    seq: usize,
+    /// Loop-closure decisions: a column `closure`, true where the confidence is ≥ T.
+    #[arg(long)]
+    threshold: Option<f64>,
+    /// The confidence compares the best match with the best outside ± this many references.
+    #[arg(long, default_value_t = 5)]
+    window: usize,
+    /// Sequences: sum the distance columns as they are, without SeqSLAM's contrast enhancement.
+    #[arg(long)]
+    no_enhance: bool,
+    /// Standardise the frames with the map's statistics (map) or with the stream's so far
+    /// (running: frame t with frames 1..=t, the map's as a prior; closer to `loopgan eval`).
+    #[arg(long, value_enum, default_value = "map")]
+    query_stats: QueryStats,
+    /// Maps with --dims: re-rank this many nearest references on the full descriptors (0: off).
+    #[arg(long, default_value_t = 64)]
+    rerank: usize,
+    /// Only frames FIRST..=LAST (1-based positions in sorted file-name order).
+    #[arg(long)]
+    frames: Option<FrameRange>,
+    /// Skip (and count) images that do not decode instead of failing.
+    #[arg(long)]
+    skip_bad: bool,
+    /// Where the model runs (the matching runs on the CPU's cores).
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendChoice,
+}
+
+/// A CSV field: quoted when it holds a comma, a quote or a line break.
+fn field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// The median, mean and 95th percentile of `v` (seconds), in ms.
+fn summary(v: &[f64]) -> (f64, f64, f64) {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let at = |q: f64| s[((s.len() - 1) as f64 * q).round() as usize] * 1e3;
+    (at(0.5), s.iter().sum::<f64>() / s.len() as f64 * 1e3, at(0.95))
+}
+
+impl Args {
+    pub fn run(self) -> anyhow::Result<()> {
+        if let Some(t) = self.threshold.filter(|t| !t.is_finite()) {
+            anyhow::bail!("--threshold {t}: give a finite confidence (matches with confidence ≥ it are closures)");
+        }
+        let m = Map::load(&self.map)?;
+        let backend = resolve(self.backend)?;
+        let (mut gan, ckpt) = Gan::load(&self.checkpoint, backend)?;
+        m.check_checkpoint(&self.map, &CheckpointId::of(&self.checkpoint, ckpt.step)?)?;
+        if gan.config != m.config {
+            anyhow::bail!(
+                "{}: the map's model config {:?} is not the checkpoint's {:?}",
+                self.map.display(),
+                m.config,
+                gan.config
+            );
+        }
+        let opts = Options { seq: self.seq, window: self.window, enhance: !self.no_enhance, rerank: self.rerank };
+        let mut online = Online::new(&m, opts)?;
+        let mut describer = Describer::new(&m, self.query_stats);
+        let (queries, names, skipped) =
+            domain::load(&self.query, gan.config.image_shape(), self.frames, self.skip_bad)?;
+        let file = std::fs::File::create(&self.out).with_context(|| format!("creating {}", self.out.display()))?;
+        let mut csv = std::io::BufWriter::new(file);
+        let closure = if self.threshold.is_some() { ",closure" } else { "" };
+        writeln!(csv, "query,query_name,reference,reference_name,distance,confidence,frames{closure}")?;
+        let (mut describe, mut matching) = (Vec::with_capacity(queries.n), Vec::with_capacity(queries.n));
+        let mut closures = 0;
+        let (start, reading) = (Instant::now(), Reading::now());
+        let cpu0 = loopgan::profile::process_cpu_seconds();
+        for (t, name) in names.iter().enumerate() {
+            // the stream: frame t alone is described, then matched with what came before
+            let t0 = Instant::now();
+            let d = describer.describe(&mut gan, &queries.select(&[t]))?;
+            let t1 = Instant::now();
+            let r = online.push(d.row(0))?;
+            let t2 = Instant::now();
+            describe.push((t1 - t0).as_secs_f64());
+            matching.push((t2 - t1).as_secs_f64());
+            write!(
+                csv,
+                "{t},{},{},{},{:.6},{:.6},{}",
+                field(name),
+                r.reference,
+                field(&m.names[r.reference]),
+                r.distance,
+                r.confidence,
+                r.frames
+            )?;
+            if let Some(th) = self.threshold {
+                let yes = r.confidence >= th;
+                closures += yes as usize;
+                write!(csv, ",{yes}")?;
+            }
+            writeln!(csv)?;
+        }
+        csv.flush().with_context(|| format!("writing {}", self.out.display()))?;
+        let cpu = loopgan::profile::process_cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
+        let wall = start.elapsed().as_secs_f64();
+        let n = queries.n;
+        println!(
+            "matched {n} query frames against {} references ({}{}{}) into {}{}",
+            m.len(),
+            m.method,
+            if self.seq > 1 { format!(", sequences of {}", self.seq) } else { ", single frames".into() },
+            self.threshold.map(|t| format!(", {closures} closures at confidence ≥ {t}")).unwrap_or_default(),
+            self.out.display(),
+            skipped_note(skipped)
+        );
+        let (d, mt) = (summary(&describe), summary(&matching));
+        let total: Vec<f64> = describe.iter().zip(&matching).map(|(a, b)| a + b).collect();
+        let tot = summary(&total);
+        println!(
+            "time per query frame (describe + match): {:.2} + {:.2} = {:.2} ms median, {:.2} + {:.2} = {:.2} ms mean, \
+             {:.2} ms at the 95th percentile",
+            d.0, mt.0, tot.0, d.1, mt.1, tot.1, tot.2
+        );
+        println!(
+            "on {}{}{}",
+            bench::adapter_description(backend).unwrap_or_else(|_| backend.to_string()),
+            cpu.map(|c| format!("; {:.2} ms of CPU time a frame", c / n as f64 * 1e3)).unwrap_or_default(),
+            reading
+                .zip(Reading::now())
+                .and_then(|(a, b)| a.share_until(&b))
+                .map(|s| format!("; {}", s.describe()))
+                .unwrap_or_default()
+        );
+        let _ = wall;
+        Ok(())
+    }
+}
