@@ -181,14 +181,19 @@ fn on_its_own_route_the_match_finds_each_frame_itself() {
         let m = tmp.path().join(format!("{method}-{dims}.safetensors"));
         let o = index(&ck, &summer, &m, &["--method", method, "--dims", dims]);
         assert!(o.status.success(), "{}", text(&o));
+        // the map's statistics, so that a frame is standardised as its reference was
         let mut runs: Vec<(&str, Vec<&str>)> = vec![("single", vec![])];
         match (method, dims) {
             // 16 directions of a descriptor half made of a random translation say little
             ("fused-std", "16") => {}
-            (_, "none") => runs.extend([("seq", vec!["--seq", "4"]), ("running", vec!["--query-stats", "running"])]),
+            (_, "none") => runs.extend([("seq", vec!["--seq", "4"]), ("running", vec![])]),
             _ => runs.extend([("seq", vec!["--seq", "4"]), ("no re-rank", vec!["--rerank", "0"])]),
         }
-        for (what, extra) in runs {
+        for (what, mut extra) in runs {
+            // `running` is the default
+            if what != "running" {
+                extra.extend(["--query-stats", "map"]);
+            }
             let out = tmp.path().join("self.csv");
             let o = matches(&m, &ck, &summer, &out, &extra);
             assert!(o.status.success(), "{}", text(&o));

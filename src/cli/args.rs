@@ -84,6 +84,21 @@ pub fn print_outcome(o: &baseline::Outcome, started: std::time::Instant) {
     }
 }
 
+/// Which frames of a folder are read, and where the work runs (every command that reads
+/// frames for a checkpoint or a report).
+#[derive(clap::Args)]
+pub struct FolderArgs {
+    /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
+    #[arg(long)]
+    pub frames: Option<FrameRange>,
+    /// Skip (and count) images that do not decode instead of failing.
+    #[arg(long)]
+    pub skip_bad: bool,
+    /// auto: a real GPU if there is one, else the CPU (on lavapipe the CPU is faster).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: BackendChoice,
+}
+
 /// What place recognition reads and writes (`seqslam`, `eval`).
 #[derive(clap::Args)]
 pub struct PlaceArgs {
@@ -103,15 +118,8 @@ pub struct PlaceArgs {
     /// on the CPU; the matches may differ from OpenSeqSLAM's f32 ones (see the README).
     #[arg(long)]
     quantise: bool,
-    /// Only frames FIRST..=LAST (1-based positions in sorted file-name order) of each folder.
-    #[arg(long)]
-    frames: Option<FrameRange>,
-    /// Skip (and count) images that do not decode instead of failing.
-    #[arg(long)]
-    skip_bad: bool,
-    /// auto: a real GPU if there is one, else the CPU (on lavapipe the CPU is faster).
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendChoice,
+    #[command(flatten)]
+    folder: FolderArgs,
     /// Folder for report.json, report.md and the figures.
     #[arg(long)]
     out: PathBuf,
@@ -120,7 +128,15 @@ pub struct PlaceArgs {
 impl PlaceArgs {
     /// The run with sequence lengths `seqs`.
     pub fn config(self, seqs: Vec<usize>) -> anyhow::Result<baseline::Config> {
-        let PlaceArgs { query, reference, ds, tolerance, quantise, frames, skip_bad, backend, out } = self;
+        let PlaceArgs {
+            query,
+            reference,
+            ds,
+            tolerance,
+            quantise,
+            folder: FolderArgs { frames, skip_bad, backend },
+            out,
+        } = self;
         Ok(baseline::Config {
             query,
             reference,
@@ -304,21 +320,17 @@ pub struct InferArgs {
     checkpoint: PathBuf,
     #[arg(long)]
     input: PathBuf,
-    /// Only frames FIRST..=LAST (1-based, sorted order).
-    #[arg(long)]
-    frames: Option<FrameRange>,
-    #[arg(long)]
-    skip_bad: bool,
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendChoice,
+    #[command(flatten)]
+    folder: FolderArgs,
 }
 
 impl InferArgs {
     /// The checkpoint's model and the input folder at its size, in [−1, 1]; the file names
     /// and how many unreadable files were skipped.
     pub fn load(&self) -> anyhow::Result<(Gan, Domain, Vec<String>, usize)> {
-        let gan = Gan::load(&self.checkpoint, resolve(self.backend)?)?.0;
-        let (d, names, skipped) = domain::load(&self.input, gan.config.image_shape(), self.frames, self.skip_bad)?;
+        let gan = Gan::load(&self.checkpoint, resolve(self.folder.backend)?)?.0;
+        let (d, names, skipped) =
+            domain::load(&self.input, gan.config.image_shape(), self.folder.frames, self.folder.skip_bad)?;
         Ok((gan, d, names, skipped))
     }
 }

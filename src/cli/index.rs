@@ -1,10 +1,9 @@
 //! `loopgan index`: a reference traverse described once, saved as a map for `loopgan match`.
 
-use super::args::{resolve, skipped_note};
-use loopgan::data::{domain, FrameRange};
+use super::args::{resolve, skipped_note, FolderArgs};
+use loopgan::data::domain;
 use loopgan::nn::model::Gan;
 use loopgan::place::map::{self, CheckpointId, Map};
-use loopgan::place::BackendChoice;
 use std::path::PathBuf;
 
 /// `--dims`.
@@ -43,15 +42,8 @@ pub struct Args {
     /// more than 64 MiB, e.g. 28 000 references of fused-std at 64x32; else none).
     #[arg(long, default_value = "auto", value_parser = parse_dims)]
     dims: Dims,
-    /// Only frames FIRST..=LAST (1-based positions in sorted file-name order).
-    #[arg(long)]
-    frames: Option<FrameRange>,
-    /// Skip (and count) images that do not decode instead of failing.
-    #[arg(long)]
-    skip_bad: bool,
-    /// Where the model runs.
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendChoice,
+    #[command(flatten)]
+    folder: FolderArgs,
 }
 
 impl Args {
@@ -59,10 +51,10 @@ impl Args {
         // an unknown method is refused before any work
         map::parts_of(&self.method)?;
         let t = std::time::Instant::now();
-        let (mut gan, ckpt) = Gan::load(&self.checkpoint, resolve(self.backend)?)?;
+        let (mut gan, ckpt) = Gan::load(&self.checkpoint, resolve(self.folder.backend)?)?;
         let id = CheckpointId::of(&self.checkpoint, ckpt.step)?;
         let (refs, names, skipped) =
-            domain::load(&self.reference, gan.config.image_shape(), self.frames, self.skip_bad)?;
+            domain::load(&self.reference, gan.config.image_shape(), self.folder.frames, self.folder.skip_bad)?;
         let dims = match self.dims {
             Dims::Auto => {
                 let parts = map::parts_of(&self.method)?;

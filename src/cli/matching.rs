@@ -1,13 +1,12 @@
 //! `loopgan match`: a stream of query frames matched against a map, one frame at a time.
 
-use super::args::{resolve, skipped_note};
+use super::args::{resolve, skipped_note, FolderArgs};
 use anyhow::Context;
 use loopgan::bench::{self, machine::Reading};
-use loopgan::data::{domain, FrameRange};
+use loopgan::data::domain;
 use loopgan::nn::model::Gan;
 use loopgan::place::map::{CheckpointId, Describer, Map, QueryStats};
 use loopgan::place::online::{Online, Options};
-use loopgan::place::BackendChoice;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -42,22 +41,16 @@ pub struct Args {
     /// Sequences: sum the distance columns as they are, without SeqSLAM's contrast enhancement.
     #[arg(long)]
     no_enhance: bool,
-    /// Standardise the frames with the map's statistics (map) or with the stream's so far
-    /// (running: frame t with frames 1..=t, the map's as a prior; closer to `loopgan eval`).
-    #[arg(long, value_enum, default_value = "map")]
+    /// Standardise the frames with the stream's statistics so far (running, the default: frame
+    /// t with frames 1..=t, the map's as a prior; the better on the Nordland sample's validation
+    /// frames, 0.887 against 0.773 R@1 at n = 1) or with the map's (map).
+    #[arg(long, value_enum, default_value = "running")]
     query_stats: QueryStats,
     /// Maps with --dims: re-rank this many nearest references on the full descriptors (0: off).
     #[arg(long, default_value_t = 64)]
     rerank: usize,
-    /// Only frames FIRST..=LAST (1-based positions in sorted file-name order).
-    #[arg(long)]
-    frames: Option<FrameRange>,
-    /// Skip (and count) images that do not decode instead of failing.
-    #[arg(long)]
-    skip_bad: bool,
-    /// Where the model runs (the matching runs on the CPU's cores).
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendChoice,
+    #[command(flatten)]
+    folder: FolderArgs,
 }
 
 /// A CSV field: quoted when it holds a comma, a quote or a line break.
@@ -83,7 +76,7 @@ impl Args {
             anyhow::bail!("--threshold {t}: give a finite confidence (matches with confidence ≥ it are closures)");
         }
         let m = Map::load(&self.map)?;
-        let backend = resolve(self.backend)?;
+        let backend = resolve(self.folder.backend)?;
         let (mut gan, ckpt) = Gan::load(&self.checkpoint, backend)?;
         m.check_checkpoint(&self.map, &CheckpointId::of(&self.checkpoint, ckpt.step)?)?;
         if gan.config != m.config {
@@ -98,7 +91,7 @@ impl Args {
         let mut online = Online::new(&m, opts)?;
         let mut describer = Describer::new(&m, self.query_stats);
         let (queries, names, skipped) =
-            domain::load(&self.query, gan.config.image_shape(), self.frames, self.skip_bad)?;
+            domain::load(&self.query, gan.config.image_shape(), self.folder.frames, self.folder.skip_bad)?;
         let file = std::fs::File::create(&self.out).with_context(|| format!("creating {}", self.out.display()))?;
         let mut csv = std::io::BufWriter::new(file);
         let closure = if self.threshold.is_some() { ",closure" } else { "" };

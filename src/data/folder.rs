@@ -250,19 +250,9 @@ pub fn common_positions(a: &[usize], b: &[usize]) -> (Vec<usize>, Vec<usize>) {
 pub fn probe(dir: &Path, frames: Option<FrameRange>, skip_bad: bool) -> Result<(usize, usize, bool)> {
     let files = list_images(dir)?;
     let (first, last) = frames.map_or((0, files.len()), |r| (r.first - 1, r.last.min(files.len())));
-    let open = |path: &Path| {
-        image::ImageReader::open(path)
-            .and_then(|r| r.with_guessed_format())
-            .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?
-            .decode()
-            .map_err(|e| Error::File {
-                path: path.display().to_string(),
-                msg: format!("not a readable image ({e}); fix or remove it, or pass --skip-bad to skip such files"),
-            })
-    };
     let mut last_err = None;
     for path in files.get(first.min(files.len() - 1)..last.max(first + 1).min(files.len())).unwrap_or_default() {
-        match open(path) {
+        match open_image(path) {
             Ok(img) => {
                 let grey =
                     img.color().channel_count() <= 2 || img.to_rgb8().pixels().all(|p| p[0] == p[1] && p[1] == p[2]);
@@ -281,15 +271,21 @@ pub fn probe(dir: &Path, frames: Option<FrameRange>, skip_bad: bool) -> Result<(
     })
 }
 
-fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
-    let img = image::ImageReader::open(path)
+/// The image at `path`, by its content (not its extension); an error names the file and
+/// `--skip-bad`.
+fn open_image(path: &Path) -> Result<image::DynamicImage> {
+    image::ImageReader::open(path)
         .and_then(|r| r.with_guessed_format())
         .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?
         .decode()
         .map_err(|e| Error::File {
             path: path.display().to_string(),
             msg: format!("not a readable image ({e}); fix or remove it, or pass --skip-bad to skip such files"),
-        })?;
+        })
+}
+
+fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
+    let img = open_image(path)?;
     // resize in f32 so that no second rounding to 8 bits happens
     let native = (img.width(), img.height());
     let (w, h, v) = match opts.channels {

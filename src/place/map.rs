@@ -13,9 +13,10 @@
 //!   parts' cosines.
 //! - `stats.K.mean`, `stats.K.scale` `[D_K]` for each standardised part K: the per-dimension
 //!   mean and 1/σ (the 1/N variance; 0 for a dimension that is constant) over the
-//!   references. `loopgan eval` standardises the queries over the queries; a stream cannot
-//!   see its future frames, so the queries are standardised with these (the references')
-//!   statistics, and the references with the same f32 values.
+//!   references, which standardised them. `loopgan eval` standardises the queries over the
+//!   queries; a stream cannot see its future frames, so by default
+//!   ([`QueryStats::Running`]) frame t is standardised with the statistics of frames 1..=t,
+//!   these counting as a prior, and with `--query-stats map` with these alone.
 //! - optionally `projection` `[K, D]` and `projected` `[N, K]` (`--dims K`): the K leading
 //!   principal directions of the references' descriptors ([`super::pca`]) and the references
 //!   in them, which [`super::online`] scans instead of the D-wide rows (a 28 000-frame map of

@@ -31,7 +31,7 @@
 
 use super::distance::TopK;
 use super::map::Map;
-use super::seqslam::{self, Params};
+use super::seqslam::{self, confidence, Params};
 use super::Descriptors;
 use crate::cpu;
 use crate::error::{Error, Result};
@@ -206,19 +206,6 @@ fn best_and_second(d: &[f32], window: usize) -> (usize, f32, f32) {
     let (lo, hi) = (best.saturating_sub(window), (best + window + 1).min(d.len()));
     let second = d[..lo].iter().chain(&d[hi..]).fold(f32::INFINITY, |m, &v| if v < m { v } else { m });
     (best, d[best], second)
-}
-
-/// SeqSLAM's confidence from the best and the second-best cost: 1 − best/second (1 when
-/// there is no second, 0 when it is 0).
-fn confidence(best: f64, second: f64) -> f64 {
-    let score = if second.is_infinite() {
-        0.0
-    } else if second > 0.0 {
-        best / second
-    } else {
-        1.0
-    };
-    1.0 - score
 }
 
 /// A stream of query frames against one map (module docs).

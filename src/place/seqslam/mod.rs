@@ -127,6 +127,19 @@ pub fn seqslam(
     sequence_search(nq, nr, p, true, |c0, c1| frames.rows(c0, c1, backend), grid)
 }
 
+/// SeqSLAM's confidence from the best and the second-best trajectory cost: 1 − best / second
+/// (1 when there is no second, 0 when the second costs 0).
+pub fn confidence(best: f64, second: f64) -> f64 {
+    let score = if second.is_infinite() {
+        0.0
+    } else if second > 0.0 {
+        best / second
+    } else {
+        1.0
+    };
+    1.0 - score
+}
+
 /// SeqSLAM's steps 3–5 on any `nq × nr` difference or distance matrix (lower = more alike):
 /// `rows(q0, q1)` gives the rows of queries `q0..q1`, `[q1 − q0, nr]` query-major, and is
 /// called once per block of queries (with its halo), so the matrix is never whole in memory.
@@ -209,15 +222,8 @@ pub fn sequence_search(
             }
             let best = top[0].0 + len * shift;
             let second = second + len * shift;
-            let score = if second.is_infinite() {
-                0.0
-            } else if second > 0.0 {
-                best / second
-            } else {
-                1.0
-            };
             let candidates = top.iter().map(|&(_, s, v)| (s + c * v / 100).min(nr - 1)).collect();
-            Some(QueryMatch { candidates, confidence: 1.0 - score })
+            Some(QueryMatch { candidates, confidence: confidence(best, second) })
         })
         .collect();
     Ok(Output { matches, min_enhanced: gmin })
