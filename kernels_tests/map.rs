@@ -262,8 +262,8 @@ fn a_sequence_match_never_reads_a_future_frame() {
         for extra in [
             &["--seq", "6"][..],
             &["--seq", "6", "--no-enhance"],
-            &["--seq", "6", "--query-stats", "running"],
-            &["--query-stats", "running"],
+            &["--seq", "6", "--query-stats", "map"],
+            &["--query-stats", "map"],
             &[],
         ] {
             let run = |q: &Path, name: &str| {

@@ -187,3 +187,26 @@ fn messages_name_the_flag_that_was_given_and_a_fix_that_exists() {
     assert_refused(&o, &["images-00005.png", "one size"]);
     assert!(!text(&o).contains("give a size"), "{}", text(&o));
 }
+
+#[test]
+fn an_out_that_is_an_input_is_refused_and_the_input_kept() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (s, w) = route(tmp.path(), 8);
+    let run_dir = tmp.path().join("run");
+    let o = run(
+        &[&["train", "--a", &s, "--b", &w, "--out", run_dir.to_str().unwrap(), "--steps", "1"][..], &TINY].concat()
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let ck = run_dir.join("checkpoint.safetensors");
+    let (ck_bytes, frame) =
+        (std::fs::read(&ck).unwrap(), std::fs::read(Path::new(&w).join("images-00001.png")).unwrap());
+    let io = ["--checkpoint", ck.to_str().unwrap(), "--input", &w, "--backend", "cpu"];
+    let o = run(&[&["translate", "--direction", "b2a", "--out", &w][..], &io].concat());
+    assert_refused(&o, &["--out", "--input", "another --out"]);
+    let o = run(&[&["features", "--domain", "a", "--out", ck.to_str().unwrap()][..], &io].concat());
+    assert_refused(&o, &["--out", "--checkpoint"]);
+    let o = run(&["index", "--checkpoint", ck.to_str().unwrap(), "--reference", &s, "--out", ck.to_str().unwrap()]);
+    assert_refused(&o, &["--out", "--checkpoint"]);
+    assert_eq!(std::fs::read(&ck).unwrap(), ck_bytes, "the checkpoint was changed");
+    assert_eq!(std::fs::read(Path::new(&w).join("images-00001.png")).unwrap(), frame, "an input frame was changed");
+}

@@ -261,7 +261,8 @@ fn check_fit(path: &Path, op: &OpCase, shapes: &HashMap<&str, &[usize]>) -> Resu
         OpCase::Conv2d { x, weight, p, .. } => {
             rank("x", 4, "a 4-D [N, C_in, H, W]")?;
             rank("weight", 4, "a 4-D [C_out, C_in, kh, kw]")?;
-            if weight[1] != x[1] {
+            // grouped convolutions are refused as unsupported per case below, not at load
+            if p.groups == 1 && weight[1] != x[1] {
                 misfit("weight", weight, format!("[C_out, {}, kh, kw] for input `x` {x:?}", x[1]))?;
             }
             exact("bias", &[weight[0]])?;
@@ -270,7 +271,7 @@ fn check_fit(path: &Path, op: &OpCase, shapes: &HashMap<&str, &[usize]>) -> Resu
         OpCase::ConvTranspose2d { x, weight, p, .. } => {
             rank("x", 4, "a 4-D [N, C_in, H, W]")?;
             rank("weight", 4, "a 4-D [C_in, C_out, kh, kw]")?;
-            if weight[0] != x[1] {
+            if p.groups == 1 && weight[0] != x[1] {
                 misfit("weight", weight, format!("[{}, C_out, kh, kw] for input `x` {x:?}", x[1]))?;
             }
             exact("bias", &[weight[1]])?;

@@ -54,6 +54,27 @@ pub fn resolve(choice: BackendChoice) -> anyhow::Result<Backend> {
     Ok(backend)
 }
 
+/// Refuses an `--out` that is one of the command's inputs (`inputs`: flag and path), which
+/// writing it would destroy; compared as canonical paths, before any work.
+pub fn refuse_overwrite(out: &std::path::Path, inputs: &[(&str, &std::path::Path)]) -> anyhow::Result<()> {
+    let canonical = |p: &std::path::Path| {
+        p.canonicalize().ok().or_else(|| {
+            let parent = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+            Some(parent.canonicalize().ok()?.join(p.file_name()?))
+        })
+    };
+    let Some(o) = canonical(out) else { return Ok(()) };
+    for (flag, input) in inputs {
+        if canonical(input).as_ref() == Some(&o) {
+            anyhow::bail!(
+                "--out {} is also {flag}: writing it would destroy the input; give another --out",
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 /// ` (N unreadable images skipped)`, or nothing.
 pub fn skipped_note(n: usize) -> String {
     if n > 0 {
@@ -317,9 +338,9 @@ impl RunArgs {
 #[derive(clap::Args)]
 pub struct InferArgs {
     #[arg(long)]
-    checkpoint: PathBuf,
+    pub checkpoint: PathBuf,
     #[arg(long)]
-    input: PathBuf,
+    pub input: PathBuf,
     #[command(flatten)]
     folder: FolderArgs,
 }

@@ -1,6 +1,6 @@
 //! `loopgan index`: a reference traverse described once, saved as a map for `loopgan match`.
 
-use super::args::{resolve, skipped_note, FolderArgs};
+use super::args::{refuse_overwrite, resolve, skipped_note, FolderArgs};
 use loopgan::data::domain;
 use loopgan::nn::model::Gan;
 use loopgan::place::map::{self, CheckpointId, Map};
@@ -48,11 +48,12 @@ pub struct Args {
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
-        // an unknown method is refused before any work
+        // an unknown method, or an --out that is an input, is refused before any work
         map::parts_of(&self.method)?;
+        refuse_overwrite(&self.out, &[("--checkpoint", &self.checkpoint), ("--reference", &self.reference)])?;
         let t = std::time::Instant::now();
         let (mut gan, ckpt) = Gan::load(&self.checkpoint, resolve(self.folder.backend)?)?;
-        let id = CheckpointId::of(&self.checkpoint, ckpt.step)?;
+        let id = CheckpointId::of_loaded(&ckpt);
         let (refs, names, skipped) =
             domain::load(&self.reference, gan.config.image_shape(), self.folder.frames, self.folder.skip_bad)?;
         let dims = match self.dims {

@@ -1,6 +1,6 @@
 //! `loopgan match`: a stream of query frames matched against a map, one frame at a time.
 
-use super::args::{resolve, skipped_note, FolderArgs};
+use super::args::{refuse_overwrite, resolve, skipped_note, FolderArgs};
 use anyhow::Context;
 use loopgan::bench::{self, machine::Reading};
 use loopgan::data::domain;
@@ -75,10 +75,14 @@ impl Args {
         if let Some(t) = self.threshold.filter(|t| !t.is_finite()) {
             anyhow::bail!("--threshold {t}: give a finite confidence (matches with confidence ≥ it are closures)");
         }
+        refuse_overwrite(
+            &self.out,
+            &[("--map", &self.map), ("--checkpoint", &self.checkpoint), ("--query", &self.query)],
+        )?;
         let m = Map::load(&self.map)?;
         let backend = resolve(self.folder.backend)?;
         let (mut gan, ckpt) = Gan::load(&self.checkpoint, backend)?;
-        m.check_checkpoint(&self.map, &CheckpointId::of(&self.checkpoint, ckpt.step)?)?;
+        m.check_checkpoint(&self.map, &CheckpointId::of_loaded(&ckpt))?;
         if gan.config != m.config {
             anyhow::bail!(
                 "{}: the map's model config {:?} is not the checkpoint's {:?}",

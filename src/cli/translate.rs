@@ -1,6 +1,6 @@
 //! `loopgan translate`: a folder through a checkpoint's generator, one PNG per input.
 
-use super::args::{skipped_note, InferArgs};
+use super::args::{refuse_overwrite, skipped_note, InferArgs};
 use anyhow::Context;
 use loopgan::data::image_io;
 use loopgan::infer::{self, Direction};
@@ -19,6 +19,7 @@ pub struct Args {
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
+        refuse_overwrite(&self.out, &[("--input", &self.io.input), ("--checkpoint", &self.io.checkpoint)])?;
         let (mut gan, d, names, skipped) = self.io.load()?;
         // refused before any work: two inputs that would write one file
         image_io::png_paths(&self.out, &names)?;

@@ -25,6 +25,10 @@ pub struct Checkpoint {
     pub metadata: HashMap<String, String>,
     /// Tensors by name: (shape, values).
     pub tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    /// The CRC-32 and length of the file's bytes as read (the very bytes the tensors came
+    /// from, so an identity built from them cannot belong to a file swapped in later).
+    pub file_crc32: u32,
+    pub file_len: u64,
 }
 
 fn ferr(path: &Path, msg: impl Into<String>) -> Error {
@@ -190,7 +194,8 @@ pub fn load(path: &Path) -> Result<Checkpoint> {
         Some(s) => s.parse().map_err(|_| ferr(path, format!("metadata `step` = {s:?} is not a number")))?,
         None => 0,
     };
-    Ok(Checkpoint { path: path.to_path_buf(), config, step, metadata, tensors })
+    let (file_crc32, file_len) = (crc32fast::hash(&bytes), bytes.len() as u64);
+    Ok(Checkpoint { path: path.to_path_buf(), config, step, metadata, tensors, file_crc32, file_len })
 }
 
 impl Checkpoint {

@@ -277,7 +277,7 @@ fn check_route(n: usize, loaded: usize, seqs: &[usize], ds: &[usize]) -> Result<
     if let Some(&s) = seqs.iter().find(|&&s| s > n) {
         return Err(Error::Invalid(format!("--seq {s} is longer than the route: {kept}; give a --seq of at most {n}")));
     }
-    if let Some(&d) = ds.iter().find(|&&d| d + 1 > n) {
+    if let Some(&d) = ds.iter().find(|&&d| d >= n) {
         return Err(Error::Invalid(format!(
             "--ds {d} needs {} frame pairs (a trajectory of ds + 1 queries) but {kept}; give a --ds of at most {}",
             d + 1,

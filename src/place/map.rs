@@ -208,6 +208,18 @@ impl CheckpointId {
             step,
         })
     }
+
+    /// The identity of a loaded checkpoint, from the bytes its model was read from (a file
+    /// replaced after the load, as a running `train` replaces its checkpoints, cannot lend
+    /// its identity to the model loaded before).
+    pub fn of_loaded(ck: &crate::nn::checkpoint::Checkpoint) -> CheckpointId {
+        CheckpointId {
+            path: ck.path.display().to_string(),
+            crc32: format!("{:08x}", ck.file_crc32),
+            bytes: ck.file_len,
+            step: ck.step,
+        }
+    }
 }
 
 /// A map: one reference traverse described by one method (module docs).

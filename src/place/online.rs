@@ -227,6 +227,17 @@ impl<'m> Online<'m> {
         if opts.seq == 0 {
             return Err(Error::Invalid("--seq must be at least 1 (1: single frames)".into()));
         }
+        // bounded first, so that no sum below can wrap: a sequence or a window past the map's
+        // length has nothing to match
+        if opts.seq > map.len() || opts.window >= map.len() {
+            return Err(Error::Invalid(format!(
+                "--seq {} and --window {}: the map holds {} references; give a --seq of at most the map's length \
+                 and a --window below it",
+                opts.seq,
+                opts.window,
+                map.len()
+            )));
+        }
         let reach = (opts.seq - 1) * velocities.iter().max().copied().unwrap_or(100) / 100;
         if reach >= map.len() {
             return Err(Error::Invalid(format!(
