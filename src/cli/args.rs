@@ -4,7 +4,7 @@
 use loopgan::data::{domain, Domain, FrameRange};
 use loopgan::nn::model::Gan;
 use loopgan::nn::optim::OptimizerName;
-use loopgan::place::{self, baseline, BackendChoice};
+use loopgan::place::{self, baseline, ground_truth, BackendChoice};
 use loopgan::train::augment::Policy;
 use loopgan::train::recipe::RecipeName;
 use loopgan::train::session::{Settings, TrainSpec};
@@ -123,6 +123,66 @@ pub struct PlaceArgs {
     /// Folder for report.json, report.md and the figures.
     #[arg(long)]
     out: PathBuf,
+    /// Folders not frame-aligned: a CSV `query,references…` (file names or 0-based indices),
+    /// one line per query; the motion filter is off.
+    #[arg(long)]
+    ground_truth: Option<PathBuf>,
+    /// Folders not frame-aligned: a CSV `file,x,y` of every query frame (with
+    /// --positions-reference and --radius).
+    #[arg(long)]
+    positions_query: Option<PathBuf>,
+    /// A CSV `file,x,y` of every reference frame (with --positions-query and --radius).
+    #[arg(long)]
+    positions_reference: Option<PathBuf>,
+    /// A reference is correct when its distance to the query's position is ≤ this.
+    #[arg(long)]
+    radius: Option<f64>,
+}
+
+/// The ground truth the flags name (`None`: frame-aligned folders).
+fn ground_truth_source(
+    csv: Option<PathBuf>,
+    pq: Option<PathBuf>,
+    pr: Option<PathBuf>,
+    radius: Option<f64>,
+) -> loopgan::error::Result<Option<ground_truth::Source>> {
+    use loopgan::error::Error;
+    let positions = pq.is_some() || pr.is_some() || radius.is_some();
+    if csv.is_some() && positions {
+        return Err(Error::Invalid(
+            "--ground-truth and --positions-query/--positions-reference/--radius both given; give one ground truth: \
+             the CSV of correct references, or the positions with a radius"
+                .into(),
+        ));
+    }
+    if let Some(csv) = csv {
+        return Ok(Some(ground_truth::Source::Csv(csv)));
+    }
+    if !positions {
+        return Ok(None);
+    }
+    match (pq, pr, radius) {
+        (Some(query), Some(reference), Some(radius)) => {
+            ground_truth::check_radius(radius)?;
+            Ok(Some(ground_truth::Source::Positions { query, reference, radius }))
+        }
+        (q, r, rad) => {
+            let missing: Vec<&str> = [
+                ("--positions-query FILE", q.is_none()),
+                ("--positions-reference FILE", r.is_none()),
+                ("--radius R", rad.is_none()),
+            ]
+            .iter()
+            .filter(|(_, m)| *m)
+            .map(|(n, _)| *n)
+            .collect();
+            Err(Error::Invalid(format!(
+                "a ground truth from positions needs --positions-query, --positions-reference and --radius together; \
+                 add {}",
+                missing.join(" and ")
+            )))
+        }
+    }
 }
 
 impl PlaceArgs {
@@ -136,8 +196,14 @@ impl PlaceArgs {
             quantise,
             folder: FolderArgs { frames, skip_bad, backend },
             out,
+            ground_truth,
+            positions_query,
+            positions_reference,
+            radius,
         } = self;
+        let ground_truth = ground_truth_source(ground_truth, positions_query, positions_reference, radius)?;
         Ok(baseline::Config {
+            ground_truth,
             query,
             reference,
             seqs,

@@ -85,6 +85,7 @@ impl Experiment {
             skip_bad: self.train.skip_bad,
             backend: self.train.backend,
             out: self.train.out.clone(),
+            ground_truth: None,
         }
     }
 

@@ -5,7 +5,8 @@
 //! on GAN features or translated queries ([`super::gan`]) reuse them.
 
 use super::distance::{self, Grid};
-use super::metrics::{self, Metrics, QueryMatch};
+use super::ground_truth::{self, GroundTruth};
+use super::metrics::{self, Metrics, QueryMatch, Truth};
 use super::report::{Report, ResultRow, RouteInfo};
 use super::{descriptor, plots, seqslam, Descriptors};
 use crate::data::{self, Channels, FrameRange, ImageSet, LoadOptions};
@@ -48,14 +49,15 @@ impl MethodResult {
 /// Nearest-neighbour matching by cosine distance of sequence descriptors, for each length
 /// in `seqs`: `q: [Nq, F]`, `r: [Nr, F]`, query i's truth is reference i. A query's
 /// confidence is its best match's cosine similarity (1 − distance).
-pub fn cosine_method(
+pub fn cosine_method<'a>(
     method: &str,
     q: &Descriptors,
     r: &Descriptors,
     seqs: &[usize],
-    tolerance: usize,
+    truth: impl Into<Truth<'a>>,
     backend: Backend,
 ) -> Result<Vec<MethodResult>> {
+    let truth = truth.into();
     seqs.iter()
         .map(|&n| {
             let t = std::time::Instant::now();
@@ -71,7 +73,7 @@ pub fn cosine_method(
             if grid.queries == grid.references {
                 grid.values = distance::normalise_diagonal(&grid.values, grid.queries.len(), grid.references.len());
             }
-            let metrics = metrics::evaluate(&matches, tolerance);
+            let metrics = metrics::evaluate(&matches, truth);
             Ok(MethodResult { method: method.into(), seq: n, metrics, grid, seconds: t.elapsed().as_secs_f64() })
         })
         .collect()
@@ -80,17 +82,17 @@ pub fn cosine_method(
 /// SeqSLAM for each ds in `ds_list` on grey frames `q: [Nq, H·W]`, `r: [Nr, H·W]`, on
 /// quantised frames with `quantise` ([`seqslam::Params::quantise`]).
 #[allow(clippy::too_many_arguments)]
-pub fn seqslam_method(
+pub fn seqslam_method<'a>(
     method: &str,
     q: &Descriptors,
     r: &Descriptors,
     hw: (usize, usize),
     ds_list: &[usize],
-    tolerance: usize,
+    truth: impl Into<Truth<'a>>,
     quantise: bool,
     backend: Backend,
 ) -> Result<Vec<MethodResult>> {
-    per_ds(method, (q.len(), r.len()), ds_list, tolerance, |p, grid| {
+    per_ds(method, (q.len(), r.len()), ds_list, truth.into(), |p, grid| {
         seqslam::seqslam(q, r, hw, &seqslam::Params { quantise, ..p.clone() }, backend, Some(grid))
     })
 }
@@ -101,7 +103,7 @@ fn per_ds(
     method: &str,
     (nq, nr): (usize, usize),
     ds_list: &[usize],
-    tolerance: usize,
+    truth: Truth<'_>,
     mut search: impl FnMut(&seqslam::Params, &mut Grid) -> Result<seqslam::Output>,
 ) -> Result<Vec<MethodResult>> {
     ds_list
@@ -114,7 +116,7 @@ fn per_ds(
             Ok(MethodResult {
                 method: method.into(),
                 seq: ds,
-                metrics: metrics::evaluate(&out.matches, tolerance),
+                metrics: metrics::evaluate(&out.matches, truth),
                 grid,
                 seconds: t.elapsed().as_secs_f64(),
             })
@@ -126,13 +128,13 @@ fn per_ds(
 /// distance matrix of `q: [Nq, F]` against `r: [Nr, F]`, for each ds in `ds_list`, with or
 /// without the contrast enhancement (SeqCNNSLAM's idea: sequences over a descriptor's
 /// distances instead of concatenated descriptors).
-pub fn sequence_method(
+pub fn sequence_method<'a>(
     method: &str,
     q: &Descriptors,
     r: &Descriptors,
     ds_list: &[usize],
     enhance: bool,
-    tolerance: usize,
+    truth: impl Into<Truth<'a>>,
     backend: Backend,
 ) -> Result<Vec<MethodResult>> {
     if q.dim != r.dim || q.is_empty() || r.is_empty() {
@@ -144,7 +146,7 @@ pub fn sequence_method(
             r.dim
         )));
     }
-    per_ds(method, (q.len(), r.len()), ds_list, tolerance, |p, grid| {
+    per_ds(method, (q.len(), r.len()), ds_list, truth.into(), |p, grid| {
         let rows = |q0, q1| distance::distance_rows(q, r, q0, q1, backend);
         seqslam::sequence_search(q.len(), r.len(), p, enhance, rows, Some(grid))
     })
@@ -174,16 +176,63 @@ pub struct Config {
     pub skip_bad: bool,
     pub backend: Backend,
     pub out: PathBuf,
+    /// Folders that are not frame-aligned, with their ground truth (`None`: frame-aligned,
+    /// correct within ±`tolerance`).
+    pub ground_truth: Option<ground_truth::Source>,
 }
 
-/// The frame-aligned query and reference frames after the motion filter.
+/// The query and reference frames: frame-aligned after the motion filter, or (with a ground
+/// truth) each folder's frames as loaded.
 pub struct Frames {
     pub query: ImageSet,
     pub reference: ImageSet,
-    /// Positions (among the folders' images, from the start of `--frames`) of the pairs kept.
+    /// Positions (among the folders' images, from the start of `--frames`) of the query
+    /// frames kept (frame-aligned: of the pairs kept).
     pub kept: Vec<usize>,
-    /// Frames loaded per folder, before the filter.
+    /// The same for the reference frames (frame-aligned: equal to `kept`).
+    pub reference_kept: Vec<usize>,
+    /// Frames loaded per folder, before the filter (with a ground truth: the query folder's).
     pub loaded: usize,
+    /// The ground truth of folders that are not frame-aligned, for the frames loaded.
+    pub truth: Option<GroundTruth>,
+}
+
+impl Frames {
+    /// The rule for a correct match: the ground truth's sets, else ±`tolerance`.
+    pub fn truth(&self, tolerance: usize) -> Truth<'_> {
+        match &self.truth {
+            Some(g) => Truth::Sets(g),
+            None => Truth::Tolerance(tolerance),
+        }
+    }
+}
+
+/// Loads both folders grey (queries resized to the references' size), each on its own (no
+/// motion filter: the folders are not frame-aligned), and the ground truth of `source` for
+/// the frames loaded.
+pub fn load_unaligned(
+    query: &Path,
+    reference: &Path,
+    frames: Option<FrameRange>,
+    skip_bad: bool,
+    source: &ground_truth::Source,
+) -> Result<Frames> {
+    if let ground_truth::Source::Positions { radius, .. } = source {
+        ground_truth::check_radius(*radius)?;
+    }
+    let opts = LoadOptions { channels: Channels::Grey, size: None, frames, skip_bad };
+    let r = data::load_folder(reference, &opts)?;
+    let q = data::load_folder(query, &LoadOptions { size: Some((r.width as u32, r.height as u32)), ..opts })?;
+    let truth = GroundTruth::load(source, query, &q.names, reference, &r.names)?;
+    let loaded = q.len() + q.skipped.len();
+    Ok(Frames {
+        kept: q.positions.clone(),
+        reference_kept: r.positions.clone(),
+        query: q,
+        reference: r,
+        loaded,
+        truth: Some(truth),
+    })
 }
 
 /// Loads both folders grey (queries resized to the references' size) and applies the
@@ -207,8 +256,15 @@ pub fn load_pair(query: &Path, reference: &Path, frames: Option<FrameRange>, ski
     let (iq, ir) = data::common_positions(&q.positions, &r.positions);
     let (q, r) = (q.select(&iq), r.select(&ir));
     let kept = metrics::motion_filter(&r, MOTION_THRESHOLD);
-    let positions = kept.iter().map(|&i| r.positions[i]).collect();
-    Ok(Frames { query: q.select(&kept), reference: r.select(&kept), kept: positions, loaded })
+    let positions: Vec<usize> = kept.iter().map(|&i| r.positions[i]).collect();
+    Ok(Frames {
+        query: q.select(&kept),
+        reference: r.select(&kept),
+        reference_kept: positions.clone(),
+        kept: positions,
+        loaded,
+        truth: None,
+    })
 }
 
 /// What [`run`] produced.
@@ -240,7 +296,7 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
         cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
     ) + quantise_note(cfg);
-    let (report, files) = write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting, None)?;
+    let (report, files) = write_outputs(&cfg.out, &f, cfg, &results, &setting, None)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped })
 }
@@ -258,8 +314,11 @@ pub fn quantise_note(cfg: &Config) -> &'static str {
 pub fn load_checked(cfg: &Config) -> Result<Frames> {
     check_lengths("--seq", &cfg.seqs)?;
     check_lengths("--ds", &cfg.ds)?;
-    let f = load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)?;
-    check_route(f.query.len(), f.loaded, &cfg.seqs, &cfg.ds)?;
+    let f = match &cfg.ground_truth {
+        None => load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)?,
+        Some(source) => load_unaligned(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad, source)?,
+    };
+    check_route(f.query.len().min(f.reference.len()), f.loaded, &cfg.seqs, &cfg.ds)?;
     Ok(f)
 }
 
@@ -298,18 +357,19 @@ pub fn methods_named(f: &Frames, cfg: &Config, names: &[&str]) -> Result<Vec<Met
     let (q, r) = (pixels(&f.query), pixels(&f.reference));
     let pn = |d: &Descriptors| Descriptors { dim: d.dim, data: seqslam::patch_normalise(&d.data, hw.0, hw.1, 8) };
     let mut results = Vec::new();
+    let truth = f.truth(cfg.tolerance);
     if names.contains(&PIXEL) {
-        results.extend(cosine_method(PIXEL, &q, &r, &cfg.seqs, cfg.tolerance, cfg.backend)?);
+        results.extend(cosine_method(PIXEL, &q, &r, &cfg.seqs, truth, cfg.backend)?);
     }
     if names.contains(&PATCHNORM) {
-        results.extend(cosine_method(PATCHNORM, &pn(&q), &pn(&r), &cfg.seqs, cfg.tolerance, cfg.backend)?);
+        results.extend(cosine_method(PATCHNORM, &pn(&q), &pn(&r), &cfg.seqs, truth, cfg.backend)?);
     }
     if names.contains(&PATCHNORM_STD) {
         let (sq, sr) = (descriptor::standardise(&pn(&q)), descriptor::standardise(&pn(&r)));
-        results.extend(cosine_method(PATCHNORM_STD, &sq, &sr, &cfg.seqs, cfg.tolerance, cfg.backend)?);
+        results.extend(cosine_method(PATCHNORM_STD, &sq, &sr, &cfg.seqs, truth, cfg.backend)?);
     }
     if names.contains(&SEQSLAM_RAW) {
-        results.extend(seqslam_method(SEQSLAM_RAW, &q, &r, hw, &cfg.ds, cfg.tolerance, cfg.quantise, cfg.backend)?);
+        results.extend(seqslam_method(SEQSLAM_RAW, &q, &r, hw, &cfg.ds, truth, cfg.quantise, cfg.backend)?);
     }
     Ok(results)
 }
@@ -320,7 +380,7 @@ pub fn methods_named(f: &Frames, cfg: &Config, names: &[&str]) -> Result<Vec<Met
 pub fn write_outputs(
     out: &Path,
     f: &Frames,
-    tolerance: usize,
+    cfg: &Config,
     results: &[MethodResult],
     setting: &str,
     route: Option<RouteInfo>,
@@ -328,7 +388,7 @@ pub fn write_outputs(
     let report = Report {
         queries: f.query.len(),
         references: f.reference.len(),
-        tolerance,
+        tolerance: cfg.tolerance,
         results: results.iter().map(MethodResult::row).collect(),
         route,
     };
@@ -368,14 +428,25 @@ pub fn write_outputs(
         plots::heatmap(&out.join(&name), &m.grid, &title)?;
         figures.push(name);
     }
-    let setting = format!(
-        "{setting}; {} of {} frame pairs kept by the motion filter \
-         (mean absolute grey difference to the previously kept reference frame > {MOTION_THRESHOLD}).",
-        f.kept.len(),
-        f.loaded,
-    );
+    let setting = match (&f.truth, &cfg.ground_truth) {
+        (Some(g), Some(source)) => format!(
+            "{setting}; folders not frame-aligned: {}, {} of {} queries with a correct reference \
+             (recall counts only those; an accepted match of any other is a false positive; --tolerance unused); \
+             motion filter off (it needs frame-aligned pairs).",
+            source.describe(),
+            g.matchable(),
+            g.queries(),
+        ),
+        _ => format!(
+            "{setting}; {} of {} frame pairs kept by the motion filter \
+             (mean absolute grey difference to the previously kept reference frame > {MOTION_THRESHOLD}).",
+            f.kept.len(),
+            f.loaded,
+        ),
+    };
     report.write_json(out)?;
-    report.write_markdown(out, &setting, &figures)?;
+    let rule = f.truth.as_ref().map(|_| "a match is correct when the ground truth lists it");
+    report.write_markdown_with(out, &setting, &figures, rule)?;
     let mut files: Vec<PathBuf> = ["report.json", "report.md"].iter().map(|n| out.join(n)).collect();
     files.extend(figures.iter().map(|n| out.join(n)));
     Ok((report, files))

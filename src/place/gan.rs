@@ -9,6 +9,7 @@
 
 use super::baseline::{self, Config, MethodResult, Outcome};
 use super::descriptor::{self, Pool};
+use super::metrics::Truth;
 use super::report::RouteInfo;
 use super::{seqslam, Descriptors};
 use crate::data::{domain, Domain, FrameRange};
@@ -211,7 +212,21 @@ pub fn evaluate(
     methods: &[&str],
     lengths: &Lengths,
 ) -> Result<Vec<MethodResult>> {
-    if queries.n != references.n || queries.shape != references.shape {
+    evaluate_with(gan, queries, references, methods, lengths, Truth::Tolerance(lengths.tolerance))
+}
+
+/// [`evaluate`] with the rule `truth` for a correct match: with [`Truth::Sets`] the sets may
+/// differ in length (`lengths.tolerance` is unused).
+pub fn evaluate_with(
+    gan: &mut Gan,
+    queries: &Domain,
+    references: &Domain,
+    methods: &[&str],
+    lengths: &Lengths,
+    truth: Truth<'_>,
+) -> Result<Vec<MethodResult>> {
+    let aligned = matches!(truth, Truth::Tolerance(_));
+    if (aligned && queries.n != references.n) || queries.shape != references.shape {
         return Err(Error::Invalid(format!(
             "evaluate: {} queries of {:?} and {} references of {:?}; frame-aligned sets of the same shape are needed",
             queries.n, queries.shape, references.n, references.shape
@@ -233,7 +248,7 @@ pub fn evaluate(
     };
     let [_, h, w] = gan.config.image_shape();
     let backend = gan.backend;
-    let tol = lengths.tolerance;
+    let tol = truth;
     // descriptors shared by several methods are computed once
     let mut cache: Vec<(Recipe, (Descriptors, Descriptors))> = Vec::new();
     let mut results = Vec::new();
@@ -281,8 +296,8 @@ pub fn model_frames(
     frames: Option<FrameRange>,
     skip_bad: bool,
 ) -> Result<(Domain, Domain)> {
-    let load = |dir: &Path| domain::load_at(dir, model.image_shape(), frames, skip_bad, &f.kept);
-    Ok((load(query)?, load(reference)?))
+    let load = |dir: &Path, kept: &[usize]| domain::load_at(dir, model.image_shape(), frames, skip_bad, kept);
+    Ok((load(query, &f.kept)?, load(reference, &f.reference_kept)?))
 }
 
 /// A frame pair for [`evaluate`] (e.g. validation frames): `frames` of both folders, the motion
@@ -324,7 +339,7 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
     let rest: Vec<&str> = methods.iter().copied().filter(|m| !BASELINES.contains(m)).collect();
     let lengths =
         Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance, quantise: cfg.quantise };
-    results.extend(evaluate(&mut gan, &queries, &refs, &rest, &lengths)?);
+    results.extend(evaluate_with(&mut gan, &queries, &refs, &rest, &lengths, f.truth(cfg.tolerance))?);
     // report order: the order of METHODS
     results.sort_by_key(|m| METHODS.iter().position(|&n| n == m.method).unwrap_or(usize::MAX));
 
@@ -352,7 +367,7 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
         cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
     ) + baseline::quantise_note(cfg);
-    let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg.tolerance, &results, &setting, route)?;
+    let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg, &results, &setting, route)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped })
 }

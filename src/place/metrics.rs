@@ -9,7 +9,40 @@
 //! (SeqSLAM queries too near either end for a centred trajectory) is never
 //! accepted but still counts: recall = correct accepted matches / all queries.
 
+use super::ground_truth::GroundTruth;
 use crate::data::ImageSet;
+
+/// Which references are correct for a query.
+#[derive(Clone, Copy, Debug)]
+pub enum Truth<'a> {
+    /// Frame-aligned folders: query i's candidate c is correct when |i − c| ≤ tolerance.
+    Tolerance(usize),
+    /// Per-query sets ([`GroundTruth`]); a query with none can never be matched and recall
+    /// counts only the queries that have one.
+    Sets(&'a GroundTruth),
+}
+
+impl From<usize> for Truth<'_> {
+    fn from(tolerance: usize) -> Self {
+        Truth::Tolerance(tolerance)
+    }
+}
+
+impl<'a> From<&'a GroundTruth> for Truth<'a> {
+    fn from(g: &'a GroundTruth) -> Self {
+        Truth::Sets(g)
+    }
+}
+
+impl Truth<'_> {
+    /// Whether candidate `c` is correct for query `q`.
+    pub fn correct(&self, q: usize, c: usize) -> bool {
+        match self {
+            Truth::Tolerance(t) => q.abs_diff(c) <= *t,
+            Truth::Sets(g) => g.correct(q, c),
+        }
+    }
+}
 
 /// One query's result: candidate references best first (at least one), and its confidence.
 #[derive(Clone, Debug, PartialEq)]
@@ -38,32 +71,32 @@ pub struct Metrics {
     pub pr: Vec<PrPoint>,
 }
 
-/// Whether candidate `c` is correct for query `q`.
-fn correct(q: usize, c: usize, tolerance: usize) -> bool {
-    q.abs_diff(c) <= tolerance
-}
-
 /// Metrics of `matches` (one per query; `None` = no match). The PR curve has one point
 /// per distinct confidence (ties are accepted together), from the most confident down;
 /// AUC-PR is the trapezoid rule over those points in recall order, with no (0, 1)
 /// anchor added; recall at 100% precision is the largest recall of a point whose
-/// precision is exactly 1 (0 if none).
-pub fn evaluate(matches: &[Option<QueryMatch>], tolerance: usize) -> Metrics {
-    let total = matches.len().max(1) as f64;
+/// precision is exactly 1 (0 if none). With [`Truth::Sets`], recall (R@K and the curve's)
+/// is over the queries that have a correct reference; an accepted match of a query with
+/// none is a false positive.
+pub fn evaluate<'a>(matches: &[Option<QueryMatch>], truth: impl Into<Truth<'a>>) -> Metrics {
+    let truth = truth.into();
+    let total = match truth {
+        Truth::Tolerance(_) => matches.len().max(1) as f64,
+        Truth::Sets(g) => g.matchable().max(1) as f64,
+    };
+    let correct = |q: usize, c: usize| truth.correct(q, c);
     let at = |k: usize| {
         let hits = matches
             .iter()
             .enumerate()
-            .filter(|(q, m)| {
-                m.as_ref().is_some_and(|m| m.candidates.iter().take(k).any(|&c| correct(*q, c, tolerance)))
-            })
+            .filter(|(q, m)| m.as_ref().is_some_and(|m| m.candidates.iter().take(k).any(|&c| correct(*q, c))))
             .count();
         hits as f64 / total
     };
     let mut scored: Vec<(f64, bool)> = matches
         .iter()
         .enumerate()
-        .filter_map(|(q, m)| m.as_ref().map(|m| (m.confidence, correct(q, m.candidates[0], tolerance))))
+        .filter_map(|(q, m)| m.as_ref().map(|m| (m.confidence, correct(q, m.candidates[0]))))
         .filter(|(c, _)| !c.is_nan())
         .collect();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));

@@ -10,6 +10,7 @@ pub mod baseline;
 pub mod descriptor;
 pub mod distance;
 pub mod gan;
+pub mod ground_truth;
 pub mod kernels;
 pub mod map;
 pub mod metrics;

@@ -82,6 +82,12 @@ impl Report {
 
     /// Writes `report.md` into `dir`: the table, the setting and the figures (`figures`: file names).
     pub fn write_markdown(&self, dir: &Path, setting: &str, figures: &[String]) -> Result<()> {
+        self.write_markdown_with(dir, setting, figures, None)
+    }
+
+    /// [`Report::write_markdown`]; `rule` (e.g. "a match is correct when the ground truth lists
+    /// it") replaces the sentence on the motion filter and the tolerance.
+    pub fn write_markdown_with(&self, dir: &Path, setting: &str, figures: &[String], rule: Option<&str>) -> Result<()> {
         let mut s = String::from("# Place recognition report\n\n");
         if let Some(route) = &self.route {
             s += &format!("Route: **{}**", route.name);
@@ -89,10 +95,13 @@ impl Report {
             s += ".\n\n";
         }
         s += setting;
-        s += &format!(
-            "\n\n{} queries, {} references after the motion filter; a match is correct within ±{} frame(s).\n\n",
-            self.queries, self.references, self.tolerance
-        );
+        s += &match rule {
+            None => format!(
+                "\n\n{} queries, {} references after the motion filter; a match is correct within ±{} frame(s).\n\n",
+                self.queries, self.references, self.tolerance
+            ),
+            Some(rule) => format!("\n\n{} queries, {} references; {rule}.\n\n", self.queries, self.references),
+        };
         s += "| method | seq | R@1 | R@5 | AUC-PR | recall at 100% precision |\n|---|---:|---:|---:|---:|---:|\n";
         for r in &self.results {
             s += &format!(

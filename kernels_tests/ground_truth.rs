@@ -1,0 +1,250 @@
+//! Folders that are not frame-aligned (`--ground-truth`, `--positions-query`/`--positions-reference`/
+//! `--radius`): a VPR-Bench-style fixture from the synthetic route, the metrics against the
+//! ground-truth sets, the refusals of bad files, and the unchanged frame-aligned default.
+
+mod common;
+
+use common::{loopgan, text};
+use loopgan::place::ground_truth::GroundTruth;
+use loopgan::place::metrics::{evaluate, QueryMatch};
+use std::path::{Path, PathBuf};
+
+/// Frame k (1-based) of the synthetic route.
+fn name(k: usize) -> String {
+    format!("images-{k:05}.png")
+}
+
+/// A synthetic route of 40 frames in `dir`/summer and `dir`/winter, and a VPR-Bench-style
+/// layout of it: `dir`/ref = summer frames 1..40, `dir`/query = winter frames 5, 7, …, 35.
+struct Fixture {
+    dir: PathBuf,
+    summer: String,
+    winter: String,
+    reference: String,
+    query: String,
+    /// Query frame numbers, in order.
+    queries: Vec<usize>,
+}
+
+fn fixture(dir: &Path) -> Fixture {
+    let o = loopgan(&["synth", "--out", dir.to_str().unwrap(), "--frames", "40"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let s = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    std::fs::create_dir_all(dir.join("ref")).unwrap();
+    std::fs::create_dir_all(dir.join("query")).unwrap();
+    for k in 1..=40 {
+        std::fs::copy(dir.join("summer").join(name(k)), dir.join("ref").join(name(k))).unwrap();
+    }
+    let queries: Vec<usize> = (5..=35).step_by(2).collect();
+    for &k in &queries {
+        std::fs::copy(dir.join("winter").join(name(k)), dir.join("query").join(name(k))).unwrap();
+    }
+    Fixture {
+        dir: dir.to_path_buf(),
+        summer: s("summer"),
+        winter: s("winter"),
+        reference: s("ref"),
+        query: s("query"),
+        queries,
+    }
+}
+
+fn write(path: &Path, text: &str) -> String {
+    std::fs::write(path, text).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+impl Fixture {
+    /// The CSV `query,references…` with frames k−1, k, k+1 correct for query frame k.
+    fn csv(&self) -> String {
+        let mut t = String::from("query,references\n");
+        for &k in &self.queries {
+            t += &format!("{},{},{},{}\n", name(k), name(k - 1), name(k), name(k + 1));
+        }
+        write(&self.dir.join("gt.csv"), &t)
+    }
+
+    /// Positions: frame k at (10·k, 0) in both folders.
+    fn positions(&self) -> (String, String) {
+        let q: String = self.queries.iter().map(|&k| format!("{},{},0\n", name(k), 10 * k)).collect();
+        let r: String = (1..=40).map(|k| format!("{},{},0\n", name(k), 10 * k)).collect();
+        (
+            write(&self.dir.join("pos_q.csv"), &format!("file,x,y\n{q}")),
+            write(&self.dir.join("pos_r.csv"), &format!("file,x,y\n{r}")),
+        )
+    }
+
+    /// `loopgan seqslam` on the VPR layout with `extra`; the output folder.
+    fn seqslam(&self, out: &str, extra: &[&str]) -> std::process::Output {
+        let out = self.dir.join(out);
+        let args = [
+            &["seqslam", "--query", &self.query, "--reference", &self.reference][..],
+            &["--out", out.to_str().unwrap(), "--seq", "1,3", "--ds", "4", "--backend", "cpu"],
+            extra,
+        ]
+        .concat();
+        loopgan(&args)
+    }
+}
+
+fn report(dir: &Path, out: &str) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join(out).join("report.json")).unwrap()).unwrap()
+}
+
+/// R@1 of `method` at `seq` in a report.
+fn r1(rep: &serde_json::Value, method: &str, seq: u64) -> f64 {
+    rep["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["method"] == method && r["seq"] == seq)
+        .unwrap_or_else(|| panic!("no {method} seq {seq} in {rep}"))["recall_at_1"]
+        .as_f64()
+        .unwrap()
+}
+
+fn assert_refused(o: &std::process::Output, want: &[&str]) {
+    let t = text(o);
+    assert_eq!(o.status.code(), Some(1), "expected a refusal (exit 1), got {:?}: {t}", o.status);
+    for w in want {
+        assert!(t.contains(w), "the message lacks {w:?}: {t}");
+    }
+}
+
+#[test]
+fn a_csv_and_positions_encoding_the_same_sets_give_the_same_sensible_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = fixture(tmp.path());
+    let gt = f.csv();
+    let (pq, pr) = f.positions();
+    let o = f.seqslam("csv", &["--ground-truth", &gt]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = f.seqslam("pos", &["--positions-query", &pq, "--positions-reference", &pr, "--radius", "10"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (a, b) = (report(tmp.path(), "csv"), report(tmp.path(), "pos"));
+    assert_eq!(a["queries"], 16);
+    assert_eq!(a["references"], 40);
+    assert_eq!(a["results"], b["results"], "the two fixtures encode the same sets");
+    assert!(r1(&a, "patchnorm-std", 1) > 0.0, "{a}");
+    assert!(r1(&a, "seqslam-raw", 4) > 0.0, "{a}");
+    let md = std::fs::read_to_string(tmp.path().join("csv").join("report.md")).unwrap();
+    assert!(md.contains("motion filter off"), "{md}");
+    assert!(md.contains("gt.csv"), "{md}");
+}
+
+#[test]
+fn indices_name_the_same_frames_as_file_names() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = fixture(tmp.path());
+    let by_name = f.csv();
+    // query frame k is index (k − 5) / 2 of query/, reference frame k is index k − 1 of ref/
+    let t: String = f.queries.iter().enumerate().map(|(i, &k)| format!("{i},{},{},{}\n", k - 2, k - 1, k)).collect();
+    let by_index = write(&tmp.path().join("gt_idx.csv"), &t);
+    assert!(f.seqslam("n", &["--ground-truth", &by_name]).status.success());
+    let o = f.seqslam("i", &["--ground-truth", &by_index]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(report(tmp.path(), "n")["results"], report(tmp.path(), "i")["results"]);
+}
+
+#[test]
+fn a_ground_truth_of_the_tolerance_rule_matches_the_frame_aligned_default() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = fixture(tmp.path());
+    let common = |out: &str| {
+        let out = tmp.path().join(out);
+        vec![
+            "seqslam".to_string(),
+            "--query".into(),
+            f.winter.clone(),
+            "--reference".into(),
+            f.summer.clone(),
+            "--out".into(),
+            out.to_str().unwrap().into(),
+            "--seq".into(),
+            "1,3".into(),
+            "--ds".into(),
+            "4".into(),
+            "--backend".into(),
+            "cpu".into(),
+        ]
+    };
+    let args = common("aligned");
+    let o = loopgan(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", text(&o));
+    let aligned = report(tmp.path(), "aligned");
+    // the synthetic route moves every frame: the motion filter keeps all 40, so ±1 on the
+    // kept frames is ±1 on the files
+    assert_eq!(aligned["queries"], 40, "{aligned}");
+    let t: String = (1..=40)
+        .map(|k| {
+            let refs: Vec<String> = (k.max(2) - 1..=(k + 1).min(40)).map(name).collect();
+            format!("{},{}\n", name(k), refs.join(","))
+        })
+        .collect();
+    let gt = write(&tmp.path().join("tol.csv"), &t);
+    let mut args = common("gt");
+    args.extend(["--ground-truth".to_string(), gt]);
+    let o = loopgan(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", text(&o));
+    let with_gt = report(tmp.path(), "gt");
+    assert_eq!(aligned["results"], with_gt["results"]);
+    assert_eq!(aligned["queries"], with_gt["queries"]);
+    let md = std::fs::read_to_string(tmp.path().join("aligned").join("report.md")).unwrap();
+    assert!(md.contains("40 of 40 frame pairs kept by the motion filter"), "{md}");
+}
+
+#[test]
+fn queries_without_a_correct_reference_are_false_positives_outside_recall() {
+    let m = |c: usize, conf: f64| Some(QueryMatch { candidates: vec![c], confidence: conf });
+    // query 0: correct {0}; query 1: none (its match is a false positive); query 2: correct {2}
+    let g = GroundTruth::from_sets(vec![vec![0], vec![], vec![2]]);
+    assert!(g.correct(0, 0) && !g.correct(1, 1) && !g.correct(2, 0));
+    assert_eq!(g.matchable(), 2);
+    let r = evaluate(&[m(0, 0.9), m(1, 0.8), m(2, 0.7)], &g);
+    assert_eq!(r.recall_at_1, 1.0, "recall counts only the two matchable queries");
+    let last = r.pr.last().unwrap();
+    assert_eq!((last.recall, last.precision), (1.0, 2.0 / 3.0));
+    assert_eq!(r.recall_at_100_precision, 0.5);
+    // the same matches under ±0 on three aligned queries: all three correct
+    assert_eq!(evaluate(&[m(0, 0.9), m(1, 0.8), m(2, 0.7)], 0).recall_at_1, 1.0);
+}
+
+#[test]
+fn bad_ground_truth_files_are_refused_naming_the_file_the_line_and_the_fix() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = fixture(tmp.path());
+    let d = tmp.path();
+    let (pq, pr) = f.positions();
+    let gt = f.csv();
+    let refuse = |extra: &[&str], want: &[&str]| assert_refused(&f.seqslam("bad", extra), want);
+
+    let unknown = write(&d.join("unknown.csv"), &format!("{},nope.png\n", name(5)));
+    refuse(&["--ground-truth", &unknown], &["unknown.csv", "line 1", "nope.png", "file name"]);
+    let range = write(&d.join("range.csv"), &format!("{},40\n", name(5)));
+    refuse(&["--ground-truth", &range], &["range.csv", "line 1", "index 40 is out of range", "below 40"]);
+    let twice = write(&d.join("twice.csv"), &format!("{0},{0}\n{0},{1}\n", name(5), name(6)));
+    refuse(&["--ground-truth", &twice], &["twice.csv", "line 2", "listed twice", "line 1"]);
+    let missing = write(&d.join("missing.csv"), &format!("{},{}\n", name(5), name(5)));
+    refuse(&["--ground-truth", &missing], &["missing.csv", &name(7), "has no line"]);
+
+    let short = write(&d.join("short.csv"), &format!("{},50,0\n", name(5)));
+    refuse(
+        &["--positions-query", &short, "--positions-reference", &pr, "--radius", "10"],
+        &["short.csv", &name(7), "has no position"],
+    );
+    let nan = write(&d.join("nan.csv"), &std::fs::read_to_string(&pq).unwrap().replace(",50,0", ",fifty,0"));
+    refuse(
+        &["--positions-query", &nan, "--positions-reference", &pr, "--radius", "10"],
+        &["nan.csv", "line 2", "`fifty` is not a finite number"],
+    );
+    for bad in ["-1", "inf", "NaN"] {
+        refuse(
+            &["--positions-query", &pq, "--positions-reference", &pr, &format!("--radius={bad}")],
+            &["--radius", "finite"],
+        );
+    }
+    refuse(&["--radius", "10"], &["--positions-query", "--positions-reference"]);
+    refuse(&["--ground-truth", &gt, "--positions-query", &pq], &["--ground-truth", "both given"]);
+    // without a ground truth, folders of different lengths are still refused
+    refuse(&[], &["frame-aligned folders must hold as many frames"]);
+}

@@ -1,0 +1,276 @@
+//! Ground truth for folders that are not frame-aligned (VPR datasets: `ref/` and `query/`
+//! of different lengths): a CSV of each query's correct references (`--ground-truth`), or
+//! positions of every frame with a radius (`--positions-query`, `--positions-reference`,
+//! `--radius`). Files are named by file name or by 0-based index among the folder's images
+//! (natural order, the whole folder); lines about frames outside `--frames` (or skipped as
+//! unreadable) are ignored.
+//!
+//! **Convention** (VPR-Bench): a query with no correct reference can never be matched: its
+//! accepted match is a false positive, and recall's denominator counts only the queries
+//! that have a correct reference ([`super::metrics::evaluate`]).
+
+use crate::data;
+use crate::error::{Error, Result};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Where the ground truth comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Source {
+    /// `query,references…` per line.
+    Csv(PathBuf),
+    /// `file,x,y` per line for each folder; correct within Euclidean distance ≤ `radius`.
+    Positions { query: PathBuf, reference: PathBuf, radius: f64 },
+}
+
+impl Source {
+    /// The files, as the report's setting line names them.
+    pub fn describe(&self) -> String {
+        match self {
+            Source::Csv(p) => format!("ground truth `{}`", p.display()),
+            Source::Positions { query, reference, radius } => format!(
+                "ground truth from positions `{}` and `{}` within radius {radius}",
+                query.display(),
+                reference.display()
+            ),
+        }
+    }
+}
+
+/// Each loaded query's correct references (indices among the loaded frames, sorted).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GroundTruth {
+    sets: Vec<Vec<usize>>,
+}
+
+/// A folder's images: names of the whole listing and where each loaded one sits.
+struct Folder<'a> {
+    dir: &'a Path,
+    listing: Vec<String>,
+    by_name: HashMap<String, usize>,
+    /// Listing index → loaded index.
+    loaded: HashMap<usize, usize>,
+}
+
+impl<'a> Folder<'a> {
+    fn new(dir: &'a Path, loaded_names: &[String]) -> Result<Self> {
+        let listing: Vec<String> = data::list_images(dir)?
+            .iter()
+            .map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+            .collect();
+        let by_name: HashMap<String, usize> = listing.iter().enumerate().map(|(i, n)| (n.clone(), i)).collect();
+        let loaded = loaded_names.iter().enumerate().filter_map(|(li, n)| by_name.get(n).map(|&i| (i, li))).collect();
+        Ok(Folder { dir, listing, by_name, loaded })
+    }
+
+    /// Listing index of `tok` (a file name or a 0-based index).
+    fn resolve(&self, tok: &str, file: &Path, line: usize, role: &str) -> Result<usize> {
+        if let Some(&i) = self.by_name.get(tok) {
+            return Ok(i);
+        }
+        let err = |msg: String| Error::File { path: file.display().to_string(), msg: format!("line {line}: {msg}") };
+        match tok.parse::<usize>() {
+            Ok(i) if i < self.listing.len() => Ok(i),
+            Ok(i) => Err(err(format!(
+                "{role} index {i} is out of range: {} holds {} images (indices 0 to {}); give an index below {}",
+                self.dir.display(),
+                self.listing.len(),
+                self.listing.len().saturating_sub(1),
+                self.listing.len()
+            ))),
+            Err(_) => Err(err(format!(
+                "{role} `{tok}` is no image of {}; give a file name of that folder (e.g. `{}`) or a 0-based index",
+                self.dir.display(),
+                self.listing.first().map(String::as_str).unwrap_or("?")
+            ))),
+        }
+    }
+}
+
+/// The non-empty, non-comment lines of `path` as (1-based line number, trimmed fields).
+fn csv_lines(path: &Path) -> Result<Vec<(usize, Vec<String>)>> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("reading the file: {e}") })?;
+    Ok(text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
+        .map(|(i, l)| (i + 1, l.split(',').map(|f| f.trim().to_string()).collect()))
+        .collect())
+}
+
+impl GroundTruth {
+    /// From per-query sets directly (indices among the loaded frames).
+    pub fn from_sets(mut sets: Vec<Vec<usize>>) -> Self {
+        for s in &mut sets {
+            s.sort_unstable();
+            s.dedup();
+        }
+        GroundTruth { sets }
+    }
+
+    /// Whether reference `reference` is a correct match of query `query` (loaded indices).
+    pub fn correct(&self, query: usize, reference: usize) -> bool {
+        self.sets.get(query).is_some_and(|s| s.binary_search(&reference).is_ok())
+    }
+
+    /// Query `query`'s correct references.
+    pub fn references_of(&self, query: usize) -> &[usize] {
+        self.sets.get(query).map(Vec::as_slice).unwrap_or(&[])
+    }
+
+    /// Queries it covers (the loaded queries).
+    pub fn queries(&self) -> usize {
+        self.sets.len()
+    }
+
+    /// Queries with at least one correct reference (recall's denominator).
+    pub fn matchable(&self) -> usize {
+        self.sets.iter().filter(|s| !s.is_empty()).count()
+    }
+
+    /// Loads `source` for the loaded frames `query_names` of `query_dir` and `reference_names`
+    /// of `reference_dir`.
+    pub fn load(
+        source: &Source,
+        query_dir: &Path,
+        query_names: &[String],
+        reference_dir: &Path,
+        reference_names: &[String],
+    ) -> Result<Self> {
+        let q = Folder::new(query_dir, query_names)?;
+        let r = Folder::new(reference_dir, reference_names)?;
+        match source {
+            Source::Csv(path) => Self::from_csv(path, &q, query_names, &r),
+            Source::Positions { query, reference, radius } => {
+                check_radius(*radius)?;
+                let qp = positions(query, &q, query_names)?;
+                let rp = positions(reference, &r, reference_names)?;
+                let sets = qp
+                    .iter()
+                    .map(|a| {
+                        (0..rp.len())
+                            .filter(|&j| ((a.0 - rp[j].0).powi(2) + (a.1 - rp[j].1).powi(2)).sqrt() <= *radius)
+                            .collect()
+                    })
+                    .collect();
+                Ok(GroundTruth { sets })
+            }
+        }
+    }
+
+    fn from_csv(path: &Path, q: &Folder, query_names: &[String], r: &Folder) -> Result<Self> {
+        let mut sets: Vec<Option<Vec<usize>>> = vec![None; query_names.len()];
+        let mut seen: HashMap<usize, usize> = HashMap::new();
+        for (k, (line, fields)) in csv_lines(path)?.into_iter().enumerate() {
+            // a header: the first line when its first field names no query
+            if k == 0 && q.resolve(&fields[0], path, line, "query").is_err() && fields[0].parse::<usize>().is_err() {
+                continue;
+            }
+            let qi = q.resolve(&fields[0], path, line, "query")?;
+            if let Some(first) = seen.insert(qi, line) {
+                return Err(Error::File {
+                    path: path.display().to_string(),
+                    msg: format!(
+                        "line {line}: query `{}` is listed twice (first on line {first}); give each query one line \
+                         listing all its correct references",
+                        q.listing[qi]
+                    ),
+                });
+            }
+            let mut refs = Vec::new();
+            for tok in fields[1..].iter().filter(|t| !t.is_empty()) {
+                let ri = r.resolve(tok, path, line, "reference")?;
+                if let Some(&l) = r.loaded.get(&ri) {
+                    refs.push(l);
+                }
+            }
+            if let Some(&l) = q.loaded.get(&qi) {
+                refs.sort_unstable();
+                refs.dedup();
+                sets[l] = Some(refs);
+            }
+        }
+        let sets = sets
+            .into_iter()
+            .enumerate()
+            .map(|(i, s)| {
+                s.ok_or_else(|| Error::File {
+                    path: path.display().to_string(),
+                    msg: format!(
+                        "query `{}` of {} has no line; add one (`{},` alone when it has no correct reference)",
+                        query_names[i],
+                        q.dir.display(),
+                        query_names[i]
+                    ),
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(GroundTruth { sets })
+    }
+}
+
+/// `--radius` must be a finite distance ≥ 0.
+pub fn check_radius(radius: f64) -> Result<()> {
+    if !radius.is_finite() || radius < 0.0 {
+        return Err(Error::Invalid(format!(
+            "--radius {radius}: give a finite distance ≥ 0, in the units of the positions files"
+        )));
+    }
+    Ok(())
+}
+
+/// The (x, y) of each loaded frame `names` of folder `f` from `file,x,y` lines of `path`.
+fn positions(path: &Path, f: &Folder, names: &[String]) -> Result<Vec<(f64, f64)>> {
+    let err =
+        |line: usize, msg: String| Error::File { path: path.display().to_string(), msg: format!("line {line}: {msg}") };
+    let mut at: Vec<Option<(f64, f64)>> = vec![None; names.len()];
+    let mut seen: HashMap<usize, usize> = HashMap::new();
+    for (k, (line, fields)) in csv_lines(path)?.into_iter().enumerate() {
+        let numeric = |s: &String| s.parse::<f64>().is_ok();
+        if k == 0
+            && fields.len() >= 3
+            && !numeric(&fields[1])
+            && !numeric(&fields[2])
+            && !f.by_name.contains_key(&fields[0])
+        {
+            continue; // a header
+        }
+        if fields.len() != 3 {
+            return Err(err(line, format!("{} fields; give `file,x,y`", fields.len())));
+        }
+        let i = f.resolve(&fields[0], path, line, "file")?;
+        let coord = |s: &str, axis: &str| -> Result<f64> {
+            match s.parse::<f64>() {
+                Ok(v) if v.is_finite() => Ok(v),
+                _ => {
+                    Err(err(line, format!("{axis} `{s}` is not a finite number; give `file,x,y` with numeric x and y")))
+                }
+            }
+        };
+        let p = (coord(&fields[1], "x")?, coord(&fields[2], "y")?);
+        if let Some(first) = seen.insert(i, line) {
+            return Err(err(
+                line,
+                format!("`{}` is listed twice (first on line {first}); give one position per frame", f.listing[i]),
+            ));
+        }
+        if let Some(&l) = f.loaded.get(&i) {
+            at[l] = Some(p);
+        }
+    }
+    at.into_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            p.ok_or_else(|| Error::File {
+                path: path.display().to_string(),
+                msg: format!(
+                    "frame `{}` of {} has no position; add a line `{},x,y`",
+                    names[i],
+                    f.dir.display(),
+                    names[i]
+                ),
+            })
+        })
+        .collect()
+}
