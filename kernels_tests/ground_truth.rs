@@ -248,3 +248,50 @@ fn bad_ground_truth_files_are_refused_naming_the_file_the_line_and_the_fix() {
     // without a ground truth, folders of different lengths are still refused
     refuse(&[], &["frame-aligned folders must hold as many frames"]);
 }
+
+#[test]
+fn eval_runs_every_method_on_the_vpr_layout() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = fixture(tmp.path());
+    let gt = f.csv();
+    let run = tmp.path().join("run");
+    let tiny = ["--base-channels", "2", "--feature-dim", "4", "--batch", "4", "--backend", "cpu"];
+    let o = loopgan(
+        &[&["train", "--a", &f.summer, "--b", &f.winter, "--out", run.to_str().unwrap(), "--steps", "2"][..], &tiny]
+            .concat(),
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let ckpt = run.join("checkpoint.safetensors");
+    let out = tmp.path().join("eval");
+    let o = loopgan(&[
+        "eval",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--query",
+        &f.query,
+        "--reference",
+        &f.reference,
+        "--ground-truth",
+        &gt,
+        "--out",
+        out.to_str().unwrap(),
+        "--seq",
+        "1",
+        "--ds",
+        "4",
+        "--methods",
+        "all",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("correct as the ground truth lists"), "{}", text(&o));
+    let rep = report(tmp.path(), "eval");
+    assert_eq!((rep["queries"].as_u64(), rep["references"].as_u64()), (Some(16), Some(40)));
+    // the baselines are those of `seqslam` on the same ground truth
+    assert!(f.seqslam("base", &["--ground-truth", &gt]).status.success());
+    let base = report(tmp.path(), "base");
+    assert_eq!(r1(&rep, "patchnorm-std", 1), r1(&base, "patchnorm-std", 1));
+    assert_eq!(r1(&rep, "seqslam-raw", 4), r1(&base, "seqslam-raw", 4));
+    assert!(rep["results"].as_array().unwrap().iter().any(|r| r["method"] == "seqslam-fused-std"), "{rep}");
+}

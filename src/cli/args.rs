@@ -68,11 +68,16 @@ pub fn print_outcome(o: &baseline::Outcome, started: std::time::Instant) {
     if o.skipped > 0 {
         eprintln!("skipped {} unreadable images (--skip-bad)", o.skipped);
     }
+    let rule = if o.aligned {
+        format!("after the motion filter; tolerance ±{}", o.report.tolerance)
+    } else {
+        "; correct as the ground truth lists".to_string()
+    };
     println!(
-        "{} queries, {} references after the motion filter; tolerance ±{}; {:.1} s",
+        "{} queries, {} references{}{rule}; {:.1} s",
         o.report.queries,
         o.report.references,
-        o.report.tolerance,
+        if o.aligned { " " } else { "" },
         started.elapsed().as_secs_f64()
     );
     print!("{}", o.report.table());

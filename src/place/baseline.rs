@@ -275,6 +275,8 @@ pub struct Outcome {
     pub files: Vec<PathBuf>,
     /// Images skipped as unreadable (with `skip_bad`), query then reference folder.
     pub skipped: usize,
+    /// Whether the folders were frame-aligned (the motion filter and ±tolerance), not a ground truth.
+    pub aligned: bool,
 }
 
 fn check_lengths(what: &str, v: &[usize]) -> Result<()> {
@@ -298,7 +300,7 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
     ) + quantise_note(cfg);
     let (report, files) = write_outputs(&cfg.out, &f, cfg, &results, &setting, None)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
-    Ok(Outcome { report, results, files, skipped })
+    Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none() })
 }
 
 /// What the report's setting line adds when `cfg` runs SeqSLAM on quantised frames.

@@ -369,5 +369,5 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
     ) + baseline::quantise_note(cfg);
     let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg, &results, &setting, route)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
-    Ok(Outcome { report, results, files, skipped })
+    Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none() })
 }
