@@ -341,7 +341,7 @@ fn check_route(n: usize, loaded: usize, seqs: &[usize], ds: &[usize]) -> Result<
     if let Some(&d) = ds.iter().find(|&&d| d >= n) {
         return Err(Error::Invalid(format!(
             "--ds {d} needs {} frame pairs (a trajectory of ds + 1 queries) but {kept}; give a --ds of at most {}",
-            d + 1,
+            d.saturating_add(1),
             n - 1
         )));
     }
