@@ -22,10 +22,10 @@ impl Args {
         refuse_overwrite(&self.out, &[("--input", &self.io.input), ("--checkpoint", &self.io.checkpoint)])?;
         let (mut gan, d, names, skipped) = self.io.load()?;
         // refused before any work: two inputs that would write one file
-        image_io::png_paths(&self.out, &names)?;
+        let paths = image_io::png_paths(&self.out, &names)?;
         let y = infer::translate_all(&mut gan, self.direction, &d)?;
         std::fs::create_dir_all(&self.out).with_context(|| format!("creating {}", self.out.display()))?;
-        image_io::save_frames(&self.out, &names, &y, gan.config.image_shape())?;
+        image_io::save_frames(&paths, &y, gan.config.image_shape())?;
         println!("translated {} images into {}{}", names.len(), self.out.display(), skipped_note(skipped));
         Ok(())
     }

@@ -71,15 +71,14 @@ pub fn png_paths(dir: &Path, names: &[String]) -> Result<Vec<PathBuf>> {
     Ok(paths)
 }
 
-/// Writes frames `values: [N, C, H, W]` in [−1, 1] as one PNG each into `dir`, named after
-/// `names` ([`png_paths`]: names that would write one file twice are refused before anything
-/// is written). Returns the paths.
-pub fn save_frames(dir: &Path, names: &[String], values: &[f32], [c, h, w]: [usize; 3]) -> Result<Vec<PathBuf>> {
+/// Writes frames `values: [N, C, H, W]` in [−1, 1] as one PNG each, frame i to `paths[i]`
+/// (from [`png_paths`], which refuses names that would write one file twice), creating their
+/// folders.
+pub fn save_frames(paths: &[PathBuf], values: &[f32], [c, h, w]: [usize; 3]) -> Result<()> {
     let len = c * h * w;
-    if values.len() != names.len() * len {
-        return Err(Error::Invalid(format!("{} values for {} frames of {c}×{h}×{w}", values.len(), names.len())));
+    if values.len() != paths.len() * len {
+        return Err(Error::Invalid(format!("{} values for {} frames of {c}×{h}×{w}", values.len(), paths.len())));
     }
-    let paths = png_paths(dir, names)?;
     for (i, png) in paths.iter().enumerate() {
         if let Some(parent) = png.parent() {
             std::fs::create_dir_all(parent)
@@ -87,5 +86,5 @@ pub fn save_frames(dir: &Path, names: &[String], values: &[f32], [c, h, w]: [usi
         }
         save_png(png, &from_unit(&values[i * len..][..len]), c, h, w)?;
     }
-    Ok(paths)
+    Ok(())
 }
