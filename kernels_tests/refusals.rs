@@ -36,6 +36,11 @@ fn assert_refused(o: &Output, want: &[&str]) {
 
 const TINY: [&str; 8] = ["--base-channels", "2", "--feature-dim", "4", "--batch", "4", "--backend", "cpu"];
 
+/// One step of a tiny model on folders `s` (A) and `w` (B) into `out`, with `extra` flags.
+fn train(s: &str, w: &str, out: &Path, extra: &[&str]) -> Output {
+    run(&[&["train", "--a", s, "--b", w, "--out", out.to_str().unwrap(), "--steps", "1"][..], &TINY, extra].concat())
+}
+
 #[test]
 fn a_successful_run_prints_no_error_line_on_any_backend_choice() {
     let tmp = tempfile::tempdir().unwrap();
@@ -73,11 +78,8 @@ fn train_skip_bad_skips_an_unreadable_first_image_of_either_folder() {
     let (s, w) = route(tmp.path(), 12);
     std::fs::write(Path::new(&s).join("images-00001.png"), b"not a png").unwrap();
     let out = tmp.path().join("run");
-    let args = |extra: &[&'static str]| {
-        [&["train", "--a", &s, "--b", &w, "--out", out.to_str().unwrap(), "--steps", "1"][..], &TINY, extra].concat()
-    };
-    assert_refused(&run(&args(&[])), &["images-00001.png", "--skip-bad"]);
-    let o = run(&args(&["--skip-bad"]));
+    assert_refused(&train(&s, &w, &out, &[]), &["images-00001.png", "--skip-bad"]);
+    let o = train(&s, &w, &out, &["--skip-bad"]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("1 unreadable images skipped"), "{}", text(&o));
 }
@@ -87,12 +89,7 @@ fn sizes_and_counts_past_the_bounds_are_errors_not_crashes() {
     let tmp = tempfile::tempdir().unwrap();
     let (s, w) = route(tmp.path(), 8);
     let out = tmp.path().join("run");
-    let o = run(&[
-        &["train", "--a", &s, "--b", &w, "--out", out.to_str().unwrap(), "--steps", "1"][..],
-        &TINY,
-        &["--size", "160000x160000"],
-    ]
-    .concat());
+    let o = train(&s, &w, &out, &["--size", "160000x160000"]);
     assert_refused(&o, &["160000x160000", "--size"]);
     assert!(!out.join("checkpoint.safetensors").exists());
     let big = tmp.path().join("big");
@@ -105,9 +102,7 @@ fn translate_refuses_output_names_that_collide_before_writing() {
     let tmp = tempfile::tempdir().unwrap();
     let (s, w) = route(tmp.path(), 8);
     let run_dir = tmp.path().join("run");
-    let o = run(
-        &[&["train", "--a", &s, "--b", &w, "--out", run_dir.to_str().unwrap(), "--steps", "1"][..], &TINY].concat()
-    );
+    let o = train(&s, &w, &run_dir, &[]);
     assert!(o.status.success(), "{}", text(&o));
     let input = tmp.path().join("in");
     std::fs::create_dir(&input).unwrap();
@@ -168,12 +163,7 @@ fn messages_name_the_flag_that_was_given_and_a_fix_that_exists() {
     let tmp = tempfile::tempdir().unwrap();
     let (s, w) = route(tmp.path(), 8);
     let out = tmp.path().join("run");
-    let o = run(&[
-        &["train", "--a", &s, "--b", &w, "--out", out.to_str().unwrap(), "--steps", "1"][..],
-        &TINY,
-        &["--frames-b", "1:99"],
-    ]
-    .concat());
+    let o = train(&s, &w, &out, &["--frames-b", "1:99"]);
     assert_refused(&o, &["1:99", "holds only 8 images", "1:8"]);
     assert!(!text(&o).contains("--frames "), "{}", text(&o));
     let o = run(&["train", "--a", &s, "--b", &w, "--out", out.to_str().unwrap(), "--frames-b", "0:3"]);
@@ -193,9 +183,7 @@ fn an_out_that_is_an_input_is_refused_and_the_input_kept() {
     let tmp = tempfile::tempdir().unwrap();
     let (s, w) = route(tmp.path(), 8);
     let run_dir = tmp.path().join("run");
-    let o = run(
-        &[&["train", "--a", &s, "--b", &w, "--out", run_dir.to_str().unwrap(), "--steps", "1"][..], &TINY].concat()
-    );
+    let o = train(&s, &w, &run_dir, &[]);
     assert!(o.status.success(), "{}", text(&o));
     let ck = run_dir.join("checkpoint.safetensors");
     let (ck_bytes, frame) =
