@@ -295,3 +295,71 @@ fn eval_runs_every_method_on_the_vpr_layout() {
     assert_eq!(r1(&rep, "seqslam-raw", 4), r1(&base, "seqslam-raw", 4));
     assert!(rep["results"].as_array().unwrap().iter().any(|r| r["method"] == "seqslam-fused-std"), "{rep}");
 }
+
+/// A numpy ground-truth fixture of data/ground_truth/ (made by its make_ground_truth.py for
+/// this fixture's layout).
+fn npy(file: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("data/ground_truth").join(file).to_str().unwrap().to_string()
+}
+
+#[test]
+fn numpy_files_as_vpr_datasets_publish_them_give_the_csv_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = fixture(tmp.path());
+    let gt = f.csv();
+    assert!(f.seqslam("csv", &["--ground-truth", &gt]).status.success());
+    let want = report(tmp.path(), "csv");
+    // VPR-Bench's object arrays (Python ints; numpy ints and arrays; pickle protocol 2),
+    // an index matrix padded with -1, a boolean matrix in C and Fortran order
+    for file in [
+        "vpr_bench.npy",
+        "vpr_bench_numpy_items.npy",
+        "vpr_bench_protocol2.npy",
+        "index_matrix.npy",
+        "bool_matrix.npy",
+        "bool_matrix_fortran.npy",
+    ] {
+        let o = f.seqslam(file, &["--ground-truth", &npy(file)]);
+        assert!(o.status.success(), "{file}: {}", text(&o));
+        let got = report(tmp.path(), file);
+        assert_eq!(got["results"], want["results"], "{file} encodes the CSV's sets");
+        assert_eq!(got["queries"], want["queries"], "{file}");
+    }
+}
+
+#[test]
+fn bad_numpy_ground_truth_files_are_refused_naming_the_problem_and_the_fix() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = fixture(tmp.path());
+    let refuse = |gt: &str, want: &[&str]| assert_refused(&f.seqslam("bad", &["--ground-truth", gt]), want);
+    refuse(&npy("bool_matrix_transposed.npy"), &["[40, 16]", "16 queries and 40 references", "m.T"]);
+    refuse(&npy("pairs.npy"), &["pairs.npy", "first column counts the rows", "CSV"]);
+    refuse(&npy("negative_index.npy"), &["negative_index.npy", "row 3", "reference index -1 is negative"]);
+    let not_npy = write(&tmp.path().join("gt.npy"), "query,references\n");
+    refuse(&not_npy, &["gt.npy", "not a numpy .npy file", "numpy.save"]);
+    // the object array's rows name queries that the folder lacks
+    let short = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(short.path().join("query")).unwrap();
+    for k in [5, 7] {
+        std::fs::copy(Path::new(&f.query).join(name(k)), short.path().join("query").join(name(k))).unwrap();
+    }
+    let out = tmp.path().join("short");
+    let o = loopgan(&[
+        "seqslam",
+        "--query",
+        short.path().join("query").to_str().unwrap(),
+        "--reference",
+        &f.reference,
+        "--ground-truth",
+        &npy("vpr_bench.npy"),
+        "--out",
+        out.to_str().unwrap(),
+        "--seq",
+        "1",
+        "--ds",
+        "1",
+        "--backend",
+        "cpu",
+    ]);
+    assert_refused(&o, &["vpr_bench.npy", "row 2", "query index 2 is out of range"]);
+}

@@ -32,6 +32,11 @@ fn metrics_on_a_hand_made_case() {
     let r = evaluate(&matches, 0);
     assert!(close(r.recall_at_1, 0.5), "{r:?}");
     assert!(close(r.recall_at_5, 0.75), "{r:?}");
+    assert!(close(r.recall_at_10, 0.75), "{r:?}");
+    // a correct reference sixth counts at 10, not at 5; one eleventh counts nowhere
+    let late = vec![m(&[9, 8, 7, 6, 5, 0], 0.5), m(&[9, 8, 7, 6, 5, 4, 3, 2, 0, 0, 1], 0.4)];
+    let l = evaluate(&late, 0);
+    assert!(close(l.recall_at_5, 0.0) && close(l.recall_at_10, 0.5), "{l:?}");
     // points: (R 0.25, P 1), (0.25, 0.5), (0.5, 2/3); area = 0.25·(0.5 + 2/3)/2
     let pts: Vec<(f64, f64)> = r.pr.iter().map(|p| (p.recall, p.precision)).collect();
     assert_eq!(pts.len(), 3);
@@ -343,7 +348,7 @@ fn report_json_has_exactly_the_documented_keys() {
     assert_eq!(keys(&v), ["queries", "references", "results", "tolerance"]);
     assert_eq!(
         keys(&v["results"][0]),
-        ["auc_pr", "method", "recall_at_1", "recall_at_100_precision", "recall_at_5", "seq"]
+        ["auc_pr", "method", "recall_at_1", "recall_at_10", "recall_at_100_precision", "recall_at_5", "seq"]
     );
     // `experiment` and `demo` add the route the frames come from, and read back the same
     let named = Report { route: Some(RouteInfo { name: "r".into(), source: Some("s".into()) }), ..rep.clone() };

@@ -182,7 +182,7 @@ fn ground_truth_source(
         ));
     }
     if let Some(csv) = csv {
-        return Ok(Some(ground_truth::Source::Csv(csv)));
+        return Ok(Some(ground_truth::Source::file(csv)));
     }
     if !positions {
         return Ok(None);

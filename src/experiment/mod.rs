@@ -226,6 +226,7 @@ mod tests {
             seq,
             recall_at_1: r1,
             recall_at_5: r1,
+            recall_at_10: r1,
             auc_pr: 0.0,
             recall_at_100_precision: 0.0,
         }

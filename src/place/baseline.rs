@@ -62,7 +62,7 @@ pub fn cosine_method<'a>(
         .map(|&n| {
             let t = std::time::Instant::now();
             let mut grid = Grid::even(q.len(), r.len(), HEATMAP_FRAMES);
-            let tops = distance::best_k(q, r, n, 5, backend, Some(&mut grid))?;
+            let tops = distance::best_k(q, r, n, metrics::CANDIDATES, backend, Some(&mut grid))?;
             let matches: Vec<Option<QueryMatch>> = tops
                 .into_iter()
                 .map(|t| {

@@ -60,11 +60,15 @@ pub struct PrPoint {
     pub recall: f64,
 }
 
+/// Candidates kept per query: enough for R@1, R@5 and R@10.
+pub const CANDIDATES: usize = 10;
+
 /// The reported metrics of one method.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Metrics {
     pub recall_at_1: f64,
     pub recall_at_5: f64,
+    pub recall_at_10: f64,
     pub auc_pr: f64,
     pub recall_at_100_precision: f64,
     /// One point per distinct confidence, most confident first.
@@ -116,7 +120,7 @@ pub fn evaluate<'a>(matches: &[Option<QueryMatch>], truth: impl Into<Truth<'a>>)
     let auc_pr =
         pr.windows(2).map(|w| (w[1].recall - w[0].recall) * (w[0].precision + w[1].precision) / 2.0).sum::<f64>() + 0.0;
     let recall_at_100_precision = pr.iter().filter(|p| p.precision == 1.0).map(|p| p.recall).fold(0.0, f64::max);
-    Metrics { recall_at_1: at(1), recall_at_5: at(5), auc_pr, recall_at_100_precision, pr }
+    Metrics { recall_at_1: at(1), recall_at_5: at(5), recall_at_10: at(10), auc_pr, recall_at_100_precision, pr }
 }
 
 /// Mean absolute difference of two frames.

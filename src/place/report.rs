@@ -12,6 +12,9 @@ pub struct ResultRow {
     pub seq: usize,
     pub recall_at_1: f64,
     pub recall_at_5: f64,
+    /// Absent from reports written before R@10 was reported.
+    #[serde(default)]
+    pub recall_at_10: f64,
     pub auc_pr: f64,
     pub recall_at_100_precision: f64,
 }
@@ -24,6 +27,7 @@ impl ResultRow {
             seq,
             recall_at_1: m.recall_at_1,
             recall_at_5: m.recall_at_5,
+            recall_at_10: m.recall_at_10,
             auc_pr: m.auc_pr,
             recall_at_100_precision: m.recall_at_100_precision,
         }
@@ -63,12 +67,14 @@ fn write(path: &Path, text: &str) -> Result<()> {
 impl Report {
     /// The results as an aligned text table.
     pub fn table(&self) -> String {
-        let mut s =
-            format!("{:<24} {:>4} {:>7} {:>7} {:>7} {:>9}\n", "method", "seq", "R@1", "R@5", "AUC-PR", "R@100%P");
+        let mut s = format!(
+            "{:<24} {:>4} {:>7} {:>7} {:>7} {:>7} {:>9}\n",
+            "method", "seq", "R@1", "R@5", "R@10", "AUC-PR", "R@100%P"
+        );
         for r in &self.results {
             s += &format!(
-                "{:<24} {:>4} {:>7.3} {:>7.3} {:>7.3} {:>9.3}\n",
-                r.method, r.seq, r.recall_at_1, r.recall_at_5, r.auc_pr, r.recall_at_100_precision
+                "{:<24} {:>4} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>9.3}\n",
+                r.method, r.seq, r.recall_at_1, r.recall_at_5, r.recall_at_10, r.auc_pr, r.recall_at_100_precision
             );
         }
         s
@@ -102,11 +108,11 @@ impl Report {
             ),
             Some(rule) => format!("\n\n{} queries, {} references; {rule}.\n\n", self.queries, self.references),
         };
-        s += "| method | seq | R@1 | R@5 | AUC-PR | recall at 100% precision |\n|---|---:|---:|---:|---:|---:|\n";
+        s += "| method | seq | R@1 | R@5 | R@10 | AUC-PR | recall at 100% precision |\n|---|---:|---:|---:|---:|---:|---:|\n";
         for r in &self.results {
             s += &format!(
-                "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
-                r.method, r.seq, r.recall_at_1, r.recall_at_5, r.auc_pr, r.recall_at_100_precision
+                "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
+                r.method, r.seq, r.recall_at_1, r.recall_at_5, r.recall_at_10, r.auc_pr, r.recall_at_100_precision
             );
         }
         s += "\n`seq` is the sequence length n of concatenated descriptors; for SeqSLAM it is ds.\n\

@@ -61,7 +61,7 @@ pub struct Params {
     pub velocities: Vec<usize>,
     /// Starts within ± this/2 of the best are excluded from the second best (10).
     pub match_window: usize,
-    /// Candidates kept per query (for R@5).
+    /// Candidates kept per query (for R@5 and R@10).
     pub k: usize,
     /// Round the patch-normalised values to multiples of 1/16 (bytes) before the difference
     /// matrix ([`crate::cpu::difference_u8`]): each value off by at most 1/32, the whole SeqSLAM
@@ -77,7 +77,7 @@ impl Default for Params {
             ds: 10,
             velocities: vec![80, 90, 100, 110, 120],
             match_window: 10,
-            k: 5,
+            k: super::metrics::CANDIDATES,
             quantise: false,
         }
     }

@@ -1,5 +1,6 @@
 //! Ground truth for folders that are not frame-aligned (VPR datasets: `ref/` and `query/`
-//! of different lengths): a CSV of each query's correct references (`--ground-truth`), or
+//! of different lengths): a CSV of each query's correct references or a numpy file
+//! ([`npy`]: VPR-Bench's, an index or a boolean matrix) (`--ground-truth`), or
 //! positions of every frame with a radius (`--positions-query`, `--positions-reference`,
 //! `--radius`). Files are named by file name or by 0-based index among the folder's images
 //! (natural order, the whole folder); lines about frames outside `--frames` (or skipped as
@@ -8,6 +9,8 @@
 //! **Convention** (VPR-Bench): a query with no correct reference can never be matched: its
 //! accepted match is a false positive, and recall's denominator counts only the queries
 //! that have a correct reference ([`super::metrics::evaluate`]).
+
+mod npy;
 
 use crate::data;
 use crate::error::{Error, Result};
@@ -19,15 +22,26 @@ use std::path::{Path, PathBuf};
 pub enum Source {
     /// `query,references…` per line.
     Csv(PathBuf),
+    /// A numpy `.npy` file ([`npy`]).
+    Npy(PathBuf),
     /// `file,x,y` per line for each folder; correct within Euclidean distance ≤ `radius`.
     Positions { query: PathBuf, reference: PathBuf, radius: f64 },
 }
 
 impl Source {
+    /// The file `--ground-truth` names: numpy for a `.npy` file, else a CSV.
+    pub fn file(path: PathBuf) -> Source {
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("npy")) {
+            Source::Npy(path)
+        } else {
+            Source::Csv(path)
+        }
+    }
+
     /// The files, as the report's setting line names them.
     pub fn describe(&self) -> String {
         match self {
-            Source::Csv(p) => format!("ground truth `{}`", p.display()),
+            Source::Csv(p) | Source::Npy(p) => format!("ground truth `{}`", p.display()),
             Source::Positions { query, reference, radius } => format!(
                 "ground truth from positions `{}` and `{}` within radius {radius}",
                 query.display(),
@@ -64,11 +78,11 @@ impl<'a> Folder<'a> {
     }
 
     /// Listing index of `tok` (a file name or a 0-based index).
-    fn resolve(&self, tok: &str, file: &Path, line: usize, role: &str) -> Result<usize> {
+    fn resolve(&self, tok: &str, file: &Path, at: &At, role: &str) -> Result<usize> {
         if let Some(&i) = self.by_name.get(tok) {
             return Ok(i);
         }
-        let err = |msg: String| Error::File { path: file.display().to_string(), msg: format!("line {line}: {msg}") };
+        let err = |msg: String| Error::File { path: file.display().to_string(), msg: format!("{at}: {msg}") };
         match tok.parse::<usize>() {
             Ok(i) if i < self.listing.len() => Ok(i),
             Ok(i) => Err(err(format!(
@@ -83,6 +97,21 @@ impl<'a> Folder<'a> {
                 self.dir.display(),
                 self.listing.first().map(String::as_str).unwrap_or("?")
             ))),
+        }
+    }
+}
+
+/// Where in a file a row is: a CSV's 1-based line or a numpy file's 0-based row.
+enum At {
+    Line(usize),
+    Row(usize),
+}
+
+impl std::fmt::Display for At {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            At::Line(l) => write!(f, "line {l}"),
+            At::Row(r) => write!(f, "row {r}"),
         }
     }
 }
@@ -142,6 +171,7 @@ impl GroundTruth {
         let r = Folder::new(reference_dir, reference_names)?;
         match source {
             Source::Csv(path) => Self::from_csv(path, &q, query_names, &r),
+            Source::Npy(path) => Self::from_npy(path, &q, query_names, &r),
             Source::Positions { query, reference, radius } => {
                 check_radius(*radius)?;
                 let qp = positions(query, &q, query_names)?;
@@ -160,35 +190,81 @@ impl GroundTruth {
     }
 
     fn from_csv(path: &Path, q: &Folder, query_names: &[String], r: &Folder) -> Result<Self> {
-        let mut sets: Vec<Option<Vec<usize>>> = vec![None; query_names.len()];
-        let mut seen: HashMap<usize, usize> = HashMap::new();
-        for (k, (line, fields)) in csv_lines(path)?.into_iter().enumerate() {
-            // a header: the first line when its first field names no query
-            if k == 0 && q.resolve(&fields[0], path, line, "query").is_err() && fields[0].parse::<usize>().is_err() {
-                continue;
+        let mut lines = csv_lines(path)?;
+        // a header: the first line when its first field names no query
+        if let Some((line, fields)) = lines.first() {
+            if q.resolve(&fields[0], path, &At::Line(*line), "query").is_err() && fields[0].parse::<usize>().is_err() {
+                lines.remove(0);
             }
-            let qi = q.resolve(&fields[0], path, line, "query")?;
-            if let Some(first) = seen.insert(qi, line) {
+        }
+        let rows = lines.into_iter().map(|(line, mut fields)| {
+            let query = fields.remove(0);
+            (At::Line(line), query, fields.into_iter().filter(|t| !t.is_empty()).collect())
+        });
+        Self::from_rows(
+            path,
+            rows,
+            q,
+            query_names,
+            r,
+            "line",
+            "add one (`{q},` alone when it has no correct reference)",
+        )
+    }
+
+    fn from_npy(path: &Path, q: &Folder, query_names: &[String], r: &Folder) -> Result<Self> {
+        let rows = npy::rows(path, q.listing.len(), r.listing.len())?;
+        let rows = rows.into_iter().enumerate().map(|(i, (query, refs))| {
+            (At::Row(i), query.to_string(), refs.into_iter().map(|x| x.to_string()).collect())
+        });
+        Self::from_rows(
+            path,
+            rows,
+            q,
+            query_names,
+            r,
+            "row",
+            "add one (with an empty list when it has no correct reference)",
+        )
+    }
+
+    /// The sets of `rows` (where, query token, reference tokens): each query listed once, every
+    /// loaded query listed; `fix` tells how to add a missing one (`{q}` is its name).
+    fn from_rows(
+        path: &Path,
+        rows: impl Iterator<Item = (At, String, Vec<String>)>,
+        q: &Folder,
+        query_names: &[String],
+        r: &Folder,
+        unit: &str,
+        fix: &str,
+    ) -> Result<Self> {
+        let mut sets: Vec<Option<Vec<usize>>> = vec![None; query_names.len()];
+        let mut seen: HashMap<usize, At> = HashMap::new();
+        for (at, query, refs) in rows {
+            let qi = q.resolve(&query, path, &at, "query")?;
+            if let Some(first) = seen.get(&qi) {
                 return Err(Error::File {
                     path: path.display().to_string(),
                     msg: format!(
-                        "line {line}: query `{}` is listed twice (first on line {first}); give each query one line \
+                        "{at}: query `{}` is listed twice (first on {first}); give each query one {unit} \
                          listing all its correct references",
                         q.listing[qi]
                     ),
                 });
             }
-            let mut refs = Vec::new();
-            for tok in fields[1..].iter().filter(|t| !t.is_empty()) {
-                let ri = r.resolve(tok, path, line, "reference")?;
+            let at = seen.entry(qi).or_insert(at);
+            let mut found = Vec::new();
+            for tok in &refs {
+                let ri = r.resolve(tok, path, at, "reference")?;
                 if let Some(&l) = r.loaded.get(&ri) {
-                    refs.push(l);
+                    found.push(l);
                 }
             }
             if let Some(&l) = q.loaded.get(&qi) {
-                refs.sort_unstable();
-                refs.dedup();
-                sets[l] = Some(refs);
+                found.sort_unstable();
+                found.dedup();
+                sets[l] = Some(found);
             }
         }
         let sets = sets
@@ -198,10 +274,10 @@ impl GroundTruth {
                 s.ok_or_else(|| Error::File {
                     path: path.display().to_string(),
                     msg: format!(
-                        "query `{}` of {} has no line; add one (`{},` alone when it has no correct reference)",
+                        "query `{}` of {} has no {unit}; {}",
                         query_names[i],
                         q.dir.display(),
-                        query_names[i]
+                        fix.replace("{q}", &query_names[i])
                     ),
                 })
             })
@@ -222,8 +298,10 @@ pub fn check_radius(radius: f64) -> Result<()> {
 
 /// The (x, y) of each loaded frame `names` of folder `f` from `file,x,y` lines of `path`.
 fn positions(path: &Path, f: &Folder, names: &[String]) -> Result<Vec<(f64, f64)>> {
-    let err =
-        |line: usize, msg: String| Error::File { path: path.display().to_string(), msg: format!("line {line}: {msg}") };
+    let err = |line: usize, msg: String| Error::File {
+        path: path.display().to_string(),
+        msg: format!("{}: {msg}", At::Line(line)),
+    };
     let mut at: Vec<Option<(f64, f64)>> = vec![None; names.len()];
     let mut seen: HashMap<usize, usize> = HashMap::new();
     for (k, (line, fields)) in csv_lines(path)?.into_iter().enumerate() {
@@ -239,7 +317,7 @@ fn positions(path: &Path, f: &Folder, names: &[String]) -> Result<Vec<(f64, f64)
         if fields.len() != 3 {
             return Err(err(line, format!("{} fields; give `file,x,y`", fields.len())));
         }
-        let i = f.resolve(&fields[0], path, line, "file")?;
+        let i = f.resolve(&fields[0], path, &At::Line(line), "file")?;
         let coord = |s: &str, axis: &str| -> Result<f64> {
             match s.parse::<f64>() {
                 Ok(v) if v.is_finite() => Ok(v),
