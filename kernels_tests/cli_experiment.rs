@@ -296,3 +296,100 @@ fn demo_runs_on_the_nordland_sample_by_default() {
     }
     assert!(!out.join("route").exists(), "the sample is read where it lies");
 }
+
+/// A VPR-Bench-style dataset from the synthetic route: `ref/` = summer frames 1..150,
+/// `query/` = winter frames 11..150 (140 frames), query frame k correct at frames k−1..k+1;
+/// the ground truth `gt` as a CSV of file names (`queries`: the query frames it covers).
+fn vpr_dataset(dir: &Path, queries: std::ops::RangeInclusive<usize>, gt: &Path) {
+    let route = dir.join("route");
+    if !route.exists() {
+        write(&SynthConfig { frames: 160, width: 32, height: 16, channels: 1, seed: 3 }, &route).unwrap();
+    }
+    let name = |k: usize| format!("images-{k:05}.png");
+    for (sub, season, frames) in [("ref", "summer", 1..=150), ("query", "winter", queries.clone())] {
+        std::fs::create_dir_all(dir.join(sub)).unwrap();
+        for k in frames {
+            std::fs::copy(route.join(season).join(name(k)), dir.join(sub).join(name(k))).unwrap();
+        }
+    }
+    let lines: String = queries
+        .map(|k| {
+            let refs: Vec<String> = (k - 1..=(k + 1).min(150)).map(name).collect();
+            format!("{},{}\n", name(k), refs.join(","))
+        })
+        .collect();
+    std::fs::write(gt, lines).unwrap();
+}
+
+#[test]
+fn experiment_on_a_vpr_dataset_splits_the_queries_and_matches_against_the_whole_map() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, gt) = (tmp.path().join("vpr"), tmp.path().join("gt.csv"));
+    vpr_dataset(&data, 11..=150, &gt);
+    let run = tmp.path().join("run");
+    let tiny = ["--size", "32x16", "--channels", "1", "--base-channels", "4", "--feature-dim", "8", "--batch", "4"];
+    let mut args = vec!["experiment", "--data", p(&data), "--out", p(&run), "--steps", "2", "--backend", "cpu"];
+    args.extend_from_slice(&["--seq", "1,5", "--sample-every", "0", "--ground-truth", p(&gt)]);
+    args.extend_from_slice(&tiny);
+    let o = loopgan(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = text(&o);
+    // 140 queries split as a route of 140 frames; every reference trains the GANs
+    assert!(
+        out.contains("split: test queries 1:35, validation queries 36:51; training: references 1:150, queries 52:140"),
+        "{out}"
+    );
+    assert!(out.contains("validation (query frames 36:51"), "{out}");
+    let r = report(&run);
+    assert_eq!((r.queries, r.references), (35, 150), "the test queries against the whole map");
+    assert!(run.join("translations.png").exists() && run.join("val.csv").exists());
+    let best = loopgan::nn::checkpoint::load(&run.join("best.safetensors")).unwrap();
+    assert!(best.config["val_truth"].as_str().unwrap().contains("gt.csv"), "{}", best.config);
+
+    // the baselines are `loopgan seqslam`'s on the test queries alone with the same ground truth
+    let only = tmp.path().join("test_only");
+    let only_gt = tmp.path().join("test_gt.csv");
+    vpr_dataset(&only, 11..=45, &only_gt);
+    let base = tmp.path().join("base");
+    let o = loopgan(&[
+        "seqslam",
+        "--query",
+        p(&only.join("query")),
+        "--reference",
+        p(&only.join("ref")),
+        "--ground-truth",
+        p(&only_gt),
+        "--out",
+        p(&base),
+        "--seq",
+        "1,5",
+        "--ds",
+        "5",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let b = report(&base);
+    for (m, n) in [("patchnorm-std", 1), ("patchnorm", 5), ("seqslam-raw", 5)] {
+        let find = |rep: &Report| rep.results.iter().find(|x| x.method == m && x.seq == n).unwrap().recall_at_1;
+        assert_eq!(find(&r), find(&b), "{m} at {n}");
+    }
+
+    // a resumed run keeps its ground truth
+    let other = tmp.path().join("other.csv");
+    std::fs::copy(&gt, &other).unwrap();
+    let gt_at = args.iter().position(|a| *a == p(&gt)).unwrap();
+    args[gt_at] = p(&other);
+    args[6] = "3";
+    args.push("--resume");
+    let o = loopgan(&args);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("validated with ground truth") && text(&o).contains("other.csv"), "{}", text(&o));
+
+    // VPR-Bench's layout finds its ground_truth_new.npy; without one the error says what to give
+    let bare = tmp.path().join("bare");
+    vpr_dataset(&bare, 11..=150, &tmp.path().join("unused.csv"));
+    let o = loopgan(&["experiment", "--data", p(&bare), "--out", p(&tmp.path().join("r2")), "--steps", "1"]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("no ground_truth_new.npy") && text(&o).contains("--ground-truth"), "{}", text(&o));
+}

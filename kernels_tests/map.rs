@@ -567,3 +567,59 @@ fn the_online_matcher_finds_known_answers() {
     // too long a sequence for the map is refused
     assert!(Online::new(&m, Options { seq: 600, ..Options::default() }).is_err());
 }
+
+#[test]
+fn following_a_growing_folder_gives_the_rows_of_the_whole_folder_as_they_arrive() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck) = fixture(tmp.path(), 24, 1);
+    let m = tmp.path().join("map.safetensors");
+    assert!(index(&ck, &route.join("summer"), &m, &[]).status.success());
+    let whole = tmp.path().join("whole.csv");
+    let o = matches(&m, &ck, &route.join("winter"), &whole, &["--seq", "4"]);
+    assert!(o.status.success(), "{}", text(&o));
+
+    let stream = tmp.path().join("stream");
+    let out = tmp.path().join("follow.csv");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_loopgan"))
+        .args(["match", "--map", p(&m), "--checkpoint", p(&ck), "--query", p(&stream), "--out", p(&out)])
+        .args(["--backend", "cpu", "--seq", "4", "--follow", "--idle", "4"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    std::fs::create_dir_all(&stream).unwrap();
+    let rows_now = || std::fs::read_to_string(&out).map(|t| t.lines().count().saturating_sub(1)).unwrap_or(0);
+    let wait_for = |n: usize| {
+        let t = std::time::Instant::now();
+        while rows_now() < n {
+            assert!(t.elapsed().as_secs() < 60, "{} rows after 60 s, {n} expected", rows_now());
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    let copy = |i: usize| {
+        let name = frame_name(i);
+        std::fs::copy(route.join("winter").join(&name), stream.join(&name)).unwrap();
+    };
+    for i in 0..10 {
+        copy(i);
+    }
+    // each row is written as its frame is matched, before the stream ends
+    wait_for(10);
+    // a frame that arrives half-written is waited for, and the frames after it too
+    let name = frame_name(10);
+    let bytes = std::fs::read(route.join("winter").join(&name)).unwrap();
+    std::fs::write(stream.join(&name), &bytes[..bytes.len() / 3]).unwrap();
+    copy(11);
+    std::thread::sleep(std::time::Duration::from_millis(400));
+    assert_eq!(rows_now(), 10, "frame 10 is not whole yet");
+    std::fs::write(stream.join(&name), &bytes).unwrap();
+    for i in 12..24 {
+        copy(i);
+    }
+    wait_for(24);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("matched 24 query frames"), "{}", text(&o));
+    assert_eq!(read_csv(&out), read_csv(&whole), "the stream's rows are the whole folder's");
+}

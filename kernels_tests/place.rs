@@ -242,7 +242,9 @@ fn seqslam_recovers_a_known_alignment_at_0_8_1_0_and_1_2_speed() {
         assert_eq!(matched, 50, "speed {speed}");
         assert!(matches[..5].iter().chain(&matches[55..]).all(|m| m.is_none()), "speed {speed}");
         assert_eq!(hits, matched, "speed {speed}: {hits} of {matched} within ±1 frame");
-        assert!(matches.iter().flatten().all(|m| m.confidence > 0.0 && m.confidence < 1.0 && m.candidates.len() == 5));
+        assert!(matches.iter().flatten().all(|m| m.confidence > 0.0
+            && m.confidence < 1.0
+            && m.candidates.len() == loopgan::place::metrics::CANDIDATES));
         if speed != 1.0 {
             // the velocity search is what fits: with v = 1 only, trajectories drift off the
             // true path and the best one is far less distinct (measured: 0.61 vs 0.23)

@@ -149,8 +149,17 @@ pub struct PlaceArgs {
     /// Folder for report.json, report.md and the figures.
     #[arg(long)]
     out: PathBuf,
-    /// Folders not frame-aligned: a CSV `query,references…` (file names or 0-based indices),
-    /// one line per query; the motion filter is off.
+    #[command(flatten)]
+    truth: TruthArgs,
+}
+
+/// The ground truth of folders that are not frame-aligned.
+#[derive(clap::Args)]
+pub struct TruthArgs {
+    /// Folders not frame-aligned: each query's correct references, as a CSV
+    /// `query,references…` (file names or 0-based indices, one line per query) or a numpy
+    /// `.npy` file (VPR-Bench's `ground_truth_new.npy`, an index or a boolean matrix); the
+    /// motion filter is off.
     #[arg(long)]
     ground_truth: Option<PathBuf>,
     /// Folders not frame-aligned: a CSV `file,x,y` of every query frame (with
@@ -163,6 +172,13 @@ pub struct PlaceArgs {
     /// A reference is correct when its distance to the query's position is ≤ this.
     #[arg(long)]
     radius: Option<f64>,
+}
+
+impl TruthArgs {
+    /// The ground truth the flags name (`None`: none given).
+    pub fn source(self) -> loopgan::error::Result<Option<ground_truth::Source>> {
+        ground_truth_source(self.ground_truth, self.positions_query, self.positions_reference, self.radius)
+    }
 }
 
 /// The ground truth the flags name (`None`: frame-aligned folders).
@@ -222,14 +238,12 @@ impl PlaceArgs {
             quantise,
             folder: FolderArgs { frames, skip_bad, backend },
             out,
-            ground_truth,
-            positions_query,
-            positions_reference,
-            radius,
+            truth,
         } = self;
-        let ground_truth = ground_truth_source(ground_truth, positions_query, positions_reference, radius)?;
+        let ground_truth = truth.source()?;
         Ok(baseline::Config {
             ground_truth,
+            reference_frames: None,
             query,
             reference,
             seqs,
@@ -399,6 +413,7 @@ impl RunArgs {
             sample_every,
             checkpoint_every,
             val,
+            val_truth: None,
             eval_every,
             time_limit: None,
         })

@@ -1,13 +1,16 @@
-//! `loopgan experiment`: the paper's protocol on a frame-aligned route.
+//! `loopgan experiment`: the paper's protocol on a frame-aligned route or a VPR dataset.
 
-use super::args::{print_outcome, RunArgs};
+use super::args::{print_outcome, RunArgs, TruthArgs};
 use loopgan::data::FrameRange;
-use loopgan::experiment::{self, Experiment};
+use loopgan::experiment::{self, Experiment, Layout, Unaligned};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The route: DATA/summer and DATA/winter, frame-aligned (the Nordland layout).
+    /// The route: DATA/summer and DATA/winter, frame-aligned (the Nordland layout), or a VPR
+    /// dataset: DATA/ref (the map) and DATA/query with a ground truth (DATA/ground_truth_new.npy
+    /// as VPR-Bench ships it, or the flags below); its test, validation and --train-b parts are
+    /// query frames, --train-a reference frames.
     #[arg(long)]
     data: PathBuf,
     /// The run folder: the training run's files, then report.md, report.json and the figures.
@@ -47,22 +50,36 @@ pub struct Args {
     #[arg(long)]
     quantise: bool,
     #[command(flatten)]
+    truth: TruthArgs,
+    #[command(flatten)]
     run: RunArgs,
 }
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
-        let Args { data, out, test, train_a, train_b, val, steps, minutes, seq, ds, tolerance, quantise, run } = self;
-        let (summer, winter) = (data.join("summer"), data.join("winter"));
-        let split = experiment::resolve_split(&summer, &winter, [test, train_a, train_b, val])?;
-        eprintln!("split: {}", split.describe());
+        let Args { data, out, test, train_a, train_b, val, steps, minutes, seq, ds, tolerance, quantise, truth, run } =
+            self;
+        let layout = Layout::of_folder(&data, truth.source()?)?;
+        let (a, b) = layout.folders();
+        let (a, b) = (a.to_path_buf(), b.to_path_buf());
+        let given = [test, train_a, train_b, val];
+        let (split, unaligned) = match &layout {
+            Layout::Aligned { .. } => (experiment::resolve_split(&a, &b, given)?, None),
+            Layout::Vpr { truth, .. } => {
+                let (split, references) = experiment::resolve_unaligned_split(&a, &b, given)?;
+                (split, Some(Unaligned { truth: truth.clone(), references }))
+            }
+        };
         let frames = [Some(split.train_a), Some(split.train_b)];
-        let mut spec = run.spec((summer, winter, out), steps, frames, Some(split.val))?;
+        let mut spec = run.spec((a, b, out), steps, frames, Some(split.val))?;
+        spec.val_truth = unaligned.as_ref().map(|u| u.truth.clone());
         spec.time_limit = minutes
             .map(|m| experiment::check_minutes(m).map(|m| std::time::Duration::from_secs_f64(m * 60.0)))
             .transpose()?;
         let ds = ds.unwrap_or_else(|| seq.iter().copied().filter(|&n| n > 1).collect());
-        run_experiment(&Experiment { train: spec, split, seqs: seq, ds, tolerance, quantise })
+        let e = Experiment { train: spec, split, seqs: seq, ds, tolerance, quantise, unaligned };
+        eprintln!("split: {}", e.describe_split());
+        run_experiment(&e)
     }
 }
 
@@ -76,14 +93,16 @@ pub fn run_experiment(e: &Experiment) -> anyhow::Result<()> {
     let t = std::time::Instant::now();
     if let Some(b) = &summary.best {
         println!(
-            "validation (frames {}, score = mean R@1 of {}): best {:.3} at step {} -> best.safetensors",
+            "validation ({} {}, score = mean R@1 of {}): best {:.3} at step {} -> best.safetensors",
+            if e.unaligned.is_some() { "query frames" } else { "frames" },
             e.split.val,
             loopgan::train::validate::column_labels().join(", "),
             b.score,
             b.step
         );
     }
-    eprintln!("evaluating every method on the test frames {} with {}", e.split.test, e.checkpoint().display());
+    let what = if e.unaligned.is_some() { "query frames" } else { "frames" };
+    eprintln!("evaluating every method on the test {what} {} with {}", e.split.test, e.checkpoint().display());
     let o = experiment::evaluate(e)?;
     print_outcome(&o, t);
     println!("\n{}", experiment::headline(&o.report));

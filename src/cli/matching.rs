@@ -3,12 +3,13 @@
 use super::args::{refuse_overwrite, resolve, skipped_note, FolderArgs};
 use anyhow::Context;
 use loopgan::bench::{self, machine::Reading};
-use loopgan::data::domain;
+use loopgan::data::{domain, watch::Watch, Domain};
 use loopgan::nn::model::Gan;
 use loopgan::place::map::{CheckpointId, Describer, Map, QueryStats};
 use loopgan::place::online::{Online, Options};
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 #[derive(clap::Args)]
@@ -49,9 +50,19 @@ pub struct Args {
     /// Maps with --dims: re-rank this many nearest references on the full descriptors (0: off).
     #[arg(long, default_value_t = 64)]
     rerank: usize,
+    /// Keep watching --query for new frames (a camera writing into it), matching each as it
+    /// appears, a row written and flushed at once; ends at Ctrl-C or after --idle seconds.
+    #[arg(long)]
+    follow: bool,
+    /// With --follow: stop after this many seconds without a new frame.
+    #[arg(long, requires = "follow")]
+    idle: Option<f64>,
     #[command(flatten)]
     folder: FolderArgs,
 }
+
+/// How often --follow looks for new frames.
+const POLL_MS: u64 = 50;
 
 /// A CSV field: quoted when it holds a comma, a quote or a line break.
 fn field(s: &str) -> String {
@@ -94,20 +105,28 @@ impl Args {
         let opts = Options { seq: self.seq, window: self.window, enhance: !self.no_enhance, rerank: self.rerank };
         let mut online = Online::new(&m, opts)?;
         let mut describer = Describer::new(&m, self.query_stats);
-        let (queries, names, skipped) =
-            domain::load(&self.query, gan.config.image_shape(), self.folder.frames, self.folder.skip_bad)?;
+        if self.follow && self.folder.frames.is_some() {
+            anyhow::bail!(
+                "--frames and --follow both given: a watched folder is matched as frames arrive; drop --frames"
+            );
+        }
+        if let Some(i) = self.idle.filter(|i| !i.is_finite() || *i <= 0.0) {
+            anyhow::bail!("--idle {i}: give a positive number of seconds");
+        }
         let file = std::fs::File::create(&self.out).with_context(|| format!("creating {}", self.out.display()))?;
         let mut csv = std::io::BufWriter::new(file);
         let closure = if self.threshold.is_some() { ",closure" } else { "" };
         writeln!(csv, "query,query_name,reference,reference_name,distance,confidence,frames{closure}")?;
-        let (mut describe, mut matching) = (Vec::with_capacity(queries.n), Vec::with_capacity(queries.n));
+        let (mut describe, mut matching) = (Vec::new(), Vec::new());
         let mut closures = 0;
         let (start, reading) = (Instant::now(), Reading::now());
         let cpu0 = loopgan::profile::process_cpu_seconds();
-        for (t, name) in names.iter().enumerate() {
-            // the stream: frame t alone is described, then matched with what came before
+        let mut n = 0;
+        let shape = gan.config.image_shape();
+        // the stream: frame t alone is described, then matched with what came before
+        let mut one = |name: &str, frame: &Domain, csv: &mut std::io::BufWriter<std::fs::File>| -> anyhow::Result<()> {
             let t0 = Instant::now();
-            let d = describer.describe(&mut gan, &queries.select(&[t]))?;
+            let d = describer.describe(&mut gan, frame)?;
             let t1 = Instant::now();
             let r = online.push(d.row(0))?;
             let t2 = Instant::now();
@@ -115,7 +134,7 @@ impl Args {
             matching.push((t2 - t1).as_secs_f64());
             write!(
                 csv,
-                "{t},{},{},{},{:.6},{:.6},{}",
+                "{n},{},{},{},{:.6},{:.6},{}",
                 field(name),
                 r.reference,
                 field(&m.names[r.reference]),
@@ -129,11 +148,54 @@ impl Args {
                 write!(csv, ",{yes}")?;
             }
             writeln!(csv)?;
-        }
+            n += 1;
+            Ok(())
+        };
+        let skipped = if self.follow {
+            static STOP: AtomicBool = AtomicBool::new(false);
+            ctrlc::set_handler(|| STOP.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")?;
+            eprintln!(
+                "watching {} for new frames (Ctrl-C{} to stop)",
+                self.query.display(),
+                self.idle.map(|i| format!(", or {i} s without a frame,")).unwrap_or_default()
+            );
+            let mut w = Watch::new(&self.query, shape, self.folder.skip_bad);
+            let mut last = Instant::now();
+            while !STOP.load(Ordering::SeqCst) {
+                let arrived = w.poll()?;
+                if arrived.is_empty() {
+                    if self.idle.is_some_and(|i| last.elapsed().as_secs_f64() >= i) {
+                        break;
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(POLL_MS));
+                    continue;
+                }
+                for a in arrived {
+                    one(&a.name, &a.frame, &mut csv)?;
+                    // a reader tailing the file sees each row as it is decided
+                    csv.flush().with_context(|| format!("writing {}", self.out.display()))?;
+                }
+                last = Instant::now();
+            }
+            w.skipped.len()
+        } else {
+            let (queries, names, skipped) = domain::load(&self.query, shape, self.folder.frames, self.folder.skip_bad)?;
+            for (t, name) in names.iter().enumerate() {
+                one(name, &queries.select(&[t]), &mut csv)?;
+            }
+            skipped
+        };
         csv.flush().with_context(|| format!("writing {}", self.out.display()))?;
         let cpu = loopgan::profile::process_cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
         let wall = start.elapsed().as_secs_f64();
-        let n = queries.n;
+        if n == 0 {
+            println!(
+                "no query frame arrived in {}; {} holds the header only",
+                self.query.display(),
+                self.out.display()
+            );
+            return Ok(());
+        }
         println!(
             "matched {n} query frames against {} references ({}{}{}) into {}{}",
             m.len(),

@@ -284,7 +284,9 @@ fn open_image(path: &Path) -> Result<image::DynamicImage> {
         })
 }
 
-fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
+/// One image file as [`LoadOptions`] say (`frames` and `skip_bad` unused): (width, height,
+/// values `[C, H, W]` in 0–255); an error names the file.
+pub fn decode(path: &Path, opts: &LoadOptions) -> Result<(u32, u32, Vec<f32>)> {
     let img = open_image(path)?;
     // resize in f32 so that no second rounding to 8 bits happens
     let native = (img.width(), img.height());

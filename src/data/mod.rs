@@ -5,6 +5,7 @@ pub mod domain;
 pub mod folder;
 pub mod image_io;
 pub mod synth;
+pub mod watch;
 
 pub use domain::Domain;
 pub use folder::{common_positions, list_images, load_folder, probe, Channels, FrameRange, ImageSet, LoadOptions};

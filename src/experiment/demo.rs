@@ -188,10 +188,19 @@ pub fn prepare_on(route: Route, out: &Path, backend: Backend, minutes: f64) -> R
         sample_every: 250,
         checkpoint_every: 250,
         val: Some(split.val),
+        val_truth: None,
         eval_every: 100,
         time_limit: None,
     };
-    Ok(Experiment { train, split, seqs: vec![1, 5, 10, 20], ds: vec![5, 10, 20], tolerance: 1, quantise: false })
+    Ok(Experiment {
+        train,
+        split,
+        seqs: vec![1, 5, 10, 20],
+        ds: vec![5, 10, 20],
+        tolerance: 1,
+        quantise: false,
+        unaligned: None,
+    })
 }
 
 /// Checks that `dir` holds the whole sample (`summer/` and `winter/`, [`SAMPLE_FRAMES`]

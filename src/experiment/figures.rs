@@ -1,6 +1,7 @@
 //! `translations.png`: what the generator does to the test queries — one row per
-//! frame: the winter query, its summer translation by `g_ba`, the true summer reference,
-//! each pixel drawn as a block so that small frames are big enough to see.
+//! frame: the winter query, its summer translation by `g_ba`, the true summer reference
+//! (a VPR dataset's: the first correct reference, blank for a query with none), each pixel
+//! drawn as a block so that small frames are big enough to see.
 
 use super::Experiment;
 use crate::data::image_io;
@@ -17,20 +18,52 @@ const MIN_WIDTH: usize = 256;
 pub fn translation_grid(e: &Experiment) -> Result<PathBuf> {
     let mut gan = crate::nn::model::Gan::load(&e.checkpoint(), e.train.backend)?.0;
     let frames = Some(e.split.test);
-    let pair = crate::place::baseline::load_pair(&e.train.b, &e.train.a, frames, e.train.skip_bad)?;
-    let n = pair.kept.len();
-    let pick: Vec<usize> = (0..ROWS.min(n)).map(|i| pair.kept[i * n / ROWS.min(n).max(1)]).collect();
-    let load = |dir: &std::path::Path| {
-        crate::data::domain::load_at(dir, gan.config.image_shape(), frames, e.train.skip_bad, &pick)
+    let (q, r) = match &e.unaligned {
+        None => {
+            let pair = crate::place::baseline::load_pair(&e.train.b, &e.train.a, frames, e.train.skip_bad)?;
+            let pick = spread(&pair.kept);
+            let load = |dir: &std::path::Path| {
+                crate::data::domain::load_at(dir, gan.config.image_shape(), frames, e.train.skip_bad, &pick)
+            };
+            (load(&e.train.b)?, load(&e.train.a)?)
+        }
+        Some(u) => {
+            let all = Some(crate::data::FrameRange { first: 1, last: u.references });
+            let (q, r, truth) = crate::place::gan::load_unaligned(
+                &e.train.b,
+                &e.train.a,
+                &gan.config,
+                (frames, all),
+                &u.truth,
+                e.train.skip_bad,
+            )?;
+            let pick = spread(&(0..q.n).collect::<Vec<_>>());
+            let size = q.data.len() / q.n.max(1);
+            let (mut qd, mut rd) = (Vec::new(), Vec::new());
+            for &i in &pick {
+                qd.extend_from_slice(&q.data[i * size..(i + 1) * size]);
+                match truth.references_of(i).first() {
+                    Some(&j) => rd.extend_from_slice(&r.data[j * size..(j + 1) * size]),
+                    None => rd.extend(std::iter::repeat_n(0.0, size)),
+                }
+            }
+            let n = pick.len();
+            (crate::data::Domain { data: qd, n, ..q.clone() }, crate::data::Domain { data: rd, n, ..q })
+        }
     };
-    let (q, r) = (load(&e.train.b)?, load(&e.train.a)?);
     let t = infer::translate_all(&mut gan, Direction::BToA, &q)?;
     let [c, h, w] = gan.config.image_shape();
     let cols = [image_io::from_unit(&q.data), image_io::from_unit(&t), image_io::from_unit(&r.data)];
     let refs: Vec<&[f32]> = cols.iter().map(Vec::as_slice).collect();
-    let grid = image_io::grid(&refs, pick.len(), c, h, w);
+    let grid = image_io::grid(&refs, q.n, c, h, w);
     let path = e.train.out.join("translations.png");
     let scale = MIN_WIDTH.div_ceil(w).max(1) as u32;
-    image_io::save_png_scaled(&path, &grid, c, pick.len() * h, cols.len() * w, scale)?;
+    image_io::save_png_scaled(&path, &grid, c, q.n * h, cols.len() * w, scale)?;
     Ok(path)
+}
+
+/// [`ROWS`] of `kept`, spread evenly.
+fn spread(kept: &[usize]) -> Vec<usize> {
+    let (n, rows) = (kept.len(), ROWS.min(kept.len()));
+    (0..rows).map(|i| kept[i * n / rows.max(1)]).collect()
 }

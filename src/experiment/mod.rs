@@ -7,13 +7,16 @@
 
 pub mod demo;
 pub mod figures;
+pub mod layout;
 pub mod split;
 
+pub use layout::Layout;
 pub use split::Split;
 
 use crate::data::{list_images, FrameRange};
 use crate::error::{Error, Result};
 use crate::place::baseline::{self, Outcome};
+use crate::place::ground_truth;
 use crate::place::report::{Report, RouteInfo};
 use crate::train::session::TrainSpec;
 use std::path::{Path, PathBuf};
@@ -31,6 +34,17 @@ pub struct Experiment {
     pub tolerance: usize,
     /// SeqSLAM on quantised frames (`--quantise`, [`crate::place::seqslam::Params::quantise`]).
     pub quantise: bool,
+    /// A VPR dataset (`train.a` the reference folder, `train.b` the query folder, the split's
+    /// test and validation parts query frames): its ground truth; `None` for a frame-aligned route.
+    pub unaligned: Option<Unaligned>,
+}
+
+/// A VPR dataset's ground truth and map.
+#[derive(Clone, Debug)]
+pub struct Unaligned {
+    pub truth: ground_truth::Source,
+    /// Frames in the reference folder: the map every test query is matched against.
+    pub references: usize,
 }
 
 /// Counts the frames of both folders (which must match) and fills the parts of the split
@@ -61,6 +75,30 @@ pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 4
     Ok(split)
 }
 
+/// [`resolve_split`] for a VPR dataset: the query folder split by [`Split::default_unaligned`]
+/// where parts are not given, validated; also the count of references.
+pub fn resolve_unaligned_split(
+    reference: &Path,
+    query: &Path,
+    given: [Option<FrameRange>; 4],
+) -> Result<(Split, usize)> {
+    let (nr, nq) = (list_images(reference)?.len(), list_images(query)?.len());
+    let split = match given {
+        [Some(test), Some(train_a), Some(train_b), Some(val)] => Split { test, train_a, train_b, val },
+        [test, a, b, val] => {
+            let d = Split::default_unaligned(nq, nr)?;
+            Split {
+                test: test.unwrap_or(d.test),
+                train_a: a.unwrap_or(d.train_a),
+                train_b: b.unwrap_or(d.train_b),
+                val: val.unwrap_or(d.val),
+            }
+        }
+    };
+    split.validate_unaligned(nq, nr)?;
+    Ok((split, nr))
+}
+
 /// A `--minutes` value: refuses what is not a positive, finite number of minutes.
 pub fn check_minutes(minutes: f64) -> Result<f64> {
     if minutes.is_finite() && minutes > 0.0 {
@@ -71,7 +109,8 @@ pub fn check_minutes(minutes: f64) -> Result<f64> {
 }
 
 impl Experiment {
-    /// The evaluation's settings: winter queries against summer references on the test frames,
+    /// The evaluation's settings: winter queries against summer references on the test frames
+    /// (a VPR dataset: the test queries against every reference, with its ground truth),
     /// written into the run folder.
     pub fn eval_config(&self) -> baseline::Config {
         baseline::Config {
@@ -85,13 +124,23 @@ impl Experiment {
             skip_bad: self.train.skip_bad,
             backend: self.train.backend,
             out: self.train.out.clone(),
-            ground_truth: None,
+            ground_truth: self.unaligned.as_ref().map(|u| u.truth.clone()),
+            reference_frames: self.unaligned.as_ref().map(|u| FrameRange { first: 1, last: u.references }),
+        }
+    }
+
+    /// The split as the run prints it.
+    pub fn describe_split(&self) -> String {
+        if self.unaligned.is_some() {
+            self.split.describe_unaligned()
+        } else {
+            self.split.describe()
         }
     }
 
     /// The route its frames come from, as its report and headline name it: the demo's routes
     /// ([`demo::Route::of_folder`]: the Nordland sample with its attribution, or the synthetic
-    /// route), else the data folder (the parent of the summer folder).
+    /// route), else the data folder (the parent of the summer or reference folder).
     pub fn route(&self) -> RouteInfo {
         let data = self.train.a.parent().unwrap_or(Path::new("."));
         match demo::Route::of_folder(data, &self.train.out) {

@@ -2,6 +2,12 @@
 //! on disjoint parts — summer from one, winter from another — so no true pair is ever
 //! seen in training; and a validation part, disjoint from the test, that chooses the
 //! checkpoint.
+//!
+//! A VPR dataset (`ref/` and `query/` of different lengths, with a ground truth) splits its
+//! query folder the same way — test, validation, training — and the reference folder is the
+//! map: the references train the GANs (`train_a`, by default all of them), and the test and
+//! validation queries are matched against all of them. No test or validation query is
+//! trained on.
 
 use crate::data::FrameRange;
 use crate::error::{Error, Result};
@@ -93,6 +99,61 @@ impl Split {
         Ok(())
     }
 
+    /// The default split of a VPR dataset of `queries` query and `references` reference frames:
+    /// the query folder split as [`Split::default_for`] splits a route (test, validation, then
+    /// the rest trained on as `train_b`) and every reference trained on as `train_a`.
+    pub fn default_unaligned(queries: usize, references: usize) -> Result<Split> {
+        if queries < MIN_FRAMES || references == 0 {
+            return Err(Error::Invalid(format!(
+                "{queries} query and {references} reference frames are too few to split into test, validation and \
+                 training queries; the default split needs at least {MIN_FRAMES} queries and one reference (or give \
+                 --test, --val, --train-a and --train-b)"
+            )));
+        }
+        let d = Split::default_for(queries)?;
+        Ok(Split {
+            test: d.test,
+            val: d.val,
+            train_a: FrameRange { first: 1, last: references },
+            train_b: FrameRange { first: d.val.last + 1, last: queries },
+        })
+    }
+
+    /// [`Split::validate`] for a VPR dataset: `train_a` within the `references`; the test,
+    /// validation and `train_b` within the `queries`; no test query trained on or validated on.
+    pub fn validate_unaligned(&self, queries: usize, references: usize) -> Result<()> {
+        if self.train_a.last > references {
+            return Err(Error::Invalid(format!(
+                "--train-a {} reaches past the {references} reference frames; choose frames within 1:{references}",
+                self.train_a
+            )));
+        }
+        for (name, r) in [("--test", self.test), ("--train-b", self.train_b), ("--val", self.val)] {
+            if r.last > queries {
+                return Err(Error::Invalid(format!(
+                    "{name} {r} reaches past the {queries} query frames; choose query frames within 1:{queries}"
+                )));
+            }
+        }
+        for (n1, r1, n2, r2, why) in [
+            ("--test", self.test, "--train-b", self.train_b, "no test query may be trained on"),
+            ("--val", self.val, "--test", self.test, "the checkpoint must be chosen on queries the test never sees"),
+        ] {
+            if overlaps(r1, r2) {
+                return Err(Error::Invalid(format!("{n1} {r1} and {n2} {r2} overlap; {why}")));
+            }
+        }
+        Ok(())
+    }
+
+    /// `test queries 1:50, validation queries 51:70; training: references 1:200, queries 71:200`.
+    pub fn describe_unaligned(&self) -> String {
+        format!(
+            "test queries {}, validation queries {}; training: references {}, queries {}",
+            self.test, self.val, self.train_a, self.train_b
+        )
+    }
+
     /// `test 1:600, summer 841:1620, winter 1621:2400, validation 601:840`.
     pub fn describe(&self) -> String {
         format!("test {}, summer {}, winter {}, validation {}", self.test, self.train_a, self.train_b, self.val)
@@ -119,6 +180,29 @@ mod tests {
         short.validate(MIN_FRAMES).unwrap();
         assert_eq!(short.val.last - short.val.first + 1, MIN_VAL);
         assert!(short.train_a.last >= short.train_a.first && short.train_b.last == MIN_FRAMES);
+    }
+
+    #[test]
+    fn a_vpr_dataset_splits_its_queries_and_trains_on_every_reference() {
+        let s = Split::default_unaligned(200, 350).unwrap();
+        assert_eq!(
+            s.describe_unaligned(),
+            "test queries 1:50, validation queries 51:70; training: references 1:350, queries 71:200"
+        );
+        s.validate_unaligned(200, 350).unwrap();
+        // the query folder splits as a route of that many frames would
+        let d = Split::default_for(200).unwrap();
+        assert_eq!((s.test, s.val), (d.test, d.val));
+        assert!(Split::default_unaligned(MIN_FRAMES - 1, 500).unwrap_err().to_string().contains("at least 64 queries"));
+        let r = |first, last| FrameRange { first, last };
+        let e = Split { train_a: r(1, 351), ..s }.validate_unaligned(200, 350).unwrap_err().to_string();
+        assert!(e.contains("--train-a 1:351 reaches past the 350 reference frames"), "{e}");
+        let e = Split { train_b: r(40, 200), ..s }.validate_unaligned(200, 350).unwrap_err().to_string();
+        assert!(e.contains("--test 1:50 and --train-b 40:200 overlap"), "{e}");
+        let e = Split { val: r(50, 60), ..s }.validate_unaligned(200, 350).unwrap_err().to_string();
+        assert!(e.contains("--val 50:60 and --test 1:50 overlap"), "{e}");
+        let e = s.validate_unaligned(199, 350).unwrap_err().to_string();
+        assert!(e.contains("past the 199 query frames"), "{e}");
     }
 
     #[test]

@@ -179,6 +179,20 @@ pub struct Config {
     /// Folders that are not frame-aligned, with their ground truth (`None`: frame-aligned,
     /// correct within ±`tolerance`).
     pub ground_truth: Option<ground_truth::Source>,
+    /// With a ground truth: the reference frames, `frames` naming the query frames only
+    /// (`None`: both folders' frames are `frames`, as `--frames` says; `loopgan experiment`
+    /// evaluates its test queries against every reference).
+    pub reference_frames: Option<FrameRange>,
+}
+
+impl Config {
+    /// The reference folder's frames: [`Config::reference_frames`], else `frames`.
+    pub fn frames_of_references(&self) -> Option<FrameRange> {
+        match (&self.ground_truth, self.reference_frames) {
+            (Some(_), Some(r)) => Some(r),
+            _ => self.frames,
+        }
+    }
 }
 
 /// The query and reference frames: frame-aligned after the motion filter, or (with a ground
@@ -213,16 +227,16 @@ impl Frames {
 pub fn load_unaligned(
     query: &Path,
     reference: &Path,
-    frames: Option<FrameRange>,
+    (frames, reference_frames): (Option<FrameRange>, Option<FrameRange>),
     skip_bad: bool,
     source: &ground_truth::Source,
 ) -> Result<Frames> {
     if let ground_truth::Source::Positions { radius, .. } = source {
         ground_truth::check_radius(*radius)?;
     }
-    let opts = LoadOptions { channels: Channels::Grey, size: None, frames, skip_bad };
+    let opts = LoadOptions { channels: Channels::Grey, size: None, frames: reference_frames, skip_bad };
     let r = data::load_folder(reference, &opts)?;
-    let q = data::load_folder(query, &LoadOptions { size: Some((r.width as u32, r.height as u32)), ..opts })?;
+    let q = data::load_folder(query, &LoadOptions { size: Some((r.width as u32, r.height as u32)), frames, ..opts })?;
     let truth = GroundTruth::load(source, query, &q.names, reference, &r.names)?;
     let loaded = q.len() + q.skipped.len();
     Ok(Frames {
@@ -318,7 +332,9 @@ pub fn load_checked(cfg: &Config) -> Result<Frames> {
     check_lengths("--ds", &cfg.ds)?;
     let f = match &cfg.ground_truth {
         None => load_pair(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad)?,
-        Some(source) => load_unaligned(&cfg.query, &cfg.reference, cfg.frames, cfg.skip_bad, source)?,
+        Some(source) => {
+            load_unaligned(&cfg.query, &cfg.reference, (cfg.frames, cfg.frames_of_references()), cfg.skip_bad, source)?
+        }
     };
     check_route(f.query.len().min(f.reference.len()), f.loaded, &cfg.seqs, &cfg.ds)?;
     Ok(f)

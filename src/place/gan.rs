@@ -9,6 +9,7 @@
 
 use super::baseline::{self, Config, MethodResult, Outcome};
 use super::descriptor::{self, Pool};
+use super::ground_truth::{self, GroundTruth};
 use super::metrics::Truth;
 use super::report::RouteInfo;
 use super::{seqslam, Descriptors};
@@ -285,19 +286,37 @@ pub fn evaluate_with(
     Ok(results)
 }
 
-/// The frames of `f` (a frame pair after the motion filter, [`baseline::load_pair`]) from the
-/// same folders at the model's size and channels: (winter queries, summer references), each
-/// `[N, C, H, W]` in [−1, 1], ready for [`evaluate`].
+/// The frames of `f` (a frame pair after the motion filter, [`baseline::load_pair`], or folders
+/// loaded with a ground truth) from the same folders at the model's size and channels: (winter
+/// queries, summer references), each `[N, C, H, W]` in [−1, 1], ready for [`evaluate`];
+/// `frames`: the query and the reference folder's frame ranges `f` was loaded with.
 pub fn model_frames(
     f: &baseline::Frames,
     query: &Path,
     reference: &Path,
     model: &ModelConfig,
-    frames: Option<FrameRange>,
+    frames: (Option<FrameRange>, Option<FrameRange>),
     skip_bad: bool,
 ) -> Result<(Domain, Domain)> {
-    let load = |dir: &Path, kept: &[usize]| domain::load_at(dir, model.image_shape(), frames, skip_bad, kept);
-    Ok((load(query, &f.kept)?, load(reference, &f.reference_kept)?))
+    let load = |dir: &Path, range, kept: &[usize]| domain::load_at(dir, model.image_shape(), range, skip_bad, kept);
+    Ok((load(query, frames.0, &f.kept)?, load(reference, frames.1, &f.reference_kept)?))
+}
+
+/// Folders that are not frame-aligned for [`evaluate_with`] (e.g. validation queries against
+/// the map): `frames.0` of the query folder and `frames.1` of the reference folder, each on its
+/// own, at the model's size, with their ground truth: (queries, references, truth).
+pub fn load_unaligned(
+    query: &Path,
+    reference: &Path,
+    model: &ModelConfig,
+    frames: (Option<FrameRange>, Option<FrameRange>),
+    source: &ground_truth::Source,
+    skip_bad: bool,
+) -> Result<(Domain, Domain, GroundTruth)> {
+    let mut f = baseline::load_unaligned(query, reference, frames, skip_bad, source)?;
+    let (q, r) = model_frames(&f, query, reference, model, frames, skip_bad)?;
+    let truth = f.truth.take().expect("loaded with a ground truth");
+    Ok((q, r, truth))
 }
 
 /// A frame pair for [`evaluate`] (e.g. validation frames): `frames` of both folders, the motion
@@ -310,7 +329,17 @@ pub fn load_frame_pair(
     skip_bad: bool,
 ) -> Result<(Domain, Domain)> {
     let f = baseline::load_pair(query, reference, frames, skip_bad)?;
-    model_frames(&f, query, reference, model, frames, skip_bad)
+    model_frames(&f, query, reference, model, (frames, frames), skip_bad)
+}
+
+/// The setting's note on the frames: `, frames F:L`, or each folder's where they differ.
+fn frames_note(cfg: &Config) -> String {
+    let range = |r: Option<FrameRange>| r.map(|r| r.to_string()).unwrap_or_else(|| "all".into());
+    match (cfg.frames, cfg.frames_of_references()) {
+        (q, r) if q != r => format!(", query frames {}, reference frames {}", range(q), range(r)),
+        (Some(f), _) => format!(", frames {f}"),
+        (None, _) => String::new(),
+    }
 }
 
 /// The methods of [`DEFAULT_METHODS`] on the frame pair of `cfg` with the model of `checkpoint`.
@@ -335,7 +364,14 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
     let base: Vec<&str> = methods.iter().copied().filter(|m| BASELINES.contains(m)).collect();
     let mut results = baseline::methods_named(&f, cfg, &base)?;
     let (mut gan, ckpt) = Gan::load(checkpoint, cfg.backend)?;
-    let (queries, refs) = model_frames(&f, &cfg.query, &cfg.reference, &gan.config, cfg.frames, cfg.skip_bad)?;
+    let (queries, refs) = model_frames(
+        &f,
+        &cfg.query,
+        &cfg.reference,
+        &gan.config,
+        (cfg.frames, cfg.frames_of_references()),
+        cfg.skip_bad,
+    )?;
     let rest: Vec<&str> = methods.iter().copied().filter(|m| !BASELINES.contains(m)).collect();
     let lengths =
         Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance, quantise: cfg.quantise };
@@ -364,7 +400,7 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
         gan.config.feature_dim,
         cfg.query.display(),
         cfg.reference.display(),
-        cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
+        frames_note(cfg),
         cfg.backend,
     ) + baseline::quantise_note(cfg);
     let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg, &results, &setting, route)?;

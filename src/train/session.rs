@@ -12,6 +12,7 @@ use crate::data::{domain, Domain, FrameRange};
 use crate::error::{Error, Result};
 use crate::nn::checkpoint::{self, Checkpoint};
 use crate::nn::model::{Gan, ModelConfig};
+use crate::place::ground_truth;
 use crate::tensor::Backend;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -49,6 +50,9 @@ pub struct TrainSpec {
     pub checkpoint_every: u64,
     /// Validation frame pairs (`--val`): queries from `b`, references from `a`.
     pub val: Option<FrameRange>,
+    /// Folders that are not frame-aligned (a VPR dataset): `val` names query frames of `b`,
+    /// matched against every frame of `a` with this ground truth.
+    pub val_truth: Option<ground_truth::Source>,
     /// Evaluate on the validation frames every this many steps (and at the end).
     pub eval_every: u64,
     /// Stop after the step that passes this much training time (this invocation's), as if
@@ -196,6 +200,16 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     let frames_a = keep_range(recorded(|r| r.frames_a), "A's training frames", "trained on all of A", spec.frames_a)?;
     let frames_b = keep_range(recorded(|r| r.frames_b), "B's training frames", "trained on all of B", spec.frames_b)?;
     let val_frames = keep_range(recorded(|r| r.val), "the validation frames (--val)", "did not validate", spec.val)?;
+    let val_truth = spec.val_truth.as_ref().map(ground_truth::Source::describe);
+    if let Some(r) = saved.as_ref().filter(|r| r.val_truth != val_truth) {
+        let say = |t: &Option<String>| t.clone().unwrap_or_else(|| "frame-aligned folders".into());
+        return Err(Error::Invalid(format!(
+            "the resumed run validated with {} but this one asks for {}; resume with the same data, \
+             or start a new run in another --out",
+            say(&r.val_truth),
+            say(&val_truth)
+        )));
+    }
     let recipe = spec.settings.recipe(saved_settings)?;
     let config = model_config(spec, ckpt.as_ref(), &recipe)?;
     let options = spec.settings.resolve(saved_settings)?;
@@ -228,13 +242,17 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         frames_a,
         frames_b,
         val: val_frames,
+        val_truth,
         steps: (total != u64::MAX).then_some(total),
         val_step: None,
         val_score: None,
     };
     let extra = record.to_json();
     let val = match val_frames {
-        Some(frames) => Some(Validation::load(&trainer.gan, &spec.b, &spec.a, frames, spec.skip_bad)?),
+        Some(frames) => Some(match &spec.val_truth {
+            None => Validation::load(&trainer.gan, &spec.b, &spec.a, frames, spec.skip_bad)?,
+            Some(t) => Validation::load_unaligned(&trainer.gan, &spec.b, &spec.a, frames, t, spec.skip_bad)?,
+        }),
         None => None,
     };
     if !spec.resume {

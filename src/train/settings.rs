@@ -66,6 +66,9 @@ pub struct RunRecord {
     pub frames_b: Option<FrameRange>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub val: Option<FrameRange>,
+    /// The validation's ground truth (folders not frame-aligned), as [`crate::place::ground_truth::Source::describe`] names it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub val_truth: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub steps: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -17,6 +17,8 @@ use crate::data::FrameRange;
 use crate::error::{Error, Result};
 use crate::nn::model::Gan;
 use crate::place::gan;
+use crate::place::ground_truth::{self, GroundTruth};
+use crate::place::metrics::Truth;
 use std::path::{Path, PathBuf};
 
 /// The validated (method, sequence length) pairs, in `val.csv` column order.
@@ -41,6 +43,8 @@ pub struct Validation {
     pub tolerance: usize,
     queries: Domain,
     references: Domain,
+    /// Folders that are not frame-aligned: the validation queries' correct references.
+    truth: Option<GroundTruth>,
 }
 
 /// One evaluation.
@@ -83,7 +87,35 @@ impl Validation {
                 queries.n
             )));
         }
-        Ok(Validation { frames, tolerance: 1, queries, references })
+        Ok(Validation { frames, tolerance: 1, queries, references, truth: None })
+    }
+
+    /// Query frames `frames` of `query_dir` against every frame of `reference_dir` (a VPR
+    /// dataset's map), correct as `source` says.
+    pub fn load_unaligned(
+        gan: &Gan,
+        query_dir: &Path,
+        reference_dir: &Path,
+        frames: FrameRange,
+        source: &ground_truth::Source,
+        skip_bad: bool,
+    ) -> Result<Self> {
+        let (queries, references, truth) =
+            gan::load_unaligned(query_dir, reference_dir, &gan.config, (Some(frames), None), source, skip_bad)?;
+        if queries.n < 12 {
+            return Err(Error::Invalid(format!(
+                "--val {frames} holds {} query frames; validation needs at least 12 (SeqSLAM's ds 10 window); \
+                 choose a longer range",
+                queries.n
+            )));
+        }
+        if truth.matchable() == 0 {
+            return Err(Error::Invalid(format!(
+                "no query of --val {frames} has a correct reference in the ground truth; validation would score \
+                 every checkpoint 0: choose query frames the ground truth matches"
+            )));
+        }
+        Ok(Validation { frames, tolerance: 1, queries, references, truth: Some(truth) })
     }
 
     /// Frame pairs kept.
@@ -99,7 +131,11 @@ impl Validation {
     /// Evaluates `gan` (batch norm on running statistics).
     pub fn evaluate(&self, gan: &mut Gan, step: u64) -> Result<ValRow> {
         let lengths = gan::Lengths { seqs: vec![1, 10], ds: vec![10], tolerance: self.tolerance, quantise: false };
-        let results = gan::evaluate(gan, &self.queries, &self.references, &METHODS, &lengths)?;
+        let truth = match &self.truth {
+            Some(t) => Truth::Sets(t),
+            None => Truth::Tolerance(self.tolerance),
+        };
+        let results = gan::evaluate_with(gan, &self.queries, &self.references, &METHODS, &lengths, truth)?;
         let recalls: Vec<f64> = COLUMNS
             .iter()
             .map(|&(m, n)| {
