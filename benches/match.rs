@@ -183,6 +183,14 @@ fn main() {
         time("1 000 000 references x 256: the bfloat16 scan", 20, 3, |_| {
             std::hint::black_box(b.distances(q.row(0)).unwrap());
         });
+        // what `--dims auto` keeps for such a map ([`map::auto_dims`])
+        let k = map::auto_dims(big, 4096).unwrap();
+        let (rows_k, q_k) = (unit(big, k, 9), unit(1, k, 10));
+        let b_k = online::Bf16Rows::new(&rows_k);
+        time(&format!("1 000 000 references x {k} (--dims auto): the bfloat16 scan"), 20, 3, |_| {
+            std::hint::black_box(b_k.distances(q_k.row(0)).unwrap());
+        });
+        drop((rows_k, b_k));
         let col = b.distances(q.row(0)).unwrap();
         time("1 000 000 references: the enhancement of one column", 10, 2, |_| {
             std::hint::black_box(seqslam::enhance_column(&col, online::ENHANCE_WINDOW));

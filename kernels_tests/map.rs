@@ -623,3 +623,16 @@ fn following_a_growing_folder_gives_the_rows_of_the_whole_folder_as_they_arrive(
     assert!(text(&o).contains("matched 24 query frames"), "{}", text(&o));
     assert_eq!(read_csv(&out), read_csv(&whole), "the stream's rows are the whole folder's");
 }
+
+#[test]
+fn dims_auto_shrinks_the_scan_as_the_map_grows() {
+    // the whole rows while they fit in 64 MiB; 256 directions above; 128 past 524 288 references
+    assert_eq!(map::auto_dims(4000, 4096), None);
+    assert_eq!(map::auto_dims(28_000, 4096), Some(map::AUTO_DIMS));
+    assert_eq!(map::auto_dims(524_288, 4096), Some(map::AUTO_DIMS));
+    assert_eq!(map::auto_dims(524_289, 4096), Some(map::AUTO_DIMS_LARGE));
+    assert_eq!(map::auto_dims(1_000_000, 4096), Some(128));
+    // rows no wider than the directions are never projected
+    assert_eq!(map::auto_dims(1_000_000, 256), None);
+    assert_eq!(map::auto_dims(usize::MAX / 2, 4096), Some(128), "no overflow");
+}

@@ -415,10 +415,24 @@ impl<'m> Describer<'m> {
 
 /// `--dims auto`: the principal directions a map of `n` references of `dim` values is
 /// scanned in — 256 when its rows would take more than [`AUTO_DIMS_BYTES`] (a pass over
-/// them then costs more than the few ms a frame has), else none (the whole rows).
+/// them then costs more than the few ms a frame has), 128 when even 256 in bfloat16 would
+/// take more than [`LARGE_SCAN_BYTES`] (above 524 288 references), else none (the whole rows).
 pub fn auto_dims(n: usize, dim: usize) -> Option<usize> {
-    (n * dim * 4 > AUTO_DIMS_BYTES && dim > AUTO_DIMS).then_some(AUTO_DIMS)
+    if n.saturating_mul(dim).saturating_mul(4) <= AUTO_DIMS_BYTES || dim <= AUTO_DIMS {
+        return None;
+    }
+    let large = n.saturating_mul(AUTO_DIMS * 2) > LARGE_SCAN_BYTES && dim > AUTO_DIMS_LARGE;
+    Some(if large { AUTO_DIMS_LARGE } else { AUTO_DIMS })
 }
+
+/// The bfloat16 scan above which `--dims auto` keeps [`AUTO_DIMS_LARGE`] directions: 256 MiB,
+/// about 10 ms of memory traffic a frame on two cores (benches/README.md: 1 000 000 × 256 in 21 ms).
+pub const LARGE_SCAN_BYTES: usize = 256 << 20;
+/// The directions of a map past [`LARGE_SCAN_BYTES`]: on the demo's checkpoint, a map of summer
+/// frames 1201–2400 of the trimmed Nordland route and their winter frames as the stream, 128
+/// directions give the same R@1 single (re-ranked: 0.462) as 256 and 0.918 against 0.923 with
+/// `--seq 10` (none: 0.927; 64: 0.906).
+pub const AUTO_DIMS_LARGE: usize = 128;
 
 /// The size of a map's rows above which `--dims auto` projects them: 64 MiB.
 pub const AUTO_DIMS_BYTES: usize = 64 << 20;
