@@ -40,6 +40,15 @@ fn experiment_splits_trains_and_evaluates() {
     // the test is evaluated on the checkpoint chosen on the validation frames
     assert!(out.contains("best.safetensors") && out.contains("validation (frames 41:56"), "{out}");
     assert!(run.join("best.safetensors").exists() && run.join("val.csv").exists());
+    // every validation measures whether g_ba still translates
+    assert!(out.contains("translations of the validation queries at step 2: spread"), "{out}");
+    let val = std::fs::read_to_string(run.join("val.csv")).unwrap();
+    assert!(val.lines().next().unwrap().ends_with(",spread,structure"), "{val}");
+    for line in val.lines().skip(1) {
+        let cells: Vec<f64> = line.split(',').map(|c| c.parse().unwrap()).collect();
+        let (spread, structure) = (cells[cells.len() - 2], cells[cells.len() - 1]);
+        assert!(spread > 0.0 && spread.is_finite() && (-1.0..=1.0).contains(&structure), "{line}");
+    }
     assert!(out.contains("gan-features") && (out.contains("ahead") || out.contains("behind")), "{out}");
     let r = report(&run);
     for m in METHODS {

@@ -91,6 +91,9 @@ pub fn run_experiment(e: &Experiment) -> anyhow::Result<()> {
         return Ok(());
     }
     let t = std::time::Instant::now();
+    if let Some(last) = summary.validations.last() {
+        print_collapse(&summary.validations, last);
+    }
     if let Some(b) = &summary.best {
         println!(
             "validation ({} {}, score = mean R@1 of {}): best {:.3} at step {} -> best.safetensors",
@@ -108,4 +111,31 @@ pub fn run_experiment(e: &Experiment) -> anyhow::Result<()> {
     println!("\n{}", experiment::headline(&o.report));
     println!("report: {}", e.train.out.join("report.md").display());
     Ok(())
+}
+
+/// Whether the generator still translates, as the last validation measured it.
+fn print_collapse(rows: &[loopgan::train::validate::ValRow], last: &loopgan::train::validate::ValRow) {
+    use loopgan::place::collapse::COLLAPSED_SPREAD;
+    let Some(c) = last.collapse else { return };
+    let collapsed = rows.iter().filter(|r| !r.eligible()).count();
+    println!(
+        "translations of the validation queries at step {}: spread {:.2} of the inputs', structure kept {:.2}{}",
+        last.step,
+        c.spread,
+        c.structure,
+        if collapsed > 0 {
+            format!(
+                "; {collapsed} of {} validations found g_ba collapsed (spread < {COLLAPSED_SPREAD}) and were never kept",
+                rows.len()
+            )
+        } else {
+            String::new()
+        }
+    );
+    if rows.iter().all(|r| !r.eligible()) {
+        println!(
+            "every validated checkpoint collapsed: best.safetensors is the best-scoring of them and the GAN \
+             methods below describe a template more than the queries; train longer or on more frames"
+        );
+    }
 }

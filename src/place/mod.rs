@@ -7,6 +7,7 @@
 //! later (GAN features, translated queries) plug into the same metrics and report.
 
 pub mod baseline;
+pub mod collapse;
 pub mod descriptor;
 pub mod distance;
 pub mod gan;

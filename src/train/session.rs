@@ -83,6 +83,8 @@ pub struct Summary {
     pub options: TrainOptions,
     /// The best validation row so far (the one `best.safetensors` holds), if validated.
     pub best: Option<ValRow>,
+    /// Every validation row of the run (`val.csv`'s), in step order.
+    pub validations: Vec<ValRow>,
 }
 
 fn conflict(ck: &Path, what: &str, theirs: String, ours: String) -> Error {
@@ -267,7 +269,7 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     let mut best: Option<ValRow> = best_row.or_else(|| {
         val_rows
             .iter()
-            .fold(None, |b: Option<&ValRow>, r| if b.is_none_or(|b| r.score > b.score) { Some(r) } else { b })
+            .fold(None, |b: Option<&ValRow>, r| if b.is_none_or(|b| r.better_than(b)) { Some(r) } else { b })
             .cloned()
     });
     let first_step = trainer.step;
@@ -293,7 +295,7 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         folder.append_val(&row)?;
         val_rows.push(row.clone());
         validate::val_png(&folder.val_png(), &val_rows)?;
-        if best.as_ref().is_none_or(|b| row.score > b.score) {
+        if best.as_ref().is_none_or(|b| row.better_than(b)) {
             let e = RunRecord { val_step: Some(row.step), val_score: Some(row.score), ..record.clone() };
             t.gan.save(&folder.best(), t.step, None, &e.to_json())?;
             *best = Some(row);
@@ -343,5 +345,6 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         config,
         options,
         best,
+        validations: val_rows,
     })
 }

@@ -3,6 +3,11 @@
 //! evaluation goes to `val.csv` (and `val.png`), and the checkpoint with the best
 //! validation score is kept as `best.safetensors` beside `checkpoint.safetensors`.
 //!
+//! Each row also says whether `g_ba` still translates ([`Collapse`]: the spread of the
+//! validation queries' translations and how well they keep the queries' structure); a
+//! collapsed checkpoint is never kept as the best while one that is not has been seen,
+//! whatever their scores.
+//!
 //! **The score** is the mean R@1 (±tolerance frames) over the GAN methods at the
 //! columns of [`COLUMNS`]: translated pixels, d_a.fc1 features (the paper's) and d_a.enc4
 //! standardised (the best GAN descriptor on validation, `gan-conv-std`) at n = 1 and 10, and
@@ -15,7 +20,9 @@ use super::run::RunFolder;
 use crate::data::Domain;
 use crate::data::FrameRange;
 use crate::error::{Error, Result};
+use crate::infer::{self, Direction};
 use crate::nn::model::Gan;
+use crate::place::collapse::Collapse;
 use crate::place::gan;
 use crate::place::ground_truth::{self, GroundTruth};
 use crate::place::metrics::Truth;
@@ -55,6 +62,9 @@ pub struct ValRow {
     pub recalls: Vec<f64>,
     /// Their mean.
     pub score: f64,
+    /// The translations' spread and structure (`None` in rows of files written before they
+    /// were measured).
+    pub collapse: Option<Collapse>,
 }
 
 /// The [`COLUMNS`] as `method@n`, the names `val.csv` gives them.
@@ -64,14 +74,32 @@ pub fn column_labels() -> Vec<String> {
 
 /// `val.csv`'s header.
 pub fn header() -> String {
+    format!("{},spread,structure", old_header())
+}
+
+/// The header of files written before the collapse columns (still read).
+fn old_header() -> String {
     format!("step,score,{}", column_labels().join(","))
 }
 
 impl ValRow {
-    /// Its `val.csv` line (no newline).
+    /// Its `val.csv` line (no newline; empty collapse cells where unmeasured).
     fn line(&self) -> String {
         let cells: Vec<String> = self.recalls.iter().map(|v| format!("{v:.4}")).collect();
-        format!("{},{:.4},{}", self.step, self.score, cells.join(","))
+        let c = self.collapse.map(|c| format!("{:.4},{:.4}", c.spread, c.structure)).unwrap_or_else(|| ",".into());
+        format!("{},{:.4},{},{c}", self.step, self.score, cells.join(","))
+    }
+
+    /// Whether this checkpoint may be kept as the best: not collapsed (or not measured).
+    pub fn eligible(&self) -> bool {
+        self.collapse.is_none_or(|c| !c.collapsed())
+    }
+
+    /// Whether this row beats `other` for `best.safetensors`: a checkpoint that is not collapsed
+    /// beats any collapsed one, whatever their scores (a collapsed one is kept only while every
+    /// checkpoint so far collapsed); then the higher score.
+    pub fn better_than(&self, other: &ValRow) -> bool {
+        (self.eligible(), self.score) > (other.eligible(), other.score)
     }
 }
 
@@ -147,7 +175,10 @@ impl Validation {
             })
             .collect::<Result<_>>()?;
         let score = recalls.iter().sum::<f64>() / recalls.len() as f64;
-        Ok(ValRow { step, recalls, score })
+        let translated =
+            Domain { data: infer::translate_all(gan, Direction::BToA, &self.queries)?, ..self.queries.clone() };
+        let collapse = Some(Collapse::measure(&self.queries, &translated)?);
+        Ok(ValRow { step, recalls, score, collapse })
     }
 }
 
@@ -190,7 +221,7 @@ impl RunFolder {
         }
         let ck = crate::nn::checkpoint::load(&self.best())?;
         let score = ck.config.get("val_score").and_then(|v| v.as_f64());
-        Ok(score.map(|score| ValRow { step: ck.step, recalls: Vec::new(), score }))
+        Ok(score.map(|score| ValRow { step: ck.step, recalls: Vec::new(), score, collapse: None }))
     }
 
     /// The rows of `val.csv` (none if it does not exist).
@@ -210,7 +241,7 @@ impl RunFolder {
                 break;
             }
             if i == 0 {
-                if line != header() {
+                if line != header() && line != old_header() {
                     return Err(bad(0));
                 }
                 continue;
@@ -234,15 +265,21 @@ impl RunFolder {
     }
 }
 
-/// One `val.csv` row, if it has every column.
+/// One `val.csv` row, if it has every column (the collapse cells may be absent or empty).
 fn parse_row(line: &str) -> Option<ValRow> {
     let cells: Vec<&str> = line.split(',').collect();
-    if cells.len() != 2 + COLUMNS.len() {
+    let n = 2 + COLUMNS.len();
+    let collapse = match &cells[n.min(cells.len())..] {
+        [] | ["", ""] => None,
+        [spread, structure] => Some(Collapse { spread: spread.parse().ok()?, structure: structure.parse().ok()? }),
+        _ => return None,
+    };
+    if cells.len() < n {
         return None;
     }
     let step = cells[0].parse().ok()?;
-    let nums: Vec<f64> = cells[1..].iter().map(|c| c.parse().ok()).collect::<Option<_>>()?;
-    Some(ValRow { step, score: nums[0], recalls: nums[1..].to_vec() })
+    let nums: Vec<f64> = cells[1..n].iter().map(|c| c.parse().ok()).collect::<Option<_>>()?;
+    Some(ValRow { step, score: nums[0], recalls: nums[1..].to_vec(), collapse })
 }
 
 /// `val.png`: the score and every column against the step.
@@ -261,7 +298,8 @@ mod tests {
     use super::*;
 
     fn row(step: u64, score: f64) -> ValRow {
-        ValRow { step, score, recalls: vec![score; COLUMNS.len()] }
+        let collapse = Some(Collapse { spread: 0.5 + score, structure: 0.25 });
+        ValRow { step, score, recalls: vec![score; COLUMNS.len()], collapse }
     }
 
     #[test]
@@ -286,5 +324,29 @@ mod tests {
         assert!(e.contains("val.csv") && e.contains("line 4"), "{e}");
         folder.clear_val().unwrap();
         assert!(folder.read_val().unwrap().is_empty() && !folder.val_csv().exists());
+    }
+
+    #[test]
+    fn rows_keep_their_collapse_measure_and_old_files_still_read() {
+        let tmp = tempfile::tempdir().unwrap();
+        let folder = RunFolder::open(tmp.path(), false).unwrap();
+        folder.append_val(&row(2, 0.25)).unwrap();
+        assert_eq!(folder.read_val().unwrap(), [row(2, 0.25)]);
+        let collapsed = ValRow { collapse: Some(Collapse { spread: 0.1, structure: 0.05 }), ..row(4, 0.9) };
+        assert!(row(2, 0.25).eligible() && !collapsed.eligible());
+        assert!(row(2, 0.25).better_than(&collapsed) && !collapsed.better_than(&row(2, 0.25)));
+        assert!(row(4, 0.5).better_than(&row(2, 0.25)) && !row(2, 0.25).better_than(&row(4, 0.5)));
+        let worse = ValRow { collapse: Some(Collapse { spread: 0.2, structure: 0.0 }), ..row(6, 0.1) };
+        assert!(collapsed.better_than(&worse), "among collapsed ones, the score decides");
+        // a file from before the collapse columns: rows without them, never taken as collapsed
+        let cells = vec!["0.5000"; COLUMNS.len()].join(",");
+        std::fs::write(folder.val_csv(), format!("{}\n6,0.5000,{cells}\n", old_header())).unwrap();
+        let rows = folder.read_val().unwrap();
+        assert_eq!((rows[0].step, rows[0].collapse, rows[0].eligible()), (6, None, true));
+        // and its rows are rewritten with empty collapse cells under the new header
+        folder.truncate_val(6).unwrap();
+        let text = std::fs::read_to_string(folder.val_csv()).unwrap();
+        assert!(text.starts_with(&header()) && text.contains(&format!("6,0.5000,{cells},,\n")), "{text}");
+        assert_eq!(folder.read_val().unwrap(), rows);
     }
 }

@@ -1,0 +1,121 @@
+//! Whether a generator still translates or has collapsed to a template (a failure of GANs on
+//! small or unfamiliar routes: every query mapped to one texture, or frames with little
+//! structure — tunnels, night — mapped to one generic landscape). Two numbers over a set of
+//! inputs x and their translations G(x), both `[N, C, H, W]` in [−1, 1]:
+//!
+//! - **spread**: the mean distance between the translations of different inputs over the mean
+//!   distance between the inputs themselves (pairs of up to [`MAX_FRAMES`] frames spread over
+//!   the set). A collapsed generator gives ≈ 0; one that keeps each input's content, ≈ 1.
+//! - **structure**: the mean correlation of x's and G(x)'s patch-normalised grey values (8×8
+//!   patches, SeqSLAM's normalisation): whether the translation keeps the layout of edges and
+//!   shading that place recognition matches on. A template correlates with any input only as
+//!   much as unrelated frames do.
+//!
+//! [`COLLAPSED_SPREAD`] marks a checkpoint as collapsed; validation never keeps one as the best.
+
+use super::seqslam::patch_normalise;
+use crate::data::Domain;
+use crate::error::{Error, Result};
+use rayon::prelude::*;
+
+/// Frames the spread compares at most (evenly spread over the set): pairs grow as N².
+pub const MAX_FRAMES: usize = 64;
+
+/// Below this spread a generator is taken as collapsed.
+pub const COLLAPSED_SPREAD: f64 = 0.25;
+
+/// The two measures.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Collapse {
+    pub spread: f64,
+    pub structure: f64,
+}
+
+impl Collapse {
+    /// Of `inputs` and their `translations` (the same shape).
+    pub fn measure(inputs: &Domain, translations: &Domain) -> Result<Collapse> {
+        if inputs.shape != translations.shape || inputs.n != translations.n || inputs.n < 2 {
+            return Err(Error::Invalid(format!(
+                "collapse: {} inputs of {:?} and {} translations of {:?}; give at least 2 of one shape",
+                inputs.n, inputs.shape, translations.n, translations.shape
+            )));
+        }
+        let pick: Vec<usize> = (0..inputs.n.min(MAX_FRAMES)).map(|i| i * inputs.n / inputs.n.min(MAX_FRAMES)).collect();
+        let (x, g) = (inputs.select(&pick), translations.select(&pick));
+        let mean_distance = |d: &Domain| {
+            let len = d.data.len() / d.n;
+            let row = |i: usize| &d.data[i * len..(i + 1) * len];
+            let pairs: Vec<(usize, usize)> = (0..d.n).flat_map(|i| (i + 1..d.n).map(move |j| (i, j))).collect();
+            let sum: f64 = pairs
+                .par_iter()
+                .map(|&(i, j)| row(i).iter().zip(row(j)).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt())
+                .sum();
+            sum / pairs.len() as f64
+        };
+        let (dx, dg) = (mean_distance(&x), mean_distance(&g));
+        // identical inputs: nothing to spread, and nothing collapsed
+        let spread = if dx > 0.0 { dg / dx } else { 1.0 };
+        let [_, h, w] = inputs.shape;
+        let (px, pg) =
+            (patch_normalise(&inputs.grey_pixels(), h, w, 8), patch_normalise(&translations.grey_pixels(), h, w, 8));
+        let structure = px
+            .par_chunks(h * w)
+            .zip(pg.par_chunks(h * w))
+            .map(|(a, b)| {
+                let dot: f64 = a.iter().zip(b).map(|(u, v)| (u * v) as f64).sum();
+                let (na, nb) = (
+                    a.iter().map(|u| (u * u) as f64).sum::<f64>().sqrt(),
+                    b.iter().map(|v| (v * v) as f64).sum::<f64>().sqrt(),
+                );
+                if na > 0.0 && nb > 0.0 {
+                    dot / (na * nb)
+                } else {
+                    0.0
+                }
+            })
+            .sum::<f64>()
+            / inputs.n as f64;
+        Ok(Collapse { spread, structure })
+    }
+
+    /// Whether the spread is below [`COLLAPSED_SPREAD`].
+    pub fn collapsed(&self) -> bool {
+        self.spread < COLLAPSED_SPREAD
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frames(n: usize, seed: u32) -> Domain {
+        let shape = [1, 16, 24];
+        let len = 16 * 24;
+        let data = (0..n * len)
+            .map(|i| {
+                let (f, p) = ((i / len) as u32, (i % len) as u32);
+                (((p.wrapping_mul(2654435761) ^ f.wrapping_mul(40503) ^ seed) % 1000) as f32 / 500.0) - 1.0
+            })
+            .collect();
+        Domain { data, n, shape }
+    }
+
+    #[test]
+    fn the_identity_keeps_everything_and_a_template_keeps_nothing() {
+        let x = frames(10, 1);
+        let same = Collapse::measure(&x, &x).unwrap();
+        assert!((same.spread - 1.0).abs() < 1e-9 && (same.structure - 1.0).abs() < 1e-6, "{same:?}");
+        assert!(!same.collapsed());
+        // every input to the same frame
+        let one = frames(1, 9);
+        let template = Domain { data: one.data.repeat(10), ..x.clone() };
+        let c = Collapse::measure(&x, &template).unwrap();
+        assert_eq!(c.spread, 0.0);
+        assert!(c.collapsed() && c.structure.abs() < 0.2, "{c:?}");
+        // a contrast change keeps the structure exactly and halves the spread
+        let half = Domain { data: x.data.iter().map(|v| v * 0.5).collect(), ..x.clone() };
+        let h = Collapse::measure(&x, &half).unwrap();
+        assert!((h.spread - 0.5).abs() < 1e-9 && h.structure > 0.999, "{h:?}");
+        assert!(Collapse::measure(&x, &frames(9, 1)).is_err());
+    }
+}
