@@ -59,6 +59,7 @@ fn loss(case: &OpCase, inp: &Inputs64) -> f64 {
         }],
         OpCase::Optimizer { .. } => unreachable!("optimizers have no gradient"),
         OpCase::Image(c) => loopgan::audit::image::direct_forward(c, &inp.x),
+        OpCase::Contrastive(c) => loopgan::audit::contrastive::direct_forward(c, &inp.x).unwrap(),
     };
     y.iter().zip(&inp.dy).map(|(a, b)| a * b).sum()
 }

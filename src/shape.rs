@@ -294,3 +294,157 @@ pub struct AdamStep {
     pub bias1: f32,
     pub bias2: f32,
 }
+
+/// Values the GPU receives as f32 (column indices, row offsets) must stay below this to be
+/// exact.
+const F32_EXACT: usize = 1 << 24;
+
+/// Default `eps` of [`crate::ops::l2_normalize`], PyTorch's `F.normalize` default.
+pub const L2_NORMALIZE_EPS: f32 = 1e-12;
+
+/// `(N, D)` of a row-wise op's `[N, D]` input, both at least 1.
+pub fn rows(op: &'static str, what: &str, s: &[usize]) -> Result<(usize, usize)> {
+    match s {
+        [n, d] if *n > 0 && *d > 0 => {
+            if n.checked_mul(*d).is_none_or(|len| len > u32::MAX as usize) {
+                return shape_err(op, format!("{what} {s:?} has more than 2^32 values"));
+            }
+            Ok((*n, *d))
+        }
+        [_, _] => shape_err(op, format!("{what} {s:?} is empty")),
+        _ => shape_err(op, format!("{what} must be 2-D [N, D], got shape {s:?}")),
+    }
+}
+
+/// Checks row-wise L2 normalisation of `x: [N, D]` with `eps`; returns `(N, D)`.
+pub fn l2_normalize(op: &'static str, x: &[usize], eps: f32) -> Result<(usize, usize)> {
+    if !(eps > 0.0 && eps.is_finite()) {
+        return shape_err(
+            op,
+            format!(
+                "eps must be finite and > 0 (PyTorch's default is 1e-12), got {eps}: a zero row would divide by zero"
+            ),
+        );
+    }
+    rows(op, "input x", x)
+}
+
+/// The positives of each row of a softmax cross-entropy's logits `[N, M]`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Targets {
+    /// One target column per row, `[N]` indices below M: cross-entropy with class indices
+    /// (InfoNCE: row i of `a·bᵀ` has its positive at column i).
+    Index(Vec<usize>),
+    /// A set of positive columns per row (supervised contrastive, SupCon's `L_out`): row i's
+    /// loss is the mean over its set of `−log softmax(row i)[p]`. A row with an empty set
+    /// (an anchor whose label no other sample has) is left out of the mean.
+    Sets(Vec<Vec<usize>>),
+}
+
+/// A row-wise softmax cross-entropy: the targets and which logits are left out.
+///
+/// Self-pairs are excluded by `exclude_self`, not by −∞ logits: the kernels never see an
+/// infinity (WGSL does not promise IEEE behaviour for them), the excluded entry's gradient is
+/// exactly 0, and the rule is checked on the host (a positive on an excluded entry is an
+/// error, where a −∞ logit would silently give an infinite loss).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SoftmaxCrossEntropy {
+    pub targets: Targets,
+    /// Leave column i out of row i's softmax (for i < M): InfoNCE or NT-Xent over one batch
+    /// against itself, where a sample's similarity to itself is no candidate.
+    pub exclude_self: bool,
+}
+
+impl SoftmaxCrossEntropy {
+    /// One target column per row, nothing excluded.
+    pub fn index(targets: Vec<usize>) -> Self {
+        SoftmaxCrossEntropy { targets: Targets::Index(targets), exclude_self: false }
+    }
+
+    /// A set of positive columns per row, nothing excluded.
+    pub fn sets(sets: Vec<Vec<usize>>) -> Self {
+        SoftmaxCrossEntropy { targets: Targets::Sets(sets), exclude_self: false }
+    }
+
+    /// The same with column i left out of row i.
+    pub fn excluding_self(self) -> Self {
+        SoftmaxCrossEntropy { exclude_self: true, ..self }
+    }
+
+    /// Checks the targets against `logits: [N, M]` and lays them out row by row.
+    pub fn geom(&self, op: &'static str, logits: &[usize]) -> Result<CeGeom> {
+        let (n, m) = rows(op, "logits", logits)?;
+        let sets: Vec<&[usize]> = match &self.targets {
+            Targets::Index(t) => t.chunks(1).collect(),
+            Targets::Sets(s) => s.iter().map(|s| s.as_slice()).collect(),
+        };
+        if sets.len() != n {
+            let kind = if matches!(self.targets, Targets::Index(_)) { "indices" } else { "positive sets" };
+            return shape_err(
+                op,
+                format!("targets must be [{n}] (one per row of logits {logits:?}), got {} {kind}", sets.len()),
+            );
+        }
+        if m >= F32_EXACT {
+            return shape_err(op, format!("logits {logits:?} have more than 2^24 columns"));
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut cols = Vec::new();
+        offsets.push(0);
+        for (i, set) in sets.iter().enumerate() {
+            for (k, &c) in set.iter().enumerate() {
+                if c >= m {
+                    return shape_err(
+                        op,
+                        format!("target {c} of row {i} is out of range for logits {logits:?} (columns 0..{m})"),
+                    );
+                }
+                if self.exclude_self && c == i {
+                    return shape_err(
+                        op,
+                        format!("target {c} of row {i} is the excluded self-pair (exclude_self leaves column i out of row i)"),
+                    );
+                }
+                if set[..k].contains(&c) {
+                    return shape_err(op, format!("target {c} appears twice in the positives of row {i}"));
+                }
+            }
+            cols.extend_from_slice(set);
+            offsets.push(cols.len());
+        }
+        let counted = sets.iter().filter(|s| !s.is_empty()).count();
+        if counted == 0 {
+            return shape_err(op, "no row has a positive, so the mean over rows is empty");
+        }
+        if cols.len() >= F32_EXACT {
+            return shape_err(op, format!("{} positives are more than 2^24", cols.len()));
+        }
+        Ok(CeGeom { n, m, offsets, cols, exclude_self: self.exclude_self, counted })
+    }
+}
+
+/// The checked layout of a [`SoftmaxCrossEntropy`] over logits `[n, m]`: row i's positives
+/// are `cols[offsets[i]..offsets[i + 1]]` (distinct, below m, never an excluded entry).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct CeGeom {
+    pub n: usize,
+    pub m: usize,
+    /// `[n + 1]`, non-decreasing, from 0 to `cols.len()`.
+    pub offsets: Vec<usize>,
+    pub cols: Vec<usize>,
+    pub exclude_self: bool,
+    /// Rows with at least one positive: the loss is the mean over them.
+    pub counted: usize,
+}
+
+impl CeGeom {
+    /// Row i's positive columns.
+    pub fn positives(&self, i: usize) -> &[usize] {
+        &self.cols[self.offsets[i]..self.offsets[i + 1]]
+    }
+
+    /// Whether entry (i, j) takes part in row i's softmax.
+    pub fn included(&self, i: usize, j: usize) -> bool {
+        !(self.exclude_self && i == j)
+    }
+}

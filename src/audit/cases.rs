@@ -4,6 +4,7 @@
 //! 1/√fan-in, upstream gradients by 1/√(terms summed)), so one relative
 //! tolerance fits every layer size.
 
+pub use super::contrastive::ContrastiveCase;
 use crate::shape::{Conv2d, ConvGeom, ConvTranspose2d, Mode};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -29,6 +30,8 @@ pub enum OpCase {
     Optimizer { len: usize, adam: bool, steps: i32 },
     /// Augmentation, patch normalisation and upsampling (run by [`super::image`]).
     Image(ImageCase),
+    /// L2 normalisation and softmax cross-entropy (run by [`super::contrastive`]).
+    Contrastive(ContrastiveCase),
 }
 
 /// Elementwise functions audited through [`OpCase::Unary`].
@@ -69,6 +72,7 @@ impl OpCase {
             OpCase::Reduce { f: ReduceKind::BceWithLogits, .. } => "bce_with_logits",
             OpCase::Reduce { f: ReduceKind::L1, .. } => "l1",
             OpCase::Image(c) => c.op_name(),
+            OpCase::Contrastive(c) => c.op_name(),
             OpCase::Optimizer { adam: true, .. } => "adam",
             OpCase::Optimizer { adam: false, .. } => "sgd",
         }
@@ -101,6 +105,7 @@ impl OpCase {
                 format!("{len} values, {steps} steps, lr {OPT_LR}, weight decay {OPT_WEIGHT_DECAY}")
             }
             OpCase::Image(c) => c.describe(),
+            OpCase::Contrastive(c) => c.describe(),
         }
     }
 }
@@ -197,6 +202,7 @@ pub fn make_inputs(case: &OpCase, seed: u64) -> crate::Result<Inputs> {
             Inputs { x: uniform(&mut rng, *len, 1.0), grad_y: uniform(&mut rng, *len, 1.0), ..Default::default() }
         }
         OpCase::Image(c) => c.make_inputs(&mut rng),
+        OpCase::Contrastive(c) => c.make_inputs(&mut rng),
     })
 }
 

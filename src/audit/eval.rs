@@ -131,6 +131,7 @@ pub fn on_backend(case: &OpCase, inp: &Inputs, backend: Backend) -> Result<Outpu
             }
         }
         OpCase::Image(c) => out = super::image::on_backend(c, inp, backend)?,
+        OpCase::Contrastive(c) => out = super::contrastive::on_backend(c, inp, backend)?,
     }
     Ok(out)
 }
@@ -252,6 +253,7 @@ pub fn direct(case: &OpCase, inp: &Inputs) -> Result<Outputs<f64>> {
             }
         }
         OpCase::Image(c) => out = super::image::direct(c, inp),
+        OpCase::Contrastive(c) => out = super::contrastive::direct(c, inp)?,
     }
     Ok(out)
 }

@@ -8,6 +8,7 @@
 
 pub mod cases;
 pub mod compare;
+pub mod contrastive;
 pub mod eval;
 pub mod golden;
 pub mod image;
@@ -106,11 +107,13 @@ pub fn check_case(name: &str, case: &cases::OpCase, seed: u64, backend: Backend)
     run().unwrap_or_else(|e| vec![error_row(name, case.op_name(), case.describe(), backend, reference, e)])
 }
 
-/// The kernel table's cases: the model's layers at batch `batch`, then the awkward shapes.
+/// The kernel table's cases: the model's layers at batch `batch`, then the awkward shapes,
+/// the image ops' and the contrastive ops' (at a descriptor head's batch of 32 and awkward shapes).
 pub fn kernel_cases(batch: usize) -> Vec<(String, cases::OpCase)> {
     let mut v = cases::model_cases(batch);
     v.extend(cases::awkward_cases());
     v.extend(image::cases(batch).into_iter().map(|(name, c)| (name, cases::OpCase::Image(c))));
+    v.extend(contrastive::cases());
     v
 }
 
@@ -210,14 +213,14 @@ impl Report {
                 continue;
             }
             s += &format!(
-                "{title}\n{:<28} {:<19} {:<16} {:<3} {:<10} {:>10} {:>10} {:>10}  result\n",
+                "{title}\n{:<28} {:<21} {:<16} {:<3} {:<10} {:>10} {:>10} {:>10}  result\n",
                 "case", "op", "tensor", "on", "vs", "max|err|", "bound", "max|ref|"
             );
             for r in rows {
                 match (&r.cmp, &r.error) {
                     (Some(c), _) => {
                         s += &format!(
-                            "{:<28} {:<19} {:<16} {:<3} {:<10} {:>10.3e} {:>10.3e} {:>10.3e}  {}\n",
+                            "{:<28} {:<21} {:<16} {:<3} {:<10} {:>10.3e} {:>10.3e} {:>10.3e}  {}\n",
                             r.case,
                             r.op,
                             r.tensor,
@@ -231,7 +234,7 @@ impl Report {
                     }
                     (None, e) => {
                         s += &format!(
-                            "{:<28} {:<19} {:<16} {:<3} {:<10} FAIL {}\n",
+                            "{:<28} {:<21} {:<16} {:<3} {:<10} FAIL {}\n",
                             r.case,
                             r.op,
                             r.tensor,

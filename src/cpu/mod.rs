@@ -7,12 +7,15 @@
 pub mod augment;
 pub mod batch_norm;
 pub mod conv;
+pub mod cross_entropy;
 pub mod difference;
 pub mod difference_u8;
 pub mod direct;
+pub mod direct_contrastive;
 pub mod direct_image;
 pub mod elementwise;
 pub mod gemm;
+pub mod l2_normalize;
 pub mod leaky_relu;
 pub mod linear;
 pub mod loss;

@@ -6,6 +6,7 @@
 mod activation;
 mod augment;
 mod batch_norm;
+mod contrastive;
 mod conv;
 mod linear;
 mod loss;
@@ -16,6 +17,7 @@ mod upsample;
 pub use activation::*;
 pub use augment::*;
 pub use batch_norm::*;
+pub use contrastive::*;
 pub use conv::*;
 pub use linear::*;
 pub use loss::*;

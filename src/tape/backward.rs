@@ -234,6 +234,10 @@ impl Tape<'_> {
                     sink.var(v, t)?;
                 }
             }
+            Op::Contrastive(op) => {
+                let (v, t) = op.backward(self, g)?;
+                sink.var(v, t)?;
+            }
         }
         Ok(())
     }

@@ -7,6 +7,7 @@
 //! lead to a parameter that wants a gradient, so nothing else is computed.
 
 mod backward;
+mod contrastive;
 mod fork;
 mod image;
 pub mod param;
@@ -98,11 +99,13 @@ pub(crate) enum Op {
     },
     /// Augmentation, patch normalisation, upsampling and L1 (tape/image.rs).
     Image(image::ImageOp),
+    /// L2 normalisation and softmax cross-entropy (tape/contrastive.rs).
+    Contrastive(contrastive::ContrastiveOp),
 }
 
 /// The vars an op reads, as references: one list for [`Op::inputs`] and [`Op::inputs_mut`]
-/// (`$opt` turns the optional bias's `&Option<Var>` into `Option<&Var>`, `$image` is the
-/// image op's own list).
+/// (`$opt` turns the optional bias's `&Option<Var>` into `Option<&Var>`, `$image` names the
+/// image and contrastive ops' own lists).
 macro_rules! op_inputs {
     ($op:expr, $opt:ident, $image:ident) => {
         match $op {
@@ -122,6 +125,7 @@ macro_rules! op_inputs {
             | Op::Sum { x, .. }
             | Op::Reshape { x } => vec![x],
             Op::Image(op) => op.$image(),
+            Op::Contrastive(op) => op.$image(),
         }
     };
 }
