@@ -180,24 +180,30 @@ fn large_logits_do_not_overflow() {
     }
 }
 
+/// `∂f/∂x_i ≈ (f(x + h·e_i) − f(x − h·e_i)) / 2h` for every i, in f64.
+fn central_differences(x: &[f64], h: f64, f: impl Fn(&[f64]) -> f64) -> Vec<f64> {
+    let mut p = x.to_vec();
+    (0..x.len())
+        .map(|i| {
+            p[i] = x[i] + h;
+            let up = f(&p);
+            p[i] = x[i] - h;
+            let down = f(&p);
+            p[i] = x[i];
+            (up - down) / (2.0 * h)
+        })
+        .collect()
+}
+
 /// The CPU backend's and the direct loops' grad_x of `case` against central differences
 /// of the direct f64 forward (`Σ y·dy`).
 fn check_gradients(c: ContrastiveCase, h: f64) {
     let case = OpCase::Contrastive(c.clone());
     let inputs = make_inputs(&case, 42).unwrap();
     let (x, dy) = (widen(&inputs.x), widen(&inputs.grad_y));
-    let loss =
-        |x: &[f64]| -> f64 { contrastive::direct_forward(&c, x).unwrap().iter().zip(&dy).map(|(a, b)| a * b).sum() };
-    let fd: Vec<f64> = (0..x.len())
-        .map(|i| {
-            let at = |d: f64| {
-                let mut p = x.clone();
-                p[i] += d;
-                loss(&p)
-            };
-            (at(h) - at(-h)) / (2.0 * h)
-        })
-        .collect();
+    let fd = central_differences(&x, h, |x| {
+        contrastive::direct_forward(&c, x).unwrap().iter().zip(&dy).map(|(a, b)| a * b).sum()
+    });
     let cpu = eval::on_backend(&case, &inputs, Backend::Cpu).unwrap();
     let exact = eval::direct(&case, &inputs).unwrap();
     let c1 = compare(&widen(&cpu[1].1), &fd, Tol::new(1e-5, 1e-4));
@@ -380,17 +386,11 @@ fn contrastive_losses_on_the_tape_match_finite_differences() {
     assert!((value as f64 - exact).abs() <= 1e-5 + 1e-5 * exact.abs(), "loss {value} vs f64 {exact}");
     let h = 1e-5;
     for (k, name) in ["proj.weight", "xa", "xb"].iter().enumerate() {
-        let base = [&w, &xa, &xb][k];
-        let fd: Vec<f64> = (0..base.len())
-            .map(|i| {
-                let at = |d: f64| {
-                    let mut v = [w.clone(), xa.clone(), xb.clone()];
-                    v[k][i] += d;
-                    loss_f64(&v[0], &v[1], &v[2])
-                };
-                (at(h) - at(-h)) / (2.0 * h)
-            })
-            .collect();
+        let fd = central_differences([&w, &xa, &xb][k], h, |v| {
+            let mut all = [&w[..], &xa[..], &xb[..]];
+            all[k] = v;
+            loss_f64(all[0], all[1], all[2])
+        });
         let c = compare(&widen(&grads[k]), &fd, Tol::new(1e-5, 1e-3));
         assert!(c.pass, "{name}: tape vs finite differences: {c}");
         assert!(c.max_abs_expected > 1e-3, "{name}: gradient is trivially small");

@@ -307,7 +307,7 @@ pub fn rows(op: &'static str, what: &str, s: &[usize]) -> Result<(usize, usize)>
     match s {
         [n, d] if *n > 0 && *d > 0 => {
             if n.checked_mul(*d).is_none_or(|len| len > u32::MAX as usize) {
-                return shape_err(op, format!("{what} {s:?} has more than 2^32 values"));
+                return shape_err(op, format!("{what} {s:?} has 2^32 values or more"));
             }
             Ok((*n, *d))
         }
