@@ -2,6 +2,7 @@
 //! or distance matrix, along the reference axis.
 
 use crate::cpu;
+use rayon::prelude::*;
 
 /// Contrast enhancement of one query's column `d: [Nr]` along the reference axis
 /// (before the global shift). A window with σ = 0 gives 0.
@@ -14,6 +15,15 @@ use crate::cpu;
 /// the rate of f64's). Where σ² is positive but outside f32's normal range (σ below ~1e-19 or
 /// above ~1e19), the cell is taken in f64.
 pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
+    enhance_column_split(d, window, d.len() >= PARALLEL_CELLS && rayon::current_thread_index().is_none())
+}
+
+/// Cells from which [`enhance_column`] splits one column across threads.
+const PARALLEL_CELLS: usize = 1 << 17;
+
+/// [`enhance_column`] with the column's interior split across threads (`split`) or not: the same bits.
+#[doc(hidden)]
+pub fn enhance_column_split(d: &[f32], window: usize, split: bool) -> Vec<f32> {
     let n = d.len();
     let half = window / 2;
     // cell i's window, sums and size
@@ -34,7 +44,18 @@ pub fn enhance_column(d: &[f32], window: usize) -> Vec<f32> {
     let mut out: Vec<f32> = Vec::with_capacity(n);
     out.extend((0..lo).map(&mut edge));
     out.resize(hi, 0.0);
-    let interior = enhance_interior(d, half, &mut out[lo..hi]);
+    let interior = if split {
+        // a lone column of a long map (`loopgan match`): its cells on every core, in whole
+        // 64-cell chunks so each cell is summed as unsplit
+        let per = (hi - lo).div_ceil(rayon::current_num_threads().max(1)).div_ceil(64) * 64;
+        out[lo..hi]
+            .par_chunks_mut(per.max(64))
+            .enumerate()
+            .map(|(i, o)| enhance_interior(&d[i * per.max(64)..], half, o))
+            .reduce(|| false, |a, b| a | b)
+    } else {
+        enhance_interior(d, half, &mut out[lo..hi])
+    };
     out.extend((hi..n).map(&mut edge));
     if exact || interior {
         for (i, o) in out.iter_mut().enumerate() {
@@ -129,6 +150,21 @@ mod tests {
     use super::*;
     use crate::cpu::gemm::Isa;
     use crate::cpu::simd::testing::{bits, values, LENGTHS};
+
+    /// Splitting one column across threads gives the same bits, on lengths that split into
+    /// uneven parts and with cells that take the exact f64 path (a constant stretch: σ = 0).
+    #[test]
+    fn a_split_column_is_the_column() {
+        for (n, window) in [(300_007, 10), (1_000, 10), (129, 4), (70, 30)] {
+            let mut d = values(n, 3);
+            d[n / 2..n / 2 + 40.min(n / 2)].fill(0.5);
+            assert_eq!(
+                bits(&enhance_column_split(&d, window, true)),
+                bits(&enhance_column_split(&d, window, false)),
+                "{n}"
+            );
+        }
+    }
 
     /// Every compiled copy of the enhancement's interior gives the scalar copy's bits and
     /// flags (the `multiversion!` promise), at lengths below, at and past the vector widths.

@@ -192,8 +192,21 @@ cpu::simd::multiversion! {
 /// (`trajectory_sums`, on the widest vector path) and each start keeps its cheapest
 /// (`cheapest`).
 pub fn search(cols: &[&[f32]], p: &Params) -> Found {
-    SCRATCH.with(|s| search_in(cols, p, &mut s.borrow_mut()))
+    // a lone query over a long map (`loopgan match`): its starts on every core; the queries of
+    // a whole SeqSLAM run already are
+    let split = cols.first().is_some_and(|c| c.len() >= PARALLEL_STARTS) && rayon::current_thread_index().is_none();
+    search_split(cols, p, split)
 }
+
+/// [`search`] with its starts split across the threads (`split`) or not: the same result.
+#[doc(hidden)]
+pub fn search_split(cols: &[&[f32]], p: &Params, split: bool) -> Found {
+    SCRATCH.with(|s| search_in(cols, p, &mut s.borrow_mut(), split))
+}
+
+/// References from which [`search`] splits one query's starts across threads: at 1 000 000
+/// the search takes ~12.5 ms on one core of the Zen 3.
+const PARALLEL_STARTS: usize = 1 << 17;
 
 /// [`search`]'s buffers, kept per thread: a query's costs and velocities are 16 bytes a
 /// reference (448 KiB at 28 000), which the allocator would map and fault in afresh for
@@ -202,6 +215,12 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
 struct Scratch {
     cost: Vec<f64>,
     vel: Vec<usize>,
+    blocks: BlockScratch,
+}
+
+/// The buffers of one run of blocks (one per thread when the starts are split).
+#[derive(Default)]
+struct BlockScratch {
     wide: Vec<f64>,
     acc: Vec<f64>,
     saved: Vec<f64>,
@@ -209,9 +228,56 @@ struct Scratch {
 
 thread_local! {
     static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
+    static BLOCKS: std::cell::RefCell<BlockScratch> = std::cell::RefCell::default();
 }
 
-fn search_in(cols: &[&[f32]], p: &Params, s: &mut Scratch) -> Found {
+/// What every block of one query's search shares.
+struct Plan<'a> {
+    cols: &'a [&'a [f32]],
+    nr: usize,
+    lo: Vec<usize>,
+    stride: usize,
+    vmax: usize,
+    /// The velocities whose trajectories fit: (v, starts, where each column's cells begin in `wide`).
+    live: Vec<(usize, usize, Vec<usize>)>,
+    vels: Vec<usize>,
+    chains: Vec<Chain>,
+    group: usize,
+}
+
+impl Plan<'_> {
+    /// The starts `first..first + cost.len()` (a multiple of [`STARTS_PER_BLOCK`] from 0):
+    /// each one's cheapest cost and velocity into `cost` and `vel`.
+    fn blocks(&self, first: usize, cost: &mut [f64], vel: &mut [usize], b: &mut BlockScratch) {
+        let nv = self.live.len();
+        b.wide.resize(self.cols.len() * self.stride, 0.0);
+        b.acc.resize(STARTS_PER_BLOCK * nv, 0.0);
+        b.saved.resize(self.chains.len() * self.group, 0.0);
+        let end = first + cost.len();
+        for s0 in (first..end).step_by(STARTS_PER_BLOCK) {
+            let s1 = (s0 + STARTS_PER_BLOCK).min(end);
+            let len = s1 - s0;
+            for (k, (w, col)) in b.wide.chunks_exact_mut(self.stride).zip(self.cols).enumerate() {
+                widen(&col[self.lo[k] + s0..(k * self.vmax / 100 + s1).min(self.nr)], w);
+            }
+            // (a velocity's sums past its last start read stale cells of `wide`, then become ∞)
+            trajectory_sums(&b.wide, &self.chains, len, self.group, &mut b.saved, &mut b.acc[..nv * len]);
+            for (i, (_, valid, _)) in self.live.iter().enumerate() {
+                let e = s1.min(*valid).max(s0) - s0;
+                b.acc[i * len + e..(i + 1) * len].fill(f64::INFINITY);
+            }
+            cheapest(
+                &b.acc[..nv * len],
+                &self.vels,
+                len,
+                &mut cost[s0 - first..s1 - first],
+                &mut vel[s0 - first..s1 - first],
+            );
+        }
+    }
+}
+
+fn search_in(cols: &[&[f32]], p: &Params, s: &mut Scratch, split: bool) -> Found {
     let nr = cols[0].len();
     // each start's cheapest cost and its velocity (two arrays, so the update vectorises),
     // written block by block; a start's velocity is read only where its cost is finite
@@ -225,9 +291,6 @@ fn search_in(cols: &[&[f32]], p: &Params, s: &mut Scratch) -> Found {
     // the widened stretches, one buffer: column k's at k·stride (a stretch is at most the
     // block's starts plus k·(vmax − vmin)/100 cells)
     let stride = STARTS_PER_BLOCK + p.ds * vmax / 100;
-    let wide = &mut s.wide;
-    wide.resize(cols.len() * stride, 0.0);
-    // the velocities whose trajectories fit: (v, starts, where each column's cells begin in `wide`)
     let live: Vec<(usize, usize, Vec<usize>)> = p
         .velocities
         .iter()
@@ -237,25 +300,19 @@ fn search_in(cols: &[&[f32]], p: &Params, s: &mut Scratch) -> Found {
     let starts = live.iter().map(|l| l.1).max().unwrap_or(0);
     cost[starts..].fill(f64::INFINITY);
     // every velocity's sums of a block, one row each, from the trie of their cells
-    let (nv, vels) = (live.len(), live.iter().map(|l| l.0).collect::<Vec<usize>>());
+    let vels = live.iter().map(|l| l.0).collect::<Vec<usize>>();
     let chains = trie(&live.iter().map(|l| l.2.clone()).collect::<Vec<_>>());
     let group = if cpu::gemm::active_isa() == cpu::gemm::Isa::Avx512 { GROUP_AVX512 } else { GROUP_OTHER };
-    let (acc, saved) = (&mut s.acc, &mut s.saved);
-    acc.resize(STARTS_PER_BLOCK * nv, 0.0);
-    saved.resize(chains.len() * group, 0.0);
-    for s0 in (0..starts).step_by(STARTS_PER_BLOCK) {
-        let s1 = (s0 + STARTS_PER_BLOCK).min(starts);
-        let len = s1 - s0;
-        for (k, (w, col)) in wide.chunks_exact_mut(stride).zip(cols).enumerate() {
-            widen(&col[lo[k] + s0..(k * vmax / 100 + s1).min(nr)], w);
-        }
-        // (a velocity's sums past its last start read stale cells of `wide`, then become ∞)
-        trajectory_sums(wide, &chains, len, group, saved, &mut acc[..nv * len]);
-        for (i, (_, valid, _)) in live.iter().enumerate() {
-            let e = s1.min(*valid).max(s0) - s0;
-            acc[i * len + e..(i + 1) * len].fill(f64::INFINITY);
-        }
-        cheapest(&acc[..nv * len], &vels, len, &mut cost[s0..s1], &mut vel[s0..s1]);
+    let plan = Plan { cols, nr, lo, stride, vmax, live, vels, chains, group };
+    if split {
+        use rayon::prelude::*;
+        // whole blocks per task, so each start is summed exactly as unsplit
+        let threads = rayon::current_num_threads().max(1);
+        let per = (starts.div_ceil(threads).div_ceil(STARTS_PER_BLOCK) * STARTS_PER_BLOCK).max(STARTS_PER_BLOCK);
+        let (c, v) = (cost[..starts].par_chunks_mut(per), vel[..starts].par_chunks_mut(per));
+        c.zip(v).enumerate().for_each(|(i, (c, v))| BLOCKS.with(|b| plan.blocks(i * per, c, v, &mut b.borrow_mut())));
+    } else {
+        plan.blocks(0, &mut cost[..starts], &mut vel[..starts], &mut s.blocks);
     }
     let (cost, vel) = (&cost[..nr], &vel[..nr]);
     // the k cheapest starts by (cost, start), in one pass (starts arrive in order, so a tie
@@ -301,6 +358,27 @@ mod tests {
     use super::*;
     use crate::cpu::gemm::Isa;
     use crate::cpu::simd::testing::{values, LENGTHS};
+
+    /// Splitting one query's starts across threads changes nothing: the same starts, costs
+    /// and velocities, on map lengths that split into uneven and single-block parts, with
+    /// ties (repeated columns) and a velocity set whose trajectories do not all fit.
+    #[test]
+    fn a_split_search_is_the_search() {
+        for (nr, ds, vels) in
+            [(300_007, 9, vec![80, 90, 100, 110, 120]), (1_000, 4, vec![80, 100, 120]), (257, 10, vec![100, 2500])]
+        {
+            let cols: Vec<Vec<f32>> = (0..=ds)
+                .map(|k| (0..nr).map(|i| (((i * 7919 + k * 104_729) % 1013) as f32) / 1013.0).collect())
+                .collect();
+            let refs: Vec<&[f32]> = cols.iter().map(Vec::as_slice).collect();
+            let p = Params { ds, velocities: vels, k: 10, ..Params::default() };
+            let one = search_split(&refs, &p, false);
+            let split = search_split(&refs, &p, true);
+            assert_eq!(one.0, split.0, "nr {nr}: the k best");
+            assert_eq!(one.1.to_bits(), split.1.to_bits(), "nr {nr}: the second best");
+            assert_eq!(one.0.len(), 10, "nr {nr}");
+        }
+    }
 
     /// The trie of OpenSeqSLAM's velocities at ds = 10 holds 33 of their 55 cells, and every
     /// velocity's chains, root to leaf, are its own cells in order — also for a velocity
