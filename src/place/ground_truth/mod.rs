@@ -1,6 +1,6 @@
 //! Ground truth for folders that are not frame-aligned (VPR datasets: `ref/` and `query/`
 //! of different lengths): a CSV of each query's correct references or a numpy file
-//! ([`npy`]: VPR-Bench's, an index or a boolean matrix) (`--ground-truth`), or
+//! (`npy.rs`: VPR-Bench's, an index or a boolean matrix) (`--ground-truth`), or
 //! positions of every frame with a radius (`--positions-query`, `--positions-reference`,
 //! `--radius`). Files are named by file name or by 0-based index among the folder's images
 //! (natural order, the whole folder); lines about frames outside `--frames` (or skipped as
@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 pub enum Source {
     /// `query,references…` per line.
     Csv(PathBuf),
-    /// A numpy `.npy` file ([`npy`]).
+    /// A numpy `.npy` file (`npy.rs`: VPR-Bench's object array, an index or a boolean matrix).
     Npy(PathBuf),
     /// `file,x,y` per line for each folder; correct within Euclidean distance ≤ `radius`.
     Positions { query: PathBuf, reference: PathBuf, radius: f64 },
