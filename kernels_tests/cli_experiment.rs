@@ -40,8 +40,14 @@ fn experiment_splits_trains_and_evaluates() {
     // the test is evaluated on the checkpoint chosen on the validation frames
     assert!(out.contains("best.safetensors") && out.contains("validation (frames 41:56"), "{out}");
     assert!(run.join("best.safetensors").exists() && run.join("val.csv").exists());
-    // every validation measures whether g_ba still translates
+    // every validation measures whether g_ba still translates, and so does the report
     assert!(out.contains("translations of the validation queries at step 2: spread"), "{out}");
+    assert!(out.contains("translations of the test queries: spread"), "{out}");
+    let md = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(
+        md.contains("translations of the test queries: spread") && md.contains("queries' translations keep less than"),
+        "{md}"
+    );
     let val = std::fs::read_to_string(run.join("val.csv")).unwrap();
     assert!(val.lines().next().unwrap().ends_with(",spread,structure"), "{val}");
     for line in val.lines().skip(1) {

@@ -106,8 +106,9 @@ pub fn run_experiment(e: &Experiment) -> anyhow::Result<()> {
     }
     let what = if e.unaligned.is_some() { "query frames" } else { "frames" };
     eprintln!("evaluating every method on the test {what} {} with {}", e.split.test, e.checkpoint().display());
-    let o = experiment::evaluate(e)?;
+    let (o, health) = experiment::evaluate(e)?;
     print_outcome(&o, t);
+    println!("\n{}", health.describe());
     println!("\n{}", experiment::headline(&o.report));
     println!("report: {}", e.train.out.join("report.md").display());
     Ok(())

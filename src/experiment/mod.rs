@@ -7,6 +7,7 @@
 
 pub mod demo;
 pub mod figures;
+pub mod health;
 pub mod layout;
 pub mod split;
 
@@ -163,12 +164,21 @@ impl Experiment {
 
 /// Evaluates every method with the run's chosen checkpoint (after training) and writes
 /// the report (naming [`Experiment::route`]), the figures and `translations.png` into the
-/// run folder.
-pub fn evaluate(e: &Experiment) -> Result<Outcome> {
+/// run folder; also measures whether `g_ba` still translates the test queries
+/// ([`health::Health`], the report's last line).
+pub fn evaluate(e: &Experiment) -> Result<(Outcome, health::Health)> {
     let methods = crate::place::gan::DEFAULT_METHODS;
     let mut eval = crate::place::gan::run_on_route(&e.checkpoint(), &e.eval_config(), &methods, Some(e.route()))?;
     eval.files.push(figures::translation_grid(e)?);
-    Ok(eval)
+    let h = health::Health::of(e)?;
+    // report.md says it under the table, beside translations.png
+    let md = e.train.out.join("report.md");
+    let file =
+        |err: std::io::Error, what: &str| Error::File { path: md.display().to_string(), msg: format!("{what}: {err}") };
+    let text = std::fs::read_to_string(&md).map_err(|err| file(err, "reading"))?;
+    std::fs::write(&md, text + &format!("{} (`translations.png` shows eight).\n", h.describe()))
+        .map_err(|err| file(err, "writing"))?;
+    Ok((eval, h))
 }
 
 fn r1(report: &Report, method: &str, seq: usize) -> Option<f64> {

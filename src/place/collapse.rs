@@ -55,27 +55,36 @@ impl Collapse {
         let (dx, dg) = (mean_distance(&x), mean_distance(&g));
         // identical inputs: nothing to spread, and nothing collapsed
         let spread = if dx > 0.0 { dg / dx } else { 1.0 };
+        let structure = Collapse::structures(inputs, translations)?.iter().sum::<f64>() / inputs.n as f64;
+        Ok(Collapse { spread, structure })
+    }
+
+    /// Each input's structure kept: the correlation of its and its translation's
+    /// patch-normalised grey values.
+    pub fn structures(inputs: &Domain, translations: &Domain) -> Result<Vec<f64>> {
+        if inputs.shape != translations.shape || inputs.n != translations.n {
+            return Err(Error::Invalid(format!(
+                "collapse: {} inputs of {:?} and {} translations of {:?}",
+                inputs.n, inputs.shape, translations.n, translations.shape
+            )));
+        }
         let [_, h, w] = inputs.shape;
-        let (px, pg) =
-            (patch_normalise(&inputs.grey_pixels(), h, w, 8), patch_normalise(&translations.grey_pixels(), h, w, 8));
-        let structure = px
+        let grey = |d: &Domain| patch_normalise(&d.grey_pixels(), h, w, 8);
+        let (px, pg) = (grey(inputs), grey(translations));
+        Ok(px
             .par_chunks(h * w)
             .zip(pg.par_chunks(h * w))
             .map(|(a, b)| {
                 let dot: f64 = a.iter().zip(b).map(|(u, v)| (u * v) as f64).sum();
-                let (na, nb) = (
-                    a.iter().map(|u| (u * u) as f64).sum::<f64>().sqrt(),
-                    b.iter().map(|v| (v * v) as f64).sum::<f64>().sqrt(),
-                );
+                let norm = |x: &[f32]| x.iter().map(|u| (u * u) as f64).sum::<f64>().sqrt();
+                let (na, nb) = (norm(a), norm(b));
                 if na > 0.0 && nb > 0.0 {
                     dot / (na * nb)
                 } else {
                     0.0
                 }
             })
-            .sum::<f64>()
-            / inputs.n as f64;
-        Ok(Collapse { spread, structure })
+            .collect())
     }
 
     /// Whether the spread is below [`COLLAPSED_SPREAD`].
