@@ -335,6 +335,11 @@ fn bad_numpy_ground_truth_files_are_refused_naming_the_problem_and_the_fix() {
     refuse(&npy("bool_matrix_transposed.npy"), &["[40, 16]", "16 queries and 40 references", "m.T"]);
     refuse(&npy("pairs.npy"), &["pairs.npy", "first column counts the rows", "CSV"]);
     refuse(&npy("negative_index.npy"), &["negative_index.npy", "row 3", "reference index -1 is negative"]);
+    // (a pickle names an array's dtype only at its first use, by byte order alone: a first
+    // float array reads as indices far out of range, refused where a later one names its kind)
+    for file in ["big_endian_items.npy", "float_items.npy"] {
+        refuse(&npy(file), &[file, "no list of little-endian integers"]);
+    }
     let not_npy = write(&tmp.path().join("gt.npy"), "query,references\n");
     refuse(&not_npy, &["gt.npy", "not a numpy .npy file", "numpy.save"]);
     // the object array's rows name queries that the folder lacks

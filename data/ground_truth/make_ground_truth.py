@@ -60,3 +60,10 @@ save("pairs.npy", pairs)
 bad = vpr_bench(False)
 bad[3][1] = [2, -1]
 save("negative_index.npy", bad)
+
+# item arrays that are not little-endian integers: refused, not misread
+for name, dtype in [("big_endian_items.npy", ">i8"), ("float_items.npy", np.float64)]:
+    gt = vpr_bench(False)
+    for i, k in enumerate(QUERIES):
+        gt[i][1] = np.array(refs_of(k), dtype=dtype)
+    save(name, gt)

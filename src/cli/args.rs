@@ -193,12 +193,12 @@ fn ground_truth_source(
     if csv.is_some() && positions {
         return Err(Error::Invalid(
             "--ground-truth and --positions-query/--positions-reference/--radius both given; give one ground truth: \
-             the CSV of correct references, or the positions with a radius"
+             the file of correct references (CSV or .npy), or the positions with a radius"
                 .into(),
         ));
     }
     if let Some(csv) = csv {
-        return Ok(Some(ground_truth::Source::file(csv)));
+        return ground_truth::Source::file(csv).map(Some);
     }
     if !positions {
         return Ok(None);

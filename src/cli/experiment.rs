@@ -19,10 +19,12 @@ pub struct Args {
     /// Test frames (default: the first quarter of the route).
     #[arg(long)]
     test: Option<FrameRange>,
-    /// Summer frames to train on (default: the first half of what follows the validation frames).
+    /// Summer frames to train on (default: the first half of what follows the validation
+    /// frames; a VPR dataset: reference frames, default all).
     #[arg(long)]
     train_a: Option<FrameRange>,
-    /// Winter frames to train on (default: the second half of what follows the validation frames).
+    /// Winter frames to train on (default: the second half of what follows the validation
+    /// frames; a VPR dataset: the query frames after the validation ones).
     #[arg(long)]
     train_b: Option<FrameRange>,
     /// Frame pairs the checkpoint is chosen on, disjoint from the test (default: the tenth
@@ -42,9 +44,10 @@ pub struct Args {
     /// SeqSLAM trajectory lengths ds (default: the sequence lengths above 1).
     #[arg(long, value_delimiter = ',')]
     ds: Option<Vec<usize>>,
-    /// A match is correct within ± this many frames.
-    #[arg(long, default_value_t = 1)]
-    tolerance: usize,
+    /// A match is correct within ± this many frames (a frame-aligned route; a VPR dataset's
+    /// ground truth says which references are correct).
+    #[arg(long)]
+    tolerance: Option<usize>,
     /// SeqSLAM on patch-normalised values rounded to 1/16 and stored as bytes: ~3× faster
     /// on the CPU; the matches may differ from OpenSeqSLAM's f32 ones (see the README).
     #[arg(long)]
@@ -77,6 +80,14 @@ impl Args {
             .map(|m| experiment::check_minutes(m).map(|m| std::time::Duration::from_secs_f64(m * 60.0)))
             .transpose()?;
         let ds = ds.unwrap_or_else(|| seq.iter().copied().filter(|&n| n > 1).collect());
+        if let (Some(t), Some(_)) = (tolerance, &unaligned) {
+            anyhow::bail!(
+                "--tolerance {t} is for frame-aligned routes; {} is a VPR dataset whose ground truth says which \
+                 references are correct: drop --tolerance",
+                data.display()
+            );
+        }
+        let tolerance = tolerance.unwrap_or(1);
         let e = Experiment { train: spec, split, seqs: seq, ds, tolerance, quantise, unaligned };
         eprintln!("split: {}", e.describe_split());
         run_experiment(&e)
@@ -126,7 +137,8 @@ fn print_collapse(rows: &[loopgan::train::validate::ValRow], last: &loopgan::tra
         c.structure,
         if collapsed > 0 {
             format!(
-                "; {collapsed} of {} validations found g_ba collapsed (spread < {COLLAPSED_SPREAD}) and were never kept",
+                "; {collapsed} of {} validations found g_ba collapsed (spread < {COLLAPSED_SPREAD}), kept only while \
+                 no validation had found it translating",
                 rows.len()
             )
         } else {

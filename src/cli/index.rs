@@ -39,7 +39,8 @@ pub struct Args {
     method: String,
     /// Also store the references in their K leading principal directions, which `match` scans
     /// instead of the whole descriptors: K, `none`, or `auto` (256 when the descriptors take
-    /// more than 64 MiB, e.g. 28 000 references of fused-std at 64x32; else none).
+    /// more than 64 MiB, e.g. 28 000 references of fused-std at 64x32; 128 past 524 288
+    /// references; else none).
     #[arg(long, default_value = "auto", value_parser = parse_dims)]
     dims: Dims,
     #[command(flatten)]

@@ -2,13 +2,16 @@
 //! writes frames into it, and each poll returns the images that appeared since the last one,
 //! in natural order of their names.
 //!
-//! A frame seen half-written does not decode yet: it is retried at later polls until its size
-//! has stayed the same for [`SETTLE`], and only then is it an error (or skipped with
-//! `skip_bad`), so a slow writer is waited for and a broken file is still reported.
+//! A file is read only once two polls in a row have seen it at the same size (a JPEG cut off
+//! mid-write still decodes, filled in, so decoding alone cannot tell). One that then does not
+//! decode is retried until its size has stayed the same for [`SETTLE`], and only then is it an
+//! error (or skipped with `skip_bad`): a slow writer is waited for, a broken file reported.
+//! Frames are matched in the order they arrive; a writer that adds a file with an earlier
+//! name than one already read gets it matched later, out of name order.
 
 use super::folder::{decode, list_images, natural_cmp, Channels, LoadOptions};
 use super::Domain;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -22,7 +25,7 @@ pub struct Watch {
     shape: [usize; 3],
     skip_bad: bool,
     done: HashSet<PathBuf>,
-    /// Files that did not decode yet: their size and since when they have had it.
+    /// Files not read yet: their size at the last poll and since when they have had it.
     pending: HashMap<PathBuf, (u64, Instant)>,
     /// Files skipped as unreadable (`skip_bad`).
     pub skipped: Vec<String>,
@@ -50,12 +53,17 @@ impl Watch {
     /// The frames that appeared since the last poll and decode, in natural order of their
     /// names. An empty or missing folder gives none (the writer may not have started).
     pub fn poll(&mut self) -> Result<Vec<Arrival>> {
-        if !self.dir.is_dir() {
-            return Ok(Vec::new());
+        let err = |msg: String| Error::File { path: self.dir.display().to_string(), msg };
+        match std::fs::metadata(&self.dir) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(err(format!("cannot read the folder: {e}"))),
+            Ok(m) if !m.is_dir() => return Err(err("is a file; give the folder the frames are written into".into())),
+            Ok(_) => {}
         }
+        std::fs::read_dir(&self.dir).map_err(|e| err(format!("cannot read the folder: {e}")))?;
         let mut files: Vec<PathBuf> = match list_images(&self.dir) {
             Ok(f) => f,
-            Err(_) => return Ok(Vec::new()), // no images yet
+            Err(_) => return Ok(Vec::new()), // a readable folder with no images yet
         };
         files.retain(|f| !self.done.contains(f));
         files.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
@@ -63,8 +71,26 @@ impl Watch {
         let channels = if c == 1 { Channels::Grey } else { Channels::Rgb };
         let opts = LoadOptions { channels, size: Some((w as u32, h as u32)), frames: None, skip_bad: self.skip_bad };
         let mut out = Vec::new();
+        // once a file must wait, the later ones wait too (their sizes still noted), so the
+        // stream keeps the names' order
+        let mut blocked = false;
         for path in files {
             let name = path.strip_prefix(&self.dir).unwrap_or(&path).to_string_lossy().into_owned();
+            let size = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+            let now = Instant::now();
+            let since = match self.pending.get(&path) {
+                Some(&(s, t)) if s == size => Some(t),
+                _ => None,
+            };
+            let Some(since) = since else {
+                // first seen at this size: read at the next poll if it stays so
+                self.pending.insert(path, (size, now));
+                blocked = true;
+                continue;
+            };
+            if blocked {
+                continue;
+            }
             match decode(&path, &opts) {
                 Ok((_, _, v)) => {
                     self.pending.remove(&path);
@@ -72,16 +98,9 @@ impl Watch {
                     out.push(Arrival { name, frame: Domain::from_pixels(&v, self.shape)? });
                 }
                 Err(e) => {
-                    let size = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
-                    let now = Instant::now();
-                    let since = match self.pending.get(&path) {
-                        Some(&(s, t)) if s == size => t,
-                        _ => now,
-                    };
                     if now.duration_since(since) < SETTLE {
-                        self.pending.insert(path, (size, since));
-                        // later frames wait for this one: the stream keeps the names' order
-                        break;
+                        blocked = true;
+                        continue;
                     }
                     self.pending.remove(&path);
                     if !self.skip_bad {
@@ -114,6 +133,7 @@ mod tests {
         assert!(w.poll().unwrap().is_empty());
         png(&d.join("f10.png"), 10);
         png(&d.join("f2.png"), 200);
+        assert!(w.poll().unwrap().is_empty(), "first seen: read once a second poll finds the same size");
         let got: Vec<String> = w.poll().unwrap().into_iter().map(|a| a.name).collect();
         assert_eq!(got, ["f2.png", "f10.png"], "natural order");
         assert!(w.poll().unwrap().is_empty(), "each frame once");
@@ -124,8 +144,10 @@ mod tests {
         };
         std::fs::write(d.join("f11.png"), &whole[..whole.len() / 2]).unwrap();
         png(&d.join("f12.png"), 50);
-        assert!(w.poll().unwrap().is_empty(), "f11 is not whole yet, and f12 comes after it");
+        assert!(w.poll().unwrap().is_empty(), "first seen");
+        assert!(w.poll().unwrap().is_empty(), "f11 does not decode yet, and f12 comes after it");
         std::fs::write(d.join("f11.png"), &whole).unwrap();
+        assert!(w.poll().unwrap().is_empty(), "f11 grew: seen at its new size once");
         let got = w.poll().unwrap();
         assert_eq!(got.iter().map(|a| a.name.as_str()).collect::<Vec<_>>(), ["f11.png", "f12.png"]);
         // values in [−1, 1]: 90 → 90/127.5 − 1
@@ -138,16 +160,42 @@ mod tests {
         let d = tmp.path();
         std::fs::write(d.join("a.png"), b"not a png").unwrap();
         let mut w = Watch::new(d, [1, 4, 8], false);
+        assert!(w.poll().unwrap().is_empty(), "first seen");
         assert!(w.poll().unwrap().is_empty(), "waited for at first");
         std::thread::sleep(SETTLE + Duration::from_millis(100));
         let e = w.poll().err().expect("an error once it has kept its size").to_string();
         assert!(e.contains("a.png") && e.contains("--skip-bad"), "{e}");
         let mut s = Watch::new(d, [1, 4, 8], true);
         png(&d.join("b.png"), 1);
-        assert!(s.poll().unwrap().is_empty());
+        assert!(s.poll().unwrap().is_empty() && s.poll().unwrap().is_empty());
         std::thread::sleep(SETTLE + Duration::from_millis(100));
         let got = s.poll().unwrap();
         assert_eq!(got.iter().map(|a| a.name.as_str()).collect::<Vec<_>>(), ["b.png"]);
         assert_eq!(s.skipped, ["a.png"]);
+        // a file where the folder should be is an error, not a wait
+        let e = Watch::new(&d.join("a.png"), [1, 4, 8], false).poll().err().expect("a file").to_string();
+        assert!(e.contains("is a file"), "{e}");
+    }
+
+    #[test]
+    fn a_truncated_jpeg_is_not_read_while_it_grows() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
+        let mut bytes = Vec::new();
+        image::GrayImage::from_fn(64, 32, |x, y| image::Luma([(x * 4 + y) as u8]))
+            .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Jpeg)
+            .unwrap();
+        let mut w = Watch::new(d, [1, 32, 64], false);
+        // the writer is part way through at each poll
+        for part in [bytes.len() / 3, 2 * bytes.len() / 3] {
+            std::fs::write(d.join("f.jpg"), &bytes[..part]).unwrap();
+            assert!(w.poll().unwrap().is_empty(), "{part} of {} bytes: still growing", bytes.len());
+        }
+        std::fs::write(d.join("f.jpg"), &bytes).unwrap();
+        assert!(w.poll().unwrap().is_empty());
+        let got = w.poll().unwrap();
+        let whole = crate::data::domain::load(d, [1, 32, 64], None, false).unwrap().0;
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].frame.data, whole.data, "the whole file's values");
     }
 }

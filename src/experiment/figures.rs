@@ -1,6 +1,6 @@
 //! `translations.png`: what the generator does to the test queries — one row per
 //! frame: the winter query, its summer translation by `g_ba`, the true summer reference
-//! (a VPR dataset's: the first correct reference, blank for a query with none), each pixel
+//! (a VPR dataset's: the first correct reference, mid-grey for a query with none), each pixel
 //! drawn as a block so that small frames are big enough to see.
 
 use super::Experiment;

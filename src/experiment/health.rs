@@ -4,7 +4,7 @@
 //! tunnels, night — is what a generator falls back on where it cannot translate).
 
 use super::Experiment;
-use crate::data::{Domain, FrameRange};
+use crate::data::{domain, Domain};
 use crate::error::Result;
 use crate::infer::{self, Direction};
 use crate::nn::model::Gan;
@@ -30,10 +30,8 @@ impl Health {
         let test = Some(e.split.test);
         let queries = match &e.unaligned {
             None => gan::load_frame_pair(&e.train.b, &e.train.a, &g.config, test, e.train.skip_bad)?.0,
-            Some(u) => {
-                let all = Some(FrameRange { first: 1, last: u.references });
-                gan::load_unaligned(&e.train.b, &e.train.a, &g.config, (test, all), &u.truth, e.train.skip_bad)?.0
-            }
+            // the queries alone: no motion filter, and the map is not needed
+            Some(_) => domain::load(&e.train.b, g.config.image_shape(), test, e.train.skip_bad)?.0,
         };
         let translated = Domain { data: infer::translate_all(&mut g, Direction::BToA, &queries)?, ..queries.clone() };
         let collapse = Collapse::measure(&queries, &translated)?;

@@ -120,7 +120,8 @@ impl Split {
     }
 
     /// [`Split::validate`] for a VPR dataset: `train_a` within the `references`; the test,
-    /// validation and `train_b` within the `queries`; no test query trained on or validated on.
+    /// validation and `train_b` within the `queries`; no test or validation query trained on,
+    /// no test query validated on.
     pub fn validate_unaligned(&self, queries: usize, references: usize) -> Result<()> {
         if self.train_a.last > references {
             return Err(Error::Invalid(format!(
@@ -138,6 +139,7 @@ impl Split {
         for (n1, r1, n2, r2, why) in [
             ("--test", self.test, "--train-b", self.train_b, "no test query may be trained on"),
             ("--val", self.val, "--test", self.test, "the checkpoint must be chosen on queries the test never sees"),
+            ("--val", self.val, "--train-b", self.train_b, "no validation query may be trained on"),
         ] {
             if overlaps(r1, r2) {
                 return Err(Error::Invalid(format!("{n1} {r1} and {n2} {r2} overlap; {why}")));
@@ -201,6 +203,8 @@ mod tests {
         assert!(e.contains("--test 1:50 and --train-b 40:200 overlap"), "{e}");
         let e = Split { val: r(50, 60), ..s }.validate_unaligned(200, 350).unwrap_err().to_string();
         assert!(e.contains("--val 50:60 and --test 1:50 overlap"), "{e}");
+        let e = Split { val: r(60, 80), ..s }.validate_unaligned(200, 350).unwrap_err().to_string();
+        assert!(e.contains("--val 60:80 and --train-b 71:200 overlap"), "{e}");
         let e = s.validate_unaligned(199, 350).unwrap_err().to_string();
         assert!(e.contains("past the 199 query frames"), "{e}");
     }

@@ -337,6 +337,16 @@ pub fn load_checked(cfg: &Config) -> Result<Frames> {
         }
     };
     check_route(f.query.len().min(f.reference.len()), f.loaded, &cfg.seqs, &cfg.ds)?;
+    if let (Some(t), Some(source)) = (&f.truth, &cfg.ground_truth) {
+        if t.matchable() == 0 {
+            return Err(Error::Invalid(format!(
+                "no query among the {} loaded has a correct reference in {}: every recall would be 0; \
+                 choose query frames the ground truth matches (or check that it names these folders' frames)",
+                t.queries(),
+                source.describe()
+            )));
+        }
+    }
     Ok(f)
 }
 

@@ -431,7 +431,8 @@ pub const LARGE_SCAN_BYTES: usize = 256 << 20;
 /// The directions of a map past [`LARGE_SCAN_BYTES`]: on the demo's checkpoint, a map of summer
 /// frames 1201–2400 of the trimmed Nordland route and their winter frames as the stream, 128
 /// directions give the same R@1 single (re-ranked: 0.462) as 256 and 0.918 against 0.923 with
-/// `--seq 10` (none: 0.927; 64: 0.906).
+/// `--seq 10` (none: 0.927; 64: 0.906); measured on a map far smaller than those it applies to,
+/// as no real map of that size exists here.
 pub const AUTO_DIMS_LARGE: usize = 128;
 
 /// The size of a map's rows above which `--dims auto` projects them: 64 MiB.

@@ -202,11 +202,12 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     let frames_a = keep_range(recorded(|r| r.frames_a), "A's training frames", "trained on all of A", spec.frames_a)?;
     let frames_b = keep_range(recorded(|r| r.frames_b), "B's training frames", "trained on all of B", spec.frames_b)?;
     let val_frames = keep_range(recorded(|r| r.val), "the validation frames (--val)", "did not validate", spec.val)?;
-    let val_truth = spec.val_truth.as_ref().map(ground_truth::Source::describe);
+    let val_truth = spec.val_truth.as_ref().map(|t| t.canonical().describe());
     if let Some(r) = saved.as_ref().filter(|r| r.val_truth != val_truth) {
         let say = |t: &Option<String>| t.clone().unwrap_or_else(|| "frame-aligned folders".into());
         return Err(Error::Invalid(format!(
-            "the resumed run validated with {} but this one asks for {}; resume with the same data, \
+            "the resumed run validated with {} but this one asks for {}; resume it with the command that \
+             started it (a run of `loopgan experiment` on a VPR dataset: `loopgan experiment --data DIR --resume`), \
              or start a new run in another --out",
             say(&r.val_truth),
             say(&val_truth)
@@ -248,6 +249,8 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         steps: (total != u64::MAX).then_some(total),
         val_step: None,
         val_score: None,
+        val_spread: None,
+        val_structure: None,
     };
     let extra = record.to_json();
     let val = match val_frames {
@@ -296,7 +299,13 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         val_rows.push(row.clone());
         validate::val_png(&folder.val_png(), &val_rows)?;
         if best.as_ref().is_none_or(|b| row.better_than(b)) {
-            let e = RunRecord { val_step: Some(row.step), val_score: Some(row.score), ..record.clone() };
+            let e = RunRecord {
+                val_step: Some(row.step),
+                val_score: Some(row.score),
+                val_spread: row.collapse.map(|c| c.spread),
+                val_structure: row.collapse.map(|c| c.structure),
+                ..record.clone()
+            };
             t.gan.save(&folder.best(), t.step, None, &e.to_json())?;
             *best = Some(row);
         }

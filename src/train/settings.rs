@@ -75,6 +75,12 @@ pub struct RunRecord {
     pub val_step: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub val_score: Option<f64>,
+    /// The kept row's collapse measure ([`crate::place::collapse::Collapse`]), so that a resumed
+    /// run knows whether its best had collapsed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub val_spread: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub val_structure: Option<f64>,
 }
 
 impl RunRecord {

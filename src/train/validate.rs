@@ -213,15 +213,17 @@ impl RunFolder {
         Ok(())
     }
 
-    /// The validation row `best.safetensors` recorded (its step and score; no recalls), if
-    /// the file exists.
+    /// The validation row `best.safetensors` recorded (its step, score and collapse measure; no
+    /// recalls), if the file exists.
     pub fn best_row(&self) -> Result<Option<ValRow>> {
         if !self.best().exists() {
             return Ok(None);
         }
         let ck = crate::nn::checkpoint::load(&self.best())?;
-        let score = ck.config.get("val_score").and_then(|v| v.as_f64());
-        Ok(score.map(|score| ValRow { step: ck.step, recalls: Vec::new(), score, collapse: None }))
+        let num = |k: &str| ck.config.get(k).and_then(|v| v.as_f64());
+        let collapse =
+            num("val_spread").zip(num("val_structure")).map(|(spread, structure)| Collapse { spread, structure });
+        Ok(num("val_score").map(|score| ValRow { step: ck.step, recalls: Vec::new(), score, collapse }))
     }
 
     /// The rows of `val.csv` (none if it does not exist).

@@ -29,12 +29,32 @@ pub enum Source {
 }
 
 impl Source {
-    /// The file `--ground-truth` names: numpy for a `.npy` file, else a CSV.
-    pub fn file(path: PathBuf) -> Source {
-        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("npy")) {
-            Source::Npy(path)
-        } else {
-            Source::Csv(path)
+    /// The file `--ground-truth` names: numpy for a `.npy` file, else a CSV (a `.npz` archive
+    /// is refused: it holds several arrays).
+    pub fn file(path: PathBuf) -> Result<Source> {
+        let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+        match ext.as_deref() {
+            Some("npy") => Ok(Source::Npy(path)),
+            Some("npz") => Err(Error::File {
+                path: path.display().to_string(),
+                msg: "a .npz archive holds several arrays; save the ground truth alone with numpy.save \
+                      (`np.save('gt.npy', np.load('gt.npz')['NAME'])`) or as a CSV"
+                    .into(),
+            }),
+            _ => Ok(Source::Csv(path)),
+        }
+    }
+
+    /// The same files by their canonical paths (where they resolve), so that one file spelt
+    /// two ways compares equal.
+    pub fn canonical(&self) -> Source {
+        let c = |p: &PathBuf| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone());
+        match self {
+            Source::Csv(p) => Source::Csv(c(p)),
+            Source::Npy(p) => Source::Npy(c(p)),
+            Source::Positions { query, reference, radius } => {
+                Source::Positions { query: c(query), reference: c(reference), radius: *radius }
+            }
         }
     }
 
@@ -118,8 +138,14 @@ impl std::fmt::Display for At {
 
 /// The non-empty, non-comment lines of `path` as (1-based line number, trimmed fields).
 fn csv_lines(path: &Path) -> Result<Vec<(usize, Vec<String>)>> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("reading the file: {e}") })?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::File {
+        path: path.display().to_string(),
+        msg: if e.kind() == std::io::ErrorKind::InvalidData {
+            "not a text file; give a CSV (UTF-8), or name a numpy file with its .npy extension".into()
+        } else {
+            format!("reading the file: {e}")
+        },
+    })?;
     Ok(text
         .lines()
         .enumerate()
@@ -191,9 +217,16 @@ impl GroundTruth {
 
     fn from_csv(path: &Path, q: &Folder, query_names: &[String], r: &Folder) -> Result<Self> {
         let mut lines = csv_lines(path)?;
-        // a header: the first line when its first field names no query
+        // a header: a first line none of whose fields names a frame (a misspelt first query
+        // still names its references, and is reported as misspelt)
         if let Some((line, fields)) = lines.first() {
-            if q.resolve(&fields[0], path, &At::Line(*line), "query").is_err() && fields[0].parse::<usize>().is_err() {
+            let at = At::Line(*line);
+            let names_none = q.resolve(&fields[0], path, &at, "query").is_err()
+                && fields[0].parse::<usize>().is_err()
+                && fields[1..].iter().all(|f| {
+                    f.is_empty() || (r.resolve(f, path, &at, "reference").is_err() && f.parse::<usize>().is_err())
+                });
+            if names_none {
                 lines.remove(0);
             }
         }

@@ -151,8 +151,13 @@ fn object_rows(path: &Path, pickle: &[u8], n: usize, k: usize) -> Result<Vec<Row
                 Some(v) if v.len() == 1 => v[0],
                 _ => return Err(bad(path, ctx("the query index is no integer"))),
             };
-            let refs = integers(item(row, 1))
-                .ok_or_else(|| bad(path, ctx("the correct references are no list of integers")))?;
+            let refs = integers(item(row, 1)).ok_or_else(|| {
+                bad(
+                    path,
+                    ctx("the correct references are no list of little-endian integers; save them as Python ints \
+                         or an int64 array with numpy.save under Python 3"),
+                )
+            })?;
             let index = |v: i64, role: &str| {
                 usize::try_from(v)
                     .map_err(|_| bad(path, ctx(&format!("{role} index {v} is negative; give 0-based indices"))))
@@ -173,14 +178,14 @@ fn integers(v: &Value) -> Option<Vec<i64>> {
             xs.iter().map(|x| integers(x).map(|v| v[0])).collect()
         }
         Value::Tuple(xs) => match xs.as_slice() {
-            [_, Value::Bytes(b)] => le_ints(b, 1).filter(|v| v.len() == 1),
-            [_, Value::Tuple(shape), _, _, Value::Bytes(b)] => {
+            [dtype, Value::Bytes(b)] => ints(dtype, b, 1).filter(|v| v.len() == 1),
+            [_, Value::Tuple(shape), dtype, _, Value::Bytes(b)] => {
                 let len = match shape.as_slice() {
                     [] => 1,
                     [Value::I64(l)] => usize::try_from(*l).ok()?,
                     _ => return None,
                 };
-                le_ints(b, len)
+                ints(dtype, b, len)
             }
             _ => None,
         },
@@ -188,8 +193,34 @@ fn integers(v: &Value) -> Option<Vec<i64>> {
     }
 }
 
-/// `b` as `len` little-endian signed integers of `b.len() / len` bytes each (1, 2, 4 or 8).
-fn le_ints(b: &[u8], len: usize) -> Option<Vec<i64>> {
+/// `b` as `len` integers of the numpy dtype `dtype` (as unpickled: its constructor's
+/// arguments `("i8", …)` or its state `(3, "<", …)`): little-endian or single-byte integers,
+/// signed unless the dtype says `u`; a float, big-endian or other dtype gives `None`. A
+/// pickle spells a dtype out (kind and size) only where the array uses it again; at its first
+/// use only the byte order is left, and the bytes are read as integers: a float there becomes
+/// an index far out of range (refused by the resolver), 0.0 becomes 0.
+fn ints(dtype: &Value, b: &[u8], len: usize) -> Option<Vec<i64>> {
+    let strings: Vec<&str> = match dtype {
+        Value::Tuple(xs) | Value::List(xs) => {
+            xs.iter().filter_map(|x| if let Value::String(s) = x { Some(s.as_str()) } else { None }).collect()
+        }
+        _ => Vec::new(),
+    };
+    if strings.iter().any(|s| s.starts_with('>')) {
+        return None; // big-endian
+    }
+    let kind = strings
+        .iter()
+        .find_map(|s| s.trim_start_matches(['<', '=', '|']).chars().next().filter(char::is_ascii_alphabetic));
+    match kind {
+        Some('i') | None => le_ints(b, len, true),
+        Some('u') => le_ints(b, len, false),
+        Some(_) => None, // floats, booleans, strings: not indices
+    }
+}
+
+/// `b` as `len` little-endian integers of `b.len() / len` bytes each (1, 2, 4 or 8), signed or not.
+fn le_ints(b: &[u8], len: usize, signed: bool) -> Option<Vec<i64>> {
     if len == 0 {
         return b.is_empty().then(Vec::new);
     }
@@ -200,7 +231,7 @@ fn le_ints(b: &[u8], len: usize) -> Option<Vec<i64>> {
     Some(
         b.chunks_exact(size)
             .map(|c| {
-                let mut w = [if c[size - 1] & 0x80 != 0 { 0xff } else { 0 }; 8];
+                let mut w = [if signed && c[size - 1] & 0x80 != 0 { 0xff } else { 0 }; 8];
                 w[..size].copy_from_slice(c);
                 i64::from_le_bytes(w)
             })

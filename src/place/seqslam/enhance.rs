@@ -158,11 +158,10 @@ mod tests {
         for (n, window) in [(300_007, 10), (1_000, 10), (129, 4), (70, 30)] {
             let mut d = values(n, 3);
             d[n / 2..n / 2 + 40.min(n / 2)].fill(0.5);
-            assert_eq!(
-                bits(&enhance_column_split(&d, window, true)),
-                bits(&enhance_column_split(&d, window, false)),
-                "{n}"
-            );
+            // 7 threads: uneven parts whatever the machine's core count
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(7).build().unwrap();
+            let split = pool.install(|| enhance_column_split(&d, window, true));
+            assert_eq!(bits(&split), bits(&enhance_column_split(&d, window, false)), "{n}");
         }
     }
 

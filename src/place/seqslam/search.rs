@@ -199,6 +199,8 @@ pub fn search(cols: &[&[f32]], p: &Params) -> Found {
 }
 
 /// [`search`] with its starts split across the threads (`split`) or not: the same result.
+/// Called with `split` from inside a rayon task, a task stolen while it waits could re-enter
+/// this thread's buffers: [`search`] splits only outside the pool.
 #[doc(hidden)]
 pub fn search_split(cols: &[&[f32]], p: &Params, split: bool) -> Found {
     SCRATCH.with(|s| search_in(cols, p, &mut s.borrow_mut(), split))
@@ -373,7 +375,9 @@ mod tests {
             let refs: Vec<&[f32]> = cols.iter().map(Vec::as_slice).collect();
             let p = Params { ds, velocities: vels, k: 10, ..Params::default() };
             let one = search_split(&refs, &p, false);
-            let split = search_split(&refs, &p, true);
+            // 7 threads: uneven parts whatever the machine's core count
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(7).build().unwrap();
+            let split = pool.install(|| search_split(&refs, &p, true));
             assert_eq!(one.0, split.0, "nr {nr}: the k best");
             assert_eq!(one.1.to_bits(), split.1.to_bits(), "nr {nr}: the second best");
             assert_eq!(one.0.len(), 10, "nr {nr}");
