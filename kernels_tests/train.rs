@@ -95,6 +95,7 @@ fn backends_agree_with_every_training_option() {
         pool: 6,
         augment: Policy::ALL,
         structure_weight: 1.0,
+        place_weight: 1.0,
         seed: 4,
     };
     let make = |backend| {
@@ -179,6 +180,7 @@ fn the_step_is_the_same_bits_on_one_thread_and_on_two() {
         pool: 6,
         augment: Policy::ALL,
         structure_weight: 1.0,
+        place_weight: 1.0,
         ..Default::default()
     };
     let dir = tempfile::tempdir().unwrap();
@@ -225,4 +227,31 @@ fn non_finite_optimizer_state_is_divergence() {
         assert!(msg.contains(&format!("`adam.{name}.v`")) && msg.contains("is inf"), "{msg}");
         assert!(msg.contains("--lr (now 2e-3") && msg.contains("--d-lr (now 2e-4"), "{msg}");
     }
+}
+
+/// The place term adds a contrastive loss to the discriminators' total and nothing else: at the
+/// first step (same weights, same batches) d_a and d_b are unchanged, d_total grows by the
+/// weighted term, which is positive and below log(batch) + a margin for a model that knows no
+/// places yet; a negative weight is refused.
+#[test]
+fn the_place_term_adds_to_the_discriminators_loss_only() {
+    let make = |place_weight: f32| {
+        let (a, b) = domains(48);
+        let opts = TrainOptions { batch: 8, place_weight, ..Default::default() };
+        Trainer::new(Gan::new(CFG, 3, Backend::Cpu).unwrap(), a, b, opts).unwrap()
+    };
+    let (off, on) = (make(0.0).train_step().unwrap(), make(2.0).train_step().unwrap());
+    assert_eq!((off.d_a, off.d_b, off.g_total), (on.d_a, on.d_b, on.g_total), "{off:?} {on:?}");
+    let term = (on.d_total - off.d_total) / 2.0;
+    assert!(term > 0.0 && term < (8f32).ln() + 0.5, "place term {term}: {off:?} {on:?}");
+    let e = Trainer::new(
+        Gan::new(CFG, 3, Backend::Cpu).unwrap(),
+        domains(48).0,
+        domains(48).1,
+        TrainOptions { batch: 8, place_weight: -1.0, ..Default::default() },
+    )
+    .err()
+    .expect("a negative weight")
+    .to_string();
+    assert!(e.contains("--place-weight -1"), "{e}");
 }

@@ -315,6 +315,10 @@ pub struct RunArgs {
     /// translation and its input, both directions (0: off).
     #[arg(long)]
     structure_weight: Option<f32>,
+    /// Weight of the place term: d_a's fc1 features trained to tell places apart, frames within
+    /// ±3 along the summer route the same place (0: off; an experimental setting).
+    #[arg(long)]
+    place_weight: Option<f32>,
     /// Start from this checkpoint's weights (its config decides the model).
     #[arg(long)]
     init: Option<PathBuf>,
@@ -366,6 +370,7 @@ impl RunArgs {
             pool,
             augment,
             structure_weight,
+            place_weight,
             init,
             resume,
             backend,
@@ -393,6 +398,7 @@ impl RunArgs {
             pool,
             augment,
             structure_weight,
+            place_weight,
         };
         Ok(TrainSpec {
             a,

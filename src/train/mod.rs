@@ -94,6 +94,9 @@ pub struct TrainOptions {
     /// Weight of the structure terms `d(pn(g_ab(a)), pn(a)) + d(pn(g_ba(b)), pn(b))`, pn =
     /// SeqSLAM's patch normalisation (8×8, [`STRUCTURE_EPS`]), d the cycle distance (0: off).
     pub structure_weight: f32,
+    /// Weight of the place term ([`place_term`]): `d_a`'s fc1 features trained for place by
+    /// a contrastive loss over each summer batch and frames near it in route order (0: off).
+    pub place_weight: f32,
     /// Seeds the batch order (the weights are seeded when the model is built).
     pub seed: u64,
 }
@@ -112,6 +115,7 @@ impl Default for TrainOptions {
             pool: 0,
             augment: augment::Policy::NONE,
             structure_weight: 0.0,
+            place_weight: 0.0,
             seed: 1,
         }
     }
@@ -141,6 +145,7 @@ impl TrainOptions {
             ("--cycle-weight", self.cycle_weight, false),
             ("--identity-weight", self.identity_weight, false),
             ("--structure-weight", self.structure_weight, false),
+            ("--place-weight", self.place_weight, false),
         ] {
             let ok = v.is_finite() && if positive { v > 0.0 } else { v >= 0.0 };
             if !ok {
@@ -317,8 +322,26 @@ impl Trainer {
         let (d_fake_b, d_fake_a) =
             t.fork(|t| Ok(d_b.forward(t, xb, tr)?.logit), |t| Ok(d_a.forward(t, xa, tr)?.logit))?;
         let (xa, xb) = (aug(&mut t, a)?, aug(&mut t, b)?);
-        let (d_real_a, d_real_b) =
-            t.fork(|t| Ok(d_a.forward(t, xa, tr)?.logit), |t| Ok(d_b.forward(t, xb, tr)?.logit))?;
+        let mut features_a = None;
+        let (d_real_a, d_real_b) = t.fork(
+            |t| {
+                let o = d_a.forward(t, xa, tr)?;
+                features_a = Some(o.features);
+                Ok(o.logit)
+            },
+            |t| Ok(d_b.forward(t, xb, tr)?.logit),
+        )?;
+        let place = match (o.place_weight > 0.0, features_a) {
+            (true, Some(fa)) => {
+                let near = place_neighbours(&ia, self.a.n, o.seed, self.step);
+                let xp = self.a.batch(&near, backend)?;
+                let p = t.input(xp);
+                let p = aug(&mut t, p)?;
+                let fp = d_a.forward(&mut t, p, tr)?.features;
+                Some(place_term(&mut t, fa, fp, &ia, &near)?)
+            }
+            _ => None,
+        };
 
         let g_adv_ab = adversarial(&mut t, o.gan_loss, d_fake_b, 1.0)?;
         let g_adv_ba = adversarial(&mut t, o.gan_loss, d_fake_a, 1.0)?;
@@ -367,7 +390,11 @@ impl Trainer {
         let rb = adversarial(&mut t, o.gan_loss, d_real_b, 1.0)?;
         let fb = adversarial(&mut t, o.gan_loss, d_fake_b, 0.0)?;
         let d_b = t.add(rb, fb)?;
-        let d_total = t.add(d_a, d_b)?;
+        let mut d_total = t.add(d_a, d_b)?;
+        if let Some(p) = place {
+            let weighted = t.scale(p, o.place_weight)?;
+            d_total = t.add(d_total, weighted)?;
+        }
 
         {
             let _p = crate::profile::scope("zero_grad", backend);
@@ -410,6 +437,42 @@ impl Trainer {
         }
         Ok(losses)
     }
+}
+
+/// Frames within ± this many of each other in route order are the same place for the place term.
+pub const PLACE_WINDOW: usize = 3;
+/// The place term's temperature.
+pub const PLACE_TEMPERATURE: f32 = 0.1;
+
+/// For each batch frame `i` (an index into A's frames, which are in route order), a frame
+/// 1..=[`PLACE_WINDOW`] away along the route (forwards, or backwards at the end), drawn from
+/// (seed, step, position in the batch).
+fn place_neighbours(batch: &[usize], n: usize, seed: u64, step: u64) -> Vec<usize> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x91ACE);
+    batch
+        .iter()
+        .map(|&i| {
+            let off = rand::Rng::gen_range(&mut rng, 1..=PLACE_WINDOW);
+            if i + off < n {
+                i + off
+            } else {
+                i.saturating_sub(off)
+            }
+        })
+        .collect()
+}
+
+/// The place term: `fa` `[B, F]` (fc1 of the batch frames `batch`) against `fp` (of their
+/// neighbours `near`), each row to unit length, cosine / [`PLACE_TEMPERATURE`]; a supervised
+/// contrastive loss whose positives for row k are the neighbours within [`PLACE_WINDOW`] frames
+/// of frame `batch[k]` (its own and any other that falls near), every other neighbour a negative.
+fn place_term(t: &mut Tape, fa: Var, fp: Var, batch: &[usize], near: &[usize]) -> Result<Var> {
+    use crate::shape::{SoftmaxCrossEntropy, L2_NORMALIZE_EPS};
+    let (za, zp) = (t.l2_normalize(fa, L2_NORMALIZE_EPS)?, t.l2_normalize(fp, L2_NORMALIZE_EPS)?);
+    let logits = t.similarity(za, zp, PLACE_TEMPERATURE)?;
+    let sets =
+        batch.iter().map(|&i| (0..near.len()).filter(|&j| near[j].abs_diff(i) <= PLACE_WINDOW).collect()).collect();
+    t.softmax_cross_entropy(logits, &SoftmaxCrossEntropy::sets(sets))
 }
 
 /// The adversarial term of `logits` against the constant `target` (1 real, 0 fake).

@@ -46,6 +46,8 @@ pub struct Settings {
     pub augment: Option<Policy>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub structure_weight: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub place_weight: Option<f32>,
 }
 
 /// What a checkpoint's config records of its run, beside the model's own keys: the resolved
@@ -139,6 +141,7 @@ impl Settings {
             pool: self.pool.or(s.pool).unwrap_or(if resumed { 0 } else { d.pool }),
             augment: self.augment.or(s.augment).unwrap_or(if resumed { Policy::NONE } else { d.augment }),
             structure_weight: self.structure_weight.or(s.structure_weight).unwrap_or(weight(d.structure_weight)),
+            place_weight: self.place_weight.or(s.place_weight).unwrap_or(weight(d.place_weight)),
             seed: self.seed.or(s.seed).unwrap_or(d.seed),
         })
     }
@@ -160,6 +163,7 @@ impl Settings {
             pool: Some(o.pool),
             augment: Some(o.augment),
             structure_weight: Some(o.structure_weight),
+            place_weight: Some(o.place_weight),
         }
     }
 }
