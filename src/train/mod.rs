@@ -94,7 +94,7 @@ pub struct TrainOptions {
     /// Weight of the structure terms `d(pn(g_ab(a)), pn(a)) + d(pn(g_ba(b)), pn(b))`, pn =
     /// SeqSLAM's patch normalisation (8×8, [`STRUCTURE_EPS`]), d the cycle distance (0: off).
     pub structure_weight: f32,
-    /// Weight of the place term ([`place_term`]): `d_a`'s fc1 features trained for place by
+    /// Weight of the place term: `d_a`'s fc1 features trained for place by
     /// a contrastive loss over each summer batch and frames near it in route order (0: off).
     pub place_weight: f32,
     /// Seeds the batch order (the weights are seeded when the model is built).
