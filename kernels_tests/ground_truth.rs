@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{loopgan, text};
+use common::{assert_refused, loopgan, text};
 use loopgan::place::ground_truth::GroundTruth;
 use loopgan::place::metrics::{evaluate, QueryMatch};
 use std::path::{Path, PathBuf};
@@ -101,14 +101,6 @@ fn r1(rep: &serde_json::Value, method: &str, seq: u64) -> f64 {
         .unwrap_or_else(|| panic!("no {method} seq {seq} in {rep}"))["recall_at_1"]
         .as_f64()
         .unwrap()
-}
-
-fn assert_refused(o: &std::process::Output, want: &[&str]) {
-    let t = text(o);
-    assert_eq!(o.status.code(), Some(1), "expected a refusal (exit 1), got {:?}: {t}", o.status);
-    for w in want {
-        assert!(t.contains(w), "the message lacks {w:?}: {t}");
-    }
 }
 
 #[test]

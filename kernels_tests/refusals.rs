@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::text;
+use common::{assert_refused, text};
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -23,15 +23,6 @@ fn route(dir: &Path, frames: usize) -> (String, String) {
     assert!(o.status.success(), "{}", text(&o));
     let s = |n: &str| dir.join(n).to_str().unwrap().to_string();
     (s("summer"), s("winter"))
-}
-
-/// A failure with exit code 1 (an error, not a crash) whose output contains every one of `want`.
-fn assert_refused(o: &Output, want: &[&str]) {
-    let t = text(o);
-    assert_eq!(o.status.code(), Some(1), "expected a refusal (exit 1), got {:?}: {t}", o.status);
-    for w in want {
-        assert!(t.contains(w), "the message lacks {w:?}: {t}");
-    }
 }
 
 const TINY: [&str; 8] = ["--base-channels", "2", "--feature-dim", "4", "--batch", "4", "--backend", "cpu"];

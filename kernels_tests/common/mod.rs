@@ -67,6 +67,15 @@ pub fn text(o: &std::process::Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
 }
 
+/// A failure with exit code 1 (an error, not a crash) whose output contains every one of `want`.
+pub fn assert_refused(o: &std::process::Output, want: &[&str]) {
+    let t = text(o);
+    assert_eq!(o.status.code(), Some(1), "expected a refusal (exit 1), got {:?}: {t}", o.status);
+    for w in want {
+        assert!(t.contains(w), "the message lacks {w:?}: {t}");
+    }
+}
+
 /// Batch norm + leaky ReLU on `backend` for x of `shape` (deterministic values with a mean
 /// of 3, γ around 1, β around 0.1, upstream gradient in ±1), fused
 /// (`ops::batch_norm2d_act`) or as the two ops in turn. Returns, on the host: y, dx, dγ,
