@@ -48,6 +48,23 @@ pub struct Unaligned {
     pub references: usize,
 }
 
+/// The split of the parts `given` (`[test, train_a, train_b, val]`), those not given from
+/// `default`; every part given asks for no default, so a route too short for one is fine.
+fn fill(given: [Option<FrameRange>; 4], default: impl FnOnce() -> Result<Split>) -> Result<Split> {
+    Ok(match given {
+        [Some(test), Some(train_a), Some(train_b), Some(val)] => Split { test, train_a, train_b, val },
+        [test, a, b, val] => {
+            let d = default()?;
+            Split {
+                test: test.unwrap_or(d.test),
+                train_a: a.unwrap_or(d.train_a),
+                train_b: b.unwrap_or(d.train_b),
+                val: val.unwrap_or(d.val),
+            }
+        }
+    })
+}
+
 /// Counts the frames of both folders (which must match) and fills the parts of the split
 /// not given (`[test, train_a, train_b, val]`) from [`Split::default_for`], then validates it.
 pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 4]) -> Result<Split> {
@@ -59,19 +76,7 @@ pub fn resolve_split(summer: &Path, winter: &Path, given: [Option<FrameRange>; 4
             winter.display()
         )));
     }
-    let split = match given {
-        // every part given: no defaults, so a route too short for them is fine
-        [Some(test), Some(train_a), Some(train_b), Some(val)] => Split { test, train_a, train_b, val },
-        [test, a, b, val] => {
-            let d = Split::default_for(ns)?;
-            Split {
-                test: test.unwrap_or(d.test),
-                train_a: a.unwrap_or(d.train_a),
-                train_b: b.unwrap_or(d.train_b),
-                val: val.unwrap_or(d.val),
-            }
-        }
-    };
+    let split = fill(given, || Split::default_for(ns))?;
     split.validate(ns)?;
     Ok(split)
 }
@@ -84,18 +89,7 @@ pub fn resolve_unaligned_split(
     given: [Option<FrameRange>; 4],
 ) -> Result<(Split, usize)> {
     let (nr, nq) = (list_images(reference)?.len(), list_images(query)?.len());
-    let split = match given {
-        [Some(test), Some(train_a), Some(train_b), Some(val)] => Split { test, train_a, train_b, val },
-        [test, a, b, val] => {
-            let d = Split::default_unaligned(nq, nr)?;
-            Split {
-                test: test.unwrap_or(d.test),
-                train_a: a.unwrap_or(d.train_a),
-                train_b: b.unwrap_or(d.train_b),
-                val: val.unwrap_or(d.val),
-            }
-        }
-    };
+    let split = fill(given, || Split::default_unaligned(nq, nr))?;
     split.validate_unaligned(nq, nr)?;
     Ok((split, nr))
 }
