@@ -226,6 +226,22 @@ pub fn evaluate_with(
     lengths: &Lengths,
     truth: Truth<'_>,
 ) -> Result<Vec<MethodResult>> {
+    evaluate_translated(gan, queries, None, references, methods, lengths, truth)
+}
+
+/// [`evaluate_with`] given the queries' translation by `g_ba` where the caller has it already
+/// (`translated`, e.g. validation, which also measures it); `None`: translated here if a
+/// method needs it.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_translated(
+    gan: &mut Gan,
+    queries: &Domain,
+    translated: Option<&Domain>,
+    references: &Domain,
+    methods: &[&str],
+    lengths: &Lengths,
+    truth: Truth<'_>,
+) -> Result<Vec<MethodResult>> {
     let aligned = matches!(truth, Truth::Tolerance(_));
     if (aligned && queries.n != references.n) || queries.shape != references.shape {
         return Err(Error::Invalid(format!(
@@ -242,10 +258,21 @@ pub fn evaluate_with(
     }
     let parsed: Vec<(&str, (Vec<Recipe>, Matcher))> =
         methods.iter().map(|&m| method(m).map(|p| (m, p))).collect::<Result<_>>()?;
-    let translated = if parsed.iter().any(|(_, (parts, _))| parts.iter().any(|p| p.translated)) {
-        Some(Domain { data: infer::translate_all(gan, Direction::BToA, queries)?, ..queries.clone() })
-    } else {
-        None
+    let needed = parsed.iter().any(|(_, (parts, _))| parts.iter().any(|p| p.translated));
+    let owned;
+    let translated = match translated {
+        Some(t) if t.shape == queries.shape && t.n == queries.n => Some(t),
+        Some(t) => {
+            return Err(Error::Invalid(format!(
+                "evaluate: {} translations of {:?} for {} queries of {:?}",
+                t.n, t.shape, queries.n, queries.shape
+            )))
+        }
+        None if needed => {
+            owned = Domain { data: infer::translate_all(gan, Direction::BToA, queries)?, ..queries.clone() };
+            Some(&owned)
+        }
+        None => None,
     };
     let [_, h, w] = gan.config.image_shape();
     let backend = gan.backend;
@@ -259,7 +286,7 @@ pub fn evaluate_with(
         };
         for &part in parts {
             if !cache.iter().any(|(k, _)| *k == part) {
-                let q = if part.translated { translated.as_ref().expect("translated above") } else { queries };
+                let q = if part.translated { translated.expect("translated above") } else { queries };
                 let pair = describe_pair(gan, q, references, part)?;
                 cache.push((part, pair));
             }

@@ -163,7 +163,18 @@ impl Validation {
             Some(t) => Truth::Sets(t),
             None => Truth::Tolerance(self.tolerance),
         };
-        let results = gan::evaluate_with(gan, &self.queries, &self.references, &METHODS, &lengths, truth)?;
+        // one translation serves the methods and the collapse measure
+        let translated =
+            Domain { data: infer::translate_all(gan, Direction::BToA, &self.queries)?, ..self.queries.clone() };
+        let results = gan::evaluate_translated(
+            gan,
+            &self.queries,
+            Some(&translated),
+            &self.references,
+            &METHODS,
+            &lengths,
+            truth,
+        )?;
         let recalls: Vec<f64> = COLUMNS
             .iter()
             .map(|&(m, n)| {
@@ -175,8 +186,6 @@ impl Validation {
             })
             .collect::<Result<_>>()?;
         let score = recalls.iter().sum::<f64>() / recalls.len() as f64;
-        let translated =
-            Domain { data: infer::translate_all(gan, Direction::BToA, &self.queries)?, ..self.queries.clone() };
         let collapse = Some(Collapse::measure(&self.queries, &translated)?);
         Ok(ValRow { step, recalls, score, collapse })
     }
