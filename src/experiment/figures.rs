@@ -38,17 +38,18 @@ pub fn translation_grid(e: &Experiment) -> Result<PathBuf> {
                 e.train.skip_bad,
             )?;
             let pick = spread(&(0..q.n).collect::<Vec<_>>());
+            // each query's first correct reference, mid-grey where it has none
             let size = q.data.len() / q.n.max(1);
-            let (mut qd, mut rd) = (Vec::new(), Vec::new());
-            for &i in &pick {
-                qd.extend_from_slice(&q.data[i * size..(i + 1) * size]);
-                match truth.references_of(i).first() {
-                    Some(&j) => rd.extend_from_slice(&r.data[j * size..(j + 1) * size]),
-                    None => rd.extend(std::iter::repeat_n(0.0, size)),
-                }
-            }
-            let n = pick.len();
-            (crate::data::Domain { data: qd, n, ..q.clone() }, crate::data::Domain { data: rd, n, ..q })
+            let rd: Vec<f32> = pick
+                .iter()
+                .flat_map(|&i| match truth.references_of(i).first() {
+                    Some(&j) => r.select(&[j]).data,
+                    None => vec![0.0; size],
+                })
+                .collect();
+            let picked = q.select(&pick);
+            let references = crate::data::Domain { data: rd, ..picked.clone() };
+            (picked, references)
         }
     };
     let t = infer::translate_all(&mut gan, Direction::BToA, &q)?;

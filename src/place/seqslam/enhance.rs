@@ -47,11 +47,11 @@ pub fn enhance_column_split(d: &[f32], window: usize, split: bool) -> Vec<f32> {
     let interior = if split {
         // a lone column of a long map (`loopgan match`): its cells on every core, in whole
         // 64-cell chunks so each cell is summed as unsplit
-        let per = (hi - lo).div_ceil(rayon::current_num_threads().max(1)).div_ceil(64) * 64;
+        let per = ((hi - lo).div_ceil(rayon::current_num_threads().max(1)).div_ceil(64) * 64).max(64);
         out[lo..hi]
-            .par_chunks_mut(per.max(64))
+            .par_chunks_mut(per)
             .enumerate()
-            .map(|(i, o)| enhance_interior(&d[i * per.max(64)..], half, o))
+            .map(|(i, o)| enhance_interior(&d[i * per..], half, o))
             .reduce(|| false, |a, b| a | b)
     } else {
         enhance_interior(d, half, &mut out[lo..hi])
