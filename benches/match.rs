@@ -103,7 +103,14 @@ fn main() {
         loopgan::bench::adapter_description(Backend::Cpu).unwrap(),
         n
     );
-    let cfg = ModelConfig { image_channels: 1, image_height: 32, image_width: 64, base_channels: 32, feature_dim: 512 };
+    let cfg = ModelConfig {
+        image_channels: 1,
+        image_height: 32,
+        image_width: 64,
+        base_channels: 32,
+        feature_dim: 512,
+        place_dim: 0,
+    };
 
     // describe: a map of 64 random frames gives the statistics; then one frame at a time
     let mut gan = Gan::new(cfg, 1, Backend::Cpu).unwrap();

@@ -14,8 +14,16 @@ fn p(path: &Path) -> &str {
     path.to_str().unwrap()
 }
 
-/// What `experiment` and `demo` report: the default methods of `loopgan eval`.
-const METHODS: [&str; 13] = loopgan::place::gan::DEFAULT_METHODS;
+/// What `experiment` and `demo` report in `dir`: the default methods of `loopgan eval`, the
+/// place methods only where the checkpoint evaluated (`best.safetensors`) has a place head, and
+/// then the report says they were skipped where it has not.
+fn methods(dir: &Path) -> Vec<&'static str> {
+    use loopgan::place::gan::{DEFAULT_METHODS, PLACE_METHODS};
+    let head = loopgan::nn::checkpoint::load(&dir.join("best.safetensors")).unwrap().has("d_a.place.weight");
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert_eq!(md.contains("the checkpoint has no place head"), !head, "{md}");
+    DEFAULT_METHODS.iter().copied().filter(|m| head || !PLACE_METHODS.contains(m)).collect()
+}
 
 fn report(dir: &Path) -> Report {
     serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
@@ -51,13 +59,14 @@ fn experiment_splits_trains_and_evaluates() {
     let val = std::fs::read_to_string(run.join("val.csv")).unwrap();
     assert!(val.lines().next().unwrap().ends_with(",spread,structure"), "{val}");
     for line in val.lines().skip(1) {
-        let cells: Vec<f64> = line.split(',').map(|c| c.parse().unwrap()).collect();
+        // the place columns are empty for a model without a head; every other cell is a number
+        let cells: Vec<f64> = line.split(',').filter(|c| !c.is_empty()).map(|c| c.parse().unwrap()).collect();
         let (spread, structure) = (cells[cells.len() - 2], cells[cells.len() - 1]);
         assert!(spread > 0.0 && spread.is_finite() && (-1.0..=1.0).contains(&structure), "{line}");
     }
     assert!(out.contains("gan-features") && (out.contains("ahead") || out.contains("behind")), "{out}");
     let r = report(&run);
-    for m in METHODS {
+    for m in methods(&run) {
         let seqs: Vec<usize> = r.results.iter().filter(|x| x.method == m).map(|x| x.seq).collect();
         let want = if m.starts_with("seqslam") { vec![5] } else { vec![1, 5] };
         assert_eq!(seqs, want, "{m}: ds defaults to the sequence lengths above 1");
@@ -117,7 +126,7 @@ fn demo_runs_end_to_end_on_the_synthetic_route() {
     let o = loopgan(&["demo", "--synthetic", "--out", p(&out), "--minutes", "0.05", "--backend", "cpu"]);
     assert!(o.status.success(), "{}", text(&o));
     let r = report(&out);
-    for m in METHODS {
+    for m in methods(&out) {
         assert!(r.results.iter().any(|x| x.method == m), "{m} missing from the report");
     }
     assert_eq!(r.tolerance, 1);
@@ -272,7 +281,7 @@ fn experiment_on_the_nordland_sample_names_the_route_and_reads_real_frames() {
     // first 17 stand at the start: summer black, winter still), where a synthetic route keeps all
     assert_eq!((r.queries, r.references), (44, 44));
     assert!(md.contains("44 of 60 frame pairs kept by the motion filter"), "{md}");
-    for m in METHODS {
+    for m in methods(&run) {
         assert!(r.results.iter().any(|x| x.method == m), "{m} missing from the report");
     }
     for x in &r.results {
@@ -303,7 +312,7 @@ fn demo_runs_on_the_nordland_sample_by_default() {
     assert_eq!(r.route.map(|x| x.name), Some(demo::NORDLAND_NAME.to_string()));
     // the test part, frames 1:300 of the sample: 202 pairs after the motion filter
     assert_eq!((r.queries, r.references), (202, 202));
-    for m in METHODS {
+    for m in methods(&out) {
         assert!(r.results.iter().any(|x| x.method == m), "{m} missing from the report");
     }
     for f in ["report.md", "translations.png", "best.safetensors", "val.csv"] {

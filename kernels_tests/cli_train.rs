@@ -196,7 +196,8 @@ fn a_run_writes_its_folder_and_resumes() {
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    assert_eq!(v["results"].as_array().unwrap().len(), loopgan::place::gan::METHODS.len());
+    let place = loopgan::place::gan::PLACE_METHODS.len();
+    assert_eq!(v["results"].as_array().unwrap().len(), loopgan::place::gan::METHODS.len() - place);
     let (o, _) = eval("gan-features,gan-vibes", "bad");
     assert!(!o.status.success() && text(&o).contains("gan-vibes") && text(&o).contains("fused-std"), "{}", text(&o));
 }
@@ -297,7 +298,10 @@ fn training_options_are_recorded_resumed_and_validated() {
     assert_eq!((ck.config["identity_weight"].as_f64(), ck.config["pool"].as_u64()), (Some(0.5), Some(3)));
     let losses = std::fs::read_to_string(run.join("losses.csv")).unwrap();
     let last: Vec<f64> = losses.lines().last().unwrap().split(',').map(|c| c.parse().unwrap()).collect();
-    assert!(losses.starts_with("step,") && losses.lines().next().unwrap().ends_with(",identity,structure"), "{losses}");
+    assert!(
+        losses.starts_with("step,") && losses.lines().next().unwrap().ends_with(",identity,structure,place"),
+        "{losses}"
+    );
     assert!(last[9] > 0.0, "the identity term is logged: {losses}");
 
     // val.csv: one row per evaluation; best.safetensors holds the best of them
@@ -360,6 +364,88 @@ fn training_options_are_recorded_resumed_and_validated() {
         &["--val", "1:8", "--steps", "1", "--batch", "4", "--base-channels", "4"],
     );
     assert!(!o.status.success() && text(&o).contains("at least 12"), "{}", text(&o));
+}
+
+/// A run with the place term trains a head, records its settings, validates on the place
+/// columns too and gets the place methods in `eval`; a run without one gets every other method
+/// and its report names the skipped ones; `--init` from it with `--place-only` keeps the
+/// generators' weights; a resume that would need a head the run lacks is refused.
+#[test]
+fn a_place_head_is_trained_validated_and_evaluated() {
+    let tmp = tempfile::tempdir().unwrap();
+    write(&SynthConfig { frames: 40, width: 64, height: 32, channels: 1, seed: 3 }, tmp.path()).unwrap();
+    let (a, b) = (tmp.path().join("summer"), tmp.path().join("winter"));
+    let small = ["--base-channels", "4", "--feature-dim", "8", "--batch", "4", "--val", "1:40", "--eval-every", "2"];
+    let (plain, placed) = (tmp.path().join("plain"), tmp.path().join("placed"));
+    let o = train(&a, &b, &plain, &[&small[..], &["--steps", "2"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let place = ["--place-weight", "0.5", "--place-window", "2", "--place-gap", "6", "--place-translation", "on"];
+    let o = train(&a, &b, &placed, &[&small[..], &place, &["--steps", "2"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let ck = loopgan::nn::checkpoint::load(&placed.join("checkpoint.safetensors")).unwrap();
+    let flat = 8 * 4 * 2 * 4;
+    assert!(ck.get("d_a.place.weight", &[loopgan::train::place::PLACE_DIM, flat]).is_ok());
+    assert_eq!(ck.config["place_dim"].as_u64(), Some(loopgan::train::place::PLACE_DIM as u64));
+    assert_eq!((ck.config["place_window"].as_u64(), ck.config["place_gap"].as_u64()), (Some(2), Some(6)));
+    assert_eq!(ck.config["place_translation"], true);
+    let plain_ck = loopgan::nn::checkpoint::load(&plain.join("checkpoint.safetensors")).unwrap();
+    assert!(!plain_ck.has("d_a.place.weight") && plain_ck.config.get("place_dim").is_none());
+    let losses = std::fs::read_to_string(placed.join("losses.csv")).unwrap();
+    let place_col: Vec<f64> = losses.lines().skip(1).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect();
+    assert!(place_col.iter().all(|&v| v > 0.0), "the place term is logged: {losses}");
+    // val.csv: the place columns are filled for the model with a head, empty without
+    let row = |run: &Path| -> Vec<String> {
+        let t = std::fs::read_to_string(run.join("val.csv")).unwrap();
+        assert!(t.lines().next().unwrap().contains("gan-place@1,gan-place@10,spread"), "{t}");
+        t.lines().nth(1).unwrap().split(',').map(String::from).collect()
+    };
+    let (rp, rq) = (row(&plain), row(&placed));
+    let n = loopgan::train::validate::COLUMNS.len();
+    assert!(rp[2 + n].is_empty() && rp[3 + n].is_empty(), "{rp:?}");
+    let cells: Vec<f64> = rq[2..4 + n].iter().map(|c| c.parse().unwrap()).collect();
+    let mean = cells.iter().sum::<f64>() / cells.len() as f64;
+    assert!((rq[1].parse::<f64>().unwrap() - mean).abs() < 1e-3, "the score is the mean of every column: {rq:?}");
+
+    let eval = |ckpt: &Path, out: &str| {
+        let out = tmp.path().join(out);
+        let args = ["eval", "--checkpoint", p(ckpt), "--query", p(&b), "--reference", p(&a), "--seq", "1", "--ds", "4"];
+        let o = loopgan(&[&args[..], &["--out", p(&out), "--backend", "cpu", "--frames", "1:40"]].concat());
+        assert!(o.status.success(), "{}", text(&o));
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+        let names: Vec<String> =
+            v["results"].as_array().unwrap().iter().map(|r| r["method"].as_str().unwrap().to_string()).collect();
+        (names, std::fs::read_to_string(out.join("report.md")).unwrap())
+    };
+    let (with, md) = eval(&placed.join("best.safetensors"), "placed-eval");
+    for m in loopgan::place::gan::PLACE_METHODS {
+        assert!(with.iter().any(|n| n == m), "{m} missing: {with:?}");
+    }
+    assert!(!md.contains("skipped"), "{md}");
+    let (without, md) = eval(&plain.join("best.safetensors"), "plain-eval");
+    let want: Vec<String> =
+        with.iter().filter(|m| !loopgan::place::gan::PLACE_METHODS.contains(&m.as_str())).cloned().collect();
+    assert_eq!(without, want);
+    assert!(md.contains("skipped place-raw, gan-place, seqslam-gan-place: the checkpoint has no place head"), "{md}");
+
+    // after the GAN: --init from the plain run, the head alone, the generators frozen
+    let after = tmp.path().join("after");
+    let plain_path = plain.join("checkpoint.safetensors");
+    let init = ["--init", p(&plain_path), "--place-weight", "1", "--place-only"];
+    let o = train(&a, &b, &after, &[&small[..], &init, &["--steps", "2"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let ck = loopgan::nn::checkpoint::load(&after.join("checkpoint.safetensors")).unwrap();
+    for (name, (_, v)) in &plain_ck.tensors {
+        if name.starts_with("g_") {
+            assert_eq!(&ck.tensors[name].1, v, "{name} moved under --place-only");
+        }
+    }
+    assert!(
+        ck.has("d_a.place.weight") && ck.tensors["d_a.enc1.conv.weight"] != plain_ck.tensors["d_a.enc1.conv.weight"]
+    );
+    // a resumed run without a head cannot take the place term
+    let o = train(&a, &b, &plain, &["--resume", "--steps", "3", "--place-weight", "1"]);
+    assert!(!o.status.success() && text(&o).contains("without a place head"), "{}", text(&o));
 }
 
 #[test]
@@ -512,7 +598,7 @@ fn temp_files_do_not_outlive_their_writes() {
     let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
     let steps: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
     assert_eq!(steps, ["1", "2"], "{csv}");
-    assert!(csv.lines().all(|l| l.split(',').count() == 11), "{csv}");
+    assert!(csv.lines().all(|l| l.split(',').count() == 12), "{csv}");
 
     // a checkpoint that does not fit (the file size limit stands in for a full disk)
     let full = tmp.path().join("full");

@@ -193,8 +193,14 @@ fn sequence_search_runs_the_same_on_the_gpu() {
     }
 }
 
-const TINY: ModelConfig =
-    ModelConfig { image_channels: 1, image_height: 16, image_width: 32, base_channels: 4, feature_dim: 8 };
+const TINY: ModelConfig = ModelConfig {
+    image_channels: 1,
+    image_height: 16,
+    image_width: 32,
+    base_channels: 4,
+    feature_dim: 8,
+    place_dim: 0,
+};
 
 /// A synthetic route of `n` frame pairs at the tiny model's size: (summer, winter) in [−1, 1].
 fn route(n: usize) -> (Domain, Domain) {
@@ -210,6 +216,7 @@ fn sources() -> Vec<Source> {
     }
     v.push(Source::Conv { layer: 2, pool: Pool::Avg { rows: 2, cols: 3 } });
     v.push(Source::Conv { layer: gan::CONV_LAYER, pool: gan::CONV_POOL });
+    v.push(Source::Place);
     v
 }
 
@@ -218,7 +225,7 @@ fn every_descriptor_matches_a_frame_with_itself() {
     // queries = references: whatever the (untrained) network, each frame's descriptor is
     // nearest to its own, standardised or not
     let (summer, _) = route(19);
-    let mut g = Gan::new(TINY, 5, Backend::Cpu).unwrap();
+    let mut g = Gan::new(ModelConfig { place_dim: 6, ..TINY }, 5, Backend::Cpu).unwrap();
     for source in sources() {
         for standardise in [false, true] {
             let recipe = Recipe { source, translated: false, standardise };
@@ -226,6 +233,7 @@ fn every_descriptor_matches_a_frame_with_itself() {
             let want_dim = match source {
                 Source::Pixels | Source::Patchnorm => 16 * 32,
                 Source::Fc1 => 8,
+                Source::Place => 6,
                 Source::Conv { layer, pool: Pool::Flatten } => (4 << (layer - 1)) * (16 >> layer) * (32 >> layer),
                 Source::Conv { layer, pool: Pool::Avg { rows, cols } | Pool::Max { rows, cols } } => {
                     (4 << (layer - 1)) * rows * cols
@@ -249,9 +257,16 @@ fn evaluate_runs_every_method_from_a_saved_checkpoint() {
     let (summer, winter) = route(24);
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("tiny.safetensors");
-    // a checkpoint as today's training writes it, loaded back: every method runs on it
-    Gan::new(TINY, 3, Backend::Cpu).unwrap().save(&path, 7, None, &serde_json::json!({})).unwrap();
+    // a checkpoint as today's training writes it (with a place head), loaded back: every
+    // method runs on it
+    let cfg = ModelConfig { place_dim: 6, ..TINY };
+    Gan::new(cfg, 3, Backend::Cpu).unwrap().save(&path, 7, None, &serde_json::json!({})).unwrap();
     let (mut g, _) = Gan::load(&path, Backend::Cpu).unwrap();
+    assert!(g.d_a.has_place_head());
+    // asked of a model without a head, a place method is an error that says why
+    let mut headless = Gan::new(TINY, 3, Backend::Cpu).unwrap();
+    let e = gan::evaluate(&mut headless, &winter, &summer, &[gan::GAN_PLACE], &lengths()).unwrap_err().to_string();
+    assert!(e.contains("no place head") && e.contains("--place-weight"), "{e}");
     let res = gan::evaluate(&mut g, &winter, &summer, &gan::METHODS, &lengths()).unwrap();
     let mut want = Vec::new();
     for m in gan::METHODS {
@@ -312,8 +327,9 @@ fn evaluate_agrees_on_both_backends() {
         return;
     }
     let (summer, winter) = route(21);
-    let mut cpu = Gan::new(TINY, 4, Backend::Cpu).unwrap();
-    let mut gpu = Gan::new(TINY, 4, Backend::Gpu).unwrap();
+    let cfg = ModelConfig { place_dim: 6, ..TINY };
+    let mut cpu = Gan::new(cfg, 4, Backend::Cpu).unwrap();
+    let mut gpu = Gan::new(cfg, 4, Backend::Gpu).unwrap();
     // descriptors of every source, translated or not, standardised or not
     let tol = Tol::new(1e-4, 1e-4);
     for source in sources() {

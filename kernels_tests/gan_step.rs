@@ -183,10 +183,10 @@ fn check_step(backend: &str) {
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let row: Vec<&str> = lines.next().expect("losses.csv has a row for step 1").split(',').collect();
     for (col, v) in header.iter().zip(&row).skip(1) {
-        // terms the paper's step lacks (identity, structure) are off in it: 0
+        // terms the paper's step lacks (identity, structure, place) are off in it: 0
         let want: f64 = match grads.metadata.get(*col) {
             Some(w) => w.parse().unwrap(),
-            None if ["identity", "structure"].contains(col) => 0.0,
+            None if ["identity", "structure", "place"].contains(col) => 0.0,
             None => panic!("reference lacks loss {col}"),
         };
         let got: f64 = v.parse().unwrap();

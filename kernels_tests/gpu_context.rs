@@ -45,7 +45,14 @@ fn pipelines_cached_buffers_pooled_backends_not_mixed() {
     assert!(e.to_string().contains("on gpu") && e.to_string().contains("on cpu"), "{e}");
 
     // a whole training step is one submission, and the steady state allocates nothing
-    let cfg = ModelConfig { image_channels: 1, image_height: 16, image_width: 32, base_channels: 4, feature_dim: 8 };
+    let cfg = ModelConfig {
+        image_channels: 1,
+        image_height: 16,
+        image_width: 32,
+        base_channels: 4,
+        feature_dim: 8,
+        place_dim: 0,
+    };
     let (s, w) = generate(&SynthConfig { frames: 6, width: 32, height: 16, channels: 1, seed: 4 }).unwrap();
     let (a, b) = (Domain::from_pixels(&s, [1, 16, 32]).unwrap(), Domain::from_pixels(&w, [1, 16, 32]).unwrap());
     let opts = TrainOptions { batch: 3, ..Default::default() };

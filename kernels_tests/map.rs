@@ -373,7 +373,14 @@ fn bad_inputs_are_clear_errors() {
 fn library_fixture(dir: &Path, frames: usize) -> (Gan, Domain, Domain, Vec<String>) {
     let cfg = loopgan::data::synth::SynthConfig { frames, width: 64, height: 32, channels: 1, seed: 3 };
     loopgan::data::synth::write(&cfg, dir).unwrap();
-    let mc = ModelConfig { image_channels: 1, image_height: 32, image_width: 64, base_channels: 2, feature_dim: 4 };
+    let mc = ModelConfig {
+        image_channels: 1,
+        image_height: 32,
+        image_width: 64,
+        base_channels: 2,
+        feature_dim: 4,
+        place_dim: 0,
+    };
     let g = Gan::new(mc, 5, Backend::Cpu).unwrap();
     let (s, names, _) = domain::load(&dir.join("summer"), mc.image_shape(), None, false).unwrap();
     let (w, _, _) = domain::load(&dir.join("winter"), mc.image_shape(), None, false).unwrap();
@@ -506,6 +513,7 @@ fn synthetic_map(n: usize, dim: usize) -> Map {
             image_width: 16,
             base_channels: 1,
             feature_dim: dim,
+            place_dim: 0,
         },
         names: (0..n).map(|i| i.to_string()).collect(),
         reference_dir: "refs".into(),

@@ -8,11 +8,21 @@ use loopgan::data::synth::{generate, SynthConfig};
 use loopgan::data::Domain;
 use loopgan::nn::model::{Gan, ModelConfig};
 use loopgan::nn::optim::OptimizerKind;
+use loopgan::train::place::PlaceOptions;
 use loopgan::train::{TrainOptions, Trainer};
 use loopgan::Backend;
 
-const CFG: ModelConfig =
-    ModelConfig { image_channels: 3, image_height: 32, image_width: 32, base_channels: 8, feature_dim: 16 };
+const CFG: ModelConfig = ModelConfig {
+    image_channels: 3,
+    image_height: 32,
+    image_width: 32,
+    base_channels: 8,
+    feature_dim: 16,
+    place_dim: 0,
+};
+
+/// [`CFG`] with a place head of 8.
+const PLACE_CFG: ModelConfig = ModelConfig { place_dim: 8, ..CFG };
 
 fn domains(frames: usize) -> (Domain, Domain) {
     let (s, w) = generate(&SynthConfig { frames, width: 32, height: 32, channels: 3, seed: 5 }).unwrap();
@@ -95,17 +105,17 @@ fn backends_agree_with_every_training_option() {
         pool: 6,
         augment: Policy::ALL,
         structure_weight: 1.0,
-        place_weight: 1.0,
+        place: PlaceOptions { weight: 1.0, translation: true, ..PlaceOptions::OFF },
         seed: 4,
     };
     let make = |backend| {
         let (a, b) = domains(48);
-        Trainer::new(Gan::new(CFG, 3, backend).unwrap(), a, b, opts).unwrap()
+        Trainer::new(Gan::new(PLACE_CFG, 3, backend).unwrap(), a, b, opts).unwrap()
     };
     let (mut c, mut g) = (make(Backend::Cpu), make(Backend::Gpu));
     for step in 0..3 {
         let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
-        assert!(lc.identity > 0.0 && lc.structure > 0.0, "{lc:?}");
+        assert!(lc.identity > 0.0 && lc.structure > 0.0 && lc.place > 0.0, "{lc:?}");
         let rtol = if step == 0 { 1e-4 } else { 3e-3 };
         assert_losses_agree(step + 1, &lc, &lg, rtol);
     }
@@ -180,7 +190,7 @@ fn the_step_is_the_same_bits_on_one_thread_and_on_two() {
         pool: 6,
         augment: Policy::ALL,
         structure_weight: 1.0,
-        place_weight: 1.0,
+        place: PlaceOptions { weight: 1.0, translation: true, ..PlaceOptions::OFF },
         ..Default::default()
     };
     let dir = tempfile::tempdir().unwrap();
@@ -188,7 +198,7 @@ fn the_step_is_the_same_bits_on_one_thread_and_on_two() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
             let (a, b) = domains(48);
-            let mut t = Trainer::new(Gan::new(CFG, 3, Backend::Cpu).unwrap(), a, b, opts).unwrap();
+            let mut t = Trainer::new(Gan::new(PLACE_CFG, 3, Backend::Cpu).unwrap(), a, b, opts).unwrap();
             let losses: Vec<_> = (0..3).map(|_| t.train_step().unwrap()).collect();
             let path = dir.path().join(format!("{threads}.safetensors"));
             t.save(&path, &serde_json::json!({})).unwrap();
@@ -232,26 +242,51 @@ fn non_finite_optimizer_state_is_divergence() {
 /// The place term adds a contrastive loss to the discriminators' total and nothing else: at the
 /// first step (same weights, same batches) d_a and d_b are unchanged, d_total grows by the
 /// weighted term, which is positive and below log(batch) + a margin for a model that knows no
-/// places yet; a negative weight is refused.
+/// places yet, with and without the translation bridge; a model without a head, a negative
+/// weight and a gap not above the window are refused.
 #[test]
 fn the_place_term_adds_to_the_discriminators_loss_only() {
-    let make = |place_weight: f32| {
+    let make = |place: PlaceOptions, cfg: ModelConfig| {
         let (a, b) = domains(48);
-        let opts = TrainOptions { batch: 8, place_weight, ..Default::default() };
-        Trainer::new(Gan::new(CFG, 3, Backend::Cpu).unwrap(), a, b, opts).unwrap()
+        let opts = TrainOptions { batch: 8, place, ..Default::default() };
+        Trainer::new(Gan::new(cfg, 3, Backend::Cpu).unwrap(), a, b, opts)
     };
-    let (off, on) = (make(0.0).train_step().unwrap(), make(2.0).train_step().unwrap());
-    assert_eq!((off.d_a, off.d_b, off.g_total), (on.d_a, on.d_b, on.g_total), "{off:?} {on:?}");
-    let term = (on.d_total - off.d_total) / 2.0;
-    assert!(term > 0.0 && term < (8f32).ln() + 0.5, "place term {term}: {off:?} {on:?}");
-    let e = Trainer::new(
-        Gan::new(CFG, 3, Backend::Cpu).unwrap(),
-        domains(48).0,
-        domains(48).1,
-        TrainOptions { batch: 8, place_weight: -1.0, ..Default::default() },
-    )
-    .err()
-    .expect("a negative weight")
-    .to_string();
-    assert!(e.contains("--place-weight -1"), "{e}");
+    let off = make(PlaceOptions::OFF, CFG).unwrap().train_step().unwrap();
+    for translation in [false, true] {
+        let place = PlaceOptions { weight: 2.0, translation, ..PlaceOptions::OFF };
+        let on = make(place, PLACE_CFG).unwrap().train_step().unwrap();
+        assert_eq!((off.d_a, off.d_b, off.g_total), (on.d_a, on.d_b, on.g_total), "{off:?} {on:?}");
+        let term = (on.d_total - off.d_total) / 2.0;
+        assert!((term - on.place).abs() <= 1e-5 * on.place, "d_total grows by {term}, the term is {}", on.place);
+        assert!(term > 0.0 && term < (8f32).ln() + 0.5, "place term {term}: {off:?} {on:?}");
+    }
+    let refused = |place: PlaceOptions, cfg: ModelConfig| make(place, cfg).err().expect("refused").to_string();
+    let on = PlaceOptions { weight: 1.0, ..PlaceOptions::OFF };
+    assert!(refused(on, CFG).contains("place head"));
+    assert!(refused(PlaceOptions { weight: -1.0, ..on }, PLACE_CFG).contains("--place-weight -1"));
+    assert!(refused(PlaceOptions { gap: 3, ..on }, PLACE_CFG).contains("--place-gap 3"));
+}
+
+/// The place term alone (`--place-only`): d_a and its head learn, the generators and d_b keep
+/// every weight bit for bit, the GAN columns are 0, and the term falls on the synthetic route.
+#[test]
+fn the_place_term_alone_trains_the_head_and_freezes_the_rest() {
+    let (a, b) = domains(48);
+    let place = PlaceOptions { weight: 1.0, translation: true, only: true, ..PlaceOptions::OFF };
+    let opts = TrainOptions { batch: 8, optimizer: OptimizerKind::adam(2e-3), d_lr: 2e-3, place, ..Default::default() };
+    let mut t = Trainer::new(Gan::new(PLACE_CFG, 3, Backend::Cpu).unwrap(), a, b, opts).unwrap();
+    let values = |ps: Vec<loopgan::tape::Param>| -> Vec<Vec<f32>> {
+        ps.iter().map(|p| p.borrow().value.to_vec().unwrap()).collect()
+    };
+    let (g0, db0, da0) = (values(t.gan.generator_params()), values(t.gan.d_b.params()), values(t.gan.d_a.params()));
+    let losses: Vec<_> = (0..30).map(|_| t.train_step().unwrap()).collect();
+    assert_eq!(values(t.gan.generator_params()), g0, "the generators moved");
+    assert_eq!(values(t.gan.d_b.params()), db0, "d_b moved");
+    assert_ne!(values(t.gan.d_a.params()), da0, "d_a did not learn");
+    let l = &losses[0];
+    assert_eq!((l.g_total, l.d_a, l.d_b, l.cycle_a), (0.0, 0.0, 0.0, 0.0), "{l:?}");
+    let mean = |ls: &[loopgan::train::Losses]| ls.iter().map(|l| l.place).sum::<f32>() / ls.len() as f32;
+    let (start, end) = (mean(&losses[..5]), mean(&losses[25..]));
+    assert!(end < 0.8 * start, "place loss {start} → {end} did not fall");
+    assert_eq!(t.opt_g.steps, t.opt_d.steps);
 }

@@ -82,6 +82,22 @@ pub fn describe_all(gan: &mut crate::nn::model::Gan, domain_a: bool, d: &crate::
     Ok(out)
 }
 
+/// The place head's outputs ([`crate::nn::model::Discriminator::place_head`]) for every frame of
+/// `d`, by `d_a`, in batches: `[N, P]`; an error when the model has no head.
+pub fn place_all(gan: &mut crate::nn::model::Gan, d: &crate::data::Domain) -> Result<Vec<f32>> {
+    let mut out = Vec::with_capacity(d.n * gan.config.place_dim);
+    for start in (0..d.n).step_by(BATCH) {
+        let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
+        let x = d.batch(&idx, gan.backend)?;
+        let mut t = Tape::new(x.backend());
+        let v = t.input(x);
+        let flat = gan.d_a.forward(&mut t, v, Mode::Eval)?.flat;
+        let head = gan.d_a.place_head(&mut t, flat)?;
+        out.extend(t.into_value(head).to_vec()?);
+    }
+    Ok(out)
+}
+
 /// Encoder activations of `d_a` (`domain_a`) or `d_b` at encoder layer `layer` (1..=4) for
 /// every frame of `d`, in batches, with batch norm on running statistics: `[N, C_l, H_l, W_l]`
 /// on the host, and that shape `[C_l, H_l, W_l]` (enc3 of a base-w model on H×W frames:

@@ -63,6 +63,7 @@ impl Default for BenchConfig {
                 image_width: 64,
                 base_channels: 64,
                 feature_dim: 512,
+                place_dim: 0,
             },
             batch: 16,
             reps: 5,

@@ -315,10 +315,25 @@ pub struct RunArgs {
     /// translation and its input, both directions (0: off).
     #[arg(long)]
     structure_weight: Option<f32>,
-    /// Weight of the place term: d_a's fc1 features trained to tell places apart, frames within
-    /// ±3 along the summer route the same place (0: off; an experimental setting).
+    /// Weight of the place term: a place head on d_a trained to tell places apart from the
+    /// summer route's order (0: off, no head).
     #[arg(long)]
     place_weight: Option<f32>,
+    /// p: frames within ±p along the route are the same place (default 3).
+    #[arg(long)]
+    place_window: Option<usize>,
+    /// q: frames at least q apart are other places; those between take no part (default 10).
+    #[arg(long)]
+    place_gap: Option<usize>,
+    /// τ, the temperature of the place term's cosine logits (default 0.1).
+    #[arg(long)]
+    place_temperature: Option<f32>,
+    /// Cycle reconstructions g_ba(g_ab(a)) as positives of their frames: on or off.
+    #[arg(long, value_parser = on_off)]
+    place_translation: Option<bool>,
+    /// Train the place head alone: no GAN terms, the generators frozen (fresh, or from --init).
+    #[arg(long)]
+    place_only: bool,
     /// Start from this checkpoint's weights (its config decides the model).
     #[arg(long)]
     init: Option<PathBuf>,
@@ -371,6 +386,11 @@ impl RunArgs {
             augment,
             structure_weight,
             place_weight,
+            place_window,
+            place_gap,
+            place_temperature,
+            place_translation,
+            place_only,
             init,
             resume,
             backend,
@@ -399,6 +419,11 @@ impl RunArgs {
             augment,
             structure_weight,
             place_weight,
+            place_window,
+            place_gap,
+            place_temperature,
+            place_translation,
+            place_only: place_only.then_some(true),
         };
         Ok(TrainSpec {
             a,
@@ -445,5 +470,14 @@ impl InferArgs {
         let (d, names, skipped) =
             domain::load(&self.input, gan.config.image_shape(), self.folder.frames, self.folder.skip_bad)?;
         Ok((gan, d, names, skipped))
+    }
+}
+
+/// `on` or `off`.
+fn on_off(s: &str) -> Result<bool, String> {
+    match s {
+        "on" => Ok(true),
+        "off" => Ok(false),
+        _ => Err(format!("{s:?} is neither `on` nor `off`")),
     }
 }

@@ -50,6 +50,7 @@ impl Args {
                 image_width: self.size.0,
                 base_channels: self.base_channels,
                 feature_dim: self.feature_dim,
+                place_dim: 0,
             },
             batch: self.batch,
             reps: self.reps,

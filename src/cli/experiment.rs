@@ -110,7 +110,7 @@ pub fn run_experiment(e: &Experiment) -> anyhow::Result<()> {
             "validation ({} {}, score = mean R@1 of {}): best {:.3} at step {} -> best.safetensors",
             if e.unaligned.is_some() { "query frames" } else { "frames" },
             e.split.val,
-            loopgan::train::validate::column_labels().join(", "),
+            loopgan::train::validate::column_labels(summary.config.place_dim > 0).join(", "),
             b.score,
             b.step
         );

@@ -25,6 +25,14 @@ pub struct ModelConfig {
     pub base_channels: usize,
     /// F: the descriptor length (fc1's width).
     pub feature_dim: usize,
+    /// P: the width of `d_a`'s place head ([`Discriminator::place_head`]; 0: no head, as in
+    /// every checkpoint written before the head existed).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub place_dim: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 /// The largest image side a model is built for: its activations at batch 64 stay within a
@@ -56,6 +64,9 @@ impl ModelConfig {
         }
         if self.base_channels == 0 || self.feature_dim == 0 {
             return bad("base channels and feature dim must be at least 1".into());
+        }
+        if self.place_dim > MAX_FEATURE_DIM {
+            return bad(format!("place dim {} must be at most {MAX_FEATURE_DIM}", self.place_dim));
         }
         if self.base_channels > MAX_BASE_CHANNELS || self.feature_dim > MAX_FEATURE_DIM {
             return bad(format!(
@@ -201,12 +212,15 @@ mod tests {
     }
 }
 
-/// A discriminator: the encoder, flattened, fc1 (the descriptor), LReLU₀.₂, fc2 (a logit).
+/// A discriminator: the encoder, flattened, fc1 (the descriptor), LReLU₀.₂, fc2 (a logit);
+/// `d_a` of a model with `place_dim` P > 0 also has a place head, a linear map of the
+/// flattened encoder output to P values, trained for place by a contrastive loss.
 pub struct Discriminator {
     pub name: String,
     enc: Encoder,
     fc1: Linear,
     fc2: Linear,
+    place: Option<Linear>,
 }
 
 /// A discriminator's outputs.
@@ -216,6 +230,8 @@ pub struct DiscOut {
     pub features: Var,
     /// `[N, 1]`.
     pub logit: Var,
+    /// The flattened encoder output `[N, 8w·H/16·W/16]`, which the place head reads.
+    pub flat: Var,
 }
 
 impl Discriminator {
@@ -223,7 +239,24 @@ impl Discriminator {
         let enc = Encoder::new(name, cfg, init)?;
         let fc1 = Linear::new(&format!("{name}.fc1"), cfg.flat_dim(), cfg.feature_dim, init)?;
         let fc2 = Linear::new(&format!("{name}.fc2"), cfg.feature_dim, 1, init)?;
-        Ok(Discriminator { name: name.into(), enc, fc1, fc2 })
+        Ok(Discriminator { name: name.into(), enc, fc1, fc2, place: None })
+    }
+
+    /// Whether this discriminator has a place head.
+    pub fn has_place_head(&self) -> bool {
+        self.place.is_some()
+    }
+
+    /// The place head on `flat` ([`DiscOut::flat`], `[N, 8w·H/16·W/16]`) → `[N, P]`, before
+    /// any normalisation; an error naming the fix when the model has no head.
+    pub fn place_head(&self, tape: &mut Tape, flat: Var) -> Result<Var> {
+        match &self.place {
+            Some(head) => head.forward(tape, flat),
+            None => Err(Error::Invalid(format!(
+                "{} has no place head: the model was trained without one (train with --place-weight > 0)",
+                self.name
+            ))),
+        }
     }
 
     /// x: `[N, C, H, W]`.
@@ -233,7 +266,7 @@ impl Discriminator {
         let features = self.fc1.forward(tape, flat)?;
         let h = tape.leaky_relu(features, 0.2)?;
         let logit = self.fc2.forward(tape, h)?;
-        Ok(DiscOut { features, logit })
+        Ok(DiscOut { features, logit, flat })
     }
 
     /// The encoder's four outputs for x: `[N, C, H, W]`: enc1 `[N, w, H/2, W/2]`, enc2
@@ -247,6 +280,7 @@ impl Discriminator {
         let mut v = self.enc.params();
         v.extend(self.fc1.params());
         v.extend(self.fc2.params());
+        v.extend(self.place.iter().flat_map(Linear::params));
         v
     }
 
@@ -290,14 +324,19 @@ impl Gan {
     pub fn new(config: ModelConfig, seed: u64, backend: Backend) -> Result<Self> {
         config.validate()?;
         let mut init = Init::new(seed, backend);
-        Ok(Gan {
+        let mut gan = Gan {
             config,
             backend,
             g_ab: Generator::new("g_ab", &config, &mut init)?,
             g_ba: Generator::new("g_ba", &config, &mut init)?,
             d_a: Discriminator::new("d_a", &config, &mut init)?,
             d_b: Discriminator::new("d_b", &config, &mut init)?,
-        })
+        };
+        // drawn last, so a model with a head has the same other weights as one without
+        if config.place_dim > 0 {
+            gan.d_a.place = Some(Linear::new("d_a.place", config.flat_dim(), config.place_dim, &mut init)?);
+        }
+        Ok(gan)
     }
 
     /// Generator parameters (both directions).
@@ -435,6 +474,16 @@ impl Gan {
         let mut gan = Gan::new(config, 0, backend)?;
         gan.restore(&ckpt, None)?;
         Ok((gan, ckpt))
+    }
+
+    /// Loads weights and running statistics for `--init`: as [`Gan::restore`] without
+    /// optimizers, except that a place head the checkpoint lacks keeps its fresh weights (a
+    /// place head trained on top of a model trained without one).
+    pub fn restore_init(&mut self, ckpt: &Checkpoint) -> Result<()> {
+        let fresh = self.d_a.place.take_if(|h| !ckpt.has(&h.weight.name()));
+        let restored = self.restore(ckpt, None);
+        self.d_a.place = self.d_a.place.take().or(fresh);
+        restored
     }
 
     /// Loads weights and running statistics (and, when given, the optimizers' state).

@@ -43,6 +43,14 @@ pub const SEQSLAM_GAN_CONV_STD: &str = "seqslam-gan-conv-std";
 pub const FUSED_STD: &str = "fused-std";
 /// SeqSLAM's trajectory search (with its contrast enhancement) over [`FUSED_STD`]'s distances.
 pub const SEQSLAM_FUSED_STD: &str = "seqslam-fused-std";
+/// `d_a`'s place head (trained for place, `--place-weight`) on the translated queries, cosine.
+pub const GAN_PLACE: &str = "gan-place";
+/// The place head on the raw winter queries (no translation): what the head knows alone.
+pub const PLACE_RAW: &str = "place-raw";
+/// SeqSLAM's trajectory search (with its contrast enhancement) over [`GAN_PLACE`]'s distances.
+pub const SEQSLAM_GAN_PLACE: &str = "seqslam-gan-place";
+/// The methods that need a place head; a checkpoint without one gets every other method.
+pub const PLACE_METHODS: [&str; 3] = [GAN_PLACE, PLACE_RAW, SEQSLAM_GAN_PLACE];
 
 /// The encoder layer of `d_a` that [`GAN_CONV`] reads (1..=4): enc4, chosen on validation
 /// frames (Nordland 601:900) among enc1..enc4 flattened and pooled (README).
@@ -57,7 +65,7 @@ pub const PAPER: [&str; 3] = [PIXEL_GENERATED, GAN_FEATURES, SEQSLAM_GENERATED];
 
 /// Every method [`evaluate`] knows, in report order: the baselines first, as `loopgan seqslam`
 /// reports them, then the GAN methods (`loopgan eval --methods all`).
-pub const METHODS: [&str; 15] = [
+pub const METHODS: [&str; 18] = [
     baseline::PIXEL,
     baseline::PATCHNORM,
     baseline::PATCHNORM_STD,
@@ -70,15 +78,19 @@ pub const METHODS: [&str; 15] = [
     GAN_CONV,
     GAN_CONV_STD,
     FUSED_STD,
+    PLACE_RAW,
+    GAN_PLACE,
     SEQSLAM_GENERATED,
     SEQSLAM_GAN_CONV_STD,
     SEQSLAM_FUSED_STD,
+    SEQSLAM_GAN_PLACE,
 ];
 
 /// The methods `loopgan eval`, `experiment` and `demo` report by default: the paper's six and
 /// the new ones that measured better than their variants on validation frames (README);
-/// [`GAN_CONV`] and [`PATCHNORM_GENERATED_STD`] lost to theirs and are left out.
-pub const DEFAULT_METHODS: [&str; 13] = [
+/// [`GAN_CONV`] and [`PATCHNORM_GENERATED_STD`] lost to theirs and are left out. The place
+/// methods run where the checkpoint has a place head.
+pub const DEFAULT_METHODS: [&str; 16] = [
     baseline::PIXEL,
     baseline::PATCHNORM,
     baseline::PATCHNORM_STD,
@@ -89,9 +101,12 @@ pub const DEFAULT_METHODS: [&str; 13] = [
     GAN_FEATURES_STD,
     GAN_CONV_STD,
     FUSED_STD,
+    PLACE_RAW,
+    GAN_PLACE,
     SEQSLAM_GENERATED,
     SEQSLAM_GAN_CONV_STD,
     SEQSLAM_FUSED_STD,
+    SEQSLAM_GAN_PLACE,
 ];
 
 /// Where a descriptor comes from.
@@ -105,6 +120,8 @@ pub enum Source {
     Fc1,
     /// `d_a`'s encoder layer `layer` (1..=4), pooled.
     Conv { layer: usize, pool: Pool },
+    /// `d_a`'s place head.
+    Place,
 }
 
 /// A descriptor: its source, on translated or raw queries (references are always real),
@@ -153,6 +170,9 @@ pub fn method(name: &str) -> Result<(Vec<Recipe>, Matcher)> {
         SEQSLAM_GENERATED => (vec![gen(Source::Pixels, false)], Matcher::SeqSlam),
         SEQSLAM_GAN_CONV_STD => (vec![gen(conv, true)], Matcher::Sequence { enhance: true }),
         SEQSLAM_FUSED_STD => (fused, Matcher::Sequence { enhance: true }),
+        GAN_PLACE => (vec![gen(Source::Place, false)], Matcher::Cosine),
+        PLACE_RAW => (vec![raw(Source::Place, false)], Matcher::Cosine),
+        SEQSLAM_GAN_PLACE => (vec![gen(Source::Place, false)], Matcher::Sequence { enhance: true }),
         _ => {
             return Err(Error::Invalid(format!(
                 "unknown method {name:?}; the methods are {} (or `all`)",
@@ -190,6 +210,7 @@ pub fn describe_pair(
             Source::Pixels => Descriptors::new(h * w, d.grey_pixels())?,
             Source::Patchnorm => Descriptors::new(h * w, seqslam::patch_normalise(&d.grey_pixels(), h, w, 8))?,
             Source::Fc1 => Descriptors::new(gan.config.feature_dim, infer::describe_all(gan, true, d)?)?,
+            Source::Place => Descriptors::new(gan.config.place_dim, infer::place_all(gan, d)?)?,
             Source::Conv { layer, pool } => {
                 let (act, shape) = infer::activations_all(gan, true, layer, d)?;
                 descriptor::pool(&act, shape, pool)?
@@ -399,7 +420,9 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
         (cfg.frames, cfg.frames_of_references()),
         cfg.skip_bad,
     )?;
-    let rest: Vec<&str> = methods.iter().copied().filter(|m| !BASELINES.contains(m)).collect();
+    let has_head = gan.d_a.has_place_head();
+    let skipped: Vec<&str> = methods.iter().copied().filter(|m| !has_head && PLACE_METHODS.contains(m)).collect();
+    let rest: Vec<&str> = methods.iter().copied().filter(|m| !BASELINES.contains(m) && !skipped.contains(m)).collect();
     let lengths =
         Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance, quantise: cfg.quantise };
     results.extend(evaluate_with(&mut gan, &queries, &refs, &rest, &lengths, f.truth(cfg.tolerance))?);
@@ -429,8 +452,20 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
         cfg.reference.display(),
         frames_note(cfg),
         cfg.backend,
-    ) + baseline::quantise_note(cfg);
+    ) + baseline::quantise_note(cfg)
+        + &skipped_note(&skipped);
     let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg, &results, &setting, route)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none() })
+}
+
+/// The report's note on methods left out because the checkpoint has no place head.
+pub fn skipped_note(skipped: &[&str]) -> String {
+    if skipped.is_empty() {
+        return String::new();
+    }
+    format!(
+        "; skipped {}: the checkpoint has no place head (a model trained with --place-weight > 0 has one)",
+        skipped.join(", ")
+    )
 }

@@ -101,6 +101,7 @@ fn source_name(s: Source) -> String {
         Source::Patchnorm => "patchnorm".into(),
         Source::Fc1 => "d_a.fc1".into(),
         Source::Conv { layer, pool } => format!("d_a.enc{layer} ({pool})"),
+        Source::Place => "d_a.place".into(),
     }
 }
 
@@ -250,6 +251,7 @@ pub fn describe_source(gan: &mut Gan, frames: &Domain, source: Source) -> Result
             let (act, shape) = infer::activations_all(gan, true, layer, frames)?;
             descriptor::pool(&act, shape, pool)
         }
+        Source::Place => Descriptors::new(gan.config.place_dim, infer::place_all(gan, frames)?),
     }
 }
 
@@ -267,6 +269,7 @@ pub fn source_width(source: Source, config: &ModelConfig) -> usize {
                 Pool::Avg { rows, cols } | Pool::Max { rows, cols } => c * rows * cols,
             }
         }
+        Source::Place => config.place_dim,
     }
 }
 

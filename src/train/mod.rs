@@ -11,6 +11,7 @@
 
 pub mod augment;
 pub mod csv_log;
+pub mod place;
 pub mod plot;
 pub mod pool;
 pub mod recipe;
@@ -94,9 +95,8 @@ pub struct TrainOptions {
     /// Weight of the structure terms `d(pn(g_ab(a)), pn(a)) + d(pn(g_ba(b)), pn(b))`, pn =
     /// SeqSLAM's patch normalisation (8×8, [`STRUCTURE_EPS`]), d the cycle distance (0: off).
     pub structure_weight: f32,
-    /// Weight of the place term: `d_a`'s fc1 features trained for place by
-    /// a contrastive loss over each summer batch and frames near it in route order (0: off).
-    pub place_weight: f32,
+    /// The place objective on `d_a`'s place head ([`place::PlaceOptions`]; weight 0: off).
+    pub place: place::PlaceOptions,
     /// Seeds the batch order (the weights are seeded when the model is built).
     pub seed: u64,
 }
@@ -115,7 +115,7 @@ impl Default for TrainOptions {
             pool: 0,
             augment: augment::Policy::NONE,
             structure_weight: 0.0,
-            place_weight: 0.0,
+            place: place::PlaceOptions::OFF,
             seed: 1,
         }
     }
@@ -145,7 +145,7 @@ impl TrainOptions {
             ("--cycle-weight", self.cycle_weight, false),
             ("--identity-weight", self.identity_weight, false),
             ("--structure-weight", self.structure_weight, false),
-            ("--place-weight", self.place_weight, false),
+            ("--place-weight", self.place.weight, false),
         ] {
             let ok = v.is_finite() && if positive { v > 0.0 } else { v >= 0.0 };
             if !ok {
@@ -153,7 +153,7 @@ impl TrainOptions {
                 return Err(Error::Invalid(format!("{flag} {v} is not usable; give {want}")));
             }
         }
-        Ok(())
+        self.place.check()
     }
 }
 
@@ -183,6 +183,8 @@ pub struct Losses {
     pub identity: f32,
     /// The structure terms, unweighted (0 when off).
     pub structure: f32,
+    /// The place term, unweighted (0 when off).
+    pub place: f32,
 }
 
 /// Patch side of the structure terms: SeqSLAM's.
@@ -193,14 +195,25 @@ pub const STRUCTURE_PATCH: usize = 8;
 pub const STRUCTURE_EPS: f32 = 1e-3;
 
 /// Column names of `losses.csv` after `step`; the cycle terms' names contain `cycle`.
-pub const LOSS_COLUMNS: [&str; 10] =
-    ["g_adv_ab", "g_adv_ba", "cycle_a", "cycle_b", "g_total", "d_a", "d_b", "d_total", "identity", "structure"];
+pub const LOSS_COLUMNS: [&str; 11] = [
+    "g_adv_ab",
+    "g_adv_ba",
+    "cycle_a",
+    "cycle_b",
+    "g_total",
+    "d_a",
+    "d_b",
+    "d_total",
+    "identity",
+    "structure",
+    "place",
+];
 
-/// Columns of `losses.csv` files written before the later terms existed (they read as 0).
-pub const FIRST_LOSS_COLUMNS: usize = 8;
+/// Column counts of `losses.csv` files written before the later terms existed (they read as 0).
+pub const OLDER_LOSS_COLUMNS: [usize; 2] = [8, 10];
 
 impl Losses {
-    pub fn values(&self) -> [f32; 10] {
+    pub fn values(&self) -> [f32; 11] {
         [
             self.g_adv_ab,
             self.g_adv_ba,
@@ -212,6 +225,7 @@ impl Losses {
             self.d_total,
             self.identity,
             self.structure,
+            self.place,
         ]
     }
 
@@ -227,6 +241,7 @@ impl Losses {
             d_total: v[7],
             identity: v[8],
             structure: v[9],
+            place: v[10],
         }
     }
 
@@ -272,6 +287,11 @@ impl Trainer {
                 )));
             }
         }
+        if options.place.on() && !gan.d_a.has_place_head() {
+            return Err(Error::Invalid(
+                "the place term needs d_a's place head: build the model with a place dim > 0".into(),
+            ));
+        }
         let opt_g = Optimizer::new(options.optimizer, gan.generator_params());
         let opt_d = Optimizer::new(options.optimizer.with_lr(options.d_lr), gan.discriminator_params());
         let (sampler_a, sampler_b) = (Sampler::new(a.n, options.seed), Sampler::new(b.n, options.seed ^ 0xB));
@@ -300,6 +320,9 @@ impl Trainer {
     /// state; [`Gan::state_check`]), is [`Error::Diverged`] naming it: the caller must not
     /// save the (already updated) state.
     pub fn train_step(&mut self) -> Result<Losses> {
+        if self.options.place.only {
+            return self.place_step();
+        }
         let backend = self.gan.backend;
         let o = self.options;
         let ia = self.sampler_a.batch(self.step, o.batch);
@@ -322,25 +345,18 @@ impl Trainer {
         let (d_fake_b, d_fake_a) =
             t.fork(|t| Ok(d_b.forward(t, xb, tr)?.logit), |t| Ok(d_a.forward(t, xa, tr)?.logit))?;
         let (xa, xb) = (aug(&mut t, a)?, aug(&mut t, b)?);
-        let mut features_a = None;
+        let mut flat_a = None;
         let (d_real_a, d_real_b) = t.fork(
             |t| {
                 let o = d_a.forward(t, xa, tr)?;
-                features_a = Some(o.features);
+                flat_a = Some(o.flat);
                 Ok(o.logit)
             },
             |t| Ok(d_b.forward(t, xb, tr)?.logit),
         )?;
-        let place = match (o.place_weight > 0.0, features_a) {
-            (true, Some(fa)) => {
-                let near = place_neighbours(&ia, self.a.n, o.seed, self.step);
-                let xp = self.a.batch(&near, backend)?;
-                let p = t.input(xp);
-                let p = aug(&mut t, p)?;
-                let fp = d_a.forward(&mut t, p, tr)?.features;
-                Some(place_term(&mut t, fa, fp, &ia, &near)?)
-            }
-            _ => None,
+        let place = match flat_a.filter(|_| o.place.on()) {
+            Some(flat) => Some(place_forward(&mut t, d_a, flat, rec_a, (&self.a, &ia), (o, self.step), &mut aug)?),
+            None => None,
         };
 
         let g_adv_ab = adversarial(&mut t, o.gan_loss, d_fake_b, 1.0)?;
@@ -392,7 +408,7 @@ impl Trainer {
         let d_b = t.add(rb, fb)?;
         let mut d_total = t.add(d_a, d_b)?;
         if let Some(p) = place {
-            let weighted = t.scale(p, o.place_weight)?;
+            let weighted = t.scale(p, o.place.weight)?;
             d_total = t.add(d_total, weighted)?;
         }
 
@@ -407,14 +423,56 @@ impl Trainer {
         self.opt_g.step()?;
         self.opt_d.step()?;
 
+        self.finish(
+            &t,
+            [g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total],
+            [identity, structure, place],
+        )
+    }
+
+    /// A step of the place objective alone ([`place::PlaceOptions::only`]): the place term on
+    /// `d_a` and its head, the generators frozen (their reconstructions, for the bridge, on
+    /// running statistics) and `d_b` untouched. The GAN columns of its losses are 0.
+    fn place_step(&mut self) -> Result<Losses> {
+        let backend = self.gan.backend;
+        let o = self.options;
+        let ia = self.sampler_a.batch(self.step, o.batch);
+        let xa = self.a.batch(&ia, backend)?;
+        let Gan { g_ab, g_ba, d_a, .. } = &mut self.gan;
+        let mut t = Tape::new(backend);
+        let a = t.input(xa);
+        let rec_a = if o.place.translation {
+            let fake_b = g_ab.forward(&mut t, a, Mode::Eval)?;
+            g_ba.forward(&mut t, fake_b, Mode::Eval)?
+        } else {
+            a
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ self.step.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0xA6);
+        let mut aug = |t: &mut Tape, x: Var| augment::apply(t, x, &o.augment, &mut rng);
+        let xa = aug(&mut t, a)?;
+        let flat = d_a.forward(&mut t, xa, Mode::Train)?.flat;
+        let place = place_forward(&mut t, d_a, flat, rec_a, (&self.a, &ia), (o, self.step), &mut aug)?;
+        let d_total = t.scale(place, o.place.weight)?;
+        self.opt_d.zero_grad();
+        let dp = self.opt_d.params().to_vec();
+        t.backward_for(d_total, |p| dp.iter().any(|q| q.same(p)))?;
+        self.opt_d.step()?;
+        // the generators are frozen; their optimizer's count follows so a checkpoint stays whole
+        self.opt_g.steps = self.opt_d.steps;
+        let zero = t.scale(place, 0.0)?;
+        self.finish(&t, [zero, zero, zero, zero, zero, zero, zero, d_total], [None, None, Some(place)])
+    }
+
+    /// Reads a step's losses back with the updated state's divergence check and counts the step.
+    fn finish(&mut self, t: &Tape, vars: [Var; 8], optional: [Option<Var>; 3]) -> Result<Losses> {
+        let backend = self.gan.backend;
+        let o = self.options;
         // the updated state's divergence check: CPU tensors scanned here, one flag per GPU
         // tensor read back with the losses
         let check = {
             let _p = crate::profile::scope("finite_check", backend);
             self.gan.state_check()?
         };
-        let vars = [g_adv_ab, g_adv_ba, cycle_a, cycle_b, g_total, d_a, d_b, d_total];
-        let optional = [identity, structure];
         let values: Vec<_> = vars.iter().chain(optional.iter().flatten()).map(|&v| t.value(v)).collect();
         let mut refs: Vec<&Tensor> = values.iter().map(|v| &**v).collect();
         let n_losses = refs.len();
@@ -439,40 +497,32 @@ impl Trainer {
     }
 }
 
-/// Frames within ± this many of each other in route order are the same place for the place term.
-pub const PLACE_WINDOW: usize = 3;
-/// The place term's temperature.
-pub const PLACE_TEMPERATURE: f32 = 0.1;
-
-/// For each batch frame `i` (an index into A's frames, which are in route order), a frame
-/// 1..=[`PLACE_WINDOW`] away along the route (forwards, or backwards at the end), drawn from
-/// (seed, step, position in the batch).
-fn place_neighbours(batch: &[usize], n: usize, seed: u64, step: u64) -> Vec<usize> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x91ACE);
-    batch
-        .iter()
-        .map(|&i| {
-            let off = rand::Rng::gen_range(&mut rng, 1..=PLACE_WINDOW);
-            if i + off < n {
-                i + off
-            } else {
-                i.saturating_sub(off)
-            }
-        })
-        .collect()
-}
-
-/// The place term: `fa` `[B, F]` (fc1 of the batch frames `batch`) against `fp` (of their
-/// neighbours `near`), each row to unit length, cosine / [`PLACE_TEMPERATURE`]; a supervised
-/// contrastive loss whose positives for row k are the neighbours within [`PLACE_WINDOW`] frames
-/// of frame `batch[k]` (its own and any other that falls near), every other neighbour a negative.
-fn place_term(t: &mut Tape, fa: Var, fp: Var, batch: &[usize], near: &[usize]) -> Result<Var> {
-    use crate::shape::{SoftmaxCrossEntropy, L2_NORMALIZE_EPS};
-    let (za, zp) = (t.l2_normalize(fa, L2_NORMALIZE_EPS)?, t.l2_normalize(fp, L2_NORMALIZE_EPS)?);
-    let logits = t.similarity(za, zp, PLACE_TEMPERATURE)?;
-    let sets =
-        batch.iter().map(|&i| (0..near.len()).filter(|&j| near[j].abs_diff(i) <= PLACE_WINDOW).collect()).collect();
-    t.softmax_cross_entropy(logits, &SoftmaxCrossEntropy::sets(sets))
+/// The place term's forward ([`place::PlaceOptions::term`]): the head on the batch's
+/// flattened `d_a` encoding `flat`, on its route neighbours (augmented afresh) and, with the
+/// bridge, on the batch's cycle reconstructions `rec_a` (augmented).
+fn place_forward(
+    t: &mut Tape,
+    d_a: &mut crate::nn::model::Discriminator,
+    flat: Var,
+    rec_a: Var,
+    (domain, batch): (&Domain, &[usize]),
+    (o, step): (TrainOptions, u64),
+    aug: &mut impl FnMut(&mut Tape, Var) -> Result<Var>,
+) -> Result<Var> {
+    let tr = Mode::Train;
+    let near = o.place.neighbours(batch, domain.n, o.seed, step);
+    let xn = t.input(domain.batch(&near, t.backend())?);
+    let xn = aug(t, xn)?;
+    let fn_ = d_a.forward(t, xn, tr)?.flat;
+    let hr = if o.place.translation {
+        let xr = aug(t, rec_a)?;
+        let fr = d_a.forward(t, xr, tr)?.flat;
+        Some(d_a.place_head(t, fr)?)
+    } else {
+        None
+    };
+    let (ha, hn) = (d_a.place_head(t, flat)?, d_a.place_head(t, fn_)?);
+    o.place.term(t, (ha, hn, hr), batch, &near, t.backend())
 }
 
 /// The adversarial term of `logits` against the constant `target` (1 real, 0 fake).

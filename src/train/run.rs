@@ -7,7 +7,7 @@
 //! Under the lock it sweeps the temp files of writes that a process that is gone never
 //! finished.
 
-use super::{csv_log, Losses, FIRST_LOSS_COLUMNS, LOSS_COLUMNS};
+use super::{csv_log, Losses, LOSS_COLUMNS, OLDER_LOSS_COLUMNS};
 use crate::data::image_io;
 use crate::error::{Error, Result};
 use crate::infer;
@@ -180,7 +180,7 @@ impl RunFolder {
             let bad = || ferr(&path, format!("line {} is not `{}`", i + 1, losses_header()));
             let step = cells.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
             let mut vals: Vec<f32> = cells.map(|c| c.parse().map_err(|_| bad())).collect::<Result<_>>()?;
-            if vals.len() != LOSS_COLUMNS.len() && vals.len() != FIRST_LOSS_COLUMNS {
+            if vals.len() != LOSS_COLUMNS.len() && !OLDER_LOSS_COLUMNS.contains(&vals.len()) {
                 return Err(bad());
             }
             // files from before the later terms existed: those terms were 0

@@ -149,6 +149,7 @@ fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>, recipe: &Recipe) ->
             image_width: w,
             base_channels: spec.base_channels.unwrap_or(recipe.base_channels),
             feature_dim: spec.feature_dim.unwrap_or(recipe.feature_dim),
+            place_dim: 0,
         });
     };
     let cfg: ModelConfig = serde_json::from_value(ck.config.clone()).map_err(|e| Error::File {
@@ -214,14 +215,24 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         )));
     }
     let recipe = spec.settings.recipe(saved_settings)?;
-    let config = model_config(spec, ckpt.as_ref(), &recipe)?;
     let options = spec.settings.resolve(saved_settings)?;
+    let mut config = model_config(spec, ckpt.as_ref(), &recipe)?;
+    if options.place.on() && config.place_dim == 0 {
+        if spec.resume {
+            return Err(Error::Invalid(format!(
+                "the resumed run in {} was trained without a place head, which --place-weight needs;                  resume it without the place flags, or start a new run in another --out with --init {}",
+                spec.out.display(),
+                folder.checkpoint().display()
+            )));
+        }
+        config.place_dim = crate::train::place::PLACE_DIM;
+    }
     config.validate()?;
     let (a, skipped_a) = load_domain(&spec.a, &config, frames_a, spec.skip_bad)?;
     let (b, skipped_b) = load_domain(&spec.b, &config, frames_b, spec.skip_bad)?;
     let mut gan = Gan::new(config, options.seed, spec.backend)?;
     if let (Some(ck), false) = (&ckpt, spec.resume) {
-        gan.restore(ck, None)?; // --init: weights only, fresh optimizers, step 0
+        gan.restore_init(ck)?; // --init: weights only, fresh optimizers, step 0
     }
     // the sample grids show the same first four frames of each folder all run long
     let show = |d: &Domain| (0..d.n.min(4)).collect::<Vec<_>>();

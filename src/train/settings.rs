@@ -3,6 +3,7 @@
 //! how the two and the recipe resolve into the options the run trains with.
 
 use super::augment::Policy;
+use super::place::PlaceOptions;
 use super::recipe::{Recipe, RecipeName};
 use super::{GanLoss, Recon, TrainOptions};
 use crate::data::FrameRange;
@@ -48,6 +49,20 @@ pub struct Settings {
     pub structure_weight: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub place_weight: Option<f32>,
+    /// p: the place term's positives are frames within ±p.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub place_window: Option<usize>,
+    /// q: its negatives are frames at least q apart.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub place_gap: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub place_temperature: Option<f32>,
+    /// Cycle reconstructions as positives of their frames.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub place_translation: Option<bool>,
+    /// The place term alone, the generators frozen.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub place_only: Option<bool>,
 }
 
 /// What a checkpoint's config records of its run, beside the model's own keys: the resolved
@@ -141,7 +156,14 @@ impl Settings {
             pool: self.pool.or(s.pool).unwrap_or(if resumed { 0 } else { d.pool }),
             augment: self.augment.or(s.augment).unwrap_or(if resumed { Policy::NONE } else { d.augment }),
             structure_weight: self.structure_weight.or(s.structure_weight).unwrap_or(weight(d.structure_weight)),
-            place_weight: self.place_weight.or(s.place_weight).unwrap_or(weight(d.place_weight)),
+            place: PlaceOptions {
+                weight: self.place_weight.or(s.place_weight).unwrap_or(weight(d.place.weight)),
+                window: self.place_window.or(s.place_window).unwrap_or(d.place.window),
+                gap: self.place_gap.or(s.place_gap).unwrap_or(d.place.gap),
+                temperature: self.place_temperature.or(s.place_temperature).unwrap_or(d.place.temperature),
+                translation: self.place_translation.or(s.place_translation).unwrap_or(!resumed && d.place.translation),
+                only: self.place_only.or(s.place_only).unwrap_or(false),
+            },
             seed: self.seed.or(s.seed).unwrap_or(d.seed),
         })
     }
@@ -163,7 +185,12 @@ impl Settings {
             pool: Some(o.pool),
             augment: Some(o.augment),
             structure_weight: Some(o.structure_weight),
-            place_weight: Some(o.place_weight),
+            place_weight: Some(o.place.weight),
+            place_window: Some(o.place.window),
+            place_gap: Some(o.place.gap),
+            place_temperature: Some(o.place.temperature),
+            place_translation: Some(o.place.translation),
+            place_only: Some(o.place.only),
         }
     }
 }

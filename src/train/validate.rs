@@ -39,6 +39,10 @@ pub const COLUMNS: [(&str, usize); 7] = [
     (gan::SEQSLAM_GENERATED, 10),
 ];
 
+/// The columns of a model with a place head, after [`COLUMNS`]: the head on translated
+/// queries. They count in its score; a model without a head leaves their cells empty.
+pub const PLACE_COLUMNS: [(&str, usize); 2] = [(gan::GAN_PLACE, 1), (gan::GAN_PLACE, 10)];
+
 /// The methods [`COLUMNS`] names, once each.
 const METHODS: [&str; 4] = [gan::PIXEL_GENERATED, gan::GAN_FEATURES, gan::GAN_CONV_STD, gan::SEQSLAM_GENERATED];
 
@@ -58,7 +62,7 @@ pub struct Validation {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ValRow {
     pub step: u64,
-    /// R@1 per [`COLUMNS`] entry.
+    /// R@1 per [`COLUMNS`] entry, then per [`PLACE_COLUMNS`] entry for a model with a place head.
     pub recalls: Vec<f64>,
     /// Their mean.
     pub score: f64,
@@ -67,25 +71,33 @@ pub struct ValRow {
     pub collapse: Option<Collapse>,
 }
 
-/// The [`COLUMNS`] as `method@n`, the names `val.csv` gives them.
-pub fn column_labels() -> Vec<String> {
-    COLUMNS.iter().map(|(m, n)| format!("{m}@{n}")).collect()
+/// The columns a model is validated on: [`COLUMNS`], and [`PLACE_COLUMNS`] with a place head.
+pub fn columns(place_head: bool) -> Vec<(&'static str, usize)> {
+    COLUMNS.iter().chain(PLACE_COLUMNS.iter().filter(|_| place_head)).copied().collect()
 }
 
-/// `val.csv`'s header.
+/// The columns as `method@n`, the names `val.csv` gives them.
+pub fn column_labels(place_head: bool) -> Vec<String> {
+    columns(place_head).iter().map(|(m, n)| format!("{m}@{n}")).collect()
+}
+
+/// `val.csv`'s header (every column; a model without a place head leaves its cells empty).
 pub fn header() -> String {
-    format!("{},spread,structure", old_header())
+    format!("step,score,{},spread,structure", column_labels(true).join(","))
 }
 
-/// The header of files written before the collapse columns (still read).
-fn old_header() -> String {
-    format!("step,score,{}", column_labels().join(","))
+/// The headers of files written before the place columns, and before the collapse columns
+/// (still read).
+fn older_headers() -> [String; 2] {
+    let old = format!("step,score,{}", column_labels(false).join(","));
+    [format!("{old},spread,structure"), old]
 }
 
 impl ValRow {
     /// Its `val.csv` line (no newline; empty collapse cells where unmeasured).
     fn line(&self) -> String {
-        let cells: Vec<String> = self.recalls.iter().map(|v| format!("{v:.4}")).collect();
+        let mut cells: Vec<String> = self.recalls.iter().map(|v| format!("{v:.4}")).collect();
+        cells.resize(COLUMNS.len() + PLACE_COLUMNS.len(), String::new());
         let c = self.collapse.map(|c| format!("{:.4},{:.4}", c.spread, c.structure)).unwrap_or_else(|| ",".into());
         format!("{},{:.4},{},{c}", self.step, self.score, cells.join(","))
     }
@@ -166,16 +178,18 @@ impl Validation {
         // one translation serves the methods and the collapse measure
         let translated =
             Domain { data: infer::translate_all(gan, Direction::BToA, &self.queries)?, ..self.queries.clone() };
+        let head = gan.d_a.has_place_head();
+        let methods: Vec<&str> = METHODS.iter().copied().chain(head.then_some(gan::GAN_PLACE)).collect();
         let results = gan::evaluate_translated(
             gan,
             &self.queries,
             Some(&translated),
             &self.references,
-            &METHODS,
+            &methods,
             &lengths,
             truth,
         )?;
-        let recalls: Vec<f64> = COLUMNS
+        let recalls: Vec<f64> = columns(head)
             .iter()
             .map(|&(m, n)| {
                 results
@@ -252,7 +266,7 @@ impl RunFolder {
                 break;
             }
             if i == 0 {
-                if line != header() && line != old_header() {
+                if line != header() && !older_headers().contains(&line.to_string()) {
                     return Err(bad(0));
                 }
                 continue;
@@ -276,21 +290,32 @@ impl RunFolder {
     }
 }
 
-/// One `val.csv` row, if it has every column (the collapse cells may be absent or empty).
+/// One `val.csv` row, if it has every column: step, score, the [`COLUMNS`], the
+/// [`PLACE_COLUMNS`] (both empty for a model without a head), spread and structure (both
+/// empty where unmeasured); files from before the place columns lack them, and files from
+/// before the collapse columns lack those too.
 fn parse_row(line: &str) -> Option<ValRow> {
     let cells: Vec<&str> = line.split(',').collect();
-    let n = 2 + COLUMNS.len();
-    let collapse = match &cells[n.min(cells.len())..] {
+    let (n, k) = (COLUMNS.len(), PLACE_COLUMNS.len());
+    let (recalls, collapse) = match cells.len() - 2 {
+        c if c == n + k + 2 => (&cells[2..2 + n + k], &cells[2 + n + k..]),
+        c if c == n + 2 => (&cells[2..2 + n], &cells[2 + n..]),
+        c if c == n => (&cells[2..], &[][..]),
+        _ => return None,
+    };
+    let collapse = match collapse {
         [] | ["", ""] => None,
         [spread, structure] => Some(Collapse { spread: spread.parse().ok()?, structure: structure.parse().ok()? }),
         _ => return None,
     };
-    if cells.len() < n {
-        return None;
-    }
+    let recalls = match recalls.split_at(n) {
+        (cols, place) if place.iter().all(|c| c.is_empty()) => cols,
+        _ => recalls,
+    };
     let step = cells[0].parse().ok()?;
-    let nums: Vec<f64> = cells[1..n].iter().map(|c| c.parse().ok()).collect::<Option<_>>()?;
-    Some(ValRow { step, score: nums[0], recalls: nums[1..].to_vec(), collapse })
+    let score = cells[1].parse().ok()?;
+    let recalls: Vec<f64> = recalls.iter().map(|c| c.parse().ok()).collect::<Option<_>>()?;
+    Some(ValRow { step, score, recalls, collapse })
 }
 
 /// `val.png`: the score and every column against the step.
@@ -298,7 +323,8 @@ pub fn val_png(path: &Path, rows: &[ValRow]) -> Result<()> {
     let last = rows.last().map_or(1, |r| r.step).max(1) as f64;
     let mut series: Vec<(String, Vec<(f64, f64)>)> =
         vec![("score (mean)".into(), rows.iter().map(|r| (r.step as f64, r.score)).collect())];
-    for (k, (m, n)) in COLUMNS.iter().enumerate() {
+    let head = rows.iter().all(|r| r.recalls.len() > COLUMNS.len());
+    for (k, (m, n)) in columns(head).iter().enumerate() {
         series.push((format!("{m} n={n}"), rows.iter().map(|r| (r.step as f64, r.recalls[k])).collect()));
     }
     crate::plot::lines(path, (900, 560), "Validation R@1", ("step", "R@1"), (0.0..last, 0.0..1.0), &series)
@@ -351,13 +377,24 @@ mod tests {
         assert!(collapsed.better_than(&worse), "among collapsed ones, the score decides");
         // a file from before the collapse columns: rows without them, never taken as collapsed
         let cells = vec!["0.5000"; COLUMNS.len()].join(",");
-        std::fs::write(folder.val_csv(), format!("{}\n6,0.5000,{cells}\n", old_header())).unwrap();
+        std::fs::write(folder.val_csv(), format!("{}\n6,0.5000,{cells}\n", older_headers()[1])).unwrap();
         let rows = folder.read_val().unwrap();
         assert_eq!((rows[0].step, rows[0].collapse, rows[0].eligible()), (6, None, true));
         // and its rows are rewritten with empty collapse cells under the new header
         folder.truncate_val(6).unwrap();
         let text = std::fs::read_to_string(folder.val_csv()).unwrap();
-        assert!(text.starts_with(&header()) && text.contains(&format!("6,0.5000,{cells},,\n")), "{text}");
+        assert!(text.starts_with(&header()) && text.contains(&format!("6,0.5000,{cells},,,,\n")), "{text}");
         assert_eq!(folder.read_val().unwrap(), rows);
+        // a file from before the place columns, with the collapse cells
+        let v2 = format!("{}\n8,0.5000,{cells},0.9000,0.7000\n", older_headers()[0]);
+        std::fs::write(folder.val_csv(), v2).unwrap();
+        let rows = folder.read_val().unwrap();
+        assert_eq!((rows[0].step, rows[0].recalls.len()), (8, COLUMNS.len()));
+        assert_eq!(rows[0].collapse, Some(Collapse { spread: 0.9, structure: 0.7 }));
+        // a model with a head keeps its place columns
+        let placed = ValRow { recalls: vec![0.25; COLUMNS.len() + PLACE_COLUMNS.len()], ..row(10, 0.25) };
+        folder.clear_val().unwrap();
+        folder.append_val(&placed).unwrap();
+        assert_eq!(folder.read_val().unwrap(), [placed]);
     }
 }
