@@ -396,7 +396,7 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     // val.csv: the place columns are filled for the model with a head, empty without
     let row = |run: &Path| -> Vec<String> {
         let t = std::fs::read_to_string(run.join("val.csv")).unwrap();
-        assert!(t.lines().next().unwrap().contains("gan-place@1,gan-place@10,spread"), "{t}");
+        assert!(t.lines().next().unwrap().contains("gan-place-std@1,gan-place-std@10,spread"), "{t}");
         t.lines().nth(1).unwrap().split(',').map(String::from).collect()
     };
     let (rp, rq) = (row(&plain), row(&placed));
@@ -418,15 +418,20 @@ fn a_place_head_is_trained_validated_and_evaluated() {
         (names, std::fs::read_to_string(out.join("report.md")).unwrap())
     };
     let (with, md) = eval(&placed.join("best.safetensors"), "placed-eval");
-    for m in loopgan::place::gan::PLACE_METHODS {
+    use loopgan::place::gan::{DEFAULT_METHODS, PLACE_METHODS};
+    let defaults: Vec<&str> = PLACE_METHODS.iter().copied().filter(|m| DEFAULT_METHODS.contains(m)).collect();
+    assert_eq!(defaults.len(), 3);
+    for m in defaults {
         assert!(with.iter().any(|n| n == m), "{m} missing: {with:?}");
     }
     assert!(!md.contains("skipped"), "{md}");
     let (without, md) = eval(&plain.join("best.safetensors"), "plain-eval");
-    let want: Vec<String> =
-        with.iter().filter(|m| !loopgan::place::gan::PLACE_METHODS.contains(&m.as_str())).cloned().collect();
+    let want: Vec<String> = with.iter().filter(|m| !PLACE_METHODS.contains(&m.as_str())).cloned().collect();
     assert_eq!(without, want);
-    assert!(md.contains("skipped place-raw, gan-place, seqslam-gan-place: the checkpoint has no place head"), "{md}");
+    assert!(
+        md.contains("skipped place-raw-std, gan-place-std, seqslam-gan-place-std: the checkpoint has no place head"),
+        "{md}"
+    );
 
     // after the GAN: --init from the plain run, the head alone, the generators frozen
     let after = tmp.path().join("after");

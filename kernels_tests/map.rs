@@ -379,7 +379,7 @@ fn library_fixture(dir: &Path, frames: usize) -> (Gan, Domain, Domain, Vec<Strin
         image_width: 64,
         base_channels: 2,
         feature_dim: 4,
-        place_dim: 0,
+        place_dim: 5,
     };
     let g = Gan::new(mc, 5, Backend::Cpu).unwrap();
     let (s, names, _) = domain::load(&dir.join("summer"), mc.image_shape(), None, false).unwrap();
@@ -402,7 +402,15 @@ fn the_map_holds_the_methods_descriptors_and_round_trips() {
     let ck = tmp.path().join("ck.safetensors");
     std::fs::write(&ck, b"stand-in bytes").unwrap();
     let id = CheckpointId::of(&ck, 7).unwrap();
-    for method in ["fused-std", "patchnorm-std", "gan-conv-std", "gan-features-std", "pixel-generated"] {
+    for method in [
+        "fused-std",
+        "patchnorm-std",
+        "gan-conv-std",
+        "gan-features-std",
+        "pixel-generated",
+        "gan-place-std",
+        "place-raw-std",
+    ] {
         let m = Map::build(&mut g, id.clone(), method, &summer, names.clone(), "summer", None).unwrap();
         let parts = map::parts_of(method).unwrap();
         assert_eq!(m.references.dim, map::descriptor_width(&parts, &g.config), "{method}");

@@ -45,12 +45,15 @@ pub const FUSED_STD: &str = "fused-std";
 pub const SEQSLAM_FUSED_STD: &str = "seqslam-fused-std";
 /// `d_a`'s place head (trained for place, `--place-weight`) on the translated queries, cosine.
 pub const GAN_PLACE: &str = "gan-place";
-/// The place head on the raw winter queries (no translation): what the head knows alone.
-pub const PLACE_RAW: &str = "place-raw";
-/// SeqSLAM's trajectory search (with its contrast enhancement) over [`GAN_PLACE`]'s distances.
-pub const SEQSLAM_GAN_PLACE: &str = "seqslam-gan-place";
+/// [`GAN_PLACE`], standardised per dimension over each set (better on validation frames).
+pub const GAN_PLACE_STD: &str = "gan-place-std";
+/// The place head on the raw winter queries (no translation), standardised: what the head
+/// knows without the GAN's translation.
+pub const PLACE_RAW_STD: &str = "place-raw-std";
+/// SeqSLAM's trajectory search (with its contrast enhancement) over [`GAN_PLACE_STD`]'s distances.
+pub const SEQSLAM_GAN_PLACE_STD: &str = "seqslam-gan-place-std";
 /// The methods that need a place head; a checkpoint without one gets every other method.
-pub const PLACE_METHODS: [&str; 3] = [GAN_PLACE, PLACE_RAW, SEQSLAM_GAN_PLACE];
+pub const PLACE_METHODS: [&str; 4] = [GAN_PLACE, GAN_PLACE_STD, PLACE_RAW_STD, SEQSLAM_GAN_PLACE_STD];
 
 /// The encoder layer of `d_a` that [`GAN_CONV`] reads (1..=4): enc4, chosen on validation
 /// frames (Nordland 601:900) among enc1..enc4 flattened and pooled (README).
@@ -65,7 +68,7 @@ pub const PAPER: [&str; 3] = [PIXEL_GENERATED, GAN_FEATURES, SEQSLAM_GENERATED];
 
 /// Every method [`evaluate`] knows, in report order: the baselines first, as `loopgan seqslam`
 /// reports them, then the GAN methods (`loopgan eval --methods all`).
-pub const METHODS: [&str; 18] = [
+pub const METHODS: [&str; 19] = [
     baseline::PIXEL,
     baseline::PATCHNORM,
     baseline::PATCHNORM_STD,
@@ -78,18 +81,19 @@ pub const METHODS: [&str; 18] = [
     GAN_CONV,
     GAN_CONV_STD,
     FUSED_STD,
-    PLACE_RAW,
+    PLACE_RAW_STD,
     GAN_PLACE,
+    GAN_PLACE_STD,
     SEQSLAM_GENERATED,
     SEQSLAM_GAN_CONV_STD,
     SEQSLAM_FUSED_STD,
-    SEQSLAM_GAN_PLACE,
+    SEQSLAM_GAN_PLACE_STD,
 ];
 
 /// The methods `loopgan eval`, `experiment` and `demo` report by default: the paper's six and
 /// the new ones that measured better than their variants on validation frames (README);
-/// [`GAN_CONV`] and [`PATCHNORM_GENERATED_STD`] lost to theirs and are left out. The place
-/// methods run where the checkpoint has a place head.
+/// [`GAN_CONV`], [`PATCHNORM_GENERATED_STD`] and [`GAN_PLACE`] lost to theirs and are left out.
+/// The place methods run where the checkpoint has a place head.
 pub const DEFAULT_METHODS: [&str; 16] = [
     baseline::PIXEL,
     baseline::PATCHNORM,
@@ -101,12 +105,12 @@ pub const DEFAULT_METHODS: [&str; 16] = [
     GAN_FEATURES_STD,
     GAN_CONV_STD,
     FUSED_STD,
-    PLACE_RAW,
-    GAN_PLACE,
+    PLACE_RAW_STD,
+    GAN_PLACE_STD,
     SEQSLAM_GENERATED,
     SEQSLAM_GAN_CONV_STD,
     SEQSLAM_FUSED_STD,
-    SEQSLAM_GAN_PLACE,
+    SEQSLAM_GAN_PLACE_STD,
 ];
 
 /// Where a descriptor comes from.
@@ -171,8 +175,9 @@ pub fn method(name: &str) -> Result<(Vec<Recipe>, Matcher)> {
         SEQSLAM_GAN_CONV_STD => (vec![gen(conv, true)], Matcher::Sequence { enhance: true }),
         SEQSLAM_FUSED_STD => (fused, Matcher::Sequence { enhance: true }),
         GAN_PLACE => (vec![gen(Source::Place, false)], Matcher::Cosine),
-        PLACE_RAW => (vec![raw(Source::Place, false)], Matcher::Cosine),
-        SEQSLAM_GAN_PLACE => (vec![gen(Source::Place, false)], Matcher::Sequence { enhance: true }),
+        GAN_PLACE_STD => (vec![gen(Source::Place, true)], Matcher::Cosine),
+        PLACE_RAW_STD => (vec![raw(Source::Place, true)], Matcher::Cosine),
+        SEQSLAM_GAN_PLACE_STD => (vec![gen(Source::Place, true)], Matcher::Sequence { enhance: true }),
         _ => {
             return Err(Error::Invalid(format!(
                 "unknown method {name:?}; the methods are {} (or `all`)",

@@ -459,7 +459,8 @@ impl Trainer {
         self.opt_d.step()?;
         // the generators are frozen; their optimizer's count follows so a checkpoint stays whole
         self.opt_g.steps = self.opt_d.steps;
-        let zero = t.scale(place, 0.0)?;
+        // the GAN columns hold 0, so a non-finite place term is named as itself
+        let zero = t.input(Tensor::new(&[1], vec![0.0], backend)?);
         self.finish(&t, [zero, zero, zero, zero, zero, zero, zero, d_total], [None, None, Some(place)])
     }
 

@@ -220,7 +220,8 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     if options.place.on() && config.place_dim == 0 {
         if spec.resume {
             return Err(Error::Invalid(format!(
-                "the resumed run in {} was trained without a place head, which --place-weight needs;                  resume it without the place flags, or start a new run in another --out with --init {}",
+                "the resumed run in {} was trained without a place head, which --place-weight needs; \
+                 resume it without the place flags, or start a new run in another --out with --init {}",
                 spec.out.display(),
                 folder.checkpoint().display()
             )));

@@ -40,8 +40,8 @@ pub const COLUMNS: [(&str, usize); 7] = [
 ];
 
 /// The columns of a model with a place head, after [`COLUMNS`]: the head on translated
-/// queries. They count in its score; a model without a head leaves their cells empty.
-pub const PLACE_COLUMNS: [(&str, usize); 2] = [(gan::GAN_PLACE, 1), (gan::GAN_PLACE, 10)];
+/// queries, standardised. They count in its score; a model without a head leaves their cells empty.
+pub const PLACE_COLUMNS: [(&str, usize); 2] = [(gan::GAN_PLACE_STD, 1), (gan::GAN_PLACE_STD, 10)];
 
 /// The methods [`COLUMNS`] names, once each.
 const METHODS: [&str; 4] = [gan::PIXEL_GENERATED, gan::GAN_FEATURES, gan::GAN_CONV_STD, gan::SEQSLAM_GENERATED];
@@ -179,7 +179,7 @@ impl Validation {
         let translated =
             Domain { data: infer::translate_all(gan, Direction::BToA, &self.queries)?, ..self.queries.clone() };
         let head = gan.d_a.has_place_head();
-        let methods: Vec<&str> = METHODS.iter().copied().chain(head.then_some(gan::GAN_PLACE)).collect();
+        let methods: Vec<&str> = METHODS.iter().copied().chain(head.then_some(gan::GAN_PLACE_STD)).collect();
         let results = gan::evaluate_translated(
             gan,
             &self.queries,
