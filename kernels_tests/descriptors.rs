@@ -193,14 +193,7 @@ fn sequence_search_runs_the_same_on_the_gpu() {
     }
 }
 
-const TINY: ModelConfig = ModelConfig {
-    image_channels: 1,
-    image_height: 16,
-    image_width: 32,
-    base_channels: 4,
-    feature_dim: 8,
-    place_dim: 0,
-};
+const TINY: ModelConfig = common::TINY_GREY;
 
 /// A synthetic route of `n` frame pairs at the tiny model's size: (summer, winter) in [−1, 1].
 fn route(n: usize) -> (Domain, Domain) {

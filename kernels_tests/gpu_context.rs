@@ -8,7 +8,7 @@ mod common;
 use common::gpu_available;
 use loopgan::data::synth::{generate, SynthConfig};
 use loopgan::data::Domain;
-use loopgan::nn::model::{Gan, ModelConfig};
+use loopgan::nn::model::Gan;
 use loopgan::shape::Conv2d;
 use loopgan::train::{TrainOptions, Trainer};
 use loopgan::{ops, Backend, Error, Tensor};
@@ -45,14 +45,7 @@ fn pipelines_cached_buffers_pooled_backends_not_mixed() {
     assert!(e.to_string().contains("on gpu") && e.to_string().contains("on cpu"), "{e}");
 
     // a whole training step is one submission, and the steady state allocates nothing
-    let cfg = ModelConfig {
-        image_channels: 1,
-        image_height: 16,
-        image_width: 32,
-        base_channels: 4,
-        feature_dim: 8,
-        place_dim: 0,
-    };
+    let cfg = common::TINY_GREY;
     let (s, w) = generate(&SynthConfig { frames: 6, width: 32, height: 16, channels: 1, seed: 4 }).unwrap();
     let (a, b) = (Domain::from_pixels(&s, [1, 16, 32]).unwrap(), Domain::from_pixels(&w, [1, 16, 32]).unwrap());
     let opts = TrainOptions { batch: 3, ..Default::default() };

@@ -8,6 +8,16 @@ use loopgan::Backend;
 
 /// Whether the GPU backend can run. Without an adapter this prints a loud skip,
 /// or panics when `LOOPGAN_REQUIRE_GPU=1` (CI sets it).
+/// A tiny grey model (1×16×32, base 4, F 8, no place head) for tests that run whole networks.
+pub const TINY_GREY: loopgan::nn::model::ModelConfig = loopgan::nn::model::ModelConfig {
+    image_channels: 1,
+    image_height: 16,
+    image_width: 32,
+    base_channels: 4,
+    feature_dim: 8,
+    place_dim: 0,
+};
+
 pub fn gpu_available() -> bool {
     match loopgan::gpu::context() {
         Ok(_) => true,

@@ -103,14 +103,7 @@ mod tests {
 
     #[test]
     fn paper_model_shapes_are_distinct_and_merged() {
-        let cfg = ModelConfig {
-            image_channels: 3,
-            image_height: 64,
-            image_width: 64,
-            base_channels: 64,
-            feature_dim: 512,
-            place_dim: 0,
-        };
+        let cfg = crate::bench::BenchConfig::default().model; // the paper's: 3×64×64, base 64, F 512
         let k = model_kernels(&cfg, 16);
         let count = |f: fn(&Op) -> bool| k.iter().filter(|s| f(&s.op)).count();
         assert_eq!(count(|o| matches!(o, Op::Conv2d { .. })), 4);
