@@ -415,7 +415,7 @@ fn a_place_head_is_trained_validated_and_evaluated() {
             serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
         let names: Vec<String> =
             v["results"].as_array().unwrap().iter().map(|r| r["method"].as_str().unwrap().to_string()).collect();
-        (names, std::fs::read_to_string(out.join("report.md")).unwrap())
+        (names, std::fs::read_to_string(out.join("report.md")).unwrap() + &text(&o))
     };
     let (with, md) = eval(&placed.join("best.safetensors"), "placed-eval");
     use loopgan::place::gan::{DEFAULT_METHODS, PLACE_METHODS};

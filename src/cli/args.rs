@@ -89,6 +89,9 @@ pub fn print_outcome(o: &baseline::Outcome, started: std::time::Instant) {
     if o.skipped > 0 {
         eprintln!("skipped {} unreadable images (--skip-bad)", o.skipped);
     }
+    if let Some(n) = &o.not_run {
+        eprintln!("{n}");
+    }
     let rule = if o.aligned {
         format!("after the motion filter; tolerance ±{}", o.report.tolerance)
     } else {

@@ -291,6 +291,8 @@ pub struct Outcome {
     pub skipped: usize,
     /// Whether the folders were frame-aligned (the motion filter and ±tolerance), not a ground truth.
     pub aligned: bool,
+    /// Methods asked for but not run, with why (the report's setting line says the same).
+    pub not_run: Option<String>,
 }
 
 fn check_lengths(what: &str, v: &[usize]) -> Result<()> {
@@ -314,7 +316,7 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
     ) + quantise_note(cfg);
     let (report, files) = write_outputs(&cfg.out, &f, cfg, &results, &setting, None)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
-    Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none() })
+    Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none(), not_run: None })
 }
 
 /// What the report's setting line adds when `cfg` runs SeqSLAM on quantised frames.

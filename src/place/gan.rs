@@ -457,20 +457,20 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
         cfg.reference.display(),
         frames_note(cfg),
         cfg.backend,
-    ) + baseline::quantise_note(cfg)
-        + &skipped_note(&skipped);
+    ) + baseline::quantise_note(cfg);
+    let not_run = no_head_note(&skipped);
+    let setting = setting + &not_run.as_ref().map(|n| format!("; {n}")).unwrap_or_default();
     let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg, &results, &setting, route)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
-    Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none() })
+    Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none(), not_run })
 }
 
-/// The report's note on methods left out because the checkpoint has no place head.
-pub fn skipped_note(skipped: &[&str]) -> String {
-    if skipped.is_empty() {
-        return String::new();
-    }
-    format!(
-        "; skipped {}: the checkpoint has no place head (a model trained with --place-weight > 0 has one)",
-        skipped.join(", ")
-    )
+/// The note on methods left out because the checkpoint has no place head (None: none were).
+pub fn no_head_note(skipped: &[&str]) -> Option<String> {
+    (!skipped.is_empty()).then(|| {
+        format!(
+            "skipped {}: the checkpoint has no place head (a model trained with --place-weight > 0 has one)",
+            skipped.join(", ")
+        )
+    })
 }
