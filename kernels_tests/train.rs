@@ -253,7 +253,8 @@ fn the_place_term_adds_to_the_discriminators_loss_only() {
     };
     let off = make(PlaceOptions::OFF, CFG).unwrap().train_step().unwrap();
     for translation in [false, true] {
-        let place = PlaceOptions { weight: 2.0, translation, ..PlaceOptions::OFF };
+        // p 3, q 10: on a 48-frame route nearly every other column is a negative
+        let place = PlaceOptions { weight: 2.0, window: 3, gap: 10, translation, ..PlaceOptions::OFF };
         let on = make(place, PLACE_CFG).unwrap().train_step().unwrap();
         assert_eq!((off.d_a, off.d_b, off.g_total), (on.d_a, on.d_b, on.g_total), "{off:?} {on:?}");
         let term = (on.d_total - off.d_total) / 2.0;
@@ -264,7 +265,7 @@ fn the_place_term_adds_to_the_discriminators_loss_only() {
     let on = PlaceOptions { weight: 1.0, ..PlaceOptions::OFF };
     assert!(refused(on, CFG).contains("place head"));
     assert!(refused(PlaceOptions { weight: -1.0, ..on }, PLACE_CFG).contains("--place-weight -1"));
-    assert!(refused(PlaceOptions { gap: 3, ..on }, PLACE_CFG).contains("--place-gap 3"));
+    assert!(refused(PlaceOptions { gap: 1, ..on }, PLACE_CFG).contains("--place-gap 1"));
 }
 
 /// The place term alone (`--place-only`): d_a and its head learn, the generators and d_b keep

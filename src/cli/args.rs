@@ -322,10 +322,10 @@ pub struct RunArgs {
     /// summer route's order (0: off, no head).
     #[arg(long)]
     place_weight: Option<f32>,
-    /// p: frames within ±p along the route are the same place (default 3).
+    /// p: frames within ±p along the route are the same place (default 1, chosen on validation frames).
     #[arg(long)]
     place_window: Option<usize>,
-    /// q: frames at least q apart are other places; those between take no part (default 10).
+    /// q: frames at least q apart are other places; those between take no part (default 4).
     #[arg(long)]
     place_gap: Option<usize>,
     /// τ, the temperature of the place term's cosine logits (default 0.1).

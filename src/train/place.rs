@@ -48,7 +48,7 @@ pub struct PlaceOptions {
 impl PlaceOptions {
     /// Off: no head, no term.
     pub const OFF: PlaceOptions =
-        PlaceOptions { weight: 0.0, window: 3, gap: 10, temperature: 0.1, translation: false, only: false };
+        PlaceOptions { weight: 0.0, window: 1, gap: 4, temperature: 0.1, translation: false, only: false };
 
     /// Whether the model needs a place head.
     pub fn on(&self) -> bool {

@@ -297,7 +297,7 @@ impl RunFolder {
 fn parse_row(line: &str) -> Option<ValRow> {
     let cells: Vec<&str> = line.split(',').collect();
     let (n, k) = (COLUMNS.len(), PLACE_COLUMNS.len());
-    let (recalls, collapse) = match cells.len() - 2 {
+    let (recalls, collapse) = match cells.len().saturating_sub(2) {
         c if c == n + k + 2 => (&cells[2..2 + n + k], &cells[2 + n + k..]),
         c if c == n + 2 => (&cells[2..2 + n], &cells[2 + n..]),
         c if c == n => (&cells[2..], &[][..]),
