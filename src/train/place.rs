@@ -46,7 +46,8 @@ pub struct PlaceOptions {
 }
 
 impl PlaceOptions {
-    /// Off: no head, no term.
+    /// Off (weight 0: no head, no term), with the other settings at their defaults: p 1, q 4,
+    /// τ 0.1, no bridge, the best of the README's screen on validation frames.
     pub const OFF: PlaceOptions =
         PlaceOptions { weight: 0.0, window: 1, gap: 4, temperature: 0.1, translation: false, only: false };
 
