@@ -57,45 +57,43 @@ impl Side {
 /// Translates every frame of `d` (in [−1, 1]) with the chosen generator, in batches;
 /// returns `[N, C, H, W]` values in [−1, 1] on the host.
 pub fn translate_all(gan: &mut crate::nn::model::Gan, dir: Direction, d: &crate::data::Domain) -> Result<Vec<f32>> {
-    let mut out = Vec::with_capacity(d.data.len());
+    in_batches(gan, d, |gan, x| match dir {
+        Direction::AToB => translate(&mut gan.g_ab, x),
+        Direction::BToA => translate(&mut gan.g_ba, x),
+    })
+}
+
+/// `f` of every frame of `d`, [`BATCH`] frames at a time on the model's backend, the results'
+/// values concatenated on the host.
+fn in_batches(
+    gan: &mut crate::nn::model::Gan,
+    d: &crate::data::Domain,
+    mut f: impl FnMut(&mut crate::nn::model::Gan, Tensor) -> Result<Tensor>,
+) -> Result<Vec<f32>> {
+    let mut out = Vec::new();
     for start in (0..d.n).step_by(BATCH) {
         let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
         let x = d.batch(&idx, gan.backend)?;
-        let g = match dir {
-            Direction::AToB => &mut gan.g_ab,
-            Direction::BToA => &mut gan.g_ba,
-        };
-        out.extend(translate(g, x)?.to_vec()?);
+        out.extend(f(gan, x)?.to_vec()?);
     }
     Ok(out)
 }
 
 /// fc1 descriptors of every frame of `d` by `d_a` (`domain_a`) or `d_b`, in batches: `[N, F]`.
 pub fn describe_all(gan: &mut crate::nn::model::Gan, domain_a: bool, d: &crate::data::Domain) -> Result<Vec<f32>> {
-    let mut out = Vec::with_capacity(d.n * gan.config.feature_dim);
-    for start in (0..d.n).step_by(BATCH) {
-        let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
-        let x = d.batch(&idx, gan.backend)?;
-        let disc = if domain_a { &mut gan.d_a } else { &mut gan.d_b };
-        out.extend(describe(disc, x)?.to_vec()?);
-    }
-    Ok(out)
+    in_batches(gan, d, |gan, x| describe(if domain_a { &mut gan.d_a } else { &mut gan.d_b }, x))
 }
 
 /// The place head's outputs ([`crate::nn::model::Discriminator::place_head`]) for every frame of
 /// `d`, by `d_a`, in batches: `[N, P]`; an error when the model has no head.
 pub fn place_all(gan: &mut crate::nn::model::Gan, d: &crate::data::Domain) -> Result<Vec<f32>> {
-    let mut out = Vec::with_capacity(d.n * gan.config.place_dim);
-    for start in (0..d.n).step_by(BATCH) {
-        let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
-        let x = d.batch(&idx, gan.backend)?;
+    in_batches(gan, d, |gan, x| {
         let mut t = Tape::new(x.backend());
         let v = t.input(x);
         let flat = gan.d_a.forward(&mut t, v, Mode::Eval)?.flat;
         let head = gan.d_a.place_head(&mut t, flat)?;
-        out.extend(t.into_value(head).to_vec()?);
-    }
-    Ok(out)
+        Ok(t.into_value(head))
+    })
 }
 
 /// Encoder activations of `d_a` (`domain_a`) or `d_b` at encoder layer `layer` (1..=4) for
@@ -111,19 +109,16 @@ pub fn activations_all(
     if !(1..=4).contains(&layer) {
         return Err(crate::error::Error::Invalid(format!("encoder layer must be 1..=4 (enc1..enc4), got {layer}")));
     }
-    let mut out = Vec::new();
     let mut shape = [0; 3];
-    for start in (0..d.n).step_by(BATCH) {
-        let idx: Vec<usize> = (start..(start + BATCH).min(d.n)).collect();
-        let x = d.batch(&idx, gan.backend)?;
+    let out = in_batches(gan, d, |gan, x| {
         let disc = if domain_a { &mut gan.d_a } else { &mut gan.d_b };
         let mut t = Tape::new(x.backend());
         let v = t.input(x);
         let e = disc.encode(&mut t, v, Mode::Eval)?;
         let a = t.into_value(e[layer - 1]);
         shape.copy_from_slice(&a.shape()[1..]);
-        out.extend(a.to_vec()?);
-    }
+        Ok(a)
+    })?;
     Ok((out, shape))
 }
 

@@ -34,11 +34,10 @@ pub struct Collapse {
 impl Collapse {
     /// Of `inputs` and their `translations` (the same shape).
     pub fn measure(inputs: &Domain, translations: &Domain) -> Result<Collapse> {
-        if inputs.shape != translations.shape || inputs.n != translations.n || inputs.n < 2 {
-            return Err(Error::Invalid(format!(
-                "collapse: {} inputs of {:?} and {} translations of {:?}; give at least 2 of one shape",
-                inputs.n, inputs.shape, translations.n, translations.shape
-            )));
+        // checks that the two sets match
+        let structures = Collapse::structures(inputs, translations)?;
+        if inputs.n < 2 {
+            return Err(Error::Invalid(format!("collapse: {} input; the spread needs at least 2 frames", inputs.n)));
         }
         let pick: Vec<usize> = (0..inputs.n.min(MAX_FRAMES)).map(|i| i * inputs.n / inputs.n.min(MAX_FRAMES)).collect();
         let (x, g) = (inputs.select(&pick), translations.select(&pick));
@@ -55,7 +54,7 @@ impl Collapse {
         let (dx, dg) = (mean_distance(&x), mean_distance(&g));
         // identical inputs: nothing to spread, and nothing collapsed
         let spread = if dx > 0.0 { dg / dx } else { 1.0 };
-        let structure = Collapse::structures(inputs, translations)?.iter().sum::<f64>() / inputs.n as f64;
+        let structure = structures.iter().sum::<f64>() / inputs.n as f64;
         Ok(Collapse { spread, structure })
     }
 

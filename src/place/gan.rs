@@ -209,21 +209,27 @@ pub fn describe_pair(
     references: &Domain,
     recipe: Recipe,
 ) -> Result<(Descriptors, Descriptors)> {
-    let [_, h, w] = gan.config.image_shape();
     let mut one = |d: &Domain| -> Result<Descriptors> {
-        let raw = match recipe.source {
-            Source::Pixels => Descriptors::new(h * w, d.grey_pixels())?,
-            Source::Patchnorm => Descriptors::new(h * w, seqslam::patch_normalise(&d.grey_pixels(), h, w, 8))?,
-            Source::Fc1 => Descriptors::new(gan.config.feature_dim, infer::describe_all(gan, true, d)?)?,
-            Source::Place => Descriptors::new(gan.config.place_dim, infer::place_all(gan, d)?)?,
-            Source::Conv { layer, pool } => {
-                let (act, shape) = infer::activations_all(gan, true, layer, d)?;
-                descriptor::pool(&act, shape, pool)?
-            }
-        };
+        let raw = describe_source(gan, d, recipe.source)?;
         Ok(if recipe.standardise { descriptor::standardise(&raw) } else { raw })
     };
     Ok((one(queries)?, one(references)?))
+}
+
+/// The descriptors of `source` for `frames` (already translated or raw), `[N, D_source]`,
+/// before any standardisation.
+pub fn describe_source(gan: &mut Gan, frames: &Domain, source: Source) -> Result<Descriptors> {
+    let [_, h, w] = gan.config.image_shape();
+    match source {
+        Source::Pixels => Descriptors::new(h * w, frames.grey_pixels()),
+        Source::Patchnorm => Descriptors::new(h * w, seqslam::patch_normalise(&frames.grey_pixels(), h, w, 8)),
+        Source::Fc1 => Descriptors::new(gan.config.feature_dim, infer::describe_all(gan, true, frames)?),
+        Source::Place => Descriptors::new(gan.config.place_dim, infer::place_all(gan, frames)?),
+        Source::Conv { layer, pool } => {
+            let (act, shape) = infer::activations_all(gan, true, layer, frames)?;
+            descriptor::pool(&act, shape, pool)
+        }
+    }
 }
 
 /// Evaluates the methods named in `methods` (any of [`METHODS`]; the result follows the order

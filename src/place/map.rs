@@ -49,7 +49,7 @@
 
 use super::descriptor::Pool;
 use super::gan::{self, Matcher, Recipe, Source};
-use super::{descriptor, pca, seqslam, Descriptors};
+use super::{descriptor, pca, Descriptors};
 use crate::data::Domain;
 use crate::error::{Error, Result};
 use crate::infer::{self, Direction};
@@ -239,21 +239,9 @@ pub struct Map {
     pub projection: Option<Projection>,
 }
 
-/// The descriptors of `source` for `frames` (already translated or raw), `[N, D_source]`,
-/// as [`gan::describe_pair`] makes them before standardisation.
-pub fn describe_source(gan: &mut Gan, frames: &Domain, source: Source) -> Result<Descriptors> {
-    let [_, h, w] = gan.config.image_shape();
-    match source {
-        Source::Pixels => Descriptors::new(h * w, frames.grey_pixels()),
-        Source::Patchnorm => Descriptors::new(h * w, seqslam::patch_normalise(&frames.grey_pixels(), h, w, 8)),
-        Source::Fc1 => Descriptors::new(gan.config.feature_dim, infer::describe_all(gan, true, frames)?),
-        Source::Conv { layer, pool } => {
-            let (act, shape) = infer::activations_all(gan, true, layer, frames)?;
-            descriptor::pool(&act, shape, pool)
-        }
-        Source::Place => Descriptors::new(gan.config.place_dim, infer::place_all(gan, frames)?),
-    }
-}
+/// The descriptors of `source` for `frames`, as [`gan::describe_pair`] makes them before
+/// standardisation.
+pub use super::gan::describe_source;
 
 /// The width of `source`'s descriptors for a model of `config` (enc_l of a base-w model on
 /// H×W frames is `[w·2^(l−1), H/2^l, W/2^l]`).

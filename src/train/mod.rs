@@ -337,9 +337,8 @@ impl Trainer {
         let tr = Mode::Train;
         let (fake_b, fake_a) = t.fork(|t| g_ab.forward(t, a, tr), |t| g_ba.forward(t, b, tr))?;
         let (rec_a, rec_b) = t.fork(|t| g_ba.forward(t, fake_b, tr), |t| g_ab.forward(t, fake_a, tr))?;
-        // every discriminator input is augmented afresh, real and fake alike; the draws are
-        // a pure function of (seed, step), so a resumed run draws what it would have
-        let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ self.step.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0xA6);
+        // every discriminator input is augmented afresh, real and fake alike
+        let mut rng = augment_rng(o.seed, self.step);
         let mut aug = |t: &mut Tape, x: Var| augment::apply(t, x, &o.augment, &mut rng);
         let (xb, xa) = (aug(&mut t, fake_b)?, aug(&mut t, fake_a)?);
         let (d_fake_b, d_fake_a) =
@@ -447,7 +446,7 @@ impl Trainer {
         } else {
             a
         };
-        let mut rng = ChaCha8Rng::seed_from_u64(o.seed ^ self.step.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0xA6);
+        let mut rng = augment_rng(o.seed, self.step);
         let mut aug = |t: &mut Tape, x: Var| augment::apply(t, x, &o.augment, &mut rng);
         let xa = aug(&mut t, a)?;
         let flat = d_a.forward(&mut t, xa, Mode::Train)?.flat;
@@ -496,6 +495,12 @@ impl Trainer {
         }
         Ok(losses)
     }
+}
+
+/// The rng of step `step`'s augmentation draws: a pure function of (seed, step), so a resumed
+/// run draws what it would have.
+fn augment_rng(seed: u64, step: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0xA6)
 }
 
 /// The place term's forward ([`place::PlaceOptions::term`]): the head on the batch's
