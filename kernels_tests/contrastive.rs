@@ -235,6 +235,8 @@ fn softmax_cross_entropy_gradient_matches_finite_differences() {
     let p = SoftmaxCrossEntropy::sets(contrastive::same_label_sets(&labels)).excluding_self();
     check_gradients(ce(7, 7, p, 3.0, 1.0), 1e-5);
     check_gradients(ce(3, 130, SoftmaxCrossEntropy::index(vec![129, 64, 0]), 2.0, 0.0), 1e-5);
+    let (pos, ex) = contrastive::window_sets(9, 11, 1, 4);
+    check_gradients(ce(9, 11, SoftmaxCrossEntropy::sets(pos).excluding(ex), 3.0, 0.0), 1e-5);
 }
 
 /// The rows' losses are independent and the mean counts only rows with positives: the
@@ -283,6 +285,47 @@ fn excluded_self_pairs_get_no_gradient() {
         (0..n).for_each(|i| y[i * n + i] = 1e3);
         let moved = run_ops(backend, &y, &[n, n], &[1.0], Some(&p));
         assert_eq!(moved[0].2, out[0].2, "{backend}: the diagonal reached the loss");
+    }
+}
+
+/// Entries an excluded set leaves out get gradient exactly 0 and take no part in the loss,
+/// on columns past the 64-thread workgroup too: the loss equals the one over only the
+/// included columns, gathered into a narrower row.
+#[test]
+fn excluded_sets_get_no_gradient_and_are_as_if_absent() {
+    common::poison_pool();
+    let (n, m) = (3, 70);
+    let x = rand_vec(9, n * m, 4.0);
+    let ex: Vec<Vec<usize>> = vec![vec![66, 1, 30], (0..m).filter(|&j| j % 3 == 0 && j != 9).collect(), vec![]];
+    let pos = vec![vec![65], vec![9, 67], vec![0, 69]];
+    let p = SoftmaxCrossEntropy::sets(pos.clone()).excluding(ex.clone());
+    for backend in backends() {
+        let out = run_ops(backend, &x, &[n, m], &[1.0], Some(&p));
+        for (i, set) in ex.iter().enumerate() {
+            for &c in set {
+                assert_eq!(out[1].2[i * m + c], 0.0, "{backend}: excluded ({i}, {c})");
+            }
+        }
+        // each row's loss as a row of the included columns alone, positives renumbered
+        for i in 0..n {
+            let keep: Vec<usize> = (0..m).filter(|j| !ex[i].contains(j)).collect();
+            let row: Vec<f32> = keep.iter().map(|&j| x[i * m + j]).collect();
+            let renum = vec![pos[i].iter().map(|c| keep.iter().position(|k| k == c).unwrap()).collect()];
+            let alone = run_ops(backend, &row, &[1, keep.len()], &[1.0], Some(&SoftmaxCrossEntropy::sets(renum)));
+            let one = SoftmaxCrossEntropy::sets((0..n).map(|r| if r == i { pos[i].clone() } else { vec![] }).collect())
+                .excluding(ex.clone());
+            let got = run_ops(backend, &x, &[n, m], &[1.0], Some(&one));
+            let (g, w) = (got[0].2[0], alone[0].2[0]);
+            assert!(
+                (g - w).abs() <= 1e-6 + 1e-5 * w.abs(),
+                "{backend}: row {i} {g} vs {w} without the excluded columns"
+            );
+        }
+        // moving excluded entries changes nothing
+        let mut y = x.clone();
+        ex.iter().enumerate().for_each(|(i, set)| set.iter().for_each(|&c| y[i * m + c] = 1e3));
+        let moved = run_ops(backend, &y, &[n, m], &[1.0], Some(&p));
+        assert_eq!(moved[0].2, out[0].2, "{backend}: an excluded entry reached the loss");
     }
 }
 
@@ -438,6 +481,11 @@ fn bad_targets_and_shapes_are_refused() {
         shape_error(ce(SoftmaxCrossEntropy::sets(vec![vec![1], vec![2, 0, 2], vec![]])), OP, &["appears twice"]);
         shape_error(ce(SoftmaxCrossEntropy::sets(vec![vec![], vec![], vec![]])), OP, &["no row has a positive"]);
         shape_error(ce(SoftmaxCrossEntropy::index(vec![1, 1, 0]).excluding_self()), OP, &["row 1", "self-pair"]);
+        let ex = |sets: Vec<Vec<usize>>| ce(SoftmaxCrossEntropy::index(vec![0, 1, 2]).excluding(sets));
+        shape_error(ex(vec![vec![1], vec![]]), OP, &["excluded must be [3]", "got 2"]);
+        shape_error(ex(vec![vec![1], vec![], vec![4]]), OP, &["excluded column 4 of row 2", "0..4"]);
+        shape_error(ex(vec![vec![1], vec![3, 0, 3], vec![]]), OP, &["column 3 appears twice", "row 1"]);
+        shape_error(ex(vec![vec![1], vec![0, 1], vec![]]), OP, &["target 1 of row 1", "excluded set"]);
         let e = ops::softmax_cross_entropy(&t(&[12]), &SoftmaxCrossEntropy::index(vec![0])).unwrap_err();
         shape_error(e, OP, &["2-D", "[12]"]);
         let e = ops::softmax_cross_entropy(&t(&[0, 4]), &SoftmaxCrossEntropy::index(vec![])).unwrap_err();

@@ -3,7 +3,8 @@
 //
 // Row i's positives are cols[off[i] .. off[i + 1]] (column indices and offsets passed as
 // f32, exact below 2^24; checked on the host: distinct, in range, never excluded). With
-// exclude_self, column i takes no part in row i's softmax. Row i's loss is
+// exclude_self, column i takes no part in row i's softmax; with mask, neither does any
+// entry whose keep flag is 0 (the host's excluded sets, row-major [n, m]). Row i's loss is
 //   log Σ_j exp(x_ij − max_i) + mean_p (max_i − x_ip)
 // over the included columns j: the max is subtracted before exp (no overflow for any
 // finite logit) and max − x_p is formed before log Σ is added (large logits keep their
@@ -15,7 +16,7 @@
 
 struct Params {
     n: u32, m: u32, exclude_self: u32, groups_x: u32,
-    scale: f32, _p0: u32, _p1: u32, _p2: u32,
+    scale: f32, mask: u32, _p1: u32, _p2: u32,
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
@@ -24,6 +25,7 @@ struct Params {
 @group(0) @binding(3) var<storage, read> cols: array<f32>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 @group(0) @binding(5) var<storage, read> g: array<f32>;
+@group(0) @binding(6) var<storage, read> keep: array<f32>;
 
 const WG: u32 = 64u;
 var<workgroup> red: array<vec2<f32>, 64>;
@@ -49,7 +51,7 @@ fn tree(lid: u32, v: vec2<f32>, op: u32) -> vec2<f32> {
 }
 
 fn included(i: u32, j: u32) -> bool {
-    return P.exclude_self == 0u || i != j;
+    return (P.exclude_self == 0u || i != j) && (P.mask == 0u || keep[i * P.m + j] != 0.0);
 }
 
 struct Stats {

@@ -8,7 +8,8 @@
 //! of it, more rows than a workgroup, one column, large logits (an offset of 10⁴), a row
 //! without positives. The targets cover InfoNCE (positive on the diagonal), NT-Xent over
 //! one batch of two views (self-pairs excluded, the positive B away), and the supervised
-//! contrastive form (every other sample with the same label).
+//! contrastive form (every other sample with the same label), and the place term's route
+//! window (positives within ±p, the pairs closer than q left out by excluded sets).
 
 use super::cases::{Inputs, OpCase, Outputs};
 use crate::cpu::direct_contrastive as direct;
@@ -53,12 +54,16 @@ impl ContrastiveCase {
         match self {
             ContrastiveCase::L2Normalize { x, eps } => format!("x{x:?} eps {eps:e}"),
             ContrastiveCase::SoftmaxCrossEntropy { logits, p, amp, offset } => format!(
-                "logits{logits:?} {}{} ±{amp}{}",
+                "logits{logits:?} {}{}{} ±{amp}{}",
                 match p.targets {
                     Targets::Index(_) => "index",
                     Targets::Sets(_) => "sets",
                 },
                 if p.exclude_self { " no-self" } else { "" },
+                match &p.excluded {
+                    Some(ex) => format!(" excluded {}", ex.iter().map(Vec::len).sum::<usize>()),
+                    None => String::new(),
+                },
                 if *offset != 0.0 { format!(" +{offset}") } else { String::new() }
             ),
         }
@@ -141,6 +146,13 @@ pub fn same_label_sets(labels: &[usize]) -> Vec<Vec<usize>> {
     (0..labels.len()).map(|i| (0..labels.len()).filter(|&j| j != i && labels[j] == labels[i]).collect()).collect()
 }
 
+/// The place term's rule over row frames `0..n` against column frames `0..m`: positives
+/// within ±`p`, the pairs closer than `q` but not positive left out. (positives, excluded).
+pub fn window_sets(n: usize, m: usize, p: usize, q: usize) -> (Vec<Vec<usize>>, Vec<Vec<usize>>) {
+    let near = |i: usize, lo: usize, hi: usize| (0..m).filter(move |&j| (lo..=hi).contains(&i.abs_diff(j)));
+    (0..n).map(|i| (near(i, 0, p).collect(), near(i, p + 1, q - 1).collect())).unzip()
+}
+
 /// A cross-entropy case with logits `[n, m]` ~ U(−amp, amp) + offset.
 fn ce(n: usize, m: usize, p: SoftmaxCrossEntropy, amp: f32, offset: f32) -> ContrastiveCase {
     ContrastiveCase::SoftmaxCrossEntropy { logits: vec![n, m], p, amp, offset }
@@ -191,6 +203,29 @@ fn contrastive_cases() -> Vec<(String, ContrastiveCase)> {
         (
             "supcon lonely row 9x9".into(),
             ce(9, 9, SoftmaxCrossEntropy::sets(same_label_sets(&lonely)).excluding_self(), 5.0, 0.0),
+        ),
+        ("place window 32x32 excluded".into(), {
+            let (pos, ex) = window_sets(32, 32, 1, 4);
+            ce(32, 32, SoftmaxCrossEntropy::sets(pos).excluding(ex), 10.0, 0.0)
+        }),
+        (
+            // left out past the workgroup's 64 columns, beside the self-pair, and a row
+            // whose every column but its positive is left out
+            "ce excluded 4x70 no self".into(),
+            ce(
+                4,
+                70,
+                SoftmaxCrossEntropy::sets(vec![vec![69], vec![0, 64], vec![5], vec![]]).excluding_self().excluding(
+                    vec![
+                        vec![68, 63, 2],
+                        (2..70).filter(|&j| j != 64).collect(),
+                        (0..70).filter(|&j| j != 5).collect(),
+                        vec![1],
+                    ],
+                ),
+                4.0,
+                1.0,
+            ),
         ),
         (
             "ce sets 6x11 no self".into(),

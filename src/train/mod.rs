@@ -528,7 +528,7 @@ fn place_forward(
         None
     };
     let (ha, hn) = (d_a.place_head(t, flat)?, d_a.place_head(t, fn_)?);
-    o.place.term(t, (ha, hn, hr), batch, &near, t.backend())
+    o.place.term(t, (ha, hn, hr), batch, &near)
 }
 
 /// The adversarial term of `logits` against the constant `target` (1 real, 0 fake).

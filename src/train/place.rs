@@ -17,15 +17,11 @@
 use crate::error::{Error, Result};
 use crate::shape::{SoftmaxCrossEntropy, L2_NORMALIZE_EPS};
 use crate::tape::{Tape, Var};
-use crate::tensor::{Backend, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// The width P of the place head.
 pub const PLACE_DIM: usize = 128;
-
-/// A logit added to the pairs that take no part, so that the softmax gives them weight 0.
-const LEFT_OUT: f32 = -1e30;
 
 /// The place objective's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -109,38 +105,24 @@ impl PlaceOptions {
     }
 
     /// The loss of rows `za` `[B, P]` (frames `rows`) against columns `zc` `[M, P]` (frames
-    /// `cols`), both already of unit length: cosine / τ, the left-out pairs masked, positives by
+    /// `cols`), both already of unit length: cosine / τ, the left-out pairs excluded from the softmax, positives by
     /// [`PlaceOptions::pair`]. A row with no negative left still counts (its loss is small).
-    fn contrast(
-        &self,
-        t: &mut Tape,
-        za: Var,
-        zc: Var,
-        rows: &[usize],
-        cols: &[usize],
-        backend: Backend,
-    ) -> Result<Var> {
+    fn contrast(&self, t: &mut Tape, za: Var, zc: Var, rows: &[usize], cols: &[usize]) -> Result<Var> {
         let logits = t.similarity(za, zc, self.temperature)?;
-        let mut mask = vec![0.0f32; rows.len() * cols.len()];
-        let mut sets = Vec::with_capacity(rows.len());
-        for (r, &i) in rows.iter().enumerate() {
-            let mut set = Vec::new();
+        let (mut sets, mut left_out) = (Vec::with_capacity(rows.len()), Vec::with_capacity(rows.len()));
+        for &i in rows {
+            let (mut set, mut out) = (Vec::new(), Vec::new());
             for (c, &j) in cols.iter().enumerate() {
                 match self.pair(i, j) {
                     Pair::Positive => set.push(c),
-                    Pair::LeftOut => mask[r * cols.len() + c] = LEFT_OUT,
+                    Pair::LeftOut => out.push(c),
                     Pair::Negative => {}
                 }
             }
             sets.push(set);
+            left_out.push(out);
         }
-        let logits = if mask.iter().any(|&m| m != 0.0) {
-            let m = t.input(Tensor::new(&[rows.len(), cols.len()], mask, backend)?);
-            t.add(logits, m)?
-        } else {
-            logits
-        };
-        t.softmax_cross_entropy(logits, &SoftmaxCrossEntropy::sets(sets))
+        t.softmax_cross_entropy(logits, &SoftmaxCrossEntropy::sets(sets).excluding(left_out))
     }
 
     /// The place term: head outputs `ha` `[B, P]` of the batch frames `batch`, `hn` of their
@@ -153,14 +135,13 @@ impl PlaceOptions {
         (ha, hn, hr): (Var, Var, Option<Var>),
         batch: &[usize],
         near: &[usize],
-        backend: Backend,
     ) -> Result<Var> {
         let unit = |t: &mut Tape, v: Var| t.l2_normalize(v, L2_NORMALIZE_EPS);
         let (za, zn) = (unit(t, ha)?, unit(t, hn)?);
-        let route = self.contrast(t, za, zn, batch, near, backend)?;
+        let route = self.contrast(t, za, zn, batch, near)?;
         let Some(hr) = hr else { return Ok(route) };
         let zr = unit(t, hr)?;
-        let bridge = self.contrast(t, zr, za, batch, batch, backend)?;
+        let bridge = self.contrast(t, zr, za, batch, batch)?;
         let both = t.add(route, bridge)?;
         t.scale(both, 0.5)
     }
@@ -177,9 +158,10 @@ pub enum Pair {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tensor::{Backend, Tensor};
 
-    /// The masked loss equals SupCon's `L_out` computed by hand in f64 over the pairs that take
-    /// part: a left-out column is neither a positive nor in the softmax's denominator.
+    /// The loss with pairs left out equals SupCon's `L_out` computed by hand in f64 over the
+    /// pairs that take part: a left-out column is neither a positive nor in the denominator.
     #[test]
     fn left_out_pairs_take_no_part_in_the_loss() {
         let o = PlaceOptions { weight: 1.0, window: 2, gap: 10, temperature: 0.5, ..PlaceOptions::OFF };
@@ -198,7 +180,7 @@ mod tests {
         let mut t = Tape::new(Backend::Cpu);
         let za = t.input(Tensor::new(&[rows.len(), p], a.clone(), Backend::Cpu).unwrap());
         let zc = t.input(Tensor::new(&[cols.len(), p], c.clone(), Backend::Cpu).unwrap());
-        let loss = o.contrast(&mut t, za, zc, &rows, &cols, Backend::Cpu).unwrap();
+        let loss = o.contrast(&mut t, za, zc, &rows, &cols).unwrap();
         let got = t.value(loss).to_vec().unwrap()[0] as f64;
         let mut total = 0.0;
         for (r, &i) in rows.iter().enumerate() {
@@ -209,13 +191,13 @@ mod tests {
             total += pos.iter().map(|&k| lse - logit(k)).sum::<f64>() / pos.len() as f64;
         }
         let want = total / rows.len() as f64;
-        assert!((got - want).abs() <= 1e-5 + 1e-4 * want.abs(), "masked loss {got} against {want} by hand");
-        // the mask matters: the same columns with nothing left out give another value
+        assert!((got - want).abs() <= 1e-5 + 1e-4 * want.abs(), "loss {got} against {want} by hand");
+        // leaving out matters: the same columns with nothing left out give another value
         let all = PlaceOptions { gap: 3, ..o };
         let mut t2 = Tape::new(Backend::Cpu);
         let za = t2.input(Tensor::new(&[rows.len(), p], a, Backend::Cpu).unwrap());
         let zc = t2.input(Tensor::new(&[cols.len(), p], c, Backend::Cpu).unwrap());
-        let unmasked = all.contrast(&mut t2, za, zc, &rows, &cols, Backend::Cpu).unwrap();
+        let unmasked = all.contrast(&mut t2, za, zc, &rows, &cols).unwrap();
         let unmasked = t2.value(unmasked).to_vec().unwrap()[0] as f64;
         assert!((unmasked - want).abs() > 1e-3, "{unmasked} vs {want}: no pair was left out");
     }
