@@ -53,7 +53,7 @@ fn experiment_splits_trains_and_evaluates() {
     assert!(out.contains("translations of the test queries: spread"), "{out}");
     let md = std::fs::read_to_string(run.join("report.md")).unwrap();
     assert!(
-        md.contains("translations of the test queries: spread") && md.contains("queries' translations keep less than"),
+        md.contains("translations of the test queries: spread") && md.contains("queries with structure keep less than"),
         "{md}"
     );
     let val = std::fs::read_to_string(run.join("val.csv")).unwrap();

@@ -12,6 +12,12 @@
 //!   much as unrelated frames do.
 //!
 //! [`COLLAPSED_SPREAD`] marks a checkpoint as collapsed; validation never keeps one as the best.
+//!
+//! A frame with no structure of its own (black, a dark tunnel: its patches flat to within
+//! [`FLAT_CONTRAST`] grey levels) has none to keep: its structure correlation measures sensor
+//! noise, whatever the translation. What such a frame's translation should keep is its
+//! flatness; [`Collapse::contrasts`] gives each frame's patch contrast, to tell a translation
+//! that stays flat from one that paints a scene over the input.
 
 use super::seqslam::patch_normalise;
 use crate::data::Domain;
@@ -23,6 +29,11 @@ pub const MAX_FRAMES: usize = 64;
 
 /// Below this spread a generator is taken as collapsed.
 pub const COLLAPSED_SPREAD: f64 = 0.25;
+
+/// Below this mean patch contrast (grey levels, 0–255) a frame is flat: the training's
+/// structure term damps such patches ([`crate::train::STRUCTURE_EPS`]: a standard deviation
+/// of ~0.03 on the model's [−1, 1] scale, 4 grey levels).
+pub const FLAT_CONTRAST: f64 = 4.0;
 
 /// The two measures.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -86,6 +97,29 @@ impl Collapse {
             .collect())
     }
 
+    /// Each frame's patch contrast: the mean over its 8×8 patches of the standard deviation of
+    /// its grey values (0–255), `frames: [N, C, H, W]`.
+    pub fn contrasts(frames: &Domain) -> Vec<f64> {
+        let [_, h, w] = frames.shape;
+        let grey = frames.grey_pixels();
+        grey.par_chunks(h * w)
+            .map(|img| {
+                let (mut sum, mut patches) = (0.0, 0usize);
+                for y0 in (0..h).step_by(8) {
+                    for x0 in (0..w).step_by(8) {
+                        let (y1, x1) = ((y0 + 8).min(h), (x0 + 8).min(w));
+                        let cells = || (y0..y1).flat_map(move |y| (x0..x1).map(move |x| img[y * w + x] as f64));
+                        let m = ((y1 - y0) * (x1 - x0)) as f64;
+                        let mean = cells().sum::<f64>() / m;
+                        sum += (cells().map(|v| (v - mean).powi(2)).sum::<f64>() / m).sqrt();
+                        patches += 1;
+                    }
+                }
+                sum / patches as f64
+            })
+            .collect()
+    }
+
     /// Whether the spread is below [`COLLAPSED_SPREAD`].
     pub fn collapsed(&self) -> bool {
         self.spread < COLLAPSED_SPREAD
@@ -125,5 +159,19 @@ mod tests {
         let h = Collapse::measure(&x, &half).unwrap();
         assert!((h.spread - 0.5).abs() < 1e-9 && h.structure > 0.999, "{h:?}");
         assert!(Collapse::measure(&x, &frames(9, 1)).is_err());
+    }
+
+    /// A constant frame has contrast 0; two-level stripes of ±a (grey levels) within every
+    /// 8×8 patch have contrast a, on partial patches at the edges too.
+    #[test]
+    fn contrast_is_the_mean_patch_deviation_in_grey_levels() {
+        let flat = Domain { data: vec![0.3; 2 * 13 * 21], n: 2, shape: [1, 13, 21] };
+        assert!(Collapse::contrasts(&flat).iter().all(|&c| c.abs() < 1e-9));
+        // a = 10 grey levels: ±10/127.5 on the model's scale, alternating by column
+        let a = 10.0 / 127.5;
+        let data: Vec<f32> = (0..13 * 22).map(|i| if i % 2 == 0 { a } else { -a }).collect();
+        let stripes = Domain { data, n: 1, shape: [1, 13, 22] };
+        let c = Collapse::contrasts(&stripes)[0];
+        assert!((c - 10.0).abs() < 1e-3, "contrast {c}, want 10");
     }
 }
