@@ -110,6 +110,7 @@ fn main() {
         base_channels: 32,
         feature_dim: 512,
         place_dim: 0,
+        place_layer: 4,
     };
 
     // describe: a map of 64 random frames gives the statistics; then one frame at a time

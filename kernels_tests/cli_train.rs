@@ -348,7 +348,7 @@ fn training_options_are_recorded_resumed_and_validated() {
     assert_eq!(val(&fresh).iter().map(|r| r.0).collect::<Vec<_>>(), [1]);
 
     // settings that cannot train are refused with the flag's name
-    for (flag, v) in [("--d-lr", "0"), ("--structure-weight", "-1"), ("--cycle-weight", "nan")] {
+    for (flag, v) in [("--d-lr", "0"), ("--structure-weight", "-1"), ("--cycle-weight", "nan"), ("--darken", "1.5")] {
         let arg = format!("{flag}={v}");
         let o = train(&a, &b, &tmp.path().join("bad"), &[&opts[..8], &[arg.as_str(), "--steps", "1"]].concat());
         assert!(!o.status.success() && text(&o).contains(&format!("{flag} ")), "{flag}: {}", text(&o));
@@ -436,10 +436,24 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     // after the GAN: --init from the plain run, the head alone, the generators frozen
     let after = tmp.path().join("after");
     let plain_path = plain.join("checkpoint.safetensors");
-    let init = ["--init", p(&plain_path), "--place-weight", "1", "--place-only"];
+    // (its head on enc3: [4w, H/8, W/8] = [16, 4, 8] flattened)
+    let init = ["--init", p(&plain_path), "--place-weight", "1", "--place-only", "--place-layer", "3"];
     let o = train(&a, &b, &after, &[&small[..], &init, &["--steps", "2"]].concat());
     assert!(o.status.success(), "{}", text(&o));
     let ck = loopgan::nn::checkpoint::load(&after.join("checkpoint.safetensors")).unwrap();
+    assert!(ck.get("d_a.place.weight", &[loopgan::train::place::PLACE_DIM, 16 * 4 * 8]).is_ok());
+    assert_eq!(ck.config["place_layer"].as_u64(), Some(3));
+    assert!(placed_config_has_no_layer(&placed));
+    let (enc3, md) = eval(&after.join("best.safetensors"), "enc3-eval");
+    assert!(enc3.iter().any(|m| m == "gan-place-std") && !md.contains("skipped"), "{enc3:?} {md}");
+    for (run, args, words) in [
+        (&after, &["--resume", "--steps", "3", "--place-layer", "4"][..], "differs from the checkpoint's place head"),
+        (&plain, &["--resume", "--steps", "3", "--place-layer", "3"][..], "needs the place term"),
+        (&tmp.path().join("l5"), &["--steps", "1", "--place-weight", "1", "--place-layer", "5"][..], "3..=4"),
+    ] {
+        let o = train(&a, &b, run, args);
+        assert!(!o.status.success() && text(&o).contains(words), "{args:?}: {}", text(&o));
+    }
     for (name, (_, v)) in &plain_ck.tensors {
         if name.starts_with("g_") {
             assert_eq!(&ck.tensors[name].1, v, "{name} moved under --place-only");
@@ -453,20 +467,31 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     assert!(!o.status.success() && text(&o).contains("without a place head"), "{}", text(&o));
 }
 
+/// A head on enc4, the default, leaves the config as it was before the choice existed.
+fn placed_config_has_no_layer(run: &Path) -> bool {
+    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
+    ck.config.get("place_layer").is_none() && ck.config["place_dim"].as_u64().is_some()
+}
+
 #[test]
 fn augmented_structure_runs_resume_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = route(tmp.path());
     // not the default recipe's policy and weight, so that resuming must restore them
-    let opts =
-        [&TINY[..], &["--augment", "translation,cutout", "--structure-weight", "2", "--cycle-loss", "l1"]].concat();
+    let opts = [
+        &TINY[..],
+        &["--augment", "translation,cutout", "--structure-weight", "2", "--cycle-loss", "l1", "--darken", "0.5"],
+    ]
+    .concat();
     let straight = tmp.path().join("straight");
     let o = train(&a, &b, &straight, &[&opts[..], &["--steps", "4"]].concat());
     assert!(o.status.success(), "{}", text(&o));
     let ck = loopgan::nn::checkpoint::load(&straight.join("checkpoint.safetensors")).unwrap();
     assert_eq!(ck.config["augment"], "translation,cutout");
     assert_eq!((ck.config["structure_weight"].as_f64(), ck.config["recon"].as_str()), (Some(2.0), Some("l1")));
-    // the same run in two invocations: augmentation draws are a function of (seed, step)
+    assert_eq!(ck.config["darken"].as_f64(), Some(0.5));
+    // the same run in two invocations: augmentation and darkening draws are a function of
+    // (seed, step)
     let halves = tmp.path().join("halves");
     assert!(train(&a, &b, &halves, &[&opts[..], &["--steps", "2"]].concat()).status.success());
     let o = train(&a, &b, &halves, &["--resume", "--steps", "4"]);
@@ -477,7 +502,9 @@ fn augmented_structure_runs_resume_exactly() {
     assert!(last[10] > 0.0, "the structure term is logged: {}", rows(&straight));
     // augmentation changes what the discriminators see: without it the losses differ
     let plain = tmp.path().join("plain");
-    let no_aug = [&TINY[..], &["--augment", "none", "--structure-weight", "2", "--cycle-loss", "l1"]].concat();
+    let no_aug =
+        [&TINY[..], &["--augment", "none", "--structure-weight", "2", "--cycle-loss", "l1", "--darken", "0.5"]]
+            .concat();
     assert!(train(&a, &b, &plain, &[&no_aug[..], &["--steps", "4"]].concat()).status.success());
     let d_losses = |run: &Path| -> Vec<String> {
         rows(run).lines().skip(1).map(|l| l.split(',').skip(6).take(2).collect::<Vec<_>>().join(",")).collect()

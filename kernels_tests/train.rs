@@ -19,10 +19,11 @@ const CFG: ModelConfig = ModelConfig {
     base_channels: 8,
     feature_dim: 16,
     place_dim: 0,
+    place_layer: 4,
 };
 
-/// [`CFG`] with a place head of 8.
-const PLACE_CFG: ModelConfig = ModelConfig { place_dim: 8, ..CFG };
+/// [`CFG`] with a place head of 8 on enc3 (heads on enc4: the descriptor tests).
+const PLACE_CFG: ModelConfig = ModelConfig { place_dim: 8, place_layer: 3, ..CFG };
 
 fn domains(frames: usize) -> (Domain, Domain) {
     let (s, w) = generate(&SynthConfig { frames, width: 32, height: 32, channels: 3, seed: 5 }).unwrap();
@@ -86,7 +87,8 @@ fn backends_agree_on_the_first_steps() {
 }
 
 /// Every training option at once (LSGAN, L1 cycle and identity terms, a pool of past fakes,
-/// DiffAugment on every discriminator input, the structure terms, a slower discriminator):
+/// DiffAugment on every discriminator input, the structure terms, darkened frames, a slower
+/// discriminator, the place term):
 /// the backends agree on the losses of the first steps, as for the paper's recipe.
 #[test]
 fn backends_agree_with_every_training_option() {
@@ -105,6 +107,7 @@ fn backends_agree_with_every_training_option() {
         pool: 6,
         augment: Policy::ALL,
         structure_weight: 1.0,
+        darken: 0.5,
         place: PlaceOptions { weight: 1.0, translation: true, ..PlaceOptions::OFF },
         seed: 4,
     };

@@ -90,8 +90,8 @@ pub fn place_all(gan: &mut crate::nn::model::Gan, d: &crate::data::Domain) -> Re
     in_batches(gan, d, |gan, x| {
         let mut t = Tape::new(x.backend());
         let v = t.input(x);
-        let flat = gan.d_a.forward(&mut t, v, Mode::Eval)?.flat;
-        let head = gan.d_a.place_head(&mut t, flat)?;
+        let out = gan.d_a.forward(&mut t, v, Mode::Eval)?;
+        let head = gan.d_a.place_head(&mut t, &out)?;
         Ok(t.into_value(head))
     })
 }

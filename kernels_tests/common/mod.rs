@@ -16,6 +16,7 @@ pub const TINY_GREY: loopgan::nn::model::ModelConfig = loopgan::nn::model::Model
     base_channels: 4,
     feature_dim: 8,
     place_dim: 0,
+    place_layer: 4,
 };
 
 pub fn gpu_available() -> bool {

@@ -64,6 +64,7 @@ impl Default for BenchConfig {
                 base_channels: 64,
                 feature_dim: 512,
                 place_dim: 0,
+                place_layer: 4,
             },
             batch: 16,
             reps: 5,

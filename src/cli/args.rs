@@ -318,6 +318,10 @@ pub struct RunArgs {
     /// translation and its input, both directions (0: off).
     #[arg(long)]
     structure_weight: Option<f32>,
+    /// The fraction of real training frames, both seasons, darkened by 1–5 stops, so that a
+    /// dark frame is real on both sides and a dark input's translation may stay dark (0: off).
+    #[arg(long)]
+    darken: Option<f32>,
     /// Weight of the place term: a place head on d_a trained to tell places apart from the
     /// summer route's order (0: off, no head).
     #[arg(long)]
@@ -334,6 +338,9 @@ pub struct RunArgs {
     /// Cycle reconstructions g_ba(g_ab(a)) as positives of their frames: on or off.
     #[arg(long, value_parser = on_off)]
     place_translation: Option<bool>,
+    /// The encoder layer the place head reads, flattened: 3 (enc3) or 4 (enc4, what fc1 reads).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(3..=4))]
+    place_layer: Option<u64>,
     /// Train the place head alone: no GAN terms, the generators frozen (fresh, or from --init).
     #[arg(long)]
     place_only: bool,
@@ -388,11 +395,13 @@ impl RunArgs {
             pool,
             augment,
             structure_weight,
+            darken,
             place_weight,
             place_window,
             place_gap,
             place_temperature,
             place_translation,
+            place_layer,
             place_only,
             init,
             resume,
@@ -421,6 +430,7 @@ impl RunArgs {
             pool,
             augment,
             structure_weight,
+            darken,
             place_weight,
             place_window,
             place_gap,
@@ -436,6 +446,7 @@ impl RunArgs {
             channels,
             base_channels,
             feature_dim,
+            place_layer: place_layer.map(|l| l as usize),
             steps,
             settings,
             init,

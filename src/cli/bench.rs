@@ -51,6 +51,7 @@ impl Args {
                 base_channels: self.base_channels,
                 feature_dim: self.feature_dim,
                 place_dim: 0,
+                place_layer: 4,
             },
             batch: self.batch,
             reps: self.reps,

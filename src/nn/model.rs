@@ -29,10 +29,23 @@ pub struct ModelConfig {
     /// every checkpoint written before the head existed).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub place_dim: usize,
+    /// The encoder layer whose flattened output the place head reads: 3 (enc3, `[4w, H/8,
+    /// W/8]`) or 4 (enc4, `[8w, H/16, W/16]`, what fc1 reads; every checkpoint written before
+    /// the choice existed).
+    #[serde(default = "enc4", skip_serializing_if = "is_enc4")]
+    pub place_layer: usize,
 }
 
 fn is_zero(v: &usize) -> bool {
     *v == 0
+}
+
+fn enc4() -> usize {
+    4
+}
+
+fn is_enc4(v: &usize) -> bool {
+    *v == 4
 }
 
 /// The largest image side a model is built for: its activations at batch 64 stay within a
@@ -64,6 +77,9 @@ impl ModelConfig {
         }
         if self.base_channels == 0 || self.feature_dim == 0 {
             return bad("base channels and feature dim must be at least 1".into());
+        }
+        if ![3, 4].contains(&self.place_layer) {
+            return bad(format!("the place head reads enc3 or enc4 (place layer 3 or 4), got {}", self.place_layer));
         }
         if self.place_dim > MAX_FEATURE_DIM {
             return bad(format!("place dim {} must be at most {MAX_FEATURE_DIM}", self.place_dim));
@@ -97,7 +113,12 @@ impl ModelConfig {
 
     /// The length of the flattened encoder output, 8w·H/16·W/16.
     pub fn flat_dim(&self) -> usize {
-        8 * self.base_channels * (self.image_height / 16) * (self.image_width / 16)
+        self.layer_dim(4)
+    }
+
+    /// The length of encoder layer `l`'s flattened output (1..=4): `w·2^(l−1) · H/2^l · W/2^l`.
+    pub fn layer_dim(&self, l: usize) -> usize {
+        (self.base_channels << (l - 1)) * (self.image_height >> l) * (self.image_width >> l)
     }
 }
 
@@ -213,14 +234,15 @@ mod tests {
 }
 
 /// A discriminator: the encoder, flattened, fc1 (the descriptor), LReLU₀.₂, fc2 (a logit);
-/// `d_a` of a model with `place_dim` P > 0 also has a place head, a linear map of the
-/// flattened encoder output to P values, trained for place by a contrastive loss.
+/// `d_a` of a model with `place_dim` P > 0 also has a place head, a linear map of a
+/// flattened encoder output (`place_layer`) to P values, trained for place by a contrastive loss.
 pub struct Discriminator {
     pub name: String,
     enc: Encoder,
     fc1: Linear,
     fc2: Linear,
-    place: Option<Linear>,
+    /// The head and the encoder layer (3 or 4) it reads.
+    place: Option<(Linear, usize)>,
 }
 
 /// A discriminator's outputs.
@@ -230,8 +252,9 @@ pub struct DiscOut {
     pub features: Var,
     /// `[N, 1]`.
     pub logit: Var,
-    /// The flattened encoder output `[N, 8w·H/16·W/16]`, which the place head reads.
-    pub flat: Var,
+    /// What the place head reads, the flattened output of its layer (`[N, 8w·H/16·W/16]` for
+    /// enc4, `[N, 4w·H/8·W/8]` for enc3); None without a head.
+    pub place_in: Option<Var>,
 }
 
 impl Discriminator {
@@ -247,12 +270,12 @@ impl Discriminator {
         self.place.is_some()
     }
 
-    /// The place head on `flat` ([`DiscOut::flat`], `[N, 8w·H/16·W/16]`) → `[N, P]`, before
-    /// any normalisation; an error naming the fix when the model has no head.
-    pub fn place_head(&self, tape: &mut Tape, flat: Var) -> Result<Var> {
-        match &self.place {
-            Some(head) => head.forward(tape, flat),
-            None => Err(Error::Invalid(format!(
+    /// The place head on the forward's [`DiscOut::place_in`] → `[N, P]`, before any
+    /// normalisation; an error naming the fix when the model has no head.
+    pub fn place_head(&self, tape: &mut Tape, out: &DiscOut) -> Result<Var> {
+        match (&self.place, out.place_in) {
+            (Some((head, _)), Some(x)) => head.forward(tape, x),
+            _ => Err(Error::Invalid(format!(
                 "{} has no place head: the model was trained without one (train with --place-weight > 0)",
                 self.name
             ))),
@@ -266,7 +289,12 @@ impl Discriminator {
         let features = self.fc1.forward(tape, flat)?;
         let h = tape.leaky_relu(features, 0.2)?;
         let logit = self.fc2.forward(tape, h)?;
-        Ok(DiscOut { features, logit, flat })
+        let place_in = match self.place {
+            Some((_, 4)) => Some(flat),
+            Some((_, l)) => Some(tape.flatten(e[l - 1])?),
+            None => None,
+        };
+        Ok(DiscOut { features, logit, place_in })
     }
 
     /// The encoder's four outputs for x: `[N, C, H, W]`: enc1 `[N, w, H/2, W/2]`, enc2
@@ -280,7 +308,7 @@ impl Discriminator {
         let mut v = self.enc.params();
         v.extend(self.fc1.params());
         v.extend(self.fc2.params());
-        v.extend(self.place.iter().flat_map(Linear::params));
+        v.extend(self.place.iter().flat_map(|(head, _)| head.params()));
         v
     }
 
@@ -334,7 +362,8 @@ impl Gan {
         };
         // drawn last, so a model with a head has the same other weights as one without
         if config.place_dim > 0 {
-            gan.d_a.place = Some(Linear::new("d_a.place", config.flat_dim(), config.place_dim, &mut init)?);
+            let l = config.place_layer;
+            gan.d_a.place = Some((Linear::new("d_a.place", config.layer_dim(l), config.place_dim, &mut init)?, l));
         }
         Ok(gan)
     }
@@ -480,7 +509,7 @@ impl Gan {
     /// optimizers, except that a place head the checkpoint lacks keeps its fresh weights (a
     /// place head trained on top of a model trained without one).
     pub fn restore_init(&mut self, ckpt: &Checkpoint) -> Result<()> {
-        let fresh = self.d_a.place.take_if(|h| !ckpt.has(&h.weight.name()));
+        let fresh = self.d_a.place.take_if(|(h, _)| !ckpt.has(&h.weight.name()));
         let restored = self.restore(ckpt, None);
         self.d_a.place = self.d_a.place.take().or(fresh);
         restored

@@ -11,6 +11,7 @@
 
 pub mod augment;
 pub mod csv_log;
+pub mod exposure;
 pub mod place;
 pub mod plot;
 pub mod pool;
@@ -95,6 +96,9 @@ pub struct TrainOptions {
     /// Weight of the structure terms `d(pn(g_ab(a)), pn(a)) + d(pn(g_ba(b)), pn(b))`, pn =
     /// SeqSLAM's patch normalisation (8×8, [`STRUCTURE_EPS`]), d the cycle distance (0: off).
     pub structure_weight: f32,
+    /// The fraction of real training frames, both domains, darkened before anything sees
+    /// them ([`exposure`]; 0: off).
+    pub darken: f32,
     /// The place objective on `d_a`'s place head ([`place::PlaceOptions`]; weight 0: off).
     pub place: place::PlaceOptions,
     /// Seeds the batch order (the weights are seeded when the model is built).
@@ -115,6 +119,7 @@ impl Default for TrainOptions {
             pool: 0,
             augment: augment::Policy::NONE,
             structure_weight: 0.0,
+            darken: 0.0,
             place: place::PlaceOptions::OFF,
             seed: 1,
         }
@@ -152,6 +157,12 @@ impl TrainOptions {
                 let want = if positive { "a positive number" } else { "a number ≥ 0 (0 turns it off)" };
                 return Err(Error::Invalid(format!("{flag} {v} is not usable; give {want}")));
             }
+        }
+        if !(0.0..=1.0).contains(&self.darken) {
+            return Err(Error::Invalid(format!(
+                "--darken {} is not a fraction of frames; give a number from 0 (off) to 1",
+                self.darken
+            )));
         }
         self.place.check()
     }
@@ -329,7 +340,11 @@ impl Trainer {
         let ib = self.sampler_b.batch(self.step, o.batch);
         let (xa, xb) = {
             let _p = crate::profile::scope("batch_upload", backend);
-            (self.a.batch(&ia, backend)?, self.b.batch(&ib, backend)?)
+            let mut rng = exposure::rng(o.seed, self.step);
+            (
+                exposure::batch(&self.a, &ia, o.darken, &mut rng, backend)?,
+                exposure::batch(&self.b, &ib, o.darken, &mut rng, backend)?,
+            )
         };
         let Gan { g_ab, g_ba, d_a, d_b, .. } = &mut self.gan;
         let mut t = Tape::new(backend);
@@ -344,17 +359,17 @@ impl Trainer {
         let (d_fake_b, d_fake_a) =
             t.fork(|t| Ok(d_b.forward(t, xb, tr)?.logit), |t| Ok(d_a.forward(t, xa, tr)?.logit))?;
         let (xa, xb) = (aug(&mut t, a)?, aug(&mut t, b)?);
-        let mut flat_a = None;
+        let mut real_a = None;
         let (d_real_a, d_real_b) = t.fork(
             |t| {
                 let o = d_a.forward(t, xa, tr)?;
-                flat_a = Some(o.flat);
+                real_a = Some(o);
                 Ok(o.logit)
             },
             |t| Ok(d_b.forward(t, xb, tr)?.logit),
         )?;
-        let place = match flat_a.filter(|_| o.place.on()) {
-            Some(flat) => Some(place_forward(&mut t, d_a, flat, rec_a, (&self.a, &ia), (o, self.step), &mut aug)?),
+        let place = match real_a.filter(|_| o.place.on()) {
+            Some(out) => Some(place_forward(&mut t, d_a, &out, rec_a, (&self.a, &ia), (o, self.step), &mut aug)?),
             None => None,
         };
 
@@ -436,7 +451,7 @@ impl Trainer {
         let backend = self.gan.backend;
         let o = self.options;
         let ia = self.sampler_a.batch(self.step, o.batch);
-        let xa = self.a.batch(&ia, backend)?;
+        let xa = exposure::batch(&self.a, &ia, o.darken, &mut exposure::rng(o.seed, self.step), backend)?;
         let Gan { g_ab, g_ba, d_a, .. } = &mut self.gan;
         let mut t = Tape::new(backend);
         let a = t.input(xa);
@@ -449,8 +464,8 @@ impl Trainer {
         let mut rng = augment_rng(o.seed, self.step);
         let mut aug = |t: &mut Tape, x: Var| augment::apply(t, x, &o.augment, &mut rng);
         let xa = aug(&mut t, a)?;
-        let flat = d_a.forward(&mut t, xa, Mode::Train)?.flat;
-        let place = place_forward(&mut t, d_a, flat, rec_a, (&self.a, &ia), (o, self.step), &mut aug)?;
+        let out = d_a.forward(&mut t, xa, Mode::Train)?;
+        let place = place_forward(&mut t, d_a, &out, rec_a, (&self.a, &ia), (o, self.step), &mut aug)?;
         let d_total = t.scale(place, o.place.weight)?;
         self.opt_d.zero_grad();
         let dp = self.opt_d.params().to_vec();
@@ -503,13 +518,13 @@ fn augment_rng(seed: u64, step: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0xA6)
 }
 
-/// The place term's forward ([`place::PlaceOptions::term`]): the head on the batch's
-/// flattened `d_a` encoding `flat`, on its route neighbours (augmented afresh) and, with the
-/// bridge, on the batch's cycle reconstructions `rec_a` (augmented).
+/// The place term's forward ([`place::PlaceOptions::term`]): the head on the batch's `d_a`
+/// forward `real`, on its route neighbours (augmented afresh) and, with the bridge, on the
+/// batch's cycle reconstructions `rec_a` (augmented).
 fn place_forward(
     t: &mut Tape,
     d_a: &mut crate::nn::model::Discriminator,
-    flat: Var,
+    real: &crate::nn::model::DiscOut,
     rec_a: Var,
     (domain, batch): (&Domain, &[usize]),
     (o, step): (TrainOptions, u64),
@@ -519,15 +534,15 @@ fn place_forward(
     let near = o.place.neighbours(batch, domain.n, o.seed, step);
     let xn = t.input(domain.batch(&near, t.backend())?);
     let xn = aug(t, xn)?;
-    let fn_ = d_a.forward(t, xn, tr)?.flat;
+    let near_out = d_a.forward(t, xn, tr)?;
     let hr = if o.place.translation {
         let xr = aug(t, rec_a)?;
-        let fr = d_a.forward(t, xr, tr)?.flat;
-        Some(d_a.place_head(t, fr)?)
+        let rec_out = d_a.forward(t, xr, tr)?;
+        Some(d_a.place_head(t, &rec_out)?)
     } else {
         None
     };
-    let (ha, hn) = (d_a.place_head(t, flat)?, d_a.place_head(t, fn_)?);
+    let (ha, hn) = (d_a.place_head(t, real)?, d_a.place_head(t, &near_out)?);
     o.place.term(t, (ha, hn, hr), batch, &near)
 }
 

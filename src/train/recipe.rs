@@ -65,8 +65,10 @@ impl Recipe {
     /// (README "Training recipe"): the paper's losses with DiffAugment (colour, translation,
     /// cutout) on every discriminator input, the structure term at weight 1 and the
     /// discriminators at a quarter of the generators' learning rate (5e-5), which keep the
-    /// discriminators from memorising 780–900 frames a season; base 32, F 512, batch 32, for
-    /// 1500 steps (10–17 minutes on 2 cores at Nordland's 64×32).
+    /// discriminators from memorising 780–900 frames a season; a quarter of the real training
+    /// frames darkened ([`super::exposure`]), so that a route whose training frames hold few
+    /// dark ones still translates its tunnels dark; base 32, F 512, batch 32, for 1500 steps
+    /// (10–17 minutes on 2 cores at Nordland's 64×32).
     pub fn loopgan() -> Recipe {
         Recipe {
             name: RecipeName::Loopgan,
@@ -75,6 +77,7 @@ impl Recipe {
                 d_lr: 5e-5,
                 augment: Policy::ALL,
                 structure_weight: 1.0,
+                darken: 0.25,
                 ..TrainOptions::default()
             },
             base_channels: 32,

@@ -31,6 +31,8 @@ pub struct TrainSpec {
     /// None: the checkpoint's, else the recipe's.
     pub base_channels: Option<usize>,
     pub feature_dim: Option<usize>,
+    /// The encoder layer the place head reads (3 or 4; None: 4, or the checkpoint's head's).
+    pub place_layer: Option<usize>,
     /// Total steps of the run (a resumed run continues up to this count); None: the recipe's
     /// steps, or no step limit when `time_limit` is set.
     pub steps: Option<u64>,
@@ -150,6 +152,7 @@ fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>, recipe: &Recipe) ->
             base_channels: spec.base_channels.unwrap_or(recipe.base_channels),
             feature_dim: spec.feature_dim.unwrap_or(recipe.feature_dim),
             place_dim: 0,
+            place_layer: 4,
         });
     };
     let cfg: ModelConfig = serde_json::from_value(ck.config.clone()).map_err(|e| Error::File {
@@ -227,6 +230,22 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
             )));
         }
         config.place_dim = crate::train::place::PLACE_DIM;
+        config.place_layer = spec.place_layer.unwrap_or(4);
+    }
+    match spec.place_layer {
+        Some(_) if !options.place.on() => {
+            return Err(Error::Invalid(
+                "--place-layer says which encoder layer the place head reads; it needs the place term                  (--place-weight > 0)"
+                    .into(),
+            ))
+        }
+        Some(l) if l != config.place_layer => {
+            return Err(Error::Invalid(format!(
+                "--place-layer {l} differs from the checkpoint's place head, which reads enc{}; drop the flag,                  or start a new run without --init / --resume",
+                config.place_layer
+            )))
+        }
+        _ => {}
     }
     config.validate()?;
     let (a, skipped_a) = load_domain(&spec.a, &config, frames_a, spec.skip_bad)?;

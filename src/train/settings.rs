@@ -47,6 +47,9 @@ pub struct Settings {
     pub augment: Option<Policy>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub structure_weight: Option<f32>,
+    /// The fraction of real training frames darkened.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub darken: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub place_weight: Option<f32>,
     /// p: the place term's positives are frames within ±p.
@@ -156,6 +159,7 @@ impl Settings {
             pool: self.pool.or(s.pool).unwrap_or(if resumed { 0 } else { d.pool }),
             augment: self.augment.or(s.augment).unwrap_or(if resumed { Policy::NONE } else { d.augment }),
             structure_weight: self.structure_weight.or(s.structure_weight).unwrap_or(weight(d.structure_weight)),
+            darken: self.darken.or(s.darken).unwrap_or(weight(d.darken)),
             place: PlaceOptions {
                 weight: self.place_weight.or(s.place_weight).unwrap_or(weight(d.place.weight)),
                 window: self.place_window.or(s.place_window).unwrap_or(d.place.window),
@@ -185,6 +189,7 @@ impl Settings {
             pool: Some(o.pool),
             augment: Some(o.augment),
             structure_weight: Some(o.structure_weight),
+            darken: Some(o.darken),
             place_weight: Some(o.place.weight),
             place_window: Some(o.place.window),
             place_gap: Some(o.place.gap),
