@@ -51,6 +51,11 @@ fn is_enc4(v: &usize) -> bool {
 /// The largest image side a model is built for: its activations at batch 64 stay within a
 /// few GiB, and a larger request is a typo more often than a wish.
 pub const MAX_SIDE: usize = 1024;
+/// The longer side of the model [`ModelConfig::size_for_frames`] picks for frames larger than
+/// it. Chosen by measurement (README "Training recipe"): on a synthetic route of 128×64 colour
+/// frames a 64×32 model scored higher on validation than one at the frames' own size (0.335
+/// against 0.297, two seeds, the same 500 steps) in under a quarter of the time.
+pub const MODEL_LONG_SIDE: usize = 64;
 /// The largest base channel count w (the widest layer has 8w channels).
 pub const MAX_BASE_CHANNELS: usize = 512;
 /// The largest descriptor length F.
@@ -94,15 +99,16 @@ impl ModelConfig {
     }
 
     /// The model size that fits frames of native `(width, height)`: the frames' own size when
-    /// both sides are multiples of 16 and neither exceeds 128 (Nordland's trimmed 64×32
-    /// trains at 64×32); otherwise the longer side scaled to 64 and both rounded to the
-    /// nearest multiple of 16 (at least 16), keeping the aspect ratio.
+    /// both sides are multiples of 16 and neither exceeds [`MODEL_LONG_SIDE`] (Nordland's
+    /// trimmed 64×32 trains at 64×32); otherwise the longer side scaled to it and both rounded
+    /// to the nearest multiple of 16 (at least 16), keeping the aspect ratio.
     pub fn size_for_frames(width: usize, height: usize) -> (usize, usize) {
-        if width.is_multiple_of(16) && height.is_multiple_of(16) && width.max(height) <= 128 && width.min(height) > 0 {
+        let fits = width.max(height) <= MODEL_LONG_SIDE && width.min(height) > 0;
+        if width.is_multiple_of(16) && height.is_multiple_of(16) && fits {
             return (width, height);
         }
         let long = width.max(height).max(1) as f64;
-        let side = |v: usize| (((v as f64 * 64.0 / long) / 16.0).round() as usize).max(1) * 16;
+        let side = |v: usize| (((v as f64 * MODEL_LONG_SIDE as f64 / long) / 16.0).round() as usize).max(1) * 16;
         (side(width), side(height))
     }
 
@@ -226,7 +232,9 @@ mod tests {
     #[test]
     fn model_size_follows_the_frames() {
         assert_eq!(ModelConfig::size_for_frames(64, 32), (64, 32));
-        assert_eq!(ModelConfig::size_for_frames(128, 128), (128, 128));
+        assert_eq!(ModelConfig::size_for_frames(32, 48), (32, 48));
+        assert_eq!(ModelConfig::size_for_frames(128, 128), (64, 64));
+        assert_eq!(ModelConfig::size_for_frames(128, 64), (64, 32));
         assert_eq!(ModelConfig::size_for_frames(1920, 1080), (64, 32));
         assert_eq!(ModelConfig::size_for_frames(70, 30), (64, 32));
         assert_eq!(ModelConfig::size_for_frames(10, 200), (16, 64));

@@ -105,8 +105,9 @@ impl PlaceOptions {
     }
 
     /// The loss of rows `za` `[B, P]` (frames `rows`) against columns `zc` `[M, P]` (frames
-    /// `cols`), both already of unit length: cosine / τ, the left-out pairs excluded from the softmax, positives by
-    /// [`PlaceOptions::pair`]. A row with no negative left still counts (its loss is small).
+    /// `cols`), both already of unit length: cosine / τ, positives and left-out pairs by
+    /// [`PlaceOptions::pair`], the left-out ones excluded from the softmax. A row with no
+    /// negative left still counts (its loss is small).
     fn contrast(&self, t: &mut Tape, za: Var, zc: Var, rows: &[usize], cols: &[usize]) -> Result<Var> {
         let logits = t.similarity(za, zc, self.temperature)?;
         let (mut sets, mut left_out) = (Vec::with_capacity(rows.len()), Vec::with_capacity(rows.len()));
