@@ -386,6 +386,8 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     let flat = 8 * 4 * 2 * 4;
     assert!(ck.get("d_a.place.weight", &[loopgan::train::place::PLACE_DIM, flat]).is_ok());
     assert_eq!(ck.config["place_dim"].as_u64(), Some(loopgan::train::place::PLACE_DIM as u64));
+    // a head on enc4, the default, leaves the config as it was before the choice existed
+    assert!(ck.config.get("place_layer").is_none(), "{}", ck.config);
     assert_eq!((ck.config["place_window"].as_u64(), ck.config["place_gap"].as_u64()), (Some(2), Some(6)));
     assert_eq!(ck.config["place_translation"], true);
     let plain_ck = loopgan::nn::checkpoint::load(&plain.join("checkpoint.safetensors")).unwrap();
@@ -443,7 +445,6 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     let ck = loopgan::nn::checkpoint::load(&after.join("checkpoint.safetensors")).unwrap();
     assert!(ck.get("d_a.place.weight", &[loopgan::train::place::PLACE_DIM, 16 * 4 * 8]).is_ok());
     assert_eq!(ck.config["place_layer"].as_u64(), Some(3));
-    assert!(placed_config_has_no_layer(&placed));
     let (enc3, md) = eval(&after.join("best.safetensors"), "enc3-eval");
     assert!(enc3.iter().any(|m| m == "gan-place-std") && !md.contains("skipped"), "{enc3:?} {md}");
     for (run, args, words) in [
@@ -465,12 +466,6 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     // a resumed run without a head cannot take the place term
     let o = train(&a, &b, &plain, &["--resume", "--steps", "3", "--place-weight", "1"]);
     assert!(!o.status.success() && text(&o).contains("without a place head"), "{}", text(&o));
-}
-
-/// A head on enc4, the default, leaves the config as it was before the choice existed.
-fn placed_config_has_no_layer(run: &Path) -> bool {
-    let ck = loopgan::nn::checkpoint::load(&run.join("checkpoint.safetensors")).unwrap();
-    ck.config.get("place_layer").is_none() && ck.config["place_dim"].as_u64().is_some()
 }
 
 #[test]

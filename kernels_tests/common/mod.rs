@@ -6,8 +6,6 @@
 use loopgan::audit::{self, cases::OpCase, Row};
 use loopgan::Backend;
 
-/// Whether the GPU backend can run. Without an adapter this prints a loud skip,
-/// or panics when `LOOPGAN_REQUIRE_GPU=1` (CI sets it).
 /// A tiny grey model (1×16×32, base 4, F 8, no place head) for tests that run whole networks.
 pub const TINY_GREY: loopgan::nn::model::ModelConfig = loopgan::nn::model::ModelConfig {
     image_channels: 1,
@@ -19,6 +17,8 @@ pub const TINY_GREY: loopgan::nn::model::ModelConfig = loopgan::nn::model::Model
     place_layer: 4,
 };
 
+/// Whether the GPU backend can run. Without an adapter this prints a loud skip,
+/// or panics when `LOOPGAN_REQUIRE_GPU=1` (CI sets it).
 pub fn gpu_available() -> bool {
     match loopgan::gpu::context() {
         Ok(_) => true,

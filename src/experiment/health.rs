@@ -45,8 +45,7 @@ impl Health {
 
     /// Of `queries` and their `translated` frames (the same shape).
     pub fn measure(queries: &Domain, translated: &Domain) -> Result<Health> {
-        let collapse = Collapse::measure(queries, translated)?;
-        let structures = Collapse::structures(queries, translated)?;
+        let (collapse, structures) = Collapse::measure_each(queries, translated)?;
         let (cq, ct) = (Collapse::contrasts(queries), Collapse::contrasts(translated));
         let (mut low, mut flat, mut painted) = (0, 0, 0);
         for ((s, q), t) in structures.iter().zip(&cq).zip(&ct) {

@@ -45,6 +45,12 @@ pub struct Collapse {
 impl Collapse {
     /// Of `inputs` and their `translations` (the same shape).
     pub fn measure(inputs: &Domain, translations: &Domain) -> Result<Collapse> {
+        Ok(Collapse::measure_each(inputs, translations)?.0)
+    }
+
+    /// [`Collapse::measure`] and each input's structure ([`Collapse::structures`]), which the
+    /// measure's mean is made of.
+    pub fn measure_each(inputs: &Domain, translations: &Domain) -> Result<(Collapse, Vec<f64>)> {
         // checks that the two sets match
         let structures = Collapse::structures(inputs, translations)?;
         if inputs.n < 2 {
@@ -66,7 +72,7 @@ impl Collapse {
         // identical inputs: nothing to spread, and nothing collapsed
         let spread = if dx > 0.0 { dg / dx } else { 1.0 };
         let structure = structures.iter().sum::<f64>() / inputs.n as f64;
-        Ok(Collapse { spread, structure })
+        Ok((Collapse { spread, structure }, structures))
     }
 
     /// Each input's structure kept: the correlation of its and its translation's

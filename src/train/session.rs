@@ -235,13 +235,15 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     match spec.place_layer {
         Some(_) if !options.place.on() => {
             return Err(Error::Invalid(
-                "--place-layer says which encoder layer the place head reads; it needs the place term                  (--place-weight > 0)"
+                "--place-layer says which encoder layer the place head reads; it needs the place term \
+                 (--place-weight > 0)"
                     .into(),
             ))
         }
         Some(l) if l != config.place_layer => {
             return Err(Error::Invalid(format!(
-                "--place-layer {l} differs from the checkpoint's place head, which reads enc{}; drop the flag,                  or start a new run without --init / --resume",
+                "--place-layer {l} differs from the checkpoint's place head, which reads enc{}; drop the flag, \
+                 or start a new run without --init / --resume",
                 config.place_layer
             )))
         }
