@@ -111,6 +111,7 @@ fn main() {
         feature_dim: 512,
         place_dim: 0,
         place_layer: 4,
+        place_pool: false,
     };
 
     // describe: a map of 64 random frames gives the statistics; then one frame at a time

@@ -387,9 +387,10 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     assert!(ck.get("d_a.place.weight", &[loopgan::train::place::PLACE_DIM, flat]).is_ok());
     assert_eq!(ck.config["place_dim"].as_u64(), Some(loopgan::train::place::PLACE_DIM as u64));
     // a head on enc4, the default, leaves the config as it was before the choice existed
-    assert!(ck.config.get("place_layer").is_none(), "{}", ck.config);
+    assert!(ck.config.get("place_layer").is_none() && ck.config.get("place_pool").is_none(), "{}", ck.config);
     assert_eq!((ck.config["place_window"].as_u64(), ck.config["place_gap"].as_u64()), (Some(2), Some(6)));
     assert_eq!(ck.config["place_translation"], true);
+    assert_eq!(ck.config["place_loss"], "supcon", "the default loss is recorded");
     let plain_ck = loopgan::nn::checkpoint::load(&plain.join("checkpoint.safetensors")).unwrap();
     assert!(!plain_ck.has("d_a.place.weight") && plain_ck.config.get("place_dim").is_none());
     let losses = std::fs::read_to_string(placed.join("losses.csv")).unwrap();
@@ -438,18 +439,23 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     // after the GAN: --init from the plain run, the head alone, the generators frozen
     let after = tmp.path().join("after");
     let plain_path = plain.join("checkpoint.safetensors");
-    // (its head on enc3: [4w, H/8, W/8] = [16, 4, 8] flattened)
-    let init = ["--init", p(&plain_path), "--place-weight", "1", "--place-only", "--place-layer", "3"];
+    // (its head on enc3, [4w, H/8, W/8] = [16, 4, 8], averaged over space: 16 values)
+    let init =
+        ["--init", p(&plain_path), "--place-weight", "1", "--place-only", "--place-layer", "3", "--place-loss", "ms"];
+    let init = [&init[..], &["--place-pool", "on"]].concat();
     let o = train(&a, &b, &after, &[&small[..], &init, &["--steps", "2"]].concat());
     assert!(o.status.success(), "{}", text(&o));
     let ck = loopgan::nn::checkpoint::load(&after.join("checkpoint.safetensors")).unwrap();
-    assert!(ck.get("d_a.place.weight", &[loopgan::train::place::PLACE_DIM, 16 * 4 * 8]).is_ok());
-    assert_eq!(ck.config["place_layer"].as_u64(), Some(3));
+    assert!(ck.get("d_a.place.weight", &[loopgan::train::place::PLACE_DIM, 16]).is_ok());
+    assert_eq!((ck.config["place_layer"].as_u64(), &ck.config["place_loss"]), (Some(3), &serde_json::json!("ms")));
+    assert_eq!(ck.config["place_pool"], true, "{}", ck.config);
     let (enc3, md) = eval(&after.join("best.safetensors"), "enc3-eval");
     assert!(enc3.iter().any(|m| m == "gan-place-std") && !md.contains("skipped"), "{enc3:?} {md}");
     for (run, args, words) in [
         (&after, &["--resume", "--steps", "3", "--place-layer", "4"][..], "differs from the checkpoint's place head"),
         (&plain, &["--resume", "--steps", "3", "--place-layer", "3"][..], "needs the place term"),
+        (&after, &["--resume", "--steps", "3", "--place-pool", "off"][..], "differs from the checkpoint's place head"),
+        (&plain, &["--resume", "--steps", "3", "--place-pool", "on"][..], "needs the place term"),
         (&tmp.path().join("l5"), &["--steps", "1", "--place-weight", "1", "--place-layer", "5"][..], "3..=4"),
     ] {
         let o = train(&a, &b, run, args);

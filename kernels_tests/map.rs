@@ -381,6 +381,7 @@ fn library_fixture(dir: &Path, frames: usize) -> (Gan, Domain, Domain, Vec<Strin
         feature_dim: 4,
         place_dim: 5,
         place_layer: 3,
+        place_pool: false,
     };
     let g = Gan::new(mc, 5, Backend::Cpu).unwrap();
     let (s, names, _) = domain::load(&dir.join("summer"), mc.image_shape(), None, false).unwrap();
@@ -524,6 +525,7 @@ fn synthetic_map(n: usize, dim: usize) -> Map {
             feature_dim: dim,
             place_dim: 0,
             place_layer: 4,
+            place_pool: false,
         },
         names: (0..n).map(|i| i.to_string()).collect(),
         reference_dir: "refs".into(),

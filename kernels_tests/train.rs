@@ -8,7 +8,7 @@ use loopgan::data::synth::{generate, SynthConfig};
 use loopgan::data::Domain;
 use loopgan::nn::model::{Gan, ModelConfig};
 use loopgan::nn::optim::OptimizerKind;
-use loopgan::train::place::PlaceOptions;
+use loopgan::train::place::{PlaceLoss, PlaceOptions};
 use loopgan::train::{TrainOptions, Trainer};
 use loopgan::Backend;
 
@@ -20,6 +20,7 @@ const CFG: ModelConfig = ModelConfig {
     feature_dim: 16,
     place_dim: 0,
     place_layer: 4,
+    place_pool: false,
 };
 
 /// [`CFG`] with a place head of 8 on enc3 (heads on enc4: the descriptor tests).
@@ -88,7 +89,7 @@ fn backends_agree_on_the_first_steps() {
 
 /// Every training option at once (LSGAN, L1 cycle and identity terms, a pool of past fakes,
 /// DiffAugment on every discriminator input, the structure terms, darkened frames, a slower
-/// discriminator, the place term):
+/// discriminator, the place term with either loss, its head flattened or pooled):
 /// the backends agree on the losses of the first steps, as for the paper's recipe.
 #[test]
 fn backends_agree_with_every_training_option() {
@@ -111,16 +112,52 @@ fn backends_agree_with_every_training_option() {
         place: PlaceOptions { weight: 1.0, translation: true, ..PlaceOptions::OFF },
         seed: 4,
     };
-    let make = |backend| {
-        let (a, b) = domains(48);
-        Trainer::new(Gan::new(PLACE_CFG, 3, backend).unwrap(), a, b, opts).unwrap()
-    };
-    let (mut c, mut g) = (make(Backend::Cpu), make(Backend::Gpu));
-    for step in 0..3 {
-        let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
-        assert!(lc.identity > 0.0 && lc.structure > 0.0 && lc.place > 0.0, "{lc:?}");
-        let rtol = if step == 0 { 1e-4 } else { 3e-3 };
-        assert_losses_agree(step + 1, &lc, &lg, rtol);
+    for (loss, place_pool) in [(PlaceLoss::Supcon, false), (PlaceLoss::Ms, true)] {
+        let opts = TrainOptions { place: PlaceOptions { loss, ..opts.place }, ..opts };
+        let make = |backend| {
+            let (a, b) = domains(48);
+            Trainer::new(Gan::new(ModelConfig { place_pool, ..PLACE_CFG }, 3, backend).unwrap(), a, b, opts).unwrap()
+        };
+        let (mut c, mut g) = (make(Backend::Cpu), make(Backend::Gpu));
+        for step in 0..3 {
+            let (lc, lg) = (c.train_step().unwrap(), g.train_step().unwrap());
+            assert!(lc.identity > 0.0 && lc.structure > 0.0 && lc.place > 0.0, "{loss:?}: {lc:?}");
+            let rtol = if step == 0 { 1e-4 } else { 3e-3 };
+            assert_losses_agree(step + 1, &lc, &lg, rtol);
+        }
+    }
+}
+
+/// A pooled place head reads its layer averaged over space: `[N, 4w]` from enc3, each value
+/// the mean of its channel's plane (checked against the encoder's own output), and its
+/// weight is `[P, 4w]`; the flattened head reads `[N, 4w·H/8·W/8]`.
+#[test]
+fn a_pooled_place_head_reads_the_spatial_mean_of_its_layer() {
+    use loopgan::shape::Mode;
+    use loopgan::tape::Tape;
+    let (a, _) = domains(8);
+    for pool in [true, false] {
+        let cfg = ModelConfig { place_pool: pool, ..PLACE_CFG };
+        let mut gan = Gan::new(cfg, 3, Backend::Cpu).unwrap();
+        let w = cfg.base_channels * 4;
+        let head = gan.d_a.params().into_iter().find(|p| p.name() == "d_a.place.weight").unwrap();
+        assert_eq!(head.shape(), [8, if pool { w } else { w * 4 * 4 }], "pool {pool}");
+        let mut tape = Tape::new(Backend::Cpu);
+        let x = tape.input(a.batch(&[0, 3, 5], Backend::Cpu).unwrap());
+        let out = gan.d_a.forward(&mut tape, x, Mode::Eval).unwrap();
+        let enc3 = gan.d_a.encode(&mut tape, x, Mode::Eval).unwrap()[2];
+        let (got, e) = (tape.value(out.place_in.unwrap()).to_vec().unwrap(), tape.value(enc3).to_vec().unwrap());
+        if pool {
+            assert_eq!(got.len(), 3 * w);
+            for (k, v) in got.iter().enumerate() {
+                let plane = &e[k * 16..(k + 1) * 16];
+                let mean = plane.iter().map(|&v| v as f64).sum::<f64>() / 16.0;
+                assert!((*v as f64 - mean).abs() <= 1e-6 + 1e-5 * mean.abs(), "channel {k}: {v} vs {mean}");
+            }
+            assert!(got.iter().any(|&v| v.abs() > 1e-3), "a trivially small mean");
+        } else {
+            assert_eq!(got, e, "the flattened head reads enc3 as it is");
+        }
     }
 }
 
@@ -255,14 +292,17 @@ fn the_place_term_adds_to_the_discriminators_loss_only() {
         Trainer::new(Gan::new(cfg, 3, Backend::Cpu).unwrap(), a, b, opts)
     };
     let off = make(PlaceOptions::OFF, CFG).unwrap().train_step().unwrap();
-    for translation in [false, true] {
-        // p 3, q 10: on a 48-frame route nearly every other column is a negative
-        let place = PlaceOptions { weight: 2.0, window: 3, gap: 10, translation, ..PlaceOptions::OFF };
-        let on = make(place, PLACE_CFG).unwrap().train_step().unwrap();
-        assert_eq!((off.d_a, off.d_b, off.g_total), (on.d_a, on.d_b, on.g_total), "{off:?} {on:?}");
-        let term = (on.d_total - off.d_total) / 2.0;
-        assert!((term - on.place).abs() <= 1e-5 * on.place, "d_total grows by {term}, the term is {}", on.place);
-        assert!(term > 0.0 && term < (8f32).ln() + 0.5, "place term {term}: {off:?} {on:?}");
+    // supcon is at most log B + a margin; ms at most ½ log(1 + B e³) + (1/50) log(1 + B e²⁵)
+    for (loss, bound) in [(PlaceLoss::Supcon, (8f32).ln() + 0.5), (PlaceLoss::Ms, 3.2)] {
+        for translation in [false, true] {
+            // p 3, q 10: on a 48-frame route nearly every other column is a negative
+            let place = PlaceOptions { weight: 2.0, window: 3, gap: 10, translation, loss, ..PlaceOptions::OFF };
+            let on = make(place, PLACE_CFG).unwrap().train_step().unwrap();
+            assert_eq!((off.d_a, off.d_b, off.g_total), (on.d_a, on.d_b, on.g_total), "{off:?} {on:?}");
+            let term = (on.d_total - off.d_total) / 2.0;
+            assert!((term - on.place).abs() <= 1e-5 * on.place, "d_total grows by {term}, the term is {}", on.place);
+            assert!(term > 0.0 && term < bound, "{loss:?} place term {term}: {off:?} {on:?}");
+        }
     }
     let refused = |place: PlaceOptions, cfg: ModelConfig| make(place, cfg).err().expect("refused").to_string();
     let on = PlaceOptions { weight: 1.0, ..PlaceOptions::OFF };

@@ -15,6 +15,7 @@ pub const TINY_GREY: loopgan::nn::model::ModelConfig = loopgan::nn::model::Model
     feature_dim: 8,
     place_dim: 0,
     place_layer: 4,
+    place_pool: false,
 };
 
 /// Whether the GPU backend can run. Without an adapter this prints a loud skip,

@@ -1,5 +1,5 @@
-//! Audited cases of the contrastive-descriptor ops (row-wise L2 normalisation and the
-//! softmax cross-entropy), run on a backend through `ops` or through the f64 loops of
+//! Audited cases of the contrastive-descriptor ops (row-wise L2 normalisation, the softmax
+//! cross-entropy and the multi-similarity loss), run on a backend through `ops` or through the f64 loops of
 //! [`crate::cpu::direct_contrastive`].
 //!
 //! The shapes are a descriptor head's (a batch of 32, descriptors of 128, 256 and the
@@ -9,12 +9,14 @@
 //! without positives. The targets cover InfoNCE (positive on the diagonal), NT-Xent over
 //! one batch of two views (self-pairs excluded, the positive B away), and the supervised
 //! contrastive form (every other sample with the same label), and the place term's route
-//! window (positives within ±p, the pairs closer than q left out by excluded sets).
+//! window (positives within ±p, the pairs closer than q left out by excluded sets). The
+//! multi-similarity cases take cosines in ±1 at the paper's settings, with and without its
+//! mining, the same layouts, and a large offset (β(S − λ) up to 5·10⁴).
 
 use super::cases::{Inputs, OpCase, Outputs};
 use crate::cpu::direct_contrastive as direct;
 use crate::ops;
-use crate::shape::{SoftmaxCrossEntropy, Targets};
+use crate::shape::{MultiSimilarity, SoftmaxCrossEntropy, Targets};
 use crate::tensor::{Backend, Tensor};
 use crate::Result;
 use rand::Rng;
@@ -27,17 +29,21 @@ pub enum ContrastiveCase {
     L2Normalize { x: Vec<usize>, eps: f32 },
     /// logits `[N, M]` ~ U(−amp, amp) + offset.
     SoftmaxCrossEntropy { logits: Vec<usize>, p: SoftmaxCrossEntropy, amp: f32, offset: f32 },
+    /// similarities `[N, M]` ~ U(−amp, amp) + offset.
+    MultiSimilarity { sim: Vec<usize>, p: MultiSimilarity, amp: f32, offset: f32 },
 }
 
 /// Row factors of the L2 normalisation cases: norms that differ from row to row.
 const ROW_SCALES: [f32; 3] = [1.0, 0.3, 2.5];
 
 impl ContrastiveCase {
-    /// The op's name, as the tape method: `l2_normalize`, `softmax_cross_entropy`.
+    /// The op's name, as the tape method: `l2_normalize`, `softmax_cross_entropy`,
+    /// `multi_similarity`.
     pub fn op_name(&self) -> &'static str {
         match self {
             ContrastiveCase::L2Normalize { .. } => "l2_normalize",
             ContrastiveCase::SoftmaxCrossEntropy { .. } => "softmax_cross_entropy",
+            ContrastiveCase::MultiSimilarity { .. } => "multi_similarity",
         }
     }
 
@@ -46,6 +52,7 @@ impl ContrastiveCase {
         match self {
             ContrastiveCase::L2Normalize { x, .. } => x,
             ContrastiveCase::SoftmaxCrossEntropy { logits, .. } => logits,
+            ContrastiveCase::MultiSimilarity { sim, .. } => sim,
         }
     }
 
@@ -53,18 +60,17 @@ impl ContrastiveCase {
     pub fn describe(&self) -> String {
         match self {
             ContrastiveCase::L2Normalize { x, eps } => format!("x{x:?} eps {eps:e}"),
-            ContrastiveCase::SoftmaxCrossEntropy { logits, p, amp, offset } => format!(
-                "logits{logits:?} {}{}{} ±{amp}{}",
-                match p.targets {
-                    Targets::Index(_) => "index",
-                    Targets::Sets(_) => "sets",
-                },
-                if p.exclude_self { " no-self" } else { "" },
-                match &p.excluded {
-                    Some(ex) => format!(" excluded {}", ex.iter().map(Vec::len).sum::<usize>()),
-                    None => String::new(),
-                },
-                if *offset != 0.0 { format!(" +{offset}") } else { String::new() }
+            ContrastiveCase::SoftmaxCrossEntropy { logits, p, amp, offset } => {
+                format!("logits{logits:?} {} ±{amp}{}", pairs(p), shift(*offset))
+            }
+            ContrastiveCase::MultiSimilarity { sim, p, amp, offset } => format!(
+                "sim{sim:?} {} α{} β{} λ{}{} ±{amp}{}",
+                pairs(&p.pairs),
+                p.alpha,
+                p.beta,
+                p.base,
+                p.mining.map(|e| format!(" ε{e}")).unwrap_or_default(),
+                shift(*offset)
             ),
         }
     }
@@ -81,8 +87,9 @@ impl ContrastiveCase {
                     ..Default::default()
                 }
             }
-            ContrastiveCase::SoftmaxCrossEntropy { logits, amp, offset, .. } => Inputs {
-                x: (0..logits[0] * logits[1]).map(|_| rng.gen_range(-1.0f32..1.0) * amp + offset).collect(),
+            ContrastiveCase::SoftmaxCrossEntropy { logits: s, amp, offset, .. }
+            | ContrastiveCase::MultiSimilarity { sim: s, amp, offset, .. } => Inputs {
+                x: (0..s[0] * s[1]).map(|_| rng.gen_range(-1.0f32..1.0) * amp + offset).collect(),
                 grad_y: vec![rng.gen_range(0.5f32..2.0)],
                 ..Default::default()
             },
@@ -104,6 +111,11 @@ pub fn on_backend(case: &ContrastiveCase, inp: &Inputs, backend: Backend) -> Res
             let g = Tensor::new(&[], inp.grad_y.clone(), backend)?;
             (y, ops::softmax_cross_entropy_backward(&x, p, &g)?)
         }
+        ContrastiveCase::MultiSimilarity { p, .. } => {
+            let y = ops::multi_similarity(&x, p)?;
+            let g = Tensor::new(&[], inp.grad_y.clone(), backend)?;
+            (y, ops::multi_similarity_backward(&x, p, &g)?)
+        }
     };
     let v = Tensor::to_vec_many(&[&y, &gx])?;
     Ok(vec![("y", v[0].clone()), ("grad_x", v[1].clone())])
@@ -115,6 +127,9 @@ pub fn direct_forward(case: &ContrastiveCase, x: &[f64]) -> Result<Vec<f64>> {
         ContrastiveCase::L2Normalize { x: s, eps } => direct::l2_normalize(x, s[1], *eps as f64),
         ContrastiveCase::SoftmaxCrossEntropy { logits, p, .. } => {
             vec![direct::softmax_cross_entropy(x, &p.geom("softmax_cross_entropy", logits)?, 1.0).0]
+        }
+        ContrastiveCase::MultiSimilarity { sim, p, .. } => {
+            vec![direct::multi_similarity(x, &p.geom("multi_similarity", sim)?, 1.0).0]
         }
     })
 }
@@ -132,7 +147,35 @@ pub fn direct(case: &ContrastiveCase, inp: &Inputs) -> Result<Outputs<f64>> {
             let (loss, dx) = direct::softmax_cross_entropy(&x, &p.geom("softmax_cross_entropy", logits)?, g[0]);
             vec![("y", vec![loss]), ("grad_x", dx)]
         }
+        ContrastiveCase::MultiSimilarity { sim, p, .. } => {
+            let (loss, dx) = direct::multi_similarity(&x, &p.geom("multi_similarity", sim)?, g[0]);
+            vec![("y", vec![loss]), ("grad_x", dx)]
+        }
     })
+}
+
+/// A pair layout for the audit table: `index` or `sets`, `no-self`, `excluded k`.
+fn pairs(p: &SoftmaxCrossEntropy) -> String {
+    format!(
+        "{}{}{}",
+        match p.targets {
+            Targets::Index(_) => "index",
+            Targets::Sets(_) => "sets",
+        },
+        if p.exclude_self { " no-self" } else { "" },
+        match &p.excluded {
+            Some(ex) => format!(" excluded {}", ex.iter().map(Vec::len).sum::<usize>()),
+            None => String::new(),
+        }
+    )
+}
+
+fn shift(offset: f32) -> String {
+    if offset != 0.0 {
+        format!(" +{offset}")
+    } else {
+        String::new()
+    }
 }
 
 /// NT-Xent's targets over one batch of two views `[v1; v2]` of `b` samples each: row i's
@@ -151,6 +194,11 @@ pub fn same_label_sets(labels: &[usize]) -> Vec<Vec<usize>> {
 pub fn window_sets(n: usize, m: usize, p: usize, q: usize) -> (Vec<Vec<usize>>, Vec<Vec<usize>>) {
     let near = |i: usize, lo: usize, hi: usize| (0..m).filter(move |&j| (lo..=hi).contains(&i.abs_diff(j)));
     (0..n).map(|i| (near(i, 0, p).collect(), near(i, p + 1, q - 1).collect())).unzip()
+}
+
+/// A multi-similarity case with similarities `[n, m]` ~ U(−amp, amp) + offset.
+fn ms(n: usize, m: usize, p: MultiSimilarity, amp: f32, offset: f32) -> ContrastiveCase {
+    ContrastiveCase::MultiSimilarity { sim: vec![n, m], p, amp, offset }
 }
 
 /// A cross-entropy case with logits `[n, m]` ~ U(−amp, amp) + offset.
@@ -225,6 +273,76 @@ fn contrastive_cases() -> Vec<(String, ContrastiveCase)> {
                 ),
                 4.0,
                 1.0,
+            ),
+        ),
+        ("ms place window 32x32 mined".into(), {
+            let (pos, ex) = window_sets(32, 32, 1, 4);
+            ms(32, 32, MultiSimilarity::paper(SoftmaxCrossEntropy::sets(pos).excluding(ex), true), 1.0, 0.0)
+        }),
+        ("ms place window 32x32".into(), {
+            let (pos, ex) = window_sets(32, 32, 1, 4);
+            ms(32, 32, MultiSimilarity::paper(SoftmaxCrossEntropy::sets(pos).excluding(ex), false), 1.0, 0.0)
+        }),
+        (
+            "ms labels 32 no self mined".into(),
+            ms(
+                32,
+                32,
+                MultiSimilarity::paper(SoftmaxCrossEntropy::sets(same_label_sets(&labels)).excluding_self(), true),
+                1.0,
+                0.0,
+            ),
+        ),
+        (
+            "ms 3x130 past wg mined".into(),
+            ms(
+                3,
+                130,
+                MultiSimilarity::paper(SoftmaxCrossEntropy::sets(vec![vec![129, 64], vec![0], vec![70, 5, 127]]), true),
+                1.0,
+                0.0,
+            ),
+        ),
+        (
+            "ms 70 rows 2 cols".into(),
+            ms(
+                70,
+                2,
+                MultiSimilarity::paper(SoftmaxCrossEntropy::index((0..70).map(|i| i % 2).collect()), false),
+                1.0,
+                0.0,
+            ),
+        ),
+        (
+            // β(S − λ) up to 5·10⁴: only the max taken out keeps e^z finite
+            "ms large 4x9 +1e3".into(),
+            ms(4, 9, MultiSimilarity::paper(SoftmaxCrossEntropy::index(vec![8, 0, 4, 2]), true), 50.0, 1e3),
+        ),
+        (
+            // a row whose every other column is left out (no negative: no positive kept), a
+            // row without positives, left out past the workgroup's 64 columns
+            "ms excluded 4x70 mined".into(),
+            ms(
+                4,
+                70,
+                MultiSimilarity {
+                    alpha: 3.0,
+                    beta: 20.0,
+                    base: 0.2,
+                    ..MultiSimilarity::paper(
+                        SoftmaxCrossEntropy::sets(vec![vec![69], vec![0, 64], vec![5], vec![]])
+                            .excluding_self()
+                            .excluding(vec![
+                                vec![68, 63, 2],
+                                (2..70).filter(|&j| j != 64).collect(),
+                                (0..70).filter(|&j| j != 5).collect(),
+                                vec![1],
+                            ]),
+                        true,
+                    )
+                },
+                1.0,
+                0.0,
             ),
         ),
         (

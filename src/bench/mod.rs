@@ -65,6 +65,7 @@ impl Default for BenchConfig {
                 feature_dim: 512,
                 place_dim: 0,
                 place_layer: 4,
+                place_pool: false,
             },
             batch: 16,
             reps: 5,

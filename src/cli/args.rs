@@ -6,6 +6,7 @@ use loopgan::nn::model::Gan;
 use loopgan::nn::optim::OptimizerName;
 use loopgan::place::{self, baseline, ground_truth, BackendChoice};
 use loopgan::train::augment::Policy;
+use loopgan::train::place::PlaceLoss;
 use loopgan::train::recipe::RecipeName;
 use loopgan::train::session::{Settings, TrainSpec};
 use loopgan::train::{GanLoss, Recon};
@@ -335,12 +336,20 @@ pub struct RunArgs {
     /// τ, the temperature of the place term's cosine logits (default 0.1).
     #[arg(long)]
     place_temperature: Option<f32>,
+    /// The place term's loss: supcon (softmax cross-entropy of cosine / τ) or ms
+    /// (multi-similarity: α 2, β 50, λ 0.5, mining ε 0.1).
+    #[arg(long, value_enum)]
+    place_loss: Option<PlaceLoss>,
     /// Cycle reconstructions g_ba(g_ab(a)) as positives of their frames: on or off.
     #[arg(long, value_parser = on_off)]
     place_translation: Option<bool>,
     /// The encoder layer the place head reads, flattened: 3 (enc3) or 4 (enc4, what fc1 reads).
     #[arg(long, value_parser = clap::value_parser!(u64).range(3..=4))]
     place_layer: Option<u64>,
+    /// The place head reads its layer averaged over space (one value per channel) instead of
+    /// flattened: on or off.
+    #[arg(long, value_parser = on_off)]
+    place_pool: Option<bool>,
     /// Train the place head alone: no GAN terms, the generators frozen (fresh, or from --init).
     #[arg(long)]
     place_only: bool,
@@ -400,8 +409,10 @@ impl RunArgs {
             place_window,
             place_gap,
             place_temperature,
+            place_loss,
             place_translation,
             place_layer,
+            place_pool,
             place_only,
             init,
             resume,
@@ -435,6 +446,7 @@ impl RunArgs {
             place_window,
             place_gap,
             place_temperature,
+            place_loss,
             place_translation,
             place_only: place_only.then_some(true),
         };
@@ -447,6 +459,7 @@ impl RunArgs {
             base_channels,
             feature_dim,
             place_layer: place_layer.map(|l| l as usize),
+            place_pool,
             steps,
             settings,
             init,

@@ -52,6 +52,7 @@ impl Args {
                 feature_dim: self.feature_dim,
                 place_dim: 0,
                 place_layer: 4,
+                place_pool: false,
             },
             batch: self.batch,
             reps: self.reps,

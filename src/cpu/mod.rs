@@ -19,6 +19,7 @@ pub mod l2_normalize;
 pub mod leaky_relu;
 pub mod linear;
 pub mod loss;
+pub mod multi_similarity;
 pub mod optim;
 pub mod patch_norm;
 pub mod pool;

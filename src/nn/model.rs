@@ -34,6 +34,15 @@ pub struct ModelConfig {
     /// the choice existed).
     #[serde(default = "enc4", skip_serializing_if = "is_enc4")]
     pub place_layer: usize,
+    /// Whether the place head reads its layer averaged over space (`[N, channels]`: one value
+    /// per channel, the layout given up) instead of flattened (false in every checkpoint
+    /// written before the choice existed).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub place_pool: bool,
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 fn is_zero(v: &usize) -> bool {
@@ -125,6 +134,16 @@ impl ModelConfig {
     /// The length of encoder layer `l`'s flattened output (1..=4): `w·2^(l−1) · H/2^l · W/2^l`.
     pub fn layer_dim(&self, l: usize) -> usize {
         (self.base_channels << (l - 1)) * (self.image_height >> l) * (self.image_width >> l)
+    }
+
+    /// What the place head reads per frame: its layer's flattened length, or (pooled) its
+    /// channel count `w·2^(l−1)`.
+    pub fn place_in_dim(&self) -> usize {
+        if self.place_pool {
+            self.base_channels << (self.place_layer - 1)
+        } else {
+            self.layer_dim(self.place_layer)
+        }
     }
 }
 
@@ -242,15 +261,34 @@ mod tests {
 }
 
 /// A discriminator: the encoder, flattened, fc1 (the descriptor), LReLU₀.₂, fc2 (a logit);
-/// `d_a` of a model with `place_dim` P > 0 also has a place head, a linear map of a
-/// flattened encoder output (`place_layer`) to P values, trained for place by a contrastive loss.
+/// `d_a` of a model with `place_dim` P > 0 also has a place head, a linear map of an encoder
+/// output (`place_layer`, flattened or averaged over space) to P values, trained for place by
+/// a contrastive loss.
 pub struct Discriminator {
     pub name: String,
     enc: Encoder,
     fc1: Linear,
     fc2: Linear,
-    /// The head and the encoder layer (3 or 4) it reads.
-    place: Option<(Linear, usize)>,
+    place: Option<PlaceHead>,
+}
+
+/// `d_a`'s place head: the map, the encoder layer (3 or 4) it reads, and whether it reads
+/// the layer averaged over space.
+struct PlaceHead {
+    head: Linear,
+    layer: usize,
+    pool: bool,
+}
+
+/// x `[N, C, H, W]` averaged over space → `[N, C]`: `[N·C, H·W]` times a constant column of
+/// `1/(H·W)`, so that the tape's linear op gives the gradient.
+fn spatial_mean(tape: &mut Tape, x: Var) -> Result<Var> {
+    let s = tape.value(x).shape().to_vec();
+    let (nc, hw) = (s[0] * s[1], s[2] * s[3]);
+    let rows = tape.reshape(x, &[nc, hw])?;
+    let w = tape.input(Tensor::new(&[1, hw], vec![1.0 / hw as f32; hw], tape.backend())?);
+    let mean = tape.linear(rows, w, None)?;
+    tape.reshape(mean, &[s[0], s[1]])
 }
 
 /// A discriminator's outputs.
@@ -261,7 +299,8 @@ pub struct DiscOut {
     /// `[N, 1]`.
     pub logit: Var,
     /// What the place head reads, the flattened output of its layer (`[N, 8w·H/16·W/16]` for
-    /// enc4, `[N, 4w·H/8·W/8]` for enc3); None without a head.
+    /// enc4, `[N, 4w·H/8·W/8]` for enc3) or its mean over space (`[N, 8w]`, `[N, 4w]`); None
+    /// without a head.
     pub place_in: Option<Var>,
 }
 
@@ -282,7 +321,7 @@ impl Discriminator {
     /// normalisation; an error naming the fix when the model has no head.
     pub fn place_head(&self, tape: &mut Tape, out: &DiscOut) -> Result<Var> {
         match (&self.place, out.place_in) {
-            (Some((head, _)), Some(x)) => head.forward(tape, x),
+            (Some(p), Some(x)) => p.head.forward(tape, x),
             _ => Err(Error::Invalid(format!(
                 "{} has no place head: the model was trained without one (train with --place-weight > 0)",
                 self.name
@@ -297,9 +336,10 @@ impl Discriminator {
         let features = self.fc1.forward(tape, flat)?;
         let h = tape.leaky_relu(features, 0.2)?;
         let logit = self.fc2.forward(tape, h)?;
-        let place_in = match self.place {
-            Some((_, 4)) => Some(flat),
-            Some((_, l)) => Some(tape.flatten(e[l - 1])?),
+        let place_in = match &self.place {
+            Some(p) if p.pool => Some(spatial_mean(tape, e[p.layer - 1])?),
+            Some(p) if p.layer == 4 => Some(flat),
+            Some(p) => Some(tape.flatten(e[p.layer - 1])?),
             None => None,
         };
         Ok(DiscOut { features, logit, place_in })
@@ -316,7 +356,7 @@ impl Discriminator {
         let mut v = self.enc.params();
         v.extend(self.fc1.params());
         v.extend(self.fc2.params());
-        v.extend(self.place.iter().flat_map(|(head, _)| head.params()));
+        v.extend(self.place.iter().flat_map(|p| p.head.params()));
         v
     }
 
@@ -370,8 +410,8 @@ impl Gan {
         };
         // drawn last, so a model with a head has the same other weights as one without
         if config.place_dim > 0 {
-            let l = config.place_layer;
-            gan.d_a.place = Some((Linear::new("d_a.place", config.layer_dim(l), config.place_dim, &mut init)?, l));
+            let head = Linear::new("d_a.place", config.place_in_dim(), config.place_dim, &mut init)?;
+            gan.d_a.place = Some(PlaceHead { head, layer: config.place_layer, pool: config.place_pool });
         }
         Ok(gan)
     }
@@ -517,7 +557,7 @@ impl Gan {
     /// optimizers, except that a place head the checkpoint lacks keeps its fresh weights (a
     /// place head trained on top of a model trained without one).
     pub fn restore_init(&mut self, ckpt: &Checkpoint) -> Result<()> {
-        let fresh = self.d_a.place.take_if(|(h, _)| !ckpt.has(&h.weight.name()));
+        let fresh = self.d_a.place.take_if(|p| !ckpt.has(&p.head.weight.name()));
         let restored = self.restore(ckpt, None);
         self.d_a.place = self.d_a.place.take().or(fresh);
         restored

@@ -1,6 +1,7 @@
 //! The contrastive-descriptor ops over rows: L2 normalisation of `[N, D]` descriptors and
 //! the softmax cross-entropy of `[N, M]` logits with index or multi-positive targets
-//! (InfoNCE, supervised contrastive), each with its gradient. The similarity matrix
+//! (InfoNCE, supervised contrastive), and the multi-similarity loss of `[N, M]` similarities,
+//! each with its gradient. The similarity matrix
 //! between them is [`super::linear`]: `linear(a, b, None) = a·bᵀ`.
 
 use super::{expect_shape, views, Views};
@@ -8,7 +9,7 @@ use crate::cpu;
 use crate::error::Result;
 use crate::gpu;
 use crate::profile;
-use crate::shape::{self, SoftmaxCrossEntropy};
+use crate::shape::{self, MultiSimilarity, SoftmaxCrossEntropy};
 use crate::tensor::{Storage, Tensor};
 
 /// Row-wise L2 normalisation, PyTorch's `F.normalize(x, dim=1, eps=eps)`:
@@ -65,5 +66,33 @@ pub fn softmax_cross_entropy_backward(logits: &Tensor, p: &SoftmaxCrossEntropy, 
     Ok(match views(OP, &[("logits", logits), ("upstream gradient", up)])? {
         Views::Cpu(v) => Tensor::from_cpu(shape, cpu::cross_entropy::backward(v[0], &g, v[1][0])),
         Views::Gpu(v) => Tensor::from_gpu(shape, gpu::cross_entropy::backward(gpu::context()?, v[0], &g, v[1])),
+    })
+}
+
+/// The multi-similarity loss (Wang et al. 2019) of similarities `sim: [N, M]` → `[]` (see
+/// [`MultiSimilarity`]): the mean over rows with positives of
+/// `(1/α) log(1 + Σ_p e^{−α(S_ip − λ)}) + (1/β) log(1 + Σ_n e^{β(S_in − λ)})`, optionally over
+/// mined pairs only. Stable for any finite input. Bad pairs or settings are
+/// [`crate::Error::Shape`] errors, found before anything runs.
+pub fn multi_similarity(sim: &Tensor, p: &MultiSimilarity) -> Result<Tensor> {
+    let g = p.geom("multi_similarity", sim.shape())?;
+    let _p = profile::scope("multi_similarity", sim.backend());
+    Ok(match sim.storage() {
+        Storage::Cpu(v) => Tensor::from_cpu(vec![], vec![cpu::multi_similarity::forward(v, &g)]),
+        Storage::Gpu(b) => Tensor::from_gpu(vec![], gpu::multi_similarity::forward(gpu::context()?, b, &g)),
+    })
+}
+
+/// Gradient of [`multi_similarity`] with respect to the similarities times the upstream
+/// `up: []`; 0 on entries left out or not mined and on rows without positives. `[N, M]`.
+pub fn multi_similarity_backward(sim: &Tensor, p: &MultiSimilarity, up: &Tensor) -> Result<Tensor> {
+    const OP: &str = "multi_similarity backward";
+    let g = p.geom(OP, sim.shape())?;
+    expect_shape(OP, "upstream gradient", up, &[])?;
+    let shape = sim.shape().to_vec();
+    let _p = profile::scope("multi_similarity", sim.backend());
+    Ok(match views(OP, &[("sim", sim), ("upstream gradient", up)])? {
+        Views::Cpu(v) => Tensor::from_cpu(shape, cpu::multi_similarity::backward(v[0], &g, v[1][0])),
+        Views::Gpu(v) => Tensor::from_gpu(shape, gpu::multi_similarity::backward(gpu::context()?, v[0], &g, v[1])),
     })
 }

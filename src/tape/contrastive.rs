@@ -1,14 +1,15 @@
 //! Contrastive-descriptor ops on the tape: row-wise L2 normalisation, the scaled
 //! similarity matrix `a·bᵀ/τ` (the tape's [`Tape::linear`] and [`Tape::scale`], not a
 //! kernel of its own) and the row-wise softmax cross-entropy with index or multi-positive
-//! targets: together, InfoNCE and the supervised contrastive loss.
+//! targets: together, InfoNCE and the supervised contrastive loss; and the multi-similarity
+//! loss over a similarity matrix.
 //!
 //! They are recorded as one [`Op::Contrastive`](super::Op) variant, like the image ops.
 
 use super::{Op, Tape, Var};
 use crate::error::{shape_err, Result};
 use crate::ops;
-use crate::shape::SoftmaxCrossEntropy;
+use crate::shape::{MultiSimilarity, SoftmaxCrossEntropy};
 use crate::tensor::Tensor;
 
 /// The vars a contrastive op reads, as `&` or `&mut` references (one list for both).
@@ -17,6 +18,7 @@ macro_rules! contrastive_inputs {
         match $op {
             ContrastiveOp::L2Normalize { x, .. } => vec![x],
             ContrastiveOp::SoftmaxCrossEntropy { logits, .. } => vec![logits],
+            ContrastiveOp::MultiSimilarity { sim, .. } => vec![sim],
         }
     };
 }
@@ -25,6 +27,7 @@ macro_rules! contrastive_inputs {
 pub(crate) enum ContrastiveOp {
     L2Normalize { x: Var, eps: f32 },
     SoftmaxCrossEntropy { logits: Var, p: SoftmaxCrossEntropy },
+    MultiSimilarity { sim: Var, p: MultiSimilarity },
 }
 
 impl ContrastiveOp {
@@ -44,6 +47,9 @@ impl ContrastiveOp {
             ContrastiveOp::L2Normalize { x, eps } => (*x, ops::l2_normalize_backward(&tape.value(*x), &g, *eps)?),
             ContrastiveOp::SoftmaxCrossEntropy { logits, p } => {
                 (*logits, ops::softmax_cross_entropy_backward(&tape.value(*logits), p, &g)?)
+            }
+            ContrastiveOp::MultiSimilarity { sim, p } => {
+                (*sim, ops::multi_similarity_backward(&tape.value(*sim), p, &g)?)
             }
         })
     }
@@ -85,5 +91,13 @@ impl Tape<'_> {
     pub fn softmax_cross_entropy(&mut self, logits: Var, p: &SoftmaxCrossEntropy) -> Result<Var> {
         let y = ops::softmax_cross_entropy(&self.value(logits), p)?;
         Ok(self.push(y, Op::Contrastive(ContrastiveOp::SoftmaxCrossEntropy { logits, p: p.clone() })))
+    }
+
+    /// The multi-similarity loss of similarities `sim: [N, M]` → `[]` (see
+    /// [`ops::multi_similarity`]; cosines when both sides were [`Tape::l2_normalize`]d and
+    /// compared by [`Tape::similarity`] at temperature 1).
+    pub fn multi_similarity(&mut self, sim: Var, p: &MultiSimilarity) -> Result<Var> {
+        let y = ops::multi_similarity(&self.value(sim), p)?;
+        Ok(self.push(y, Op::Contrastive(ContrastiveOp::MultiSimilarity { sim, p: p.clone() })))
     }
 }

@@ -7,7 +7,9 @@
 //! batch frames fall near each other), frames at least q apart are other places
 //! (negatives), and the pairs between (p < |Δ| < q: near enough to look alike, too far to
 //! call the same) take no part. The loss is the supervised-contrastive softmax
-//! cross-entropy (Khosla et al. 2020) over each row.
+//! cross-entropy (Khosla et al. 2020) over each row, or with [`PlaceLoss::Ms`] the
+//! multi-similarity loss (Wang et al. 2019) over the cosines, at its paper's settings with
+//! its hard-pair mining.
 //!
 //! **The translation bridge** ([`PlaceOptions::translation`]): the cycle reconstruction
 //! `g_ba(g_ab(a))` of each batch frame is the same place as the frame, so the head learns
@@ -15,13 +17,23 @@
 //! Its rows are matched against the real frames' rows by the same rule.
 
 use crate::error::{Error, Result};
-use crate::shape::{SoftmaxCrossEntropy, L2_NORMALIZE_EPS};
+use crate::shape::{MultiSimilarity, SoftmaxCrossEntropy, L2_NORMALIZE_EPS};
 use crate::tape::{Tape, Var};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// The width P of the place head.
 pub const PLACE_DIM: usize = 128;
+
+/// The place term's loss over each row of cosines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlaceLoss {
+    /// The supervised-contrastive softmax cross-entropy of cosine / τ.
+    Supcon,
+    /// The multi-similarity loss of the cosines: α 2, β 50, λ 0.5, mining ε 0.1 (τ unused).
+    Ms,
+}
 
 /// The place objective's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -32,8 +44,10 @@ pub struct PlaceOptions {
     pub window: usize,
     /// q: frames at least q apart are other places (q > p).
     pub gap: usize,
-    /// τ, the temperature of the cosine logits.
+    /// τ, the temperature of the cosine logits (the supervised-contrastive loss's).
     pub temperature: f32,
+    /// The loss over each row.
+    pub loss: PlaceLoss,
     /// Whether the cycle reconstructions join as positives of their frames.
     pub translation: bool,
     /// Train the place head alone: no GAN terms, the generators left as they are (fresh, or
@@ -43,9 +57,17 @@ pub struct PlaceOptions {
 
 impl PlaceOptions {
     /// Off (weight 0: no head, no term), with the other settings at their defaults: p 1, q 4,
-    /// τ 0.1, no bridge, the best of the README's screen on validation frames.
-    pub const OFF: PlaceOptions =
-        PlaceOptions { weight: 0.0, window: 1, gap: 4, temperature: 0.1, translation: false, only: false };
+    /// τ 0.1, the supervised-contrastive loss, no bridge, the best of the README's screen on
+    /// validation frames.
+    pub const OFF: PlaceOptions = PlaceOptions {
+        weight: 0.0,
+        window: 1,
+        gap: 4,
+        temperature: 0.1,
+        loss: PlaceLoss::Supcon,
+        translation: false,
+        only: false,
+    };
 
     /// Whether the model needs a place head.
     pub fn on(&self) -> bool {
@@ -105,11 +127,10 @@ impl PlaceOptions {
     }
 
     /// The loss of rows `za` `[B, P]` (frames `rows`) against columns `zc` `[M, P]` (frames
-    /// `cols`), both already of unit length: cosine / τ, positives and left-out pairs by
-    /// [`PlaceOptions::pair`], the left-out ones excluded from the softmax. A row with no
-    /// negative left still counts (its loss is small).
+    /// `cols`), both already of unit length, over their cosines: positives and left-out pairs
+    /// by [`PlaceOptions::pair`], the left-out ones taking no part. A row with no negative
+    /// left still counts (its loss is small).
     fn contrast(&self, t: &mut Tape, za: Var, zc: Var, rows: &[usize], cols: &[usize]) -> Result<Var> {
-        let logits = t.similarity(za, zc, self.temperature)?;
         let (mut sets, mut left_out) = (Vec::with_capacity(rows.len()), Vec::with_capacity(rows.len()));
         for &i in rows {
             let (mut set, mut out) = (Vec::new(), Vec::new());
@@ -123,7 +144,17 @@ impl PlaceOptions {
             sets.push(set);
             left_out.push(out);
         }
-        t.softmax_cross_entropy(logits, &SoftmaxCrossEntropy::sets(sets).excluding(left_out))
+        let pairs = SoftmaxCrossEntropy::sets(sets).excluding(left_out);
+        match self.loss {
+            PlaceLoss::Supcon => {
+                let logits = t.similarity(za, zc, self.temperature)?;
+                t.softmax_cross_entropy(logits, &pairs)
+            }
+            PlaceLoss::Ms => {
+                let cosines = t.similarity(za, zc, 1.0)?;
+                t.multi_similarity(cosines, &MultiSimilarity::paper(pairs, true))
+            }
+        }
     }
 
     /// The place term: head outputs `ha` `[B, P]` of the batch frames `batch`, `hn` of their
@@ -201,6 +232,51 @@ mod tests {
         let unmasked = all.contrast(&mut t2, za, zc, &rows, &cols).unwrap();
         let unmasked = t2.value(unmasked).to_vec().unwrap()[0] as f64;
         assert!((unmasked - want).abs() > 1e-3, "{unmasked} vs {want}: no pair was left out");
+    }
+
+    /// With [`PlaceLoss::Ms`] the term is the multi-similarity loss of the cosines (not over
+    /// τ), mined, over the same pairs: the direct f64 loss over the same matrix.
+    #[test]
+    fn the_multi_similarity_loss_reads_the_cosines_and_the_same_pairs() {
+        let o = PlaceOptions {
+            weight: 1.0,
+            window: 1,
+            gap: 3,
+            loss: PlaceLoss::Ms,
+            temperature: 0.05,
+            ..PlaceOptions::OFF
+        };
+        let (rows, cols) = ([0usize, 5, 9, 30], [1usize, 6, 4, 31, 10, 20]);
+        let p = 4;
+        let unit = |seed: usize, n: usize| -> Vec<f32> {
+            let v: Vec<f32> = (0..n * p).map(|k| ((k * 5 + seed * 11) % 13) as f32 - 6.0).collect();
+            v.chunks(p)
+                .flat_map(|r| {
+                    let n = r.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    r.iter().map(move |x| x / n).collect::<Vec<_>>()
+                })
+                .collect()
+        };
+        let (a, c) = (unit(1, rows.len()), unit(2, cols.len()));
+        let mut t = Tape::new(Backend::Cpu);
+        let za = t.input(Tensor::new(&[rows.len(), p], a.clone(), Backend::Cpu).unwrap());
+        let zc = t.input(Tensor::new(&[cols.len(), p], c.clone(), Backend::Cpu).unwrap());
+        let loss = o.contrast(&mut t, za, zc, &rows, &cols).unwrap();
+        let got = t.value(loss).to_vec().unwrap()[0] as f64;
+        let cos: Vec<f64> = (0..rows.len())
+            .flat_map(|r| {
+                let (a, c) = (&a, &c);
+                (0..cols.len()).map(move |k| (0..p).map(|d| a[r * p + d] as f64 * c[k * p + d] as f64).sum::<f64>())
+            })
+            .collect();
+        let of = |want: Pair| -> Vec<Vec<usize>> {
+            rows.iter().map(|&i| (0..cols.len()).filter(|&k| o.pair(i, cols[k]) == want).collect()).collect()
+        };
+        let pairs = SoftmaxCrossEntropy::sets(of(Pair::Positive)).excluding(of(Pair::LeftOut));
+        let g = MultiSimilarity::paper(pairs, true).geom("t", &[rows.len(), cols.len()]).unwrap();
+        let want = crate::cpu::direct_contrastive::multi_similarity(&cos, &g, 1.0).0;
+        assert!(want > 1e-3, "nothing mined: {want}");
+        assert!((got - want).abs() <= 1e-5 + 1e-4 * want, "loss {got} against {want} in f64");
     }
 
     #[test]

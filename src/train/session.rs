@@ -33,6 +33,9 @@ pub struct TrainSpec {
     pub feature_dim: Option<usize>,
     /// The encoder layer the place head reads (3 or 4; None: 4, or the checkpoint's head's).
     pub place_layer: Option<usize>,
+    /// Whether the place head reads its layer averaged over space (None: flattened, or the
+    /// checkpoint's head's).
+    pub place_pool: Option<bool>,
     /// Total steps of the run (a resumed run continues up to this count); None: the recipe's
     /// steps, or no step limit when `time_limit` is set.
     pub steps: Option<u64>,
@@ -153,6 +156,7 @@ fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>, recipe: &Recipe) ->
             feature_dim: spec.feature_dim.unwrap_or(recipe.feature_dim),
             place_dim: 0,
             place_layer: 4,
+            place_pool: false,
         });
     };
     let cfg: ModelConfig = serde_json::from_value(ck.config.clone()).map_err(|e| Error::File {
@@ -231,6 +235,24 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
         }
         config.place_dim = crate::train::place::PLACE_DIM;
         config.place_layer = spec.place_layer.unwrap_or(4);
+        config.place_pool = spec.place_pool.unwrap_or(false);
+    }
+    match spec.place_pool {
+        Some(_) if !options.place.on() => {
+            return Err(Error::Invalid(
+                "--place-pool says how the place head reads its layer; it needs the place term (--place-weight > 0)"
+                    .into(),
+            ))
+        }
+        Some(p) if p != config.place_pool => {
+            return Err(Error::Invalid(format!(
+                "--place-pool {} differs from the checkpoint's place head, which reads its layer {}; drop the \
+                 flag, or start a new run without --init / --resume",
+                if p { "on" } else { "off" },
+                if config.place_pool { "averaged over space" } else { "flattened" }
+            )))
+        }
+        _ => {}
     }
     match spec.place_layer {
         Some(_) if !options.place.on() => {

@@ -3,7 +3,7 @@
 //! how the two and the recipe resolve into the options the run trains with.
 
 use super::augment::Policy;
-use super::place::PlaceOptions;
+use super::place::{PlaceLoss, PlaceOptions};
 use super::recipe::{Recipe, RecipeName};
 use super::{GanLoss, Recon, TrainOptions};
 use crate::data::FrameRange;
@@ -60,6 +60,9 @@ pub struct Settings {
     pub place_gap: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub place_temperature: Option<f32>,
+    /// The place term's loss (absent: supcon, all runs saved before it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub place_loss: Option<PlaceLoss>,
     /// Cycle reconstructions as positives of their frames.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub place_translation: Option<bool>,
@@ -165,6 +168,7 @@ impl Settings {
                 window: self.place_window.or(s.place_window).unwrap_or(d.place.window),
                 gap: self.place_gap.or(s.place_gap).unwrap_or(d.place.gap),
                 temperature: self.place_temperature.or(s.place_temperature).unwrap_or(d.place.temperature),
+                loss: self.place_loss.or(s.place_loss).unwrap_or(d.place.loss),
                 translation: self.place_translation.or(s.place_translation).unwrap_or(!resumed && d.place.translation),
                 only: self.place_only.or(s.place_only).unwrap_or(false),
             },
@@ -194,6 +198,7 @@ impl Settings {
             place_window: Some(o.place.window),
             place_gap: Some(o.place.gap),
             place_temperature: Some(o.place.temperature),
+            place_loss: Some(o.place.loss),
             place_translation: Some(o.place.translation),
             place_only: Some(o.place.only),
         }

@@ -1,0 +1,123 @@
+//! The multi-similarity loss on the CPU over a similarity matrix `[N, M]`, one rayon task
+//! per row ([`MsGeom`] defines it).
+//!
+//! Each of a row's two terms is `log(1 + Σ_k e^{z_k})` over its kept entries, computed as
+//! `m + log(e^{−m} + Σ_k e^{z_k − m})` with `m = max(0, max_k z_k)`: no exponent is positive,
+//! so any finite similarities and scales are safe. The mining decisions are made in f32
+//! (`S_ip − ε < max_n S_in`, `S_in + ε > min_p S_ip`, the empty sets' max and min the extreme
+//! finite values), the same comparisons the kernel makes; the sums are f64, the rows' losses
+//! added in row order, so the result does not depend on the thread count.
+
+use crate::shape::{MsGeom, Role};
+use rayon::prelude::*;
+
+/// The role of code `c` ([`Role::code`]).
+fn role(c: f32) -> Role {
+    match c as u32 {
+        1 => Role::Positive,
+        2 => Role::Negative,
+        _ => Role::LeftOut,
+    }
+}
+
+/// One term of a row: the max exponent (at least 0) and `Σ e^{z − max}` over its kept
+/// entries.
+#[derive(Clone, Copy)]
+struct Side {
+    max: f64,
+    sum: f64,
+}
+
+impl Side {
+    /// `log(1 + Σ e^z)`.
+    fn softplus_lse(self) -> f64 {
+        self.max + ((-self.max).exp() + self.sum).ln()
+    }
+
+    /// `∂ log(1 + Σ e^z) / ∂z_k`.
+    fn share(self, z: f64) -> f64 {
+        (z - self.max).exp() / ((-self.max).exp() + self.sum)
+    }
+}
+
+/// Row i's kept entries with their exponents: `(column, role, z)`.
+fn kept<'a>(g: &'a MsGeom, roles: &'a [f32], row: &'a [f32]) -> impl Iterator<Item = (usize, Role, f64)> + 'a {
+    let (mut max_neg, mut min_pos) = (f32::MIN, f32::MAX);
+    if g.mining.is_some() {
+        for (&s, &c) in row.iter().zip(roles) {
+            match role(c) {
+                Role::Negative => max_neg = max_neg.max(s),
+                Role::Positive => min_pos = min_pos.min(s),
+                Role::LeftOut => {}
+            }
+        }
+    }
+    let (a, b, base) = (g.alpha as f64, g.beta as f64, g.base as f64);
+    row.iter().zip(roles).enumerate().filter_map(move |(j, (&s, &c))| {
+        let r = role(c);
+        let keep = match (r, g.mining) {
+            (Role::LeftOut, _) => false,
+            (_, None) => true,
+            (Role::Positive, Some(e)) => s - e < max_neg,
+            (Role::Negative, Some(e)) => s + e > min_pos,
+        };
+        let z = if r == Role::Positive { -a * (s as f64 - base) } else { b * (s as f64 - base) };
+        keep.then_some((j, r, z))
+    })
+}
+
+/// Row i's two terms (positives, negatives).
+fn sides(g: &MsGeom, roles: &[f32], row: &[f32]) -> [Side; 2] {
+    let side = |want: Role| {
+        let max = kept(g, roles, row).filter(|e| e.1 == want).fold(0.0f64, |m, e| m.max(e.2));
+        let sum = kept(g, roles, row).filter(|e| e.1 == want).map(|e| (e.2 - max).exp()).sum();
+        Side { max, sum }
+    };
+    [side(Role::Positive), side(Role::Negative)]
+}
+
+/// The mean over rows with positives of their loss → a scalar; sim: `[N, M]` as rows of
+/// `g.ce.m`.
+pub fn forward(sim: &[f32], g: &MsGeom) -> f32 {
+    let roles = g.roles();
+    let m = g.ce.m;
+    let losses: Vec<f64> = sim
+        .par_chunks(m)
+        .zip(roles.par_chunks(m))
+        .enumerate()
+        .map(|(i, (row, roles))| {
+            if g.ce.positives(i).is_empty() {
+                return 0.0;
+            }
+            let [p, n] = sides(g, roles, row);
+            p.softplus_lse() / g.alpha as f64 + n.softplus_lse() / g.beta as f64
+        })
+        .collect();
+    (losses.iter().sum::<f64>() / g.ce.counted as f64) as f32
+}
+
+/// Gradient of [`forward`] with respect to the similarities, times the upstream scalar
+/// `up`: `−up·e^{z−m_p}/(e^{−m_p} + Σ_p)/R` on kept positives, `+up·e^{z−m_n}/(e^{−m_n} +
+/// Σ_n)/R` on kept negatives (R the rows with positives), 0 elsewhere. `[N, M]`.
+pub fn backward(sim: &[f32], g: &MsGeom, up: f32) -> Vec<f32> {
+    let roles = g.roles();
+    let m = g.ce.m;
+    let k = up as f64 / g.ce.counted as f64;
+    let mut dx = super::pool::take(sim.len());
+    dx.par_chunks_mut(m).zip(sim.par_chunks(m).zip(roles.par_chunks(m))).enumerate().for_each(
+        |(i, (dx, (row, roles)))| {
+            dx.fill(0.0);
+            if g.ce.positives(i).is_empty() {
+                return;
+            }
+            let [p, n] = sides(g, roles, row);
+            for (j, r, z) in kept(g, roles, row) {
+                dx[j] = match r {
+                    Role::Positive => (-k * p.share(z)) as f32,
+                    _ => (k * n.share(z)) as f32,
+                };
+            }
+        },
+    );
+    dx
+}
