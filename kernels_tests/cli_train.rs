@@ -154,9 +154,13 @@ fn a_run_writes_its_folder_and_resumes() {
         ("gan-features-std", &[1, 3]),
         ("gan-conv-std", &[1, 3]),
         ("fused-std", &[1, 3]),
+        // the recipe trains a place head
+        ("place-raw-std", &[1, 3]),
+        ("gan-place-std", &[1, 3]),
         ("seqslam-generated", &[4]),
         ("seqslam-gan-conv-std", &[4]),
         ("seqslam-fused-std", &[4]),
+        ("seqslam-gan-place-std", &[4]),
     ] {
         want.extend(seqs.iter().map(|&n| (m.to_string(), n as u64)));
     }
@@ -196,8 +200,8 @@ fn a_run_writes_its_folder_and_resumes() {
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    let place = loopgan::place::gan::PLACE_METHODS.len();
-    assert_eq!(v["results"].as_array().unwrap().len(), loopgan::place::gan::METHODS.len() - place);
+    // every method, the place methods too (the recipe's model has a head)
+    assert_eq!(v["results"].as_array().unwrap().len(), loopgan::place::gan::METHODS.len());
     let (o, _) = eval("gan-features,gan-vibes", "bad");
     assert!(!o.status.success() && text(&o).contains("gan-vibes") && text(&o).contains("fused-std"), "{}", text(&o));
 }
@@ -377,7 +381,7 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     let (a, b) = (tmp.path().join("summer"), tmp.path().join("winter"));
     let small = ["--base-channels", "4", "--feature-dim", "8", "--batch", "4", "--val", "1:40", "--eval-every", "2"];
     let (plain, placed) = (tmp.path().join("plain"), tmp.path().join("placed"));
-    let o = train(&a, &b, &plain, &[&small[..], &["--steps", "2"]].concat());
+    let o = train(&a, &b, &plain, &[&small[..], &["--steps", "2", "--place-weight", "0"]].concat());
     assert!(o.status.success(), "{}", text(&o));
     let place = ["--place-weight", "0.5", "--place-window", "2", "--place-gap", "6", "--place-translation", "on"];
     let o = train(&a, &b, &placed, &[&small[..], &place, &["--steps", "2"]].concat());
@@ -390,7 +394,7 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     assert!(ck.config.get("place_layer").is_none() && ck.config.get("place_pool").is_none(), "{}", ck.config);
     assert_eq!((ck.config["place_window"].as_u64(), ck.config["place_gap"].as_u64()), (Some(2), Some(6)));
     assert_eq!(ck.config["place_translation"], true);
-    assert_eq!(ck.config["place_loss"], "supcon", "the default loss is recorded");
+    assert_eq!(ck.config["place_loss"], "ms", "the recipe's loss is recorded");
     let plain_ck = loopgan::nn::checkpoint::load(&plain.join("checkpoint.safetensors")).unwrap();
     assert!(!plain_ck.has("d_a.place.weight") && plain_ck.config.get("place_dim").is_none());
     let losses = std::fs::read_to_string(placed.join("losses.csv")).unwrap();
@@ -440,14 +444,23 @@ fn a_place_head_is_trained_validated_and_evaluated() {
     let after = tmp.path().join("after");
     let plain_path = plain.join("checkpoint.safetensors");
     // (its head on enc3, [4w, H/8, W/8] = [16, 4, 8], averaged over space: 16 values)
-    let init =
-        ["--init", p(&plain_path), "--place-weight", "1", "--place-only", "--place-layer", "3", "--place-loss", "ms"];
+    let init = [
+        "--init",
+        p(&plain_path),
+        "--place-weight",
+        "1",
+        "--place-only",
+        "--place-layer",
+        "3",
+        "--place-loss",
+        "supcon",
+    ];
     let init = [&init[..], &["--place-pool", "on"]].concat();
     let o = train(&a, &b, &after, &[&small[..], &init, &["--steps", "2"]].concat());
     assert!(o.status.success(), "{}", text(&o));
     let ck = loopgan::nn::checkpoint::load(&after.join("checkpoint.safetensors")).unwrap();
     assert!(ck.get("d_a.place.weight", &[loopgan::train::place::PLACE_DIM, 16]).is_ok());
-    assert_eq!((ck.config["place_layer"].as_u64(), &ck.config["place_loss"]), (Some(3), &serde_json::json!("ms")));
+    assert_eq!((ck.config["place_layer"].as_u64(), &ck.config["place_loss"]), (Some(3), &serde_json::json!("supcon")));
     assert_eq!(ck.config["place_pool"], true, "{}", ck.config);
     let (enc3, md) = eval(&after.join("best.safetensors"), "enc3-eval");
     assert!(enc3.iter().any(|m| m == "gan-place-std") && !md.contains("skipped"), "{enc3:?} {md}");

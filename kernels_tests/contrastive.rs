@@ -12,10 +12,10 @@
 
 mod common;
 
-use common::{assert_rows, cases_of, check_cases, gpu_available};
-use loopgan::audit::cases::{make_inputs, ContrastiveCase, OpCase};
+use common::{assert_rows, cases_of, central_differences, check_cases, check_contrastive_gradients, gpu_available};
+use loopgan::audit::cases::ContrastiveCase;
 use loopgan::audit::compare::{compare_tensors, widen};
-use loopgan::audit::{compare, contrastive, eval, Tol};
+use loopgan::audit::{compare, contrastive, Tol};
 use loopgan::cpu::direct;
 use loopgan::cpu::direct_contrastive as dc;
 use loopgan::shape::{SoftmaxCrossEntropy, L2_NORMALIZE_EPS};
@@ -180,45 +180,12 @@ fn large_logits_do_not_overflow() {
     }
 }
 
-/// `∂f/∂x_i ≈ (f(x + h·e_i) − f(x − h·e_i)) / 2h` for every i, in f64.
-fn central_differences(x: &[f64], h: f64, f: impl Fn(&[f64]) -> f64) -> Vec<f64> {
-    let mut p = x.to_vec();
-    (0..x.len())
-        .map(|i| {
-            p[i] = x[i] + h;
-            let up = f(&p);
-            p[i] = x[i] - h;
-            let down = f(&p);
-            p[i] = x[i];
-            (up - down) / (2.0 * h)
-        })
-        .collect()
-}
-
-/// The CPU backend's and the direct loops' grad_x of `case` against central differences
-/// of the direct f64 forward (`Σ y·dy`).
-fn check_gradients(c: ContrastiveCase, h: f64) {
-    let case = OpCase::Contrastive(c.clone());
-    let inputs = make_inputs(&case, 42).unwrap();
-    let (x, dy) = (widen(&inputs.x), widen(&inputs.grad_y));
-    let fd = central_differences(&x, h, |x| {
-        contrastive::direct_forward(&c, x).unwrap().iter().zip(&dy).map(|(a, b)| a * b).sum()
-    });
-    let cpu = eval::on_backend(&case, &inputs, Backend::Cpu).unwrap();
-    let exact = eval::direct(&case, &inputs).unwrap();
-    let c1 = compare(&widen(&cpu[1].1), &fd, Tol::new(1e-5, 1e-4));
-    assert!(c1.pass, "{}: CPU backend vs finite differences: {c1}", case.describe());
-    let c2 = compare(&exact[1].1, &fd, Tol::new(1e-9, 1e-7));
-    assert!(c2.pass, "{}: direct loops vs finite differences: {c2}", case.describe());
-    assert!(c2.max_abs_expected > 1e-3, "{}: gradient is trivially small", case.describe());
-}
-
 #[test]
 fn l2_normalize_gradient_matches_finite_differences() {
     common::poison_pool();
     // (a row of one value has gradient 0: y = sign(x))
     for x in [vec![5, 37], vec![3, 65], vec![70, 3], vec![1, 2]] {
-        check_gradients(ContrastiveCase::L2Normalize { x, eps: 1e-12 }, 1e-6);
+        check_contrastive_gradients(ContrastiveCase::L2Normalize { x, eps: 1e-12 }, 1e-6);
     }
 }
 
@@ -226,17 +193,17 @@ fn l2_normalize_gradient_matches_finite_differences() {
 fn softmax_cross_entropy_gradient_matches_finite_differences() {
     common::poison_pool();
     let ce = |n, m, p, amp, offset| ContrastiveCase::SoftmaxCrossEntropy { logits: vec![n, m], p, amp, offset };
-    check_gradients(ce(5, 7, SoftmaxCrossEntropy::index(vec![3, 0, 6, 6, 1]), 3.0, 0.0), 1e-5);
-    check_gradients(
+    check_contrastive_gradients(ce(5, 7, SoftmaxCrossEntropy::index(vec![3, 0, 6, 6, 1]), 3.0, 0.0), 1e-5);
+    check_contrastive_gradients(
         ce(6, 6, SoftmaxCrossEntropy::index(contrastive::two_view_targets(3)).excluding_self(), 4.0, 0.0),
         1e-5,
     );
     let labels = [0, 1, 0, 2, 1, 0, 3];
     let p = SoftmaxCrossEntropy::sets(contrastive::same_label_sets(&labels)).excluding_self();
-    check_gradients(ce(7, 7, p, 3.0, 1.0), 1e-5);
-    check_gradients(ce(3, 130, SoftmaxCrossEntropy::index(vec![129, 64, 0]), 2.0, 0.0), 1e-5);
+    check_contrastive_gradients(ce(7, 7, p, 3.0, 1.0), 1e-5);
+    check_contrastive_gradients(ce(3, 130, SoftmaxCrossEntropy::index(vec![129, 64, 0]), 2.0, 0.0), 1e-5);
     let (pos, ex) = contrastive::window_sets(9, 11, 1, 4);
-    check_gradients(ce(9, 11, SoftmaxCrossEntropy::sets(pos).excluding(ex), 3.0, 0.0), 1e-5);
+    check_contrastive_gradients(ce(9, 11, SoftmaxCrossEntropy::sets(pos).excluding(ex), 3.0, 0.0), 1e-5);
 }
 
 /// The rows' losses are independent and the mean counts only rows with positives: the

@@ -10,11 +10,11 @@
 
 mod common;
 
-use common::{assert_rows, cases_of, check_cases, gpu_available};
-use loopgan::audit::cases::{make_inputs, ContrastiveCase, OpCase};
+use common::{assert_rows, cases_of, central_differences, check_cases, check_contrastive_gradients, gpu_available};
+use loopgan::audit::cases::ContrastiveCase;
 use loopgan::audit::compare::widen;
 use loopgan::audit::contrastive::window_sets;
-use loopgan::audit::{compare, contrastive, eval, Tol};
+use loopgan::audit::{compare, contrastive, Tol};
 use loopgan::cpu::direct;
 use loopgan::cpu::direct_contrastive as dc;
 use loopgan::shape::{MultiSimilarity, SoftmaxCrossEntropy, L2_NORMALIZE_EPS};
@@ -51,21 +51,6 @@ fn multi_similarity_matches_cpu() {
     }
 }
 
-/// `∂f/∂x_i ≈ (f(x + h·e_i) − f(x − h·e_i)) / 2h` for every i, in f64.
-fn central_differences(x: &[f64], h: f64, f: impl Fn(&[f64]) -> f64) -> Vec<f64> {
-    let mut p = x.to_vec();
-    (0..x.len())
-        .map(|i| {
-            p[i] = x[i] + h;
-            let up = f(&p);
-            p[i] = x[i] - h;
-            let down = f(&p);
-            p[i] = x[i];
-            (up - down) / (2.0 * h)
-        })
-        .collect()
-}
-
 /// The CPU backend's and the direct loops' gradients of the case against central
 /// differences of the direct forward (random cosines: no pair sits within h of a mining
 /// threshold, where the loss has a step).
@@ -87,18 +72,10 @@ fn gradient_matches_finite_differences() {
         ([3, 130], MultiSimilarity::paper(SoftmaxCrossEntropy::index(vec![129, 64, 0]), false)),
     ];
     for (shape, p) in cases {
-        let c = ContrastiveCase::MultiSimilarity { sim: shape.to_vec(), p, amp: 1.0, offset: 0.0 };
-        let case = OpCase::Contrastive(c.clone());
-        let inputs = make_inputs(&case, 42).unwrap();
-        let (x, dy) = (widen(&inputs.x), widen(&inputs.grad_y));
-        let fd = central_differences(&x, 1e-6, |x| contrastive::direct_forward(&c, x).unwrap()[0] * dy[0]);
-        let cpu = eval::on_backend(&case, &inputs, Backend::Cpu).unwrap();
-        let exact = eval::direct(&case, &inputs).unwrap();
-        let c1 = compare(&widen(&cpu[1].1), &fd, Tol::new(1e-5, 1e-4));
-        assert!(c1.pass, "{}: CPU backend vs finite differences: {c1}", case.describe());
-        let c2 = compare(&exact[1].1, &fd, Tol::new(1e-9, 1e-7));
-        assert!(c2.pass, "{}: direct loops vs finite differences: {c2}", case.describe());
-        assert!(c2.max_abs_expected > 1e-3, "{}: gradient is trivially small", case.describe());
+        check_contrastive_gradients(
+            ContrastiveCase::MultiSimilarity { sim: shape.to_vec(), p, amp: 1.0, offset: 0.0 },
+            1e-6,
+        );
     }
 }
 

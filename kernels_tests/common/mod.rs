@@ -128,3 +128,38 @@ pub const BN_ACT_CASES: [(&[usize], f32, loopgan::shape::Mode); 4] = [
     (&[2, 3, 4, 4], 0.2, loopgan::shape::Mode::Eval),
     (&[16, 8, 8, 8], 0.0, loopgan::shape::Mode::Train),
 ];
+
+/// `∂f/∂x_i ≈ (f(x + h·e_i) − f(x − h·e_i)) / 2h` for every i, in f64.
+pub fn central_differences(x: &[f64], h: f64, f: impl Fn(&[f64]) -> f64) -> Vec<f64> {
+    let mut p = x.to_vec();
+    (0..x.len())
+        .map(|i| {
+            p[i] = x[i] + h;
+            let up = f(&p);
+            p[i] = x[i] - h;
+            let down = f(&p);
+            p[i] = x[i];
+            (up - down) / (2.0 * h)
+        })
+        .collect()
+}
+
+/// The CPU backend's and the direct loops' grad_x of `case` against central differences
+/// of the direct f64 forward (`Σ y·dy`).
+pub fn check_contrastive_gradients(c: loopgan::audit::cases::ContrastiveCase, h: f64) {
+    use loopgan::audit::compare::widen;
+    use loopgan::audit::{compare, contrastive, eval, Tol};
+    let case = OpCase::Contrastive(c.clone());
+    let inputs = loopgan::audit::cases::make_inputs(&case, 42).unwrap();
+    let (x, dy) = (widen(&inputs.x), widen(&inputs.grad_y));
+    let fd = central_differences(&x, h, |x| {
+        contrastive::direct_forward(&c, x).unwrap().iter().zip(&dy).map(|(a, b)| a * b).sum()
+    });
+    let cpu = eval::on_backend(&case, &inputs, Backend::Cpu).unwrap();
+    let exact = eval::direct(&case, &inputs).unwrap();
+    let c1 = compare(&widen(&cpu[1].1), &fd, Tol::new(1e-5, 1e-4));
+    assert!(c1.pass, "{}: CPU backend vs finite differences: {c1}", case.describe());
+    let c2 = compare(&exact[1].1, &fd, Tol::new(1e-9, 1e-7));
+    assert!(c2.pass, "{}: direct loops vs finite differences: {c2}", case.describe());
+    assert!(c2.max_abs_expected > 1e-3, "{}: gradient is trivially small", case.describe());
+}

@@ -324,7 +324,7 @@ pub struct RunArgs {
     #[arg(long)]
     darken: Option<f32>,
     /// Weight of the place term: a place head on d_a trained to tell places apart from the
-    /// summer route's order (0: off, no head).
+    /// summer route's order (the loopgan recipe: 3; 0: off, no head).
     #[arg(long)]
     place_weight: Option<f32>,
     /// p: frames within ±p along the route are the same place (default 1, chosen on validation frames).
@@ -337,7 +337,7 @@ pub struct RunArgs {
     #[arg(long)]
     place_temperature: Option<f32>,
     /// The place term's loss: supcon (softmax cross-entropy of cosine / τ) or ms
-    /// (multi-similarity: α 2, β 50, λ 0.5, mining ε 0.1).
+    /// (multi-similarity: α 2, β 50, λ 0.5, mining ε 0.1; the loopgan recipe's).
     #[arg(long, value_enum)]
     place_loss: Option<PlaceLoss>,
     /// Cycle reconstructions g_ba(g_ab(a)) as positives of their frames: on or off.

@@ -194,21 +194,23 @@ mod tests {
 
     /// The loss with pairs left out equals SupCon's `L_out` computed by hand in f64 over the
     /// pairs that take part: a left-out column is neither a positive nor in the denominator.
+    /// `n` rows of `p` values of unit length, a pure function of `seed`.
+    fn unit_rows(seed: usize, n: usize, p: usize) -> Vec<f32> {
+        let v: Vec<f32> = (0..n * p).map(|k| ((k * 7 + seed * 13) % 11) as f32 - 5.0).collect();
+        v.chunks(p)
+            .flat_map(|r| {
+                let n = r.iter().map(|x| x * x).sum::<f32>().sqrt();
+                r.iter().map(move |x| x / n).collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
     #[test]
     fn left_out_pairs_take_no_part_in_the_loss() {
         let o = PlaceOptions { weight: 1.0, window: 2, gap: 10, temperature: 0.5, ..PlaceOptions::OFF };
         let (rows, cols) = ([0usize, 20, 39], [1usize, 5, 21, 40, 26]);
         let p = 3;
-        let unit = |seed: usize, n: usize| -> Vec<f32> {
-            let v: Vec<f32> = (0..n * p).map(|k| ((k * 7 + seed * 13) % 11) as f32 - 5.0).collect();
-            v.chunks(p)
-                .flat_map(|r| {
-                    let n = r.iter().map(|x| x * x).sum::<f32>().sqrt();
-                    r.iter().map(move |x| x / n).collect::<Vec<_>>()
-                })
-                .collect()
-        };
-        let (a, c) = (unit(1, rows.len()), unit(2, cols.len()));
+        let (a, c) = (unit_rows(1, rows.len(), p), unit_rows(2, cols.len(), p));
         let mut t = Tape::new(Backend::Cpu);
         let za = t.input(Tensor::new(&[rows.len(), p], a.clone(), Backend::Cpu).unwrap());
         let zc = t.input(Tensor::new(&[cols.len(), p], c.clone(), Backend::Cpu).unwrap());
@@ -248,16 +250,7 @@ mod tests {
         };
         let (rows, cols) = ([0usize, 5, 9, 30], [1usize, 6, 4, 31, 10, 20]);
         let p = 4;
-        let unit = |seed: usize, n: usize| -> Vec<f32> {
-            let v: Vec<f32> = (0..n * p).map(|k| ((k * 5 + seed * 11) % 13) as f32 - 6.0).collect();
-            v.chunks(p)
-                .flat_map(|r| {
-                    let n = r.iter().map(|x| x * x).sum::<f32>().sqrt();
-                    r.iter().map(move |x| x / n).collect::<Vec<_>>()
-                })
-                .collect()
-        };
-        let (a, c) = (unit(1, rows.len()), unit(2, cols.len()));
+        let (a, c) = (unit_rows(1, rows.len(), p), unit_rows(2, cols.len(), p));
         let mut t = Tape::new(Backend::Cpu);
         let za = t.input(Tensor::new(&[rows.len(), p], a.clone(), Backend::Cpu).unwrap());
         let zc = t.input(Tensor::new(&[cols.len(), p], c.clone(), Backend::Cpu).unwrap());

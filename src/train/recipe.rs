@@ -5,6 +5,7 @@
 //! (README "Training recipe"). Every setting a flag gives overrides the recipe's.
 
 use super::augment::Policy;
+use super::place::{PlaceLoss, PlaceOptions};
 use super::TrainOptions;
 
 /// A recipe: training options and model sizes.
@@ -67,8 +68,10 @@ impl Recipe {
     /// discriminators at a quarter of the generators' learning rate (5e-5), which keep the
     /// discriminators from memorising 780–900 frames a season; a quarter of the real training
     /// frames darkened ([`super::exposure`]), so that a route whose training frames hold few
-    /// dark ones still translates its tunnels dark; base 32, F 512, batch 32, for 1500 steps
-    /// (10–17 minutes on 2 cores at Nordland's 64×32).
+    /// dark ones still translates its tunnels dark; the place term at weight 3 with the
+    /// multi-similarity loss ([`super::place`]: a place head on `d_a` trained from the summer
+    /// route's order, which also lifts `d_a`'s own descriptors); base 32, F 512, batch 32, for
+    /// 1500 steps (10–17 minutes on 2 cores at Nordland's 64×32).
     pub fn loopgan() -> Recipe {
         Recipe {
             name: RecipeName::Loopgan,
@@ -78,6 +81,7 @@ impl Recipe {
                 augment: Policy::ALL,
                 structure_weight: 1.0,
                 darken: 0.25,
+                place: PlaceOptions { weight: 3.0, loss: PlaceLoss::Ms, ..PlaceOptions::OFF },
                 ..TrainOptions::default()
             },
             base_channels: 32,

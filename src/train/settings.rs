@@ -168,7 +168,12 @@ impl Settings {
                 window: self.place_window.or(s.place_window).unwrap_or(d.place.window),
                 gap: self.place_gap.or(s.place_gap).unwrap_or(d.place.gap),
                 temperature: self.place_temperature.or(s.place_temperature).unwrap_or(d.place.temperature),
-                loss: self.place_loss.or(s.place_loss).unwrap_or(d.place.loss),
+                // a resumed run saved before the choice existed trained the supervised-contrastive loss
+                loss: self.place_loss.or(s.place_loss).unwrap_or(if resumed {
+                    PlaceLoss::Supcon
+                } else {
+                    d.place.loss
+                }),
                 translation: self.place_translation.or(s.place_translation).unwrap_or(!resumed && d.place.translation),
                 only: self.place_only.or(s.place_only).unwrap_or(false),
             },
@@ -238,5 +243,21 @@ mod tests {
         json["gan_loss"] = serde_json::json!("wgan");
         let e = RunRecord::from_config(&json, std::path::Path::new("ck.safetensors")).unwrap_err().to_string();
         assert!(e.contains("ck.safetensors") && e.contains("wgan"), "{e}");
+    }
+
+    /// A fresh run takes the recipe's place term (weight 3, multi-similarity); a resumed run
+    /// saved before the loss could be chosen keeps the supervised-contrastive loss it trained,
+    /// and one saved before the place term existed keeps it off.
+    #[test]
+    fn the_place_loss_of_a_resumed_run_is_the_one_it_trained() {
+        let fresh = Settings::default().resolve(None).unwrap().place;
+        assert_eq!((fresh.weight, fresh.loss), (3.0, PlaceLoss::Ms));
+        let with_head = Settings { place_weight: Some(1.0), ..Settings::default() };
+        let resumed = Settings::default().resolve(Some(&with_head)).unwrap().place;
+        assert_eq!((resumed.weight, resumed.loss), (1.0, PlaceLoss::Supcon));
+        let before = Settings::default().resolve(Some(&Settings::default())).unwrap().place;
+        assert_eq!(before.weight, 0.0, "a run saved before the place term resumes without it");
+        let chosen = Settings { place_loss: Some(PlaceLoss::Ms), ..with_head };
+        assert_eq!(Settings::default().resolve(Some(&chosen)).unwrap().place.loss, PlaceLoss::Ms);
     }
 }
