@@ -333,7 +333,7 @@ pub struct RunArgs {
     /// q: frames at least q apart are other places; those between take no part (default 4).
     #[arg(long)]
     place_gap: Option<usize>,
-    /// τ, the temperature of the place term's cosine logits (default 0.1).
+    /// τ, the temperature of the supcon place loss's cosine logits (default 0.1; refused with ms).
     #[arg(long)]
     place_temperature: Option<f32>,
     /// The place term's loss: supcon (softmax cross-entropy of cosine / τ) or ms

@@ -150,7 +150,7 @@ impl Settings {
         let s = saved.copied().unwrap_or_default();
         let lr = self.lr.or(s.lr).unwrap_or(d.optimizer.lr());
         let wd = self.weight_decay.or(s.weight_decay).unwrap_or(d.optimizer.weight_decay());
-        Ok(TrainOptions {
+        let options = TrainOptions {
             batch: self.batch.or(s.batch).unwrap_or(d.batch),
             optimizer: OptimizerKind::new(self.optimizer.or(s.optimizer).unwrap_or(d.optimizer.rule()), lr, wd),
             // `--lr` alone sets both; a run saved before d_lr existed trained both at lr
@@ -178,7 +178,14 @@ impl Settings {
                 only: self.place_only.or(s.place_only).unwrap_or(false),
             },
             seed: self.seed.or(s.seed).unwrap_or(d.seed),
-        })
+        };
+        if let (Some(t), PlaceLoss::Ms) = (self.place_temperature, options.place.loss) {
+            return Err(Error::Invalid(format!(
+                "--place-temperature {t} is the supcon loss's temperature, and this run's place loss is ms \
+                 (the multi-similarity loss has none); add --place-loss supcon, or drop --place-temperature"
+            )));
+        }
+        Ok(options)
     }
 
     /// The resolved settings, every one given (what a checkpoint records).
@@ -202,7 +209,8 @@ impl Settings {
             place_weight: Some(o.place.weight),
             place_window: Some(o.place.window),
             place_gap: Some(o.place.gap),
-            place_temperature: Some(o.place.temperature),
+            // the supcon loss's alone (the multi-similarity loss has no temperature)
+            place_temperature: (o.place.loss == PlaceLoss::Supcon).then_some(o.place.temperature),
             place_loss: Some(o.place.loss),
             place_translation: Some(o.place.translation),
             place_only: Some(o.place.only),
@@ -259,5 +267,11 @@ mod tests {
         assert_eq!(before.weight, 0.0, "a run saved before the place term resumes without it");
         let chosen = Settings { place_loss: Some(PlaceLoss::Ms), ..with_head };
         assert_eq!(Settings::default().resolve(Some(&chosen)).unwrap().place.loss, PlaceLoss::Ms);
+        // a temperature is the supcon loss's: refused with ms, taken with supcon
+        let tau = Settings { place_temperature: Some(0.2), ..Settings::default() };
+        let e = tau.resolve(None).unwrap_err().to_string();
+        assert!(e.contains("--place-temperature 0.2") && e.contains("--place-loss supcon"), "{e}");
+        let supcon = Settings { place_loss: Some(PlaceLoss::Supcon), ..tau };
+        assert_eq!(supcon.resolve(None).unwrap().place.temperature, 0.2);
     }
 }
