@@ -192,8 +192,6 @@ mod tests {
     use super::*;
     use crate::tensor::{Backend, Tensor};
 
-    /// The loss with pairs left out equals SupCon's `L_out` computed by hand in f64 over the
-    /// pairs that take part: a left-out column is neither a positive nor in the denominator.
     /// `n` rows of `p` values of unit length, a pure function of `seed`.
     fn unit_rows(seed: usize, n: usize, p: usize) -> Vec<f32> {
         let v: Vec<f32> = (0..n * p).map(|k| ((k * 7 + seed * 13) % 11) as f32 - 5.0).collect();
@@ -205,17 +203,26 @@ mod tests {
             .collect()
     }
 
+    /// The place term's loss of rows `a` (frames `rows`) against columns `c` (frames `cols`),
+    /// each `[_, p]` of unit length, on the CPU.
+    fn loss_of(o: &PlaceOptions, (a, c): (&[f32], &[f32]), rows: &[usize], cols: &[usize], p: usize) -> f64 {
+        let mut t = Tape::new(Backend::Cpu);
+        let za = t.input(Tensor::new(&[rows.len(), p], a.to_vec(), Backend::Cpu).unwrap());
+        let zc = t.input(Tensor::new(&[cols.len(), p], c.to_vec(), Backend::Cpu).unwrap());
+        let loss = o.contrast(&mut t, za, zc, rows, cols).unwrap();
+        let v = t.value(loss).to_vec().unwrap()[0] as f64;
+        v
+    }
+
+    /// The loss with pairs left out equals SupCon's `L_out` computed by hand in f64 over the
+    /// pairs that take part: a left-out column is neither a positive nor in the denominator.
     #[test]
     fn left_out_pairs_take_no_part_in_the_loss() {
         let o = PlaceOptions { weight: 1.0, window: 2, gap: 10, temperature: 0.5, ..PlaceOptions::OFF };
         let (rows, cols) = ([0usize, 20, 39], [1usize, 5, 21, 40, 26]);
         let p = 3;
         let (a, c) = (unit_rows(1, rows.len(), p), unit_rows(2, cols.len(), p));
-        let mut t = Tape::new(Backend::Cpu);
-        let za = t.input(Tensor::new(&[rows.len(), p], a.clone(), Backend::Cpu).unwrap());
-        let zc = t.input(Tensor::new(&[cols.len(), p], c.clone(), Backend::Cpu).unwrap());
-        let loss = o.contrast(&mut t, za, zc, &rows, &cols).unwrap();
-        let got = t.value(loss).to_vec().unwrap()[0] as f64;
+        let got = loss_of(&o, (&a, &c), &rows, &cols, p);
         let mut total = 0.0;
         for (r, &i) in rows.iter().enumerate() {
             let logit = |k: usize| (0..p).map(|d| a[r * p + d] as f64 * c[k * p + d] as f64).sum::<f64>() / 0.5;
@@ -227,12 +234,7 @@ mod tests {
         let want = total / rows.len() as f64;
         assert!((got - want).abs() <= 1e-5 + 1e-4 * want.abs(), "loss {got} against {want} by hand");
         // leaving out matters: the same columns with nothing left out give another value
-        let all = PlaceOptions { gap: 3, ..o };
-        let mut t2 = Tape::new(Backend::Cpu);
-        let za = t2.input(Tensor::new(&[rows.len(), p], a, Backend::Cpu).unwrap());
-        let zc = t2.input(Tensor::new(&[cols.len(), p], c, Backend::Cpu).unwrap());
-        let unmasked = all.contrast(&mut t2, za, zc, &rows, &cols).unwrap();
-        let unmasked = t2.value(unmasked).to_vec().unwrap()[0] as f64;
+        let unmasked = loss_of(&PlaceOptions { gap: 3, ..o }, (&a, &c), &rows, &cols, p);
         assert!((unmasked - want).abs() > 1e-3, "{unmasked} vs {want}: no pair was left out");
     }
 
@@ -251,11 +253,7 @@ mod tests {
         let (rows, cols) = ([0usize, 5, 9, 30], [1usize, 6, 4, 31, 10, 20]);
         let p = 4;
         let (a, c) = (unit_rows(1, rows.len(), p), unit_rows(2, cols.len(), p));
-        let mut t = Tape::new(Backend::Cpu);
-        let za = t.input(Tensor::new(&[rows.len(), p], a.clone(), Backend::Cpu).unwrap());
-        let zc = t.input(Tensor::new(&[cols.len(), p], c.clone(), Backend::Cpu).unwrap());
-        let loss = o.contrast(&mut t, za, zc, &rows, &cols).unwrap();
-        let got = t.value(loss).to_vec().unwrap()[0] as f64;
+        let got = loss_of(&o, (&a, &c), &rows, &cols, p);
         let cos: Vec<f64> = (0..rows.len())
             .flat_map(|r| {
                 let (a, c) = (&a, &c);
