@@ -605,18 +605,19 @@ impl MsGeom {
         }
     }
 
-    /// Row-major `[n, m]` role codes ([`Role::code`]).
-    pub fn roles(&self) -> Vec<f32> {
+    /// Every entry's role, row-major `[n, m]` ([`MsGeom::role`] without its search of the
+    /// positives).
+    pub fn roles(&self) -> Vec<Role> {
         let (n, m) = (self.ce.n, self.ce.m);
-        let mut r = vec![0.0; n * m];
+        let mut r = vec![Role::LeftOut; n * m];
         for i in 0..n {
             for j in 0..m {
                 if self.ce.included(i, j) {
-                    r[i * m + j] = Role::Negative.code();
+                    r[i * m + j] = Role::Negative;
                 }
             }
             for &p in self.ce.positives(i) {
-                r[i * m + p] = Role::Positive.code();
+                r[i * m + p] = Role::Positive;
             }
         }
         r

@@ -11,15 +11,6 @@
 use crate::shape::{MsGeom, Role};
 use rayon::prelude::*;
 
-/// The role of code `c` ([`Role::code`]).
-fn role(c: f32) -> Role {
-    match c as u32 {
-        1 => Role::Positive,
-        2 => Role::Negative,
-        _ => Role::LeftOut,
-    }
-}
-
 /// One term of a row: the max exponent (at least 0) and `Σ e^{z − max}` over its kept
 /// entries.
 #[derive(Clone, Copy)]
@@ -40,12 +31,13 @@ impl Side {
     }
 }
 
-/// Row i's kept entries with their exponents: `(column, role, z)`.
-fn kept<'a>(g: &'a MsGeom, roles: &'a [f32], row: &'a [f32]) -> impl Iterator<Item = (usize, Role, f64)> + 'a {
+/// A row's kept entries with their exponents, `(column, role, z)`: the mining thresholds
+/// first (when mining), then one pass over the row.
+fn kept(g: &MsGeom, roles: &[Role], row: &[f32]) -> Vec<(usize, Role, f64)> {
     let (mut max_neg, mut min_pos) = (f32::MIN, f32::MAX);
     if g.mining.is_some() {
-        for (&s, &c) in row.iter().zip(roles) {
-            match role(c) {
+        for (&s, &r) in row.iter().zip(roles) {
+            match r {
                 Role::Negative => max_neg = max_neg.max(s),
                 Role::Positive => min_pos = min_pos.min(s),
                 Role::LeftOut => {}
@@ -53,25 +45,26 @@ fn kept<'a>(g: &'a MsGeom, roles: &'a [f32], row: &'a [f32]) -> impl Iterator<It
         }
     }
     let (a, b, base) = (g.alpha as f64, g.beta as f64, g.base as f64);
-    row.iter().zip(roles).enumerate().filter_map(move |(j, (&s, &c))| {
-        let r = role(c);
-        let keep = match (r, g.mining) {
-            (Role::LeftOut, _) => false,
-            (_, None) => true,
-            (Role::Positive, Some(e)) => s - e < max_neg,
-            (Role::Negative, Some(e)) => s + e > min_pos,
-        };
-        let z = if r == Role::Positive { -a * (s as f64 - base) } else { b * (s as f64 - base) };
-        keep.then_some((j, r, z))
-    })
+    let keep = |r: Role, s: f32| match (r, g.mining) {
+        (Role::LeftOut, _) => false,
+        (_, None) => true,
+        (Role::Positive, Some(e)) => s - e < max_neg,
+        (Role::Negative, Some(e)) => s + e > min_pos,
+    };
+    row.iter()
+        .zip(roles)
+        .enumerate()
+        .filter(|&(_, (&s, &r))| keep(r, s))
+        .map(|(j, (&s, &r))| (j, r, if r == Role::Positive { -a * (s as f64 - base) } else { b * (s as f64 - base) }))
+        .collect()
 }
 
-/// Row i's two terms (positives, negatives).
-fn sides(g: &MsGeom, roles: &[f32], row: &[f32]) -> [Side; 2] {
+/// A row's two terms (positives, negatives) over its `kept` entries.
+fn sides(kept: &[(usize, Role, f64)]) -> [Side; 2] {
     let side = |want: Role| {
-        let max = kept(g, roles, row).filter(|e| e.1 == want).fold(0.0f64, |m, e| m.max(e.2));
-        let sum = kept(g, roles, row).filter(|e| e.1 == want).map(|e| (e.2 - max).exp()).sum();
-        Side { max, sum }
+        let of = || kept.iter().filter(move |e| e.1 == want).map(|e| e.2);
+        let max = of().fold(0.0f64, f64::max);
+        Side { max, sum: of().map(|z| (z - max).exp()).sum() }
     };
     [side(Role::Positive), side(Role::Negative)]
 }
@@ -89,7 +82,7 @@ pub fn forward(sim: &[f32], g: &MsGeom) -> f32 {
             if g.ce.positives(i).is_empty() {
                 return 0.0;
             }
-            let [p, n] = sides(g, roles, row);
+            let [p, n] = sides(&kept(g, roles, row));
             p.softplus_lse() / g.alpha as f64 + n.softplus_lse() / g.beta as f64
         })
         .collect();
@@ -110,8 +103,9 @@ pub fn backward(sim: &[f32], g: &MsGeom, up: f32) -> Vec<f32> {
             if g.ce.positives(i).is_empty() {
                 return;
             }
-            let [p, n] = sides(g, roles, row);
-            for (j, r, z) in kept(g, roles, row) {
+            let kept = kept(g, roles, row);
+            let [p, n] = sides(&kept);
+            for (j, r, z) in kept {
                 dx[j] = match r {
                     Role::Positive => (-k * p.share(z)) as f32,
                     _ => (k * n.share(z)) as f32,

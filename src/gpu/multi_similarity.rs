@@ -4,7 +4,7 @@
 
 use super::context::{split_groups, GpuBuffer, GpuContext, Kernel};
 use super::loss::{reduce, Reduce};
-use crate::shape::MsGeom;
+use crate::shape::{MsGeom, Role};
 use bytemuck::{Pod, Zeroable};
 
 const SRC: &str = include_str!("../../shaders/multi_similarity.wgsl");
@@ -27,7 +27,7 @@ struct Params {
     _p: [u32; 3],
 }
 
-/// The parameters and, on the device, the entries' roles `[n, m]`.
+/// The parameters and, on the device, the entries' role codes `[n, m]` ([`Role::code`]).
 fn setup(ctx: &GpuContext, g: &MsGeom) -> (Params, GpuBuffer, [u32; 3]) {
     let (gx, gy) = split_groups(g.ce.n);
     let p = Params {
@@ -42,7 +42,8 @@ fn setup(ctx: &GpuContext, g: &MsGeom) -> (Params, GpuBuffer, [u32; 3]) {
         scale: 1.0 / g.ce.counted as f32,
         _p: [0; 3],
     };
-    (p, ctx.upload(&g.roles()), [gx, gy, 1])
+    let codes: Vec<f32> = g.roles().into_iter().map(Role::code).collect();
+    (p, ctx.upload(&codes), [gx, gy, 1])
 }
 
 /// The mean over rows with positives of their loss → a `[1]` buffer; sim: `[n, m]`.
