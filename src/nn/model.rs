@@ -61,7 +61,7 @@ fn is_enc4(v: &usize) -> bool {
 /// few GiB, and a larger request is a typo more often than a wish.
 pub const MAX_SIDE: usize = 1024;
 /// The longer side of the model [`ModelConfig::size_for_frames`] picks for frames larger than
-/// it. Chosen by measurement (README "Training recipe"): on a synthetic route of 128×64 colour
+/// it. Chosen by measurement (benches/ACCURACY.md): on a synthetic route of 128×64 colour
 /// frames a 64×32 model scored higher on validation than one at the frames' own size (0.335
 /// against 0.297, two seeds, the same 500 steps) in under a quarter of the time.
 pub const MODEL_LONG_SIDE: usize = 64;

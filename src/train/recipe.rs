@@ -2,7 +2,7 @@
 //! (Latif et al.: DiscoGAN's BCE, MSE cycle terms with λ = 1, Adam 2e-4, batch 64,
 //! base 64); `loopgan` is the project's default, the recipe that measured best on the
 //! dev split of real Nordland frames with checkpoints chosen on validation frames
-//! (README "Training recipe"). Every setting a flag gives overrides the recipe's.
+//! (benches/ACCURACY.md). Every setting a flag gives overrides the recipe's.
 
 use super::augment::Policy;
 use super::place::{PlaceLoss, PlaceOptions};
@@ -63,7 +63,7 @@ impl Recipe {
     }
 
     /// The project's default recipe, chosen on the validation frames of the dev split
-    /// (README "Training recipe"): the paper's losses with DiffAugment (colour, translation,
+    /// (benches/ACCURACY.md): the paper's losses with DiffAugment (colour, translation,
     /// cutout) on every discriminator input, the structure term at weight 1 and the
     /// discriminators at a quarter of the generators' learning rate (5e-5), which keep the
     /// discriminators from memorising 780–900 frames a season; a quarter of the real training
