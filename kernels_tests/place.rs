@@ -599,13 +599,14 @@ fn difference_matrix_matches_f64_on_normalised_and_raw_frames() {
     }
 }
 
-/// SeqSLAM against the straightforward implementation (common/seqslam_plain.rs),
-/// over more queries than one streamed block: the same candidates for every query, and the
-/// confidences and global minimum within 1e-5, the heatmap within 1e-5 + 1e-5·max|ref| (the
-/// optimised difference matrix sums `2·max(a, b) − a − b` where the plain one sums `|a − b|`,
-/// so they differ in the f32 roundings only, which the enhancement's division by a local σ
-/// magnifies; measured worst: confidence 5.8e-7, minimum 2.4e-7, heatmap 1.5e-5 on values up
-/// to 5.6).
+/// SeqSLAM against the plain implementation written from OpenSeqSLAM's definition
+/// (common/seqslam_plain.rs, which shares no code with place::seqslam), over more queries than
+/// one streamed block: the same candidates for every query, and the confidences and global
+/// minimum within 1e-5, the heatmap within 1e-5 + 1e-5·max|ref| (the optimised difference
+/// matrix sums `2·max(a, b) − a − b` in f32 where the plain one sums `|a − b|` in f64, and it
+/// adds the shift after the search, so they differ in roundings only, which the enhancement's
+/// division by a local σ magnifies; measured worst: confidence 5.0e-7, minimum 2.4e-7, heatmap
+/// 6.2e-6 on values up to 5.6).
 #[test]
 fn seqslam_matches_the_plain_implementation() {
     for (speed, ds, nq) in [(1.0, 10, 600), (0.8, 4, 90), (1.2, 7, 75)] {
@@ -634,8 +635,8 @@ fn seqslam_matches_the_plain_implementation() {
     }
 }
 
-/// The trajectory search against the plain implementation (common/seqslam_plain.rs: each
-/// velocity's sums from zero, column by column, over whole columns), bit for bit: velocity
+/// The trajectory search against the plain implementation (common/seqslam_plain.rs: every
+/// start's every trajectory summed from its cells), bit for bit: velocity
 /// lists of several kinds (the defaults; descending, so the first velocity has the fewest
 /// starts; a velocity twice; off the tenths; one velocity; below and above the defaults'
 /// range), trajectory lengths 2 to 14, columns shorter than a block of starts and several
