@@ -16,7 +16,7 @@
 use super::cases::{Inputs, OpCase, Outputs};
 use crate::cpu::direct_contrastive as direct;
 use crate::ops;
-use crate::shape::{MultiSimilarity, SoftmaxCrossEntropy, Targets};
+use crate::ops::{MultiSimilarity, SoftmaxCrossEntropy, Targets};
 use crate::tensor::{Backend, Tensor};
 use crate::Result;
 use rand::Rng;

@@ -2,7 +2,8 @@
 //! cross-entropy and the multi-similarity loss): the textbook definitions, as the reference of the CPU
 //! reference and the anchor of finite differences.
 
-use crate::shape::{CeGeom, MsGeom, Role};
+use super::cross_entropy::CeGeom;
+use super::multi_similarity::{MsGeom, Role};
 
 /// `y = x / max(‖x_row‖, eps)` for x `[n, d]`.
 pub fn l2_normalize(x: &[f64], d: usize, eps: f64) -> Vec<f64> {

@@ -8,8 +8,117 @@
 //! finite values), the same comparisons the kernel makes; the sums are f64, the rows' losses
 //! added in row order, so the result does not depend on the thread count.
 
-use crate::shape::{MsGeom, Role};
+use super::cross_entropy::{CeGeom, SoftmaxCrossEntropy};
+use crate::error::{shape_err, Result};
 use rayon::prelude::*;
+
+/// The multi-similarity loss (Wang et al., CVPR 2019) over a similarity matrix `[N, M]`:
+/// which entries are positives, left out or negatives (as a [`SoftmaxCrossEntropy`]'s
+/// targets and exclusions say: a row's included columns that are not its positives are its
+/// negatives), and the loss's settings. Row i's loss is
+/// `(1/α) log(1 + Σ_{p} e^{−α(S_ip − λ)}) + (1/β) log(1 + Σ_{n} e^{β(S_in − λ)})`
+/// over its kept positives p and negatives n; the loss is the mean over rows with positives.
+/// With mining ε, a positive is kept only if `S_ip − ε < max_n S_in` and a negative only if
+/// `S_in + ε > min_p S_ip` (the paper's hard-pair mining; a row without negatives keeps no
+/// positive).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MultiSimilarity {
+    pub pairs: SoftmaxCrossEntropy,
+    /// α, the positives' scale (2 in the paper).
+    pub alpha: f32,
+    /// β, the negatives' scale (50 in the paper).
+    pub beta: f32,
+    /// λ, the similarity margin both terms are measured from (0.5 for cosines).
+    pub base: f32,
+    /// ε of the hard-pair mining, in 0..=1 (0.1 in the paper); None: every pair is kept.
+    pub mining: Option<f32>,
+}
+
+/// A checked [`MultiSimilarity`]: the pairs' layout and each entry's role.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MsGeom {
+    pub ce: CeGeom,
+    pub alpha: f32,
+    pub beta: f32,
+    pub base: f32,
+    pub mining: Option<f32>,
+}
+
+/// What an entry of a [`MultiSimilarity`]'s matrix is to its row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    LeftOut,
+    Positive,
+    Negative,
+}
+
+impl Role {
+    /// The code the kernels read: 0 left out, 1 positive, 2 negative.
+    pub fn code(self) -> f32 {
+        match self {
+            Role::LeftOut => 0.0,
+            Role::Positive => 1.0,
+            Role::Negative => 2.0,
+        }
+    }
+}
+
+impl MultiSimilarity {
+    /// The paper's settings (α 2, β 50, λ 0.5) over `pairs`, with its mining (ε 0.1) or none.
+    pub fn paper(pairs: SoftmaxCrossEntropy, mining: bool) -> Self {
+        MultiSimilarity { pairs, alpha: 2.0, beta: 50.0, base: 0.5, mining: mining.then_some(0.1) }
+    }
+
+    /// Checks the settings and the pairs against `sim: [N, M]`: α, β positive and finite, λ
+    /// finite, ε in 0..=1 (a margin on similarities, and beyond 1 the mining's empty-set rule
+    /// could not be kept in f32).
+    pub fn geom(&self, op: &'static str, sim: &[usize]) -> Result<MsGeom> {
+        for (name, v) in [("alpha", self.alpha), ("beta", self.beta)] {
+            if !(v.is_finite() && v > 0.0) {
+                return shape_err(op, format!("{name} must be finite and > 0 (the paper uses α 2, β 50), got {v}"));
+            }
+        }
+        if !self.base.is_finite() {
+            return shape_err(op, format!("the margin λ must be finite (0.5 for cosines), got {}", self.base));
+        }
+        if let Some(e) = self.mining.filter(|e| !(0.0..=1.0).contains(e)) {
+            return shape_err(op, format!("the mining margin ε must be in 0..=1 (the paper uses 0.1), got {e}"));
+        }
+        let ce = self.pairs.geom(op, sim)?;
+        Ok(MsGeom { ce, alpha: self.alpha, beta: self.beta, base: self.base, mining: self.mining })
+    }
+}
+
+impl MsGeom {
+    /// What entry (i, j) is to row i.
+    pub fn role(&self, i: usize, j: usize) -> Role {
+        if !self.ce.included(i, j) {
+            Role::LeftOut
+        } else if self.ce.positives(i).contains(&j) {
+            Role::Positive
+        } else {
+            Role::Negative
+        }
+    }
+
+    /// Every entry's role, row-major `[n, m]` ([`MsGeom::role`] without its search of the
+    /// positives).
+    pub fn roles(&self) -> Vec<Role> {
+        let (n, m) = (self.ce.n, self.ce.m);
+        let mut r = vec![Role::LeftOut; n * m];
+        for i in 0..n {
+            for j in 0..m {
+                if self.ce.included(i, j) {
+                    r[i * m + j] = Role::Negative;
+                }
+            }
+            for &p in self.ce.positives(i) {
+                r[i * m + p] = Role::Positive;
+            }
+        }
+        r
+    }
+}
 
 /// One term of a row: the max exponent (at least 0) and `Σ e^{z − max}` over its kept
 /// entries.

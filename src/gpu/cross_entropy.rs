@@ -4,7 +4,7 @@
 
 use super::context::{split_groups, GpuBuffer, GpuContext, Kernel};
 use super::loss::{reduce, Reduce};
-use crate::shape::CeGeom;
+use crate::cpu::cross_entropy::CeGeom;
 use bytemuck::{Pod, Zeroable};
 
 const SRC: &str = include_str!("../../shaders/cross_entropy.wgsl");

@@ -4,7 +4,7 @@
 
 use super::context::{split_groups, GpuBuffer, GpuContext, Kernel};
 use super::loss::{reduce, Reduce};
-use crate::shape::{MsGeom, Role};
+use crate::cpu::multi_similarity::{MsGeom, Role};
 use bytemuck::{Pod, Zeroable};
 
 const SRC: &str = include_str!("../../shaders/multi_similarity.wgsl");

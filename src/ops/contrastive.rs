@@ -6,10 +6,14 @@
 
 use super::{expect_shape, views, Views};
 use crate::cpu;
+/// The contrastive losses' pair semantics (positives, left-out entries, mining roles), defined
+/// beside their CPU reference.
+pub use crate::cpu::cross_entropy::{CeGeom, SoftmaxCrossEntropy, Targets};
+pub use crate::cpu::multi_similarity::{MsGeom, MultiSimilarity, Role};
 use crate::error::Result;
 use crate::gpu;
 use crate::profile;
-use crate::shape::{self, MultiSimilarity, SoftmaxCrossEntropy};
+use crate::shape;
 use crate::tensor::{Storage, Tensor};
 
 /// Row-wise L2 normalisation, PyTorch's `F.normalize(x, dim=1, eps=eps)`:
@@ -41,7 +45,7 @@ pub fn l2_normalize_backward(x: &Tensor, g: &Tensor, eps: f32) -> Result<Tensor>
 
 /// Row-wise softmax cross-entropy → `[]`: the mean over the rows of logits `[N, M]` that
 /// have positives of `−(1/|P_i|) Σ_{p ∈ P_i} log softmax(row i)[p]`, the softmax over the
-/// columns the row includes. With [`shape::Targets::Index`] it is PyTorch's
+/// columns the row includes. With [`Targets::Index`] it is PyTorch's
 /// `F.cross_entropy(logits, targets)`. Numerically stable for any finite logits (the row's
 /// max is subtracted). Targets out of range, repeated, on an excluded self-pair, or not
 /// one per row are [`crate::Error::Shape`] errors, found before anything runs.

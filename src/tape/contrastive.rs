@@ -9,7 +9,7 @@
 use super::{Op, Tape, Var};
 use crate::error::{shape_err, Result};
 use crate::ops;
-use crate::shape::{MultiSimilarity, SoftmaxCrossEntropy};
+use crate::ops::{MultiSimilarity, SoftmaxCrossEntropy};
 use crate::tensor::Tensor;
 
 /// The vars a contrastive op reads, as `&` or `&mut` references (one list for both).

@@ -17,7 +17,8 @@
 //! Its rows are matched against the real frames' rows by the same rule.
 
 use crate::error::{Error, Result};
-use crate::shape::{MultiSimilarity, SoftmaxCrossEntropy, L2_NORMALIZE_EPS};
+use crate::ops::{MultiSimilarity, SoftmaxCrossEntropy};
+use crate::shape::L2_NORMALIZE_EPS;
 use crate::tape::{Tape, Var};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
