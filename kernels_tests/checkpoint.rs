@@ -185,7 +185,131 @@ fn a_checkpoint_is_the_same_bytes_every_time() {
     let n = u64::from_le_bytes(files[0][..8].try_into().unwrap()) as usize;
     let header = std::str::from_utf8(&files[0][8..8 + n]).unwrap();
     let at = |key: &str| header.find(&format!("\"{key}\":")).unwrap_or_else(|| panic!("{key} missing: {header}"));
-    let keys = ["config", "crc32", "optimizer_steps", "step"];
+    let keys = ["config", "crc32_all", "optimizer_steps", "step"];
     assert!(keys.windows(2).all(|w| at(w[0]) < at(w[1])), "metadata keys not sorted: {header}");
     assert!(checkpoint::load(&dir.path().join("0.safetensors")).is_ok());
+}
+
+/// The safetensors header of `bytes` (as JSON) and its data.
+fn split_header(bytes: &[u8]) -> (serde_json::Map<String, serde_json::Value>, Vec<u8>) {
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    (serde_json::from_slice(&bytes[8..8 + n]).unwrap(), bytes[8 + n..].to_vec())
+}
+
+/// A safetensors file of `header` and `data` (the header padded to 8 bytes).
+fn join_header(header: &serde_json::Map<String, serde_json::Value>, data: &[u8]) -> Vec<u8> {
+    let mut h = serde_json::to_vec(header).unwrap();
+    h.resize(h.len().next_multiple_of(8), b' ');
+    let mut out = (h.len() as u64).to_le_bytes().to_vec();
+    out.extend(h);
+    out.extend(data);
+    out
+}
+
+/// `bytes` with its header edited by `edit`, written to `dir/name`.
+fn edited(
+    dir: &Path,
+    name: &str,
+    bytes: &[u8],
+    edit: impl FnOnce(&mut serde_json::Map<String, serde_json::Value>),
+) -> std::path::PathBuf {
+    let (mut h, data) = split_header(bytes);
+    edit(&mut h);
+    let path = dir.join(name);
+    std::fs::write(&path, join_header(&h, &data)).unwrap();
+    path
+}
+
+/// The checksum covers the metadata and the shapes as well as the tensor data: an edited
+/// `step`, `config` or extra entry, an added entry, and a tensor given another shape of the
+/// same size are refused; so is a file whose checksum key was removed (the check turned off).
+#[test]
+fn the_checksum_covers_the_metadata_and_a_file_without_it_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ck.safetensors");
+    let (ps, opt) = trained(Backend::Cpu);
+    let rm = Tensor::from_vec(&[5], vec![0.5; 5]).unwrap();
+    save(&path, &ps, Some(&opt), &rm);
+    let good = std::fs::read(&path).unwrap();
+    assert!(checkpoint::load(&path).is_ok());
+    let meta = |h: &mut serde_json::Map<String, serde_json::Value>| -> serde_json::Map<String, serde_json::Value> {
+        h["__metadata__"].as_object().unwrap().clone()
+    };
+    let set = |key: &'static str, value: &'static str| {
+        move |h: &mut serde_json::Map<String, serde_json::Value>| {
+            h.get_mut("__metadata__").unwrap().as_object_mut().unwrap().insert(key.into(), json!(value));
+        }
+    };
+    let cases: Vec<(&str, std::path::PathBuf)> = vec![
+        ("step edited", edited(dir.path(), "step.safetensors", &good, set("step", "18"))),
+        ("optimizer steps edited", edited(dir.path(), "opt.safetensors", &good, set("optimizer_steps", "3"))),
+        ("entry added", edited(dir.path(), "added.safetensors", &good, set("domain_a", "winter"))),
+        (
+            "config edited",
+            edited(dir.path(), "config.safetensors", &good, |h| {
+                let mut m = meta(h);
+                let c = m["config"].as_str().unwrap().replace("\"base_channels\":8", "\"base_channels\":9");
+                assert_ne!(c, m["config"].as_str().unwrap());
+                m.insert("config".into(), json!(c));
+                h.insert("__metadata__".into(), serde_json::Value::Object(m));
+            }),
+        ),
+        (
+            "shape edited",
+            edited(dir.path(), "shape.safetensors", &good, |h| {
+                h["g_ab.enc1.conv.weight"]["shape"] = json!([3, 4, 4, 4]);
+            }),
+        ),
+    ];
+    for (what, p) in &cases {
+        let e = file_err(checkpoint::load(p));
+        assert!(e.contains("checksum") && e.contains(p.file_name().unwrap().to_str().unwrap()), "{what}: {e}");
+    }
+    // both the checksum of this version and that of earlier ones removed: no check is left
+    let removed = edited(dir.path(), "removed.safetensors", &good, |h| {
+        let m = h.get_mut("__metadata__").unwrap().as_object_mut().unwrap();
+        assert!(m.remove("crc32_all").is_some() || m.remove("crc32").is_some(), "no checksum key: {m:?}");
+        m.remove("crc32");
+    });
+    let e = file_err(checkpoint::load(&removed));
+    assert!(e.contains("removed.safetensors") && e.contains("no checksum"), "{e}");
+}
+
+/// Checkpoints written by earlier versions carry `crc32`, a CRC-32 of the tensors' names and
+/// data alone: they still load (as [`checkpoint::Checksum::TensorsOnly`]), their tensor data is
+/// still checked, and the gan-step fixture written that way loads.
+#[test]
+fn checkpoints_of_earlier_versions_still_load_with_their_tensor_checksum() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ck.safetensors");
+    let (ps, opt) = trained(Backend::Cpu);
+    let rm = Tensor::from_vec(&[5], vec![0.5; 5]).unwrap();
+    save(&path, &ps, Some(&opt), &rm);
+    let new = checkpoint::load(&path).unwrap();
+    assert_eq!(new.checksum, checkpoint::Checksum::Full);
+    let good = std::fs::read(&path).unwrap();
+    // the earlier checksum: each tensor's name, then its little-endian f32 data, in name order
+    let mut h = crc32fast::Hasher::new();
+    for (name, (_, v)) in &new.tensors {
+        h.update(name.as_bytes());
+        v.iter().for_each(|x| h.update(&x.to_le_bytes()));
+    }
+    let old_crc = format!("{:08x}", h.finalize());
+    let to_old = |h: &mut serde_json::Map<String, serde_json::Value>| {
+        let m = h.get_mut("__metadata__").unwrap().as_object_mut().unwrap();
+        m.remove("crc32_all");
+        m.insert("crc32".into(), json!(old_crc));
+    };
+    let old = edited(dir.path(), "old.safetensors", &good, to_old);
+    let ck = checkpoint::load(&old).unwrap();
+    assert_eq!(ck.checksum, checkpoint::Checksum::TensorsOnly);
+    assert_eq!((ck.tensors, ck.step, ck.config), (new.tensors.clone(), new.step, new.config.clone()));
+    let mut flipped = std::fs::read(&old).unwrap();
+    let n = flipped.len();
+    flipped[n - 3] ^= 0x10;
+    std::fs::write(&old, &flipped).unwrap();
+    let e = file_err(checkpoint::load(&old));
+    assert!(e.contains("checksum"), "{e}");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/gan_step/init.safetensors");
+    assert_eq!(checkpoint::load(&fixture).unwrap().checksum, checkpoint::Checksum::TensorsOnly);
 }

@@ -41,7 +41,8 @@ HI = jax.lax.Precision.HIGHEST
 
 
 # ---------------------------------------------------------------------------
-# Checkpoints (loopgan's format: f32 tensors, metadata config / step / crc32)
+# Checkpoints (loopgan's format: f32 tensors, metadata config / step / crc32, the
+# tensors-only checksum that loopgan reads besides its own crc32_all)
 # ---------------------------------------------------------------------------
 
 
@@ -267,8 +268,6 @@ def load_folder(d, channels):
 
 
 def main():
-    from safetensors.numpy import save_file
-
     jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--base", help="a `loopgan train --steps 0` checkpoint to perturb into init.safetensors")
@@ -326,15 +325,16 @@ def main():
 
     loss_meta = {k: repr(float(v)) for k, v in terms.items()}
     loss_meta["source"] = "data/gan_step/make_gan_step.py (jax float64)"
-    save_file(
-        {k: np.asarray(v, dtype=np.float32) for k, v in sorted(grads.items())},
+    # with their checksum, as loopgan refuses a file without one
+    write_ckpt(
         os.path.join(args.dir, "expected_grads.safetensors"),
-        metadata=loss_meta,
+        {k: np.asarray(v, dtype=np.float32) for k, v in sorted(grads.items())},
+        loss_meta,
     )
-    save_file(
-        {k: v.astype(np.float32) for k, v in sorted(rs.items())},
+    write_ckpt(
         os.path.join(args.dir, "expected_running_stats.safetensors"),
-        metadata={"source": loss_meta["source"]},
+        {k: v.astype(np.float32) for k, v in sorted(rs.items())},
+        {"source": loss_meta["source"]},
     )
     for k, v in terms.items():
         print(f"{k:10s} {float(v):.9f}")

@@ -1,8 +1,10 @@
 //! Checkpoints: one safetensors file of named f32 tensors with metadata `config`
-//! (JSON), `step` and a CRC-32 of the tensor data, the same bytes for the same model,
-//! written atomically (a temp file in the same folder, synced, then renamed over the old
-//! one), so a crash never leaves a broken checkpoint. Loading checks names, shapes, the checksum and
-//! finiteness, and every error names the file and the tensor.
+//! (JSON), `step` and a CRC-32 of the whole content (every metadata entry, every tensor's
+//! name, shape and data: [`CHECKSUM_KEY`]), the same bytes for the same model, written
+//! atomically (a temp file in the same folder, synced, then renamed over the old one), so a
+//! crash never leaves a broken checkpoint. Loading checks names, shapes, the checksum and
+//! finiteness, and every error names the file and the tensor. Maps and features files are
+//! written and read through the same two functions, so they share the checksum rule.
 
 use crate::error::{Error, Result};
 use safetensors::{Dtype, SafeTensors};
@@ -12,6 +14,31 @@ use std::path::{Path, PathBuf};
 
 /// What [`write_atomic`]'s temp files are named: `.NAME.tmp-PID`, PID the writer's.
 const TEMP_MARK: &str = ".tmp-";
+
+/// The metadata key of the checksum this version writes: the CRC-32 of every other metadata
+/// entry and every tensor (see [`Checksum::Full`]).
+pub const CHECKSUM_KEY: &str = "crc32_all";
+/// The metadata key of the checksum earlier versions wrote: the CRC-32 of the tensors' names and
+/// data alone (see [`Checksum::TensorsOnly`]).
+pub const TENSOR_CHECKSUM_KEY: &str = "crc32";
+
+/// What the checksum of a loaded file covered.
+///
+/// The rule: a file with [`CHECKSUM_KEY`] is verified over its metadata and tensors. A file
+/// with only [`TENSOR_CHECKSUM_KEY`] (written by earlier versions, and by the jax fixtures of
+/// `data/gan_step`) is verified over its tensors and loads as [`Checksum::TensorsOnly`]: its
+/// metadata is unverified, which a checkpoint can live with (its config is checked against
+/// the tensors' shapes) and a map cannot ([`crate::place::map::Map::load`] refuses such a map,
+/// asking for it to be rebuilt). A file with neither key is refused: a checksum removed is a
+/// check turned off.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Checksum {
+    /// [`CHECKSUM_KEY`]: every metadata entry (its key and value) and every tensor (its name,
+    /// shape and data).
+    Full,
+    /// [`TENSOR_CHECKSUM_KEY`] alone: the tensors' names and data, not the metadata.
+    TensorsOnly,
+}
 
 /// A loaded checkpoint.
 #[derive(Clone, Debug)]
@@ -29,17 +56,46 @@ pub struct Checkpoint {
     /// from, so an identity built from them cannot belong to a file swapped in later).
     pub file_crc32: u32,
     pub file_len: u64,
+    /// What the file's verified checksum covered.
+    pub checksum: Checksum,
 }
 
 fn ferr(path: &Path, msg: impl Into<String>) -> Error {
     Error::File { path: path.display().to_string(), msg: msg.into() }
 }
 
-fn crc_of<'a>(tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> u32 {
+/// The CRC-32 of a file's content: every metadata entry but [`CHECKSUM_KEY`] itself (in key
+/// order), then every tensor (in name order) with its shape. Each string and byte run is
+/// preceded by its length, so that no two contents hash the same bytes (a byte moved from a
+/// key to its value, or from one tensor to the next, changes the sum).
+fn crc_of(meta: &BTreeMap<String, String>, tensors: &[(&str, &[usize], &[u8])]) -> u32 {
     let mut h = crc32fast::Hasher::new();
-    for (name, bytes) in tensors {
+    let field = |h: &mut crc32fast::Hasher, b: &[u8]| {
+        h.update(&(b.len() as u64).to_le_bytes());
+        h.update(b);
+    };
+    for (k, v) in meta.iter().filter(|(k, _)| k.as_str() != CHECKSUM_KEY) {
+        field(&mut h, k.as_bytes());
+        field(&mut h, v.as_bytes());
+    }
+    for &(name, shape, data) in tensors {
+        field(&mut h, name.as_bytes());
+        h.update(&(shape.len() as u64).to_le_bytes());
+        for &s in shape {
+            h.update(&(s as u64).to_le_bytes());
+        }
+        field(&mut h, data);
+    }
+    h.finalize()
+}
+
+/// The checksum of earlier versions ([`TENSOR_CHECKSUM_KEY`]): each tensor's name then its
+/// data, in name order, nothing else.
+fn tensor_crc_of(tensors: &[(&str, &[usize], &[u8])]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    for &(name, _, data) in tensors {
         h.update(name.as_bytes());
-        h.update(bytes);
+        h.update(data);
     }
     h.finalize()
 }
@@ -64,14 +120,20 @@ pub fn save(
             return Err(ferr(path, format!("refusing to save: tensor `{name}` holds {} at index {i}", v[i])));
         }
     }
+    if let Some((k, _)) = extra.iter().find(|(k, _)| [CHECKSUM_KEY, TENSOR_CHECKSUM_KEY].contains(&k.as_str())) {
+        return Err(ferr(
+            path,
+            format!("metadata `{k}` is written by the checkpoint itself; give the extra metadata another key"),
+        ));
+    }
     let bytes: Vec<&[u8]> = sorted.iter().map(|t| bytemuck::cast_slice::<f32, u8>(&t.2)).collect();
-    let crc = crc_of(sorted.iter().zip(&bytes).map(|(t, b)| (t.0.as_str(), *b)));
+    let tensors: Vec<(&str, &[usize], &[u8])> =
+        sorted.iter().zip(&bytes).map(|(t, b)| (t.0.as_str(), t.1.as_slice(), *b)).collect();
     let mut meta: BTreeMap<String, String> = extra.iter().cloned().collect();
     meta.insert("config".into(), config.to_string());
     meta.insert("step".into(), step.to_string());
-    meta.insert("crc32".into(), format!("{crc:08x}"));
-    let tensors: Vec<(&str, &[usize], &[u8])> =
-        sorted.iter().zip(&bytes).map(|(t, b)| (t.0.as_str(), t.1.as_slice(), *b)).collect();
+    let crc = crc_of(&meta, &tensors);
+    meta.insert(CHECKSUM_KEY.into(), format!("{crc:08x}"));
     let data = serialize(path, &tensors, &meta)?;
     write_atomic(path, &data)
 }
@@ -165,22 +227,57 @@ pub fn load(path: &Path) -> Result<Checkpoint> {
     let mut names: Vec<String> = st.names().into_iter().cloned().collect();
     names.sort();
     let mut tensors = BTreeMap::new();
-    let mut hasher_input = Vec::new();
+    let mut views = Vec::new();
     for name in &names {
         let view = st.tensor(name).map_err(|e| ferr(path, format!("tensor `{name}`: {e}")))?;
         if view.dtype() != Dtype::F32 {
             return Err(ferr(path, format!("tensor `{name}` has dtype {:?}, expected F32", view.dtype())));
         }
-        hasher_input.push((name.as_str(), view.data()));
         let v: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
         tensors.insert(name.clone(), (view.shape().to_vec(), v));
+        views.push(view);
     }
-    if let Some(want) = metadata.get("crc32") {
-        let got = format!("{:08x}", crc_of(hasher_input.into_iter()));
-        if &got != want {
-            return Err(ferr(path, format!("corrupted: tensor data checksum {got} does not match the stored {want}")));
+    let hashed: Vec<(&str, &[usize], &[u8])> =
+        names.iter().zip(&views).map(|(n, v)| (n.as_str(), v.shape(), v.data())).collect();
+    let checksum = match (metadata.get(CHECKSUM_KEY), metadata.get(TENSOR_CHECKSUM_KEY)) {
+        (Some(want), _) => {
+            let sorted: BTreeMap<String, String> = metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+            let got = format!("{:08x}", crc_of(&sorted, &hashed));
+            if &got != want {
+                return Err(ferr(
+                    path,
+                    format!(
+                        "corrupted or edited: the checksum of its metadata and tensors is {got}, the stored \
+                         `{CHECKSUM_KEY}` {want}; restore the file or write it again"
+                    ),
+                ));
+            }
+            Checksum::Full
         }
-    }
+        (None, Some(want)) => {
+            let got = format!("{:08x}", tensor_crc_of(&hashed));
+            if &got != want {
+                return Err(ferr(
+                    path,
+                    format!(
+                        "corrupted: tensor data checksum {got} does not match the stored `{TENSOR_CHECKSUM_KEY}` {want}; \
+                         restore the file or write it again"
+                    ),
+                ));
+            }
+            Checksum::TensorsOnly
+        }
+        (None, None) => {
+            return Err(ferr(
+                path,
+                format!(
+                    "no checksum (metadata `{CHECKSUM_KEY}`, or `{TENSOR_CHECKSUM_KEY}` in files of earlier versions): \
+                     it was not written by loopgan or its checksum was removed, so a change to it cannot be \
+                     detected; use the file as loopgan wrote it (restore it, or write it again)"
+                ),
+            ))
+        }
+    };
     for (name, (_, v)) in &tensors {
         if let Some(i) = v.iter().position(|x| !x.is_finite()) {
             return Err(ferr(path, format!("tensor `{name}` holds {} at index {i}", v[i])));
@@ -195,7 +292,7 @@ pub fn load(path: &Path) -> Result<Checkpoint> {
         None => 0,
     };
     let (file_crc32, file_len) = (crc32fast::hash(&bytes), bytes.len() as u64);
-    Ok(Checkpoint { path: path.to_path_buf(), config, step, metadata, tensors, file_crc32, file_len })
+    Ok(Checkpoint { path: path.to_path_buf(), config, step, metadata, tensors, file_crc32, file_len, checksum })
 }
 
 impl Checkpoint {
