@@ -656,3 +656,238 @@ fn dims_auto_shrinks_the_scan_as_the_map_grows() {
     assert_eq!(map::auto_dims(1_000_000, 256), None);
     assert_eq!(map::auto_dims(usize::MAX / 2, 4096), Some(128), "no overflow");
 }
+
+/// A map with too few references, or references it could not tell apart, is refused by
+/// `index`: one frame (`--frames 1:1`, or `--skip-bad` leaving one), frames that are all one
+/// picture, and (library) a frame whose descriptor is zeros, named.
+#[test]
+fn index_refuses_maps_that_cannot_tell_places_apart() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck) = fixture(tmp.path(), 24, 1);
+    let summer = route.join("summer");
+    let out = tmp.path().join("map.safetensors");
+    let refused = |o: Output, want: &[&str]| {
+        assert!(!o.status.success(), "should fail: {}", text(&o));
+        for w in want {
+            assert!(text(&o).contains(w), "wanted {w:?} in: {}", text(&o));
+        }
+        assert!(!out.exists(), "a refused map was written");
+    };
+    refused(index(&ck, &summer, &out, &["--frames", "1:1"]), &["1 reference frame", "at least 2"]);
+    let one = tmp.path().join("one");
+    std::fs::create_dir_all(&one).unwrap();
+    std::fs::copy(summer.join(frame_name(0)), one.join(frame_name(0))).unwrap();
+    std::fs::write(one.join(frame_name(1)), b"not a png").unwrap();
+    refused(index(&ck, &one, &out, &["--skip-bad"]), &["1 reference frame", "at least 2", "--skip-bad"]);
+    let same = tmp.path().join("same");
+    std::fs::create_dir_all(&same).unwrap();
+    for i in 0..6 {
+        std::fs::copy(summer.join(frame_name(3)), same.join(frame_name(i))).unwrap();
+    }
+    refused(index(&ck, &same, &out, &[]), &["do not differ"]);
+    refused(index(&ck, &same, &out, &["--method", "gan-features"]), &["same picture", "do not differ"]);
+    // two frames are enough
+    let o = index(&ck, &summer, &out, &["--frames", "1:2"]);
+    assert!(o.status.success(), "{}", text(&o));
+
+    // a frame of one grey level has a patch-normalised descriptor of zeros
+    let lib = tmp.path().join("lib");
+    let (mut g, mut frames, _, names) = library_fixture(&lib, 12);
+    let per = frames.data.len() / frames.n;
+    frames.data[4 * per..5 * per].fill(0.25);
+    let id = CheckpointId { path: "ck".into(), crc32: "0".into(), bytes: 0, step: 0 };
+    let e = Map::build(&mut g, id.clone(), "patchnorm", &frames, names.clone(), "s", None).unwrap_err().to_string();
+    assert!(e.contains(&names[4]) && e.contains("zeros") && e.contains("1 reference frame"), "{e}");
+    let _ = Map::build(&mut g, id, "patchnorm-std", &frames, names, "s", None).unwrap();
+}
+
+/// A window that can leave the best match no competitor outside it is refused when the window
+/// is chosen, naming the largest that works: the confidence would read 1, with a closure, for
+/// every frame. With it, `match` runs and no confidence is 1.
+#[test]
+fn a_window_that_leaves_no_competitor_is_refused() {
+    // the library: 2·window + 2 references (or trajectory starts) at least
+    let m = synthetic_map(8, 32);
+    let e = Online::new(&m, Options::default()).err().expect("window 5 on 8 references").to_string();
+    assert!(e.contains("--window 5") && e.contains("--window 3 at most"), "{e}");
+    assert!(Online::new(&m, Options { window: 3, ..Options::default() }).is_ok());
+    let m = synthetic_map(40, 32);
+    let e = Online::new(&m, Options { window: 39, ..Options::default() }).err().unwrap().to_string();
+    assert!(e.contains("--window 19 at most"), "{e}");
+    // sequences of 10 frames: trajectories at 0.8 references a frame start at 40 − 7 = 33 places
+    let seq = |window| Online::new(&m, Options { seq: 10, window, ..Options::default() });
+    let e = seq(16).err().unwrap().to_string();
+    assert!(e.contains("33 starts") && e.contains("--window 15 at most"), "{e}");
+    let mut o = seq(15).unwrap();
+    let q = noisy(&m.references, &(0..12).collect::<Vec<_>>(), 0.1, 5);
+    for t in 0..12 {
+        let r = o.push(q.row(t)).unwrap();
+        assert!(r.confidence < 1.0, "frame {t}: {r:?}");
+    }
+    let two = synthetic_map(2, 32);
+    assert!(Online::new(&two, Options { window: 0, ..Options::default() }).is_ok());
+    let e = Online::new(&two, Options { window: 1, ..Options::default() }).err().unwrap().to_string();
+    assert!(e.contains("--window 0 at most"), "{e}");
+
+    // the binary: an 8-reference map and the default window
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck) = fixture(tmp.path(), 24, 1);
+    let map8 = tmp.path().join("map8.safetensors");
+    assert!(index(&ck, &route.join("summer"), &map8, &["--frames", "1:8"]).status.success());
+    let out = tmp.path().join("m.csv");
+    let o = matches(&map8, &ck, &route.join("winter"), &out, &["--threshold", "0.5"]);
+    assert!(!o.status.success() && text(&o).contains("--window 3 at most"), "{}", text(&o));
+    let o = matches(&map8, &ck, &route.join("winter"), &out, &["--threshold", "0.5", "--window", "3"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (_, rows) = read_csv(&out);
+    assert_eq!(rows.len(), 24);
+    assert!(rows.iter().all(|r| r.confidence < 1.0), "{:?}", rows.iter().map(|r| &r.line).collect::<Vec<_>>());
+}
+
+/// `index --dims K` keeps fewer directions than there are references and values: K at or
+/// above the number of references is refused, naming the largest K that works.
+#[test]
+fn index_dims_must_be_below_the_references() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (route, ck) = fixture(tmp.path(), 24, 1);
+    let out = tmp.path().join("map.safetensors");
+    for k in ["24", "25", "2000"] {
+        let o = index(&ck, &route.join("summer"), &out, &["--dims", k]);
+        assert!(!o.status.success(), "--dims {k} on 24 references: {}", text(&o));
+        assert!(text(&o).contains(&format!("--dims {k}")) && text(&o).contains("--dims 23 at most"), "{}", text(&o));
+    }
+    let o = index(&ck, &route.join("summer"), &out, &["--dims", "23"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let m = Map::load(&out).unwrap();
+    assert_eq!(m.projection.as_ref().map(|p| p.basis.len()), Some(23));
+    assert_eq!(map::auto_dims(200, 40_000_000), None, "auto keeps fewer directions than references");
+}
+
+type Tensors = std::collections::BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+type Meta = std::collections::HashMap<String, String>;
+
+/// The map file at `from` with its tensors and metadata changed by `edit`, written to `to`
+/// through `checkpoint::save`, so with a checksum that fits the changed content (a tampering
+/// only the content checks can catch).
+fn resaved(from: &Path, to: &Path, edit: impl FnOnce(&mut Tensors, &mut Meta)) {
+    let ck = loopgan::nn::checkpoint::load(from).unwrap();
+    let (mut tensors, mut meta) = (ck.tensors, ck.metadata);
+    edit(&mut tensors, &mut meta);
+    let list: Vec<(String, Vec<usize>, Vec<f32>)> = tensors.into_iter().map(|(k, (s, v))| (k, s, v)).collect();
+    let extra: Vec<(String, String)> =
+        meta.into_iter().filter(|(k, _)| !["config", "step", "crc32", "crc32_all"].contains(&k.as_str())).collect();
+    loopgan::nn::checkpoint::save(to, &list, &ck.config, ck.step, &extra).unwrap();
+}
+
+/// The header of a safetensors file edited by `edit` (its data kept), written to `to`.
+fn header_edited(from: &Path, to: &Path, edit: impl FnOnce(&mut serde_json::Map<String, serde_json::Value>)) {
+    let b = std::fs::read(from).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let mut h: serde_json::Map<String, serde_json::Value> = serde_json::from_slice(&b[8..8 + n]).unwrap();
+    edit(&mut h);
+    let mut hb = serde_json::to_vec(&h).unwrap();
+    hb.resize(hb.len().next_multiple_of(8), b' ');
+    let mut out = (hb.len() as u64).to_le_bytes().to_vec();
+    out.extend(hb);
+    out.extend(&b[8 + n..]);
+    std::fs::write(to, out).unwrap();
+}
+
+/// Map files changed after `index` wrote them are refused: an edited name (the checksum covers
+/// the metadata), a removed checksum (also with two rows swapped), and, with a recomputed
+/// checksum, what the content checks catch: a name twice, a zero or non-unit row, a negative
+/// scale, a random projection, projected rows that are not the references', one reference.
+/// A map of an earlier version (a checksum of the tensors alone) is refused with the command
+/// that rebuilds it.
+#[test]
+fn tampered_maps_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (mut g, summer, _, names) = library_fixture(tmp.path(), 30);
+    let id = CheckpointId { path: "ck.safetensors".into(), crc32: "0".into(), bytes: 0, step: 0 };
+    let m = Map::build(&mut g, id, "fused-std", &summer, names.clone(), "summer", Some(12)).unwrap();
+    let good = tmp.path().join("good.safetensors");
+    m.save(&good).unwrap();
+    assert_eq!(Map::load(&good).unwrap(), m);
+    let to = tmp.path().join("tampered.safetensors");
+    // re-saved unchanged, it loads (the edits below are what is refused)
+    resaved(&good, &to, |_, _| {});
+    assert_eq!(Map::load(&to).unwrap(), m);
+    let refused = |what: &str, want: &[&str]| {
+        let e = match Map::load(&to) {
+            Ok(_) => panic!("{what}: the tampered map loaded"),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.contains("tampered.safetensors"), "{what}: {e}");
+        for w in want {
+            assert!(e.contains(w), "{what}: wanted {w:?} in: {e}");
+        }
+    };
+    // one byte of the names, the checksum kept
+    let bytes = std::fs::read(&good).unwrap();
+    let at = bytes.windows(names[1].len()).position(|w| w == names[1].as_bytes()).unwrap();
+    let mut b = bytes.clone();
+    b[at + names[1].len() - 5] = b'9';
+    std::fs::write(&to, &b).unwrap();
+    refused("a name edited", &["checksum"]);
+    // the checksum removed, alone and with two rows swapped
+    let drop_checksum = |h: &mut serde_json::Map<String, serde_json::Value>| {
+        let meta = h.get_mut("__metadata__").unwrap().as_object_mut().unwrap();
+        meta.remove("crc32_all");
+        meta.remove("crc32");
+    };
+    header_edited(&good, &to, drop_checksum);
+    refused("the checksum removed", &["no checksum"]);
+    let dim = m.references.dim;
+    let mut swapped = good.clone();
+    swapped.set_file_name("swapped.safetensors");
+    resaved(&good, &swapped, |t, _| {
+        let v = &mut t.get_mut("references").unwrap().1;
+        let (a, b) = v.split_at_mut(dim);
+        a.swap_with_slice(&mut b[..dim]);
+    });
+    header_edited(&swapped, &to, drop_checksum);
+    refused("two rows swapped, the checksum removed", &["no checksum"]);
+    // a map of an earlier version: `crc32` over the tensors alone
+    header_edited(&good, &to, |h| {
+        let mut crc = crc32fast::Hasher::new();
+        for (name, (_, v)) in &loopgan::nn::checkpoint::load(&good).unwrap().tensors {
+            crc.update(name.as_bytes());
+            v.iter().for_each(|x| crc.update(&x.to_le_bytes()));
+        }
+        let meta = h.get_mut("__metadata__").unwrap().as_object_mut().unwrap();
+        meta.remove("crc32_all");
+        meta.insert("crc32".into(), serde_json::json!(format!("{:08x}", crc.finalize())));
+    });
+    refused("a map of an earlier version", &["earlier loopgan", "loopgan index --checkpoint ck.safetensors"]);
+    // with a checksum that fits: what only the content checks catch
+    let names_json = |n: &[String]| serde_json::to_string(n).unwrap();
+    let mut dup = names.clone();
+    dup[7] = dup[3].clone();
+    resaved(&good, &to, |_, meta| {
+        meta.insert("names".into(), names_json(&dup));
+    });
+    refused("a name twice", &["both named", &names[3]]);
+    resaved(&good, &to, |t, _| t.get_mut("references").unwrap().1[2 * dim..3 * dim].fill(0.0));
+    refused("a zero row", &["reference 2", "zeros"]);
+    resaved(&good, &to, |t, _| t.get_mut("references").unwrap().1[5 * dim..6 * dim].iter_mut().for_each(|v| *v *= 1.1));
+    refused("a row of length 1.1", &["reference 5", "length 1.1"]);
+    resaved(&good, &to, |t, _| t.get_mut("stats.1.scale").unwrap().1[3] = -0.5);
+    refused("a negative scale", &["stats.1.scale", "-0.5"]);
+    resaved(&good, &to, |t, _| {
+        let p = &mut t.get_mut("projection").unwrap().1;
+        let r = gaussian(p.len(), 4);
+        p.copy_from_slice(&r);
+    });
+    refused("a random projection", &["orthonormal"]);
+    resaved(&good, &to, |t, _| t.get_mut("projected").unwrap().1[12 * 4 + 2] += 0.05);
+    refused("a projected row changed", &["`projected` row 4"]);
+    resaved(&good, &to, |t, meta| {
+        t.remove("projection");
+        t.remove("projected");
+        let r = t.get_mut("references").unwrap();
+        r.0[0] = 1;
+        r.1.truncate(dim);
+        meta.insert("names".into(), names_json(&names[..1]));
+    });
+    refused("one reference", &["at least 2"]);
+}

@@ -28,6 +28,13 @@
 //!   is `names[i]`), `reference_dir`, `parts` (each part's source and width, JSON), `dims` and
 //!   the model's `config` (size, channels, widths), as checkpoints store it.
 //!
+//! The file's checksum covers its metadata as well as its tensors
+//! ([`checkpoint::CHECKSUM_KEY`]). [`Map::load`] refuses a file without one, a map of an earlier
+//! version (whose checksum left the metadata out: rebuild it), and content that a recomputed
+//! checksum would hide ([`Map::validate`]); [`Map::build`] refuses references a map could not
+//! tell apart (fewer than [`MIN_REFERENCES`], frames that are all one picture, descriptors of
+//! zeros).
+//!
 //! **Measured** on the Nordland sample (`data/nordland_sample`) with a base-32, F-512
 //! checkpoint trained on summer 421:810 and winter 811:1200 and chosen on validation frames
 //! 301:420 (step 500): the map of the summer frames, the winter frames as the stream, on the
@@ -46,6 +53,10 @@
 //! On frames 1:1200 (977 kept), 256 principal directions re-ranked on 64 candidates gave the
 //! whole descriptors' single-frame R@1 (0.512; 0.455 without re-ranking) and 0.966 against
 //! 0.968 at `--seq 10`.
+
+mod checks;
+
+pub use checks::{MIN_REFERENCES, ORTHONORMAL_TOLERANCE, PROJECTED_TOLERANCE, UNIT_TOLERANCE};
 
 use super::descriptor::Pool;
 use super::gan::{self, Matcher, Recipe, Source};
@@ -234,7 +245,7 @@ pub struct Map {
     /// The folder they came from (as given to `loopgan index`).
     pub reference_dir: String,
     pub parts: Vec<Part>,
-    /// `[N, D]`, unit rows (a zero row stays 0).
+    /// `[N, D]`, unit rows (a map holds no zero row: [`Map::validate`]).
     pub references: Descriptors,
     pub projection: Option<Projection>,
 }
@@ -413,7 +424,9 @@ pub fn auto_dims(n: usize, dim: usize) -> Option<usize> {
         return None;
     }
     let large = n.saturating_mul(AUTO_DIMS * 2) > LARGE_SCAN_BYTES && dim > AUTO_DIMS_LARGE;
-    Some(if large { AUTO_DIMS_LARGE } else { AUTO_DIMS })
+    let k = if large { AUTO_DIMS_LARGE } else { AUTO_DIMS };
+    // as many directions as references would scan no fewer values than the rows
+    (k <= checks::most_dims(n, dim)).then_some(k)
 }
 
 /// The bfloat16 scan above which `--dims auto` keeps [`AUTO_DIMS_LARGE`] directions: 256 MiB,
@@ -447,8 +460,26 @@ impl Map {
         dims: Option<usize>,
     ) -> Result<Map> {
         let recipes = parts_of(method)?;
-        if names.len() != references.n || references.n == 0 {
+        if names.len() != references.n {
             return Err(Error::Invalid(format!("{} reference frames for {} names", references.n, names.len())));
+        }
+        if references.n < MIN_REFERENCES {
+            return Err(Error::Invalid(format!(
+                "{} reference frame{} to index: a map needs at least {MIN_REFERENCES} (a match's confidence compares its \
+                 best reference with another); give a folder (or --frames range) of more frames, or repair the frames \
+                 --skip-bad skipped",
+                references.n,
+                if references.n == 1 { "" } else { "s" }
+            )));
+        }
+        let per = references.data.len() / references.n;
+        let first = &references.data[..per];
+        if references.data.chunks(per).all(|f| f == first) {
+            return Err(Error::Invalid(format!(
+                "all {} reference frames are the same picture: they do not differ, and a map of them could not tell \
+                 one place from another; index the frames of a route",
+                references.n
+            )));
         }
         let raw = describe_parts(gan, &recipes, references, false)?;
         for (r, d) in recipes.iter().zip(&raw) {
@@ -468,22 +499,37 @@ impl Map {
             })
             .collect::<Result<_>>()?;
         let refs = combine(&parts, raw)?;
+        refuse_degenerate(&refs, &names, method)?;
         let projection = match dims {
             None => None,
             Some(k) => {
-                if k == 0 || k >= refs.dim {
+                let most = checks::most_dims(refs.len(), refs.dim);
+                if k == 0 || k > most {
+                    let give =
+                        if most == 0 { "--dims none".to_string() } else { format!("--dims {most} at most (or none)") };
                     return Err(Error::Invalid(format!(
-                        "--dims {k}: the {method} descriptor has {} values; give 1..{} (or --dims none)",
+                        "--dims {k}: {} references of the {method} descriptor ({} values) can be scanned in fewer \
+                         principal directions than there are references and values, 1 to {most}; give {give}",
+                        refs.len(),
                         refs.dim,
-                        refs.dim - 1
                     )));
                 }
                 let basis = pca::principal_directions(&refs, k, 1)?;
                 let projected = pca::project(&refs, &basis)?;
-                Some(Projection { basis, references: projected })
+                let pr = Projection { basis, references: projected };
+                if let Err(why) = checks::projection(&refs, &pr) {
+                    // the surplus directions of references that span fewer than k are 0
+                    let spanned = (0..k).filter(|&j| checks::row_length(pr.basis.row(j)) > 0.5).count();
+                    return Err(Error::Invalid(format!(
+                        "--dims {k}: the references span only about {spanned} directions ({why}); give --dims {} or \
+                         fewer, or --dims none",
+                        spanned.max(1)
+                    )));
+                }
+                Some(pr)
             }
         };
-        Ok(Map {
+        let map = Map {
             method: method.to_string(),
             checkpoint,
             config: gan.config,
@@ -492,7 +538,27 @@ impl Map {
             parts,
             references: refs,
             projection,
-        })
+        };
+        map.validate()?;
+        Ok(map)
+    }
+
+    /// Refuses a map that [`Map::load`] would refuse: fewer than [`MIN_REFERENCES`], a name
+    /// twice, a row not of unit length (± [`UNIT_TOLERANCE`]; a row of zeros among them), all
+    /// rows the same descriptor, a negative or non-finite scale, or a projection that keeps as
+    /// many directions as there are references or values, is not orthonormal (±
+    /// [`ORTHONORMAL_TOLERANCE`]) or does not give the `projected` rows (±
+    /// [`PROJECTED_TOLERANCE`]).
+    pub fn validate(&self) -> Result<()> {
+        let check = || -> std::result::Result<(), String> {
+            checks::references(&self.names, &self.references)?;
+            checks::stats(&self.parts)?;
+            if let Some(pr) = &self.projection {
+                checks::projection(&self.references, pr)?;
+            }
+            Ok(())
+        };
+        check().map_err(Error::Invalid)
     }
 
     /// The number of references.
@@ -624,6 +690,15 @@ impl Map {
                 )));
             }
         }
+        if ck.checksum != checkpoint::Checksum::Full {
+            return Err(bad(format!(
+                "written by an earlier loopgan, whose checksum left the metadata (the names of the references among \
+                 them) unchecked; rebuild it with `loopgan index --checkpoint {} --reference {} --method {}`",
+                ck.metadata.get("checkpoint").map_or("CHECKPOINT", String::as_str),
+                ck.metadata.get("reference_dir").map_or("FOLDER", String::as_str),
+                ck.metadata.get("method").map_or(DEFAULT_METHOD, String::as_str),
+            )));
+        }
         let version = meta("version")?;
         if version != VERSION {
             return Err(bad(format!("a map of version {version}; this loopgan reads version {VERSION}: rebuild it")));
@@ -654,7 +729,7 @@ impl Map {
             }
         };
         let (n, references) = tensor("references")?;
-        if n != names.len() || n == 0 {
+        if n != names.len() {
             return Err(bad(format!("`references` has {n} rows for {} names", names.len())));
         }
         // each part's width and statistics
@@ -698,7 +773,7 @@ impl Map {
             }
             _ => return Err(bad("one of `projection` and `projected` is missing".into())),
         };
-        Ok(Map {
+        let map = Map {
             method,
             checkpoint,
             config,
@@ -707,6 +782,40 @@ impl Map {
             parts,
             references,
             projection,
-        })
+        };
+        map.validate().map_err(|e| bad(format!("{e}; rebuild the map with `loopgan index`")))?;
+        Ok(map)
     }
+}
+
+/// Refuses references that a map cannot match against, naming the frames: descriptors of zeros
+/// (a standardised descriptor of frames that do not differ is 0), or frames that all give the
+/// same descriptor.
+fn refuse_degenerate(refs: &Descriptors, names: &[String], method: &str) -> Result<()> {
+    let zero: Vec<&str> =
+        (0..refs.len()).filter(|&i| checks::row_length(refs.row(i)) == 0.0).map(|i| names[i].as_str()).collect();
+    let all = "the reference frames do not differ, and a map of them could not tell one place from another; index \
+               the frames of a route";
+    if zero.len() == refs.len() {
+        return Err(Error::Invalid(format!("every reference frame gives a {method} descriptor of zeros: {all}")));
+    }
+    if !zero.is_empty() {
+        let shown: Vec<&str> = zero.iter().take(5).copied().collect();
+        return Err(Error::Invalid(format!(
+            "{} reference frame{} ({}{}) {} a {method} descriptor of zeros, which matches nothing; leave them out \
+             (--frames), or index with another --method",
+            zero.len(),
+            if zero.len() == 1 { "" } else { "s" },
+            shown.join(", "),
+            if zero.len() > shown.len() { ", …" } else { "" },
+            if zero.len() == 1 { "gives" } else { "give" }
+        )));
+    }
+    if checks::all_same(refs) {
+        return Err(Error::Invalid(format!(
+            "all {} reference frames give the same {method} descriptor: {all}",
+            refs.len()
+        )));
+    }
+    Ok(())
 }

@@ -7,7 +7,9 @@
 //!   reference (`1 − q·r` on unit rows, one pass over the map); the best reference is the
 //!   nearest, and the confidence is `1 − best / second`, `second` the nearest distance
 //!   outside ± `window` references of the best (SeqSLAM's score on single-frame distances;
-//!   1 when every reference is within the window, 0 when `second` is 0).
+//!   0 when `second` is 0). A window that can leave no reference outside it (a map of fewer
+//!   than 2·window + 2 references) is refused by [`Online::new`]: such a confidence cannot be
+//!   computed, and reading it as 1 would report a closure for want of a competitor.
 //! - **Sequences** (`seq` n > 1): the distance columns of the current and the n − 1 previous
 //!   frames (fewer at the start of the stream), each contrast-enhanced along the reference
 //!   axis as SeqSLAM does ([`seqslam::enhance_column`], R = 10; `enhance` off: as they are),
@@ -15,7 +17,8 @@
 //!   whose trajectories *end* at the current frame: where OpenSeqSLAM centres the window on
 //!   the query, this one only looks back. The match is the reference the cheapest trajectory
 //!   reaches at the current frame, and the confidence `1 − best / second` over trajectory
-//!   costs, `second` the cheapest start outside ± `window` of the best. The enhanced values
+//!   costs, `second` the cheapest start outside ± `window` of the best (the starts of the
+//!   slowest trajectories of `seq` frames, 2·window + 2 of them at least). The enhanced values
 //!   are z-scores over 11 references, which are ≥ −10/√11; each trajectory's cost is taken
 //!   with 10/√11 added per cell (OpenSeqSLAM shifts by the matrix's minimum, which needs every
 //!   query first), so costs are ≥ 0 and their ratio keeps its meaning.
@@ -221,20 +224,20 @@ pub struct Online<'m> {
 }
 
 impl<'m> Online<'m> {
-    /// A matcher of `map` with `opts`; refuses a sequence that no trajectory fits in the map.
+    /// A matcher of `map` with `opts`; refuses a sequence that no trajectory fits in the map,
+    /// and a window that can leave the best match without a competitor (module docs), naming
+    /// the largest window that works.
     pub fn new(map: &'m Map, opts: Options) -> Result<Self> {
         let velocities = Params::default().velocities;
         if opts.seq == 0 {
             return Err(Error::Invalid("--seq must be at least 1 (1: single frames)".into()));
         }
-        // bounded first, so that no sum below can wrap: a sequence or a window past the map's
-        // length has nothing to match
-        if opts.seq > map.len() || opts.window >= map.len() {
+        // bounded first, so that no product below can wrap: a sequence past the map's length
+        // has nothing to match
+        if opts.seq > map.len() {
             return Err(Error::Invalid(format!(
-                "--seq {} and --window {}: the map holds {} references; give a --seq of at most the map's length \
-                 and a --window below it",
+                "--seq {}: the map holds {} references; give a --seq of at most the map's length",
                 opts.seq,
-                opts.window,
                 map.len()
             )));
         }
@@ -246,6 +249,30 @@ impl<'m> Online<'m> {
                 opts.seq,
                 reach + 1,
                 map.len()
+            )));
+        }
+        let candidates = candidates(map.len(), opts.seq, &velocities);
+        if let Err(most) = window_fits(candidates, opts.window) {
+            let what = if opts.seq == 1 {
+                format!("the map's {} references", map.len())
+            } else {
+                format!(
+                    "the {candidates} starts of trajectories of {} frames in the map's {} references",
+                    opts.seq,
+                    map.len()
+                )
+            };
+            let give = match most {
+                Some(w) => format!("give --window {w} at most, or index more references"),
+                None => "give a shorter --seq, or index more references".to_string(),
+            };
+            return Err(Error::Invalid(format!(
+                "--window {}: the confidence compares the best match with the best outside ± {} of it, and {what} \
+                 leave a match in their middle no competitor (they would need to be 2·window + 2 = {} or more), so \
+                 its confidence could not be computed; {give}",
+                opts.window,
+                opts.window,
+                opts.window.saturating_mul(2).saturating_add(2)
             )));
         }
         let scan = map.projection.as_ref().map(|p| Bf16Rows::new(&p.references));
@@ -276,15 +303,15 @@ impl<'m> Online<'m> {
             let (reference, distance, confidence) = match (&map.projection, self.opts.rerank) {
                 (None, _) => {
                     let (b, d, s) = best_and_second(&approx, w);
-                    (b, d, confidence(d as f64, s as f64))
+                    (b, d, confidence_of(d as f64, s as f64, w)?)
                 }
                 (Some(_), 0) => {
                     let (b, d, s) = best_and_second(&approx, w);
-                    (b, exact(b), confidence(d as f64, s as f64))
+                    (b, exact(b), confidence_of(d as f64, s as f64, w)?)
                 }
                 (Some(_), _) => {
                     let (b, d, s) = self.rerank(&approx, &exact);
-                    (b, d, confidence(d as f64, s as f64))
+                    (b, d, confidence_of(d as f64, s as f64, w)?)
                 }
             };
             return Ok(FrameMatch { reference, distance, confidence, frames: 1 });
@@ -312,7 +339,7 @@ impl<'m> Online<'m> {
         Ok(FrameMatch {
             reference,
             distance: exact(reference),
-            confidence: confidence(cost + shift, second + shift),
+            confidence: confidence_of(cost + shift, second + shift, self.opts.window)?,
             frames: len,
         })
     }
@@ -337,6 +364,36 @@ impl<'m> Online<'m> {
         };
         (best, dist, second)
     }
+}
+
+/// The candidates the confidence of a match of `seq` frames chooses among in a map of `n`
+/// references: the references for single frames, else the starts of the slowest
+/// trajectories (those that fit the most starts).
+fn candidates(n: usize, seq: usize, velocities: &[usize]) -> usize {
+    let slowest = velocities.iter().min().copied().unwrap_or(100);
+    n.saturating_sub((seq - 1) * slowest / 100)
+}
+
+/// Whether ± `window` around any of `candidates` leaves one outside it (there are
+/// 2·window + 2 at least); if not, the largest window that would (`None`: none would).
+fn window_fits(candidates: usize, window: usize) -> std::result::Result<(), Option<usize>> {
+    let most = candidates.checked_sub(2).map(|c| c / 2);
+    match most {
+        Some(m) if window <= m => Ok(()),
+        _ => Err(most),
+    }
+}
+
+/// [`seqslam::confidence`] of `best` and `second`, refusing a second best that is missing (∞):
+/// `seqslam::confidence` reads that as 1, and [`Online::new`]'s window check rules it out, so
+/// this is the last guard against reporting a confidence that was never computed.
+fn confidence_of(best: f64, second: f64, window: usize) -> Result<f64> {
+    if second.is_infinite() {
+        return Err(Error::Invalid(format!(
+            "no candidate outside ± {window} of the best match: its confidence cannot be computed; give a smaller --window"
+        )));
+    }
+    Ok(confidence(best, second))
 }
 
 /// The nearest of `d` outside ± `window` of `best` (∞ if none).
