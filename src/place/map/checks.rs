@@ -160,7 +160,8 @@ pub fn projection(refs: &Descriptors, pr: &Projection) -> Result<(), String> {
         let bad = (0..n).into_par_iter().find_first(|&i| {
             let want: f64 = refs.row(i).iter().zip(&u).map(|(&r, &x)| r as f64 * x).sum();
             let got: f64 = pr.references.row(i).iter().zip(&signs).map(|(&p, &s)| p as f64 * s).sum();
-            !((got - want).abs() <= allowed)
+            let diff = (got - want).abs();
+            diff.is_nan() || diff > allowed
         });
         if let Some(i) = bad {
             return Err(format!(
