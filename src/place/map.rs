@@ -472,6 +472,20 @@ impl Map {
                 if references.n == 1 { "" } else { "s" }
             )));
         }
+        // before any describing: the descriptor's width comes from the model's sizes
+        if let Some(k) = dims {
+            let width = descriptor_width(&recipes, &gan.config);
+            let most = checks::most_dims(references.n, width);
+            if k == 0 || k > most {
+                let give =
+                    if most == 0 { "--dims none".to_string() } else { format!("--dims {most} at most (or none)") };
+                return Err(Error::Invalid(format!(
+                    "--dims {k}: {} references of the {method} descriptor ({width} values) can be scanned in fewer \
+                     principal directions than there are references and values, 1 to {most}; give {give}",
+                    references.n,
+                )));
+            }
+        }
         let per = references.data.len() / references.n;
         let first = &references.data[..per];
         if references.data.chunks(per).all(|f| f == first) {
@@ -503,17 +517,6 @@ impl Map {
         let projection = match dims {
             None => None,
             Some(k) => {
-                let most = checks::most_dims(refs.len(), refs.dim);
-                if k == 0 || k > most {
-                    let give =
-                        if most == 0 { "--dims none".to_string() } else { format!("--dims {most} at most (or none)") };
-                    return Err(Error::Invalid(format!(
-                        "--dims {k}: {} references of the {method} descriptor ({} values) can be scanned in fewer \
-                         principal directions than there are references and values, 1 to {most}; give {give}",
-                        refs.len(),
-                        refs.dim,
-                    )));
-                }
                 let basis = pca::principal_directions(&refs, k, 1)?;
                 let projected = pca::project(&refs, &basis)?;
                 let pr = Projection { basis, references: projected };
