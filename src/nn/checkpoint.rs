@@ -273,7 +273,9 @@ pub fn load(path: &Path) -> Result<Checkpoint> {
                 format!(
                     "no checksum (metadata `{CHECKSUM_KEY}`, or `{TENSOR_CHECKSUM_KEY}` in files of earlier versions): \
                      it was not written by loopgan or its checksum was removed, so a change to it cannot be \
-                     detected; use the file as loopgan wrote it (restore it, or write it again)"
+                     detected; use the file as loopgan wrote it (restore it, or write it again), or give a file \
+                     of another tool the `{TENSOR_CHECKSUM_KEY}` of its tensors (the CRC-32 of each name then its \
+                     little-endian data, in name order, as data/gan_step/make_gan_step.py writes it)"
                 ),
             ))
         }
