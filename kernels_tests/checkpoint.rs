@@ -70,7 +70,7 @@ fn round_trip(backend: Backend) {
     for (a, b) in ps.iter().zip(&fresh) {
         let (a, b) = (a.borrow(), b.borrow());
         assert_eq!(bits(&a.value), bits(&b.value), "{} value", a.name);
-        assert_eq!(a.state.len(), 2);
+        assert_eq!((a.state.len(), b.state.len()), (2, 2), "{} state", a.name);
         for ((na, ta), (nb, tb)) in a.state.iter().zip(&b.state) {
             assert_eq!(na, nb);
             assert_eq!(bits(ta), bits(tb), "{} state {na}", a.name);

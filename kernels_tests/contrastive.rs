@@ -83,6 +83,8 @@ fn run_ops(backend: Backend, x: &[f32], shape: &[usize], g: &[f32], p: Option<&S
 }
 
 fn assert_same(what: &str, got: &Shaped, want: &Shaped) {
+    let names = |s: &Shaped| s.iter().map(|t| t.0).collect::<Vec<_>>();
+    assert_eq!(names(got), names(want), "{what}: other tensors");
     for ((name, gs, gv), (_, ws, wv)) in got.iter().zip(want) {
         let c = compare_tensors(name, gs, &widen(gv), ws, &widen(wv), AUDIT);
         assert!(c.pass, "{what}: {c}");
@@ -417,6 +419,7 @@ fn contrastive_losses_on_the_tape_gpu_match_cpu() {
     let (lc, cpu) = tape_losses(&l, Backend::Cpu);
     let (lg, gpu) = tape_losses(&l, Backend::Gpu);
     assert!((lc - lg).abs() <= 1e-5 + 1e-4 * lc.abs(), "loss gpu {lg} vs cpu {lc}");
+    assert_eq!((gpu.len(), cpu.len()), (3, 3), "one gradient per input");
     for ((name, g), c) in ["proj.weight", "xa", "xb"].iter().zip(&gpu).zip(&cpu) {
         let r = compare(&widen(g), &widen(c), Tol::new(1e-5, 1e-3));
         assert!(r.pass, "{name}: gpu vs cpu: {r}");

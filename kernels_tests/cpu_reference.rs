@@ -301,12 +301,16 @@ fn batch_norm_and_linear_results_do_not_depend_on_the_thread_count() {
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(run);
     let three = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap().install(run);
     let names = ["y", "saved", "running_mean", "running_var", "dx", "dgamma", "dbeta"];
+    assert_eq!(one.0.len(), three.0.len());
     for (case, (a, b)) in one.0.iter().zip(&three.0).enumerate() {
+        assert_eq!((a.len(), b.len()), (names.len(), names.len()), "batch norm case {case}: outputs");
         for (name, (a, b)) in names.iter().zip(a.iter().zip(b)) {
+            assert_eq!(a.len(), b.len(), "batch norm case {case}: {name} lengths");
             let bad = a.iter().zip(b).position(|(a, b)| a.to_bits() != b.to_bits());
             assert!(bad.is_none(), "batch norm case {case}: {name} differs between 1 and 3 threads at {bad:?}");
         }
     }
+    assert_eq!((one.1.len(), three.1.len()), (3, 3));
     for (name, (a, b)) in ["forward", "grad_input", "grad_weight"].iter().zip(one.1.iter().zip(&three.1)) {
         assert!(a == b, "linear {name} differs between 1 and 3 threads");
     }
@@ -400,6 +404,7 @@ fn fused_batch_norm_activation_is_the_two_ops_bit_for_bit() {
         for (name, (a, b)) in
             ["y", "dx", "dgamma", "dbeta", "running_mean", "running_var"].iter().zip(fused.iter().zip(&two))
         {
+            assert_eq!(a.len(), b.len(), "{shape:?} slope {slope} {mode:?}: {name} lengths");
             let bad = a.iter().zip(b).position(|(a, b)| a.to_bits() != b.to_bits());
             assert!(bad.is_none(), "{shape:?} slope {slope} {mode:?}: {name} differs at {bad:?}");
         }

@@ -29,6 +29,7 @@ fn standardise_by_hand_and_against_f64() {
     let s = descriptor::standardise(&d);
     let k = 1.5f64.sqrt() as f32;
     let want = [-k, 0.0, k, 0.0, 0.0, 0.0, k, 0.0, -k];
+    assert_eq!(s.data.len(), want.len());
     for (g, w) in s.data.iter().zip(want) {
         assert!((g - w).abs() < 1e-6, "{:?} vs {want:?}", s.data);
     }
@@ -181,6 +182,7 @@ fn sequence_search_runs_the_same_on_the_gpu() {
     for enhance in [false, true] {
         let cpu = baseline::sequence_method("s", &q, &r, &[4, 9], enhance, 1, Backend::Cpu).unwrap();
         let gpu = baseline::sequence_method("s", &q, &r, &[4, 9], enhance, 1, Backend::Gpu).unwrap();
+        assert_eq!(cpu.len(), gpu.len());
         for (a, b) in cpu.iter().zip(&gpu) {
             assert_eq!(a.metrics.recall_at_1, b.metrics.recall_at_1, "ds {} enhance {enhance}", a.seq);
             let (pa, pb): (Vec<f64>, Vec<f64>) = (

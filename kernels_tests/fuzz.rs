@@ -1,16 +1,19 @@
 //! A fuzz test of our own: from one fixed seed, a few hundred mutated inputs to the
 //! loaders: PNG and JPEG frames (`data::load_folder`, `data::probe`), checkpoints
 //! (`nn::checkpoint::load`) and golden cases (`audit::golden::load` + `audit::check_golden`).
-//! Each must load or give a typed `loopgan::Error`, never panic; a checkpoint whose tensor
-//! data changed must be refused; a golden case whose expected tensors (or the op's
-//! parameters that fix its shapes) changed must not pass the audit, and one whose
-//! expected values were left equal must still pass.
+//! Each must load or give a typed `loopgan::Error`, never panic. A mutated checkpoint that
+//! loads must hold exactly what the original holds (tensors, shapes, config, step and
+//! metadata); one whose tensor data changed, or that lost its `crc32` key, must be refused.
+//! A golden case whose expected tensors, or a parameter that fixes its shapes or values,
+//! changed must not pass the audit, and one whose expected values were left equal must
+//! still pass. Each family asserts how many cases it ran and that both outcomes occurred.
 //!
 //! Every case has its own seed, derived from [`SEED`] and printed with any finding, so a
 //! failure can be replayed: `LOOPGAN_FUZZ_CASE=<name prefix>` runs only the cases whose
 //! name starts with it.
 
-use loopgan::audit::{check_golden, golden};
+use loopgan::audit::compare::widen;
+use loopgan::audit::{check_golden, compare, golden, Tol};
 use loopgan::data::{load_folder, probe, Channels, FrameRange, LoadOptions};
 use loopgan::nn::checkpoint;
 use loopgan::Backend;
@@ -35,10 +38,14 @@ const GOLDEN_CASES: u64 = 800;
 struct Findings {
     panics: Vec<String>,
     wrong: Vec<String>,
-    /// Cases run, cases that loaded (Ok), cases refused with a typed error.
+    /// Cases selected, calls run, calls that loaded (Ok), calls refused with a typed error.
+    cases: usize,
     run: usize,
     ok: usize,
     refused: usize,
+    /// Checks made beyond "no panic", by kind (e.g. loads compared with the original), so
+    /// a family can assert that each kind of check was reached.
+    checked: std::collections::BTreeMap<&'static str, usize>,
 }
 
 impl Findings {
@@ -58,6 +65,10 @@ impl Findings {
         }
     }
 
+    fn check(&mut self, kind: &'static str) {
+        *self.checked.entry(kind).or_default() += 1;
+    }
+
     fn count<T>(&mut self, r: &loopgan::Result<T>) {
         self.run += 1;
         if r.is_ok() {
@@ -68,8 +79,12 @@ impl Findings {
     }
 }
 
+fn filter() -> Option<String> {
+    std::env::var("LOOPGAN_FUZZ_CASE").ok()
+}
+
 fn selected(case: &str) -> bool {
-    std::env::var("LOOPGAN_FUZZ_CASE").map_or(true, |p| case.starts_with(&p))
+    filter().is_none_or(|p| case.starts_with(&p))
 }
 
 /// The seed of case `i` of family `family`.
@@ -301,11 +316,12 @@ fn mutated_images_load_or_fail_cleanly() {
             let what = if ext == "png" { mutate_png(&mut rng, &mut b) } else { mutate_jpeg(&mut rng, &mut b) };
             let name = format!("{ext} #{i} (seed {seed:#x}, image {k}): {what}");
             if selected(&name) {
+                f.cases += 1;
                 image_case(&mut f, &tmp.path().join(ext), ext, &name, &b, &mut rng);
             }
         }
     }
-    report(&f, "images");
+    report(&f, "images", (PNG_CASES + JPEG_CASES) as usize, 2, &[]);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -432,8 +448,9 @@ fn mutated_checkpoints_load_or_fail_cleanly() {
         let seed = case_seed(3, i);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut b = base.clone();
-        // `data_changed`: the tensor bytes changed and nothing else, so the checksum must catch it
-        let (what, data_changed) = match rng.gen_range(0..6) {
+        // `must_refuse`: the tensor bytes changed and nothing else, so the checksum must catch
+        // them, or the checksum key itself is gone
+        let (what, must_refuse) = match rng.gen_range(0..7) {
             0 => (mutate_bytes(&mut rng, &mut b, 0), false),
             1 => {
                 let v = *[
@@ -464,11 +481,16 @@ fn mutated_checkpoints_load_or_fail_cleanly() {
                 b = m;
                 (w, false)
             }
-            _ => {
+            5 => {
                 let at = rng.gen_range(header_end..b.len());
                 let x = rng.gen_range(1..=255u8);
                 b[at] ^= x;
                 (format!("data byte {at} ^= {x:#04x}"), true)
+            }
+            _ => {
+                let (m, w, crc_gone) = remove_metadata_key(&mut rng, &base, &meta_keys);
+                b = m;
+                (w, crc_gone)
             }
         };
         let name = format!("checkpoint #{i} (seed {seed:#x}): {what}");
@@ -476,6 +498,10 @@ fn mutated_checkpoints_load_or_fail_cleanly() {
             continue;
         }
         std::fs::write(&path, &b).unwrap();
+        f.cases += 1;
+        if what.contains("`crc32` removed") {
+            f.check("checksum key removed");
+        }
         let Some(r) = f.guard(&name, || checkpoint::load(&path)) else { continue };
         f.count(&r);
         match &r {
@@ -486,9 +512,14 @@ fn mutated_checkpoints_load_or_fail_cleanly() {
                     }
                 }
                 // a changed byte is a burst error of at most 8 bits, which CRC-32 always detects
-                if data_changed {
-                    let same = c.tensors == original.tensors;
-                    f.wrong.push(format!("{name}: changed tensor data passed the checksum (values equal: {same})"));
+                if must_refuse {
+                    let same = same_content(c, &original).is_none();
+                    f.wrong.push(format!("{name}: loaded, but it must be refused (content equal: {same})"));
+                }
+                // a file that loads must hold what was saved, whatever bytes around it changed
+                f.check("loads compared with the original");
+                if let Some(diff) = same_content(c, &original) {
+                    f.wrong.push(format!("{name}: loaded with other content than the original: {diff}"));
                 }
             }
             Err(e) => {
@@ -499,7 +530,72 @@ fn mutated_checkpoints_load_or_fail_cleanly() {
             }
         }
     }
-    report(&f, "checkpoints");
+    report(
+        &f,
+        "checkpoints",
+        CHECKPOINT_CASES as usize,
+        1,
+        &["loads compared with the original", "checksum key removed"],
+    );
+}
+
+/// A metadata key removed from the header (the checksum key half the time), sometimes with
+/// a tensor data byte or a metadata value changed as well; true when `crc32` is gone.
+fn remove_metadata_key(rng: &mut ChaCha8Rng, b: &[u8], meta_keys: &[&str]) -> (Vec<u8>, String, bool) {
+    let (mut h, mut data) = split_st(b);
+    let k = if rng.gen_bool(0.5) { "crc32" } else { *meta_keys.choose(rng).unwrap() };
+    let meta = h.get_mut("__metadata__").and_then(|m| m.as_object_mut()).expect("the checkpoint has metadata");
+    meta.remove(k);
+    let mut what = format!("metadata `{k}` removed");
+    match rng.gen_range(0..3) {
+        0 if !data.is_empty() => {
+            let at = rng.gen_range(0..data.len());
+            data[at] ^= 0x10;
+            what += &format!(", data byte {at} ^= 0x10");
+        }
+        1 => {
+            let other =
+                *meta_keys.iter().filter(|x| **x != k && **x != "crc32").collect::<Vec<_>>().choose(rng).unwrap();
+            meta.insert(other.to_string(), serde_json::json!("1"));
+            what += &format!(", metadata `{other}` = \"1\"");
+        }
+        _ => {}
+    }
+    (join_st(&h, &data), what, k == "crc32")
+}
+
+/// Where a loaded checkpoint differs from `original` (tensor names, shapes, value bits,
+/// config, step or metadata), or `None` when it holds the same.
+fn same_content(c: &checkpoint::Checkpoint, original: &checkpoint::Checkpoint) -> Option<String> {
+    let names = |c: &checkpoint::Checkpoint| c.tensors.keys().cloned().collect::<Vec<_>>();
+    if names(c) != names(original) {
+        return Some(format!("tensors {:?}, the original's {:?}", names(c), names(original)));
+    }
+    for (t, (shape, v)) in &original.tensors {
+        let (s, w) = &c.tensors[t];
+        if s != shape {
+            return Some(format!("`{t}` has shape {s:?}, the original {shape:?}"));
+        }
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        if bits(w) != bits(v) {
+            let i = (0..v.len().min(w.len())).find(|&i| v[i].to_bits() != w[i].to_bits()).unwrap_or(v.len());
+            return Some(format!("`{t}` differs at [{i}]"));
+        }
+    }
+    if c.config != original.config {
+        return Some(format!("config {}, the original {}", c.config, original.config));
+    }
+    if c.step != original.step {
+        return Some(format!("step {}, the original {}", c.step, original.step));
+    }
+    if c.metadata != original.metadata {
+        let mut keys: Vec<&String> = c.metadata.keys().chain(original.metadata.keys()).collect();
+        keys.sort();
+        keys.dedup();
+        let differ: Vec<&&String> = keys.iter().filter(|k| c.metadata.get(**k) != original.metadata.get(**k)).collect();
+        return Some(format!("metadata {differ:?} differ"));
+    }
+    None
 }
 
 // ---------------------------------------------------------------------------------------
@@ -614,14 +710,15 @@ fn reshaped(rng: &mut ChaCha8Rng, s: &[usize]) -> Vec<usize> {
 }
 
 /// What changing expected values `old` to `new` allows: equal values must pass; a change
-/// far over any tolerance (rtol ≤ 1e-3) must not; one in between may go either way.
+/// far over any tolerance (rtol ≤ 1e-3), or a value that is not finite, must not; one in
+/// between may go either way. (Over `1e-4 + 1e-2·max |old|` is over the audit's bound from
+/// `max |new|` too: were `max |new|` twice `max |old|` or more, the change would be half of it.)
 fn verdict(old: &[f32], new: &[f32]) -> Expect {
-    let max = old.iter().chain(new).fold(0f32, |m, x| m.max(x.abs()));
-    let d = old.iter().zip(new).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-    if d == 0.0 {
-        Expect::Pass
-    } else if d > 1e-2 * max + 1e-4 {
+    let c = compare(&widen(new), &widen(old), Tol::new(1e-4, 1e-2));
+    if !c.pass {
         Expect::NoPass
+    } else if c.max_abs_err == 0.0 {
+        Expect::Pass
     } else {
         Expect::Any
     }
@@ -643,6 +740,8 @@ fn mutate_golden(rng: &mut ChaCha8Rng, file: &mut StFile) -> (String, Expect) {
             let default = match key {
                 "stride" | "dilation" | "groups" => Some(1.0),
                 "padding" | "output_padding" => Some(0.0),
+                "negative_slope" => Some(0.01),
+                "momentum" => Some(0.1),
                 _ => None,
             };
             let old_num = old.as_deref().and_then(parse).or(default);
@@ -659,7 +758,17 @@ fn mutate_golden(rng: &mut ChaCha8Rng, file: &mut StFile) -> (String, Expect) {
             let training_flips = op == "batch_norm2d"
                 && key == "training"
                 && bool_of(v).is_some_and(|b| Some(b) != old.as_deref().map_or(Some(true), bool_of));
-            let expect = if shapes_change || training_flips { Expect::NoPass } else { Expect::Any };
+            // a parameter the op's values depend on, changed to another number (or to what
+            // is no number, which must be refused)
+            let values_change = match key {
+                "negative_slope" => op == "leaky_relu",
+                // running statistics move by the momentum in training mode alone
+                "momentum" => {
+                    op == "batch_norm2d" && file.meta.get("training").map_or(Some(true), |s| bool_of(s)) == Some(true)
+                }
+                _ => false,
+            } && parse(v).map(|x| x as f32) != old_num.map(|x| x as f32);
+            let expect = if shapes_change || training_flips || values_change { Expect::NoPass } else { Expect::Any };
             (format!("metadata `{key}` = {v:?} (was {old:?})"), expect)
         }
         2 => {
@@ -887,6 +996,17 @@ fn mutated_golden_cases_never_pass_wrongly_or_panic() {
             continue;
         }
         std::fs::write(&path, &bytes).unwrap();
+        f.cases += 1;
+        match expect {
+            Expect::NoPass => f.check("must not pass"),
+            Expect::Pass => f.check("must pass"),
+            Expect::Any => {}
+        }
+        if expect == Expect::NoPass
+            && (what.starts_with("metadata `negative_slope`") || what.starts_with("metadata `momentum`"))
+        {
+            f.check("value-changing parameter");
+        }
         let Some(r) = f.guard(&name, || golden::load(&path)) else { continue };
         f.count(&r);
         let passed = match &r {
@@ -923,11 +1043,17 @@ fn mutated_golden_cases_never_pass_wrongly_or_panic() {
             _ => {}
         }
     }
-    report(&f, "golden cases");
+    report(&f, "golden cases", GOLDEN_CASES as usize, 1, &["must not pass", "must pass", "value-changing parameter"]);
 }
 
-fn report(f: &Findings, what: &str) {
-    eprintln!("{what}: {} calls, {} Ok, {} refused with a typed error", f.run, f.ok, f.refused);
+/// Fails on any finding; then unless each case made its `calls_per_case` loader calls and,
+/// when no `LOOPGAN_FUZZ_CASE` narrows the run, all `cases` ran, some loads succeeded, some
+/// were refused and each kind of check in `checks` was reached.
+fn report(f: &Findings, what: &str, cases: usize, calls_per_case: usize, checks: &[&str]) {
+    eprintln!(
+        "{what}: {} cases, {} calls, {} Ok, {} refused with a typed error; checks {:?}",
+        f.cases, f.run, f.ok, f.refused, f.checked
+    );
     let mut all: Vec<&String> = f.panics.iter().collect();
     all.extend(&f.wrong);
     assert!(
@@ -936,4 +1062,17 @@ fn report(f: &Findings, what: &str) {
         all.len(),
         all.iter().map(|s| s.as_str()).collect::<Vec<_>>().join("\n")
     );
+    assert_eq!(f.run, f.cases * calls_per_case, "{what}: {} cases should make {calls_per_case} calls each", f.cases);
+    match filter() {
+        // replaying: the other families select nothing
+        Some(p) if f.cases == 0 => eprintln!("{what}: no case name starts with LOOPGAN_FUZZ_CASE={p:?}"),
+        Some(_) => {}
+        None => {
+            assert_eq!(f.cases, cases, "{what}: {} of {cases} cases ran", f.cases);
+            assert!(f.ok > 0 && f.refused > 0, "{what}: {} loads, {} refusals: both must occur", f.ok, f.refused);
+            for c in checks {
+                assert!(f.checked.get(c).is_some_and(|&n| n > 0), "{what}: no case reached the check {c:?}");
+            }
+        }
+    }
 }

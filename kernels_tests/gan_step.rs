@@ -85,18 +85,11 @@ fn one_step(backend: &str) -> (tempfile::TempDir, PathBuf) {
     (tmp, run)
 }
 
-/// max |got − want| with its index, and max |want|.
+/// max |got − want| with its index, and max |want|, by `audit::compare`'s rule: the error
+/// is infinite when either side holds NaN or ±inf or the lengths differ.
 fn worst(got: &[f64], want: &[f32]) -> (f64, usize, f64) {
-    assert_eq!(got.len(), want.len());
-    let (mut err, mut at, mut scale) = (0.0f64, 0, 0.0f64);
-    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
-        let e = (g - w as f64).abs();
-        if e > err {
-            (err, at) = (e, i);
-        }
-        scale = scale.max((w as f64).abs());
-    }
-    (err, at, scale)
+    let c = loopgan::audit::compare(got, &loopgan::audit::compare::widen(want), loopgan::audit::Tol::new(0.0, 0.0));
+    (c.max_abs_err, c.worst_index.min(got.len().saturating_sub(1)), c.max_abs_expected)
 }
 
 /// `g_ab.enc2.bn.weight` → `g.enc.bn.weight`: generators and discriminators, by layer kind
@@ -141,7 +134,9 @@ fn check_step(backend: &str) {
         assert!(scale > 10.0 * ATOL, "fixture: the expected gradient of {name} is only {scale:e}");
         let g = groups.entry(group(name)).or_default();
         *g = (g.0.max(err), g.1.max(err / scale));
-        if err > tol {
+        // asked as "within", so a NaN bound fails too
+        let within = err <= tol;
+        if !within {
             failures.push(format!(
                 "{name}{shape:?}: |(init − after) − expected| = {err:.3e} > tol {tol:.3e} at flat index {at} \
                  (init − after {:.6e}, expected {:.6e})",
@@ -166,7 +161,9 @@ fn check_step(backend: &str) {
         if moved < 1e-4 {
             failures.push(format!("{name}: the running statistic did not move ({moved:e}); train mode must update it"));
         }
-        if err > tol {
+        // asked as "within", so a NaN bound fails too
+        let within = err <= tol;
+        if !within {
             failures.push(format!(
                 "{name}{shape:?}: running statistic off by {err:.3e} > tol {tol:.3e} at index {at} \
                  (got {:.6e}, expected {:.6e})",
@@ -182,6 +179,7 @@ fn check_step(backend: &str) {
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let row: Vec<&str> = lines.next().expect("losses.csv has a row for step 1").split(',').collect();
+    assert_eq!(row.len(), header.len(), "losses.csv: the row for step 1 has another field count than its header");
     for (col, v) in header.iter().zip(&row).skip(1) {
         // terms the paper's step lacks (identity, structure, place) are off in it: 0
         let want: f64 = match grads.metadata.get(*col) {
@@ -190,7 +188,9 @@ fn check_step(backend: &str) {
             None => panic!("reference lacks loss {col}"),
         };
         let got: f64 = v.parse().unwrap();
-        if (got - want).abs() > 1e-5 * want.abs().max(1.0) {
+        // asked as "within", so a NaN fails
+        let within = (got - want).abs() <= 1e-5 * want.abs().max(1.0);
+        if !within {
             failures.push(format!("loss {col}: losses.csv has {got}, the reference {want}"));
         }
     }

@@ -7,6 +7,7 @@ mod common;
 
 use common::{assert_rows, cases_of, check_cases, gpu_available};
 use loopgan::audit::cases::OpCase;
+use loopgan::audit::Tol;
 use loopgan::shape::{Conv2d, Mode};
 use loopgan::{ops, Backend, Tensor};
 
@@ -143,27 +144,28 @@ fn gemm_variants_match_direct_sum() {
             let d = Dims { m, n, r, mp, np };
             gemm_into(ctx, block, d, &ga, &gb, has_bias.then_some(&gbias), map, (splits, chunk), &out);
             let got = ctx.download(&out).unwrap();
-            let mut worst = (0.0f32, 0.0f32);
+            // every stored output beside the direct sum it should hold
+            let (mut stored, mut want) = (Vec::new(), Vec::new());
             for s in 0..splits {
                 for i in 0..m {
                     for j in 0..n {
                         let rs = (s * chunk)..((s + 1) * chunk).min(r);
-                        let mut want: f32 = rs.map(|k| a[k * mp + i] * b[k * np + j]).sum();
+                        let mut sum: f32 = rs.map(|k| a[k * mp + i] * b[k * np + j]).sum();
                         if has_bias {
-                            want += bias[i];
+                            sum += bias[i];
                         }
                         let at =
                             s * map.split_stride + i * map.m_stride + (j / map.n_div) * map.n_q_stride + j % map.n_div;
-                        let err = (got[at] - want).abs();
-                        worst = (worst.0.max(if err.is_nan() { f32::INFINITY } else { err }), worst.1.max(want.abs()));
+                        stored.push(got[at]);
+                        want.push(sum);
                     }
                 }
             }
-            assert!(
-                worst.0 <= 1e-5 + 1e-4 * worst.1,
-                "{block:?} m {m} n {n} r {r} splits {splits}: worst error {} (max |ref| {})",
-                worst.0,
-                worst.1
+            common::assert_close(
+                &format!("{block:?} m {m} n {n} r {r} splits {splits}"),
+                &stored,
+                &want,
+                Tol::new(1e-5, 1e-4),
             );
         }
     }
@@ -213,23 +215,10 @@ fn direct_conv_kernels_match_gemm_ones() {
                 conv::direct_backward_filter(ctx, &g, &x, &dy),
             ),
         ];
-        for (what, a, b) in pairs {
-            let (a, b) = (ctx.download(&a).unwrap(), ctx.download(&b).unwrap());
-            assert_eq!(a.len(), b.len());
-            let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let (i, err) = a.iter().zip(&b).map(|(p, q)| (p - q).abs()).enumerate().fold((0, 0.0f32), |w, (i, e)| {
-                if e > w.1 || e.is_nan() {
-                    (i, e)
-                } else {
-                    w
-                }
-            });
-            assert!(
-                err <= 1e-5 + 1e-4 * scale,
-                "{what} {g:?}: worst element {i}: {} vs {} (max |ref| {scale})",
-                a[i],
-                b[i]
-            );
+        for (what, gemm, direct) in pairs {
+            // the explicit-GEMM result is the reference: the tests above check it against the CPU
+            let (gemm, direct) = (ctx.download(&gemm).unwrap(), ctx.download(&direct).unwrap());
+            common::assert_close(&format!("{what} {g:?}"), &direct, &gemm, Tol::new(1e-5, 1e-4));
         }
     }
 }
@@ -280,12 +269,12 @@ fn fused_batch_norm_activation_matches_cpu() {
         let cpu = common::bn_act(Backend::Cpu, shape, slope, mode, true);
         for (i, name) in ["y", "dx", "dgamma", "dbeta", "running_mean", "running_var"].iter().enumerate() {
             let rtol = if (1..4).contains(&i) { 1e-3 } else { 1e-4 };
-            let c = loopgan::audit::compare::compare(
-                &loopgan::audit::compare::widen(&gpu[i]),
-                &loopgan::audit::compare::widen(&cpu[i]),
-                loopgan::audit::Tol::new(1e-5, rtol),
+            common::assert_close(
+                &format!("{shape:?} slope {slope} {mode:?}: {name}"),
+                &gpu[i],
+                &cpu[i],
+                Tol::new(1e-5, rtol),
             );
-            assert!(c.pass, "{shape:?} slope {slope} {mode:?}: {name}: {c}");
         }
     }
 }

@@ -195,7 +195,9 @@ fn backward_passes_are_the_adjoints() {
         for (name, ax, atg, gt) in pairs {
             let (ax, atg, gt) = (ax.to_vec().unwrap(), atg.to_vec().unwrap(), gt.to_vec().unwrap());
             let (lhs, rhs) = (dot(&ax, &gt), dot(&xv, &atg));
-            assert!((lhs - rhs).abs() <= 1e-5 * lhs.abs().max(rhs.abs()).max(1.0), "{backend} {name}: {lhs} vs {rhs}");
+            // the bound from one side only, so an infinite ⟨A x, g⟩ cannot widen it
+            let c = compare(&[lhs], &[rhs], Tol::new(1e-5, 1e-5));
+            assert!(c.pass, "{backend} {name}: ⟨A x, g⟩ {lhs} vs ⟨x, Aᵀ g⟩ {rhs}: {c}");
         }
     }
 }

@@ -389,9 +389,21 @@ fn library_fixture(dir: &Path, frames: usize) -> (Gan, Domain, Domain, Vec<Strin
     (g, s, w, names)
 }
 
+/// max |a − b| by `audit::compare`'s rule: infinite when either side holds NaN or ±inf or
+/// the lengths differ, so no `max_abs_diff(..) < tol` passes on them.
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    common::close(a, b, loopgan::audit::Tol::new(0.0, 0.0)).max_abs_err as f32
+}
+
+#[test]
+fn max_abs_diff_is_infinite_on_nan_inf_or_a_length_mismatch() {
+    assert_eq!(max_abs_diff(&[1.0, 2.0], &[1.0, 2.5]), 0.5);
+    for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+        assert_eq!(max_abs_diff(&[1.0, bad], &[1.0, 2.0]), f32::INFINITY, "{bad} in the first");
+        assert_eq!(max_abs_diff(&[1.0, 2.0], &[bad, 2.0]), f32::INFINITY, "{bad} in the second");
+        assert_eq!(max_abs_diff(&[bad], &[bad]), f32::INFINITY, "{bad} on both sides");
+    }
+    assert_eq!(max_abs_diff(&[1.0], &[1.0, 2.0]), f32::INFINITY);
 }
 
 /// The map's references are `loopgan eval`'s reference descriptors of the same method (each

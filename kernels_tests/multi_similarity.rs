@@ -196,6 +196,7 @@ fn on_the_tape_through_normalised_cosines() {
     if gpu_available() {
         let (vg, gg) = tape_run(Backend::Gpu);
         assert!((vg - v).abs() <= 1e-5 + 1e-4 * v.abs(), "loss gpu {vg} vs cpu {v}");
+        assert_eq!(gg.len(), grads.len(), "one gradient per input");
         for (got, want) in gg.iter().zip(&grads) {
             let c = compare(&widen(got), &widen(want), Tol::new(1e-5, 1e-3));
             assert!(c.pass, "gpu vs cpu: {c}");

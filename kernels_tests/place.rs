@@ -273,6 +273,7 @@ fn seqslam_beats_single_frames_and_runs_the_same_on_the_gpu() {
         );
         if common::gpu_available() {
             let g = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Gpu, None).unwrap();
+            assert_eq!(out.matches.len(), g.matches.len());
             for (a, b) in out.matches.iter().zip(&g.matches) {
                 let (a, b) = (
                     a.as_ref().map(|a| (a.candidates[0], a.confidence)),
@@ -302,17 +303,20 @@ fn quantised_seqslam_keeps_the_alignment_and_the_f32_matches() {
     let (q, r, _) = route(21, 612, 600, 1.0);
     let f = seqslam::seqslam(&q, &r, (16, 16), &Default::default(), Backend::Cpu, None).unwrap();
     let u = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Cpu, None).unwrap();
-    let (mut n, mut same, mut d_conf) = (0, 0, 0.0f64);
+    let (mut n, mut same, mut conf_f32, mut conf_u8) = (0, 0, Vec::new(), Vec::new());
+    assert_eq!(f.matches.len(), u.matches.len());
     for (a, b) in f.matches.iter().zip(&u.matches) {
         assert_eq!(a.is_some(), b.is_some());
         if let (Some(a), Some(b)) = (a, b) {
             n += 1;
             same += (a.candidates[0] == b.candidates[0]) as usize;
-            d_conf = d_conf.max((a.confidence - b.confidence).abs());
+            conf_f32.push(a.confidence);
+            conf_u8.push(b.confidence);
         }
     }
-    eprintln!("quantised vs f32: {same} of {n} best matches the same, worst confidence {d_conf:.1e}");
-    assert!(n == 590 && same * 100 >= n * 99 && d_conf <= 0.02, "{same} of {n} the same, confidence {d_conf:e}");
+    let d_conf = compare(&conf_u8, &conf_f32, Tol::new(0.02, 0.0));
+    eprintln!("quantised vs f32: {same} of {n} best matches the same, confidence {d_conf}");
+    assert!(n == 590 && same * 100 >= n * 99 && d_conf.pass, "{same} of {n} the same, confidence {d_conf}");
     let big = Descriptors {
         dim: 2 * loopgan::cpu::difference_u8::MAX_DIM,
         data: vec![0.0; 4 * loopgan::cpu::difference_u8::MAX_DIM],
@@ -331,6 +335,7 @@ fn patch_normalisation_and_contrast_enhancement_by_hand() {
     // window 2 (±1): at 0 the window is [0, 1]: mean 1, std √2 → (0 − 1)/√2
     let e = seqslam::enhance_column(&[0.0, 2.0, 4.0, 4.0], 2);
     let want = [-(0.5f64.sqrt()), 0.0, (4.0 - 10.0 / 3.0) / (4.0f64 / 3.0).sqrt(), 0.0];
+    assert_eq!(e.len(), want.len());
     for (g, w) in e.iter().zip(want) {
         assert!((*g as f64 - w).abs() < 1e-6, "{e:?} vs {want:?}");
     }
@@ -491,6 +496,7 @@ fn difference_matrix_paths_give_the_same_bits() {
             .collect();
         for isa in Isa::available() {
             let got = difference::matrix_isa(isa, &q.data, &r.data, dim);
+            assert_eq!(got.len(), want.len(), "{} path", isa.name());
             let bad = got.iter().zip(&want).position(|(a, b)| a.to_bits() != b.to_bits());
             assert!(bad.is_none(), "{} path, {nq}x{nr}x{dim}: element {bad:?} differs", isa.name());
         }
@@ -529,6 +535,7 @@ fn quantised_difference_gives_the_f32_kernels_bits() {
                 ("bytes", u8d::matrix_isa(isa, q, r, *dim)),
                 ("f32 of the dequantised", difference::matrix_isa(isa, &fq, &fr, *dim)),
             ] {
+                assert_eq!(got.len(), want.len(), "{what}, {} path", isa.name());
                 let bad = got.iter().zip(&want).position(|(a, b)| a.to_bits() != b.to_bits());
                 assert!(bad.is_none(), "{what}, {} path, {nq}x{nr}x{dim}: element {bad:?} differs", isa.name());
             }
@@ -550,8 +557,8 @@ fn quantise_rounds_to_sixteenths_and_saturates() {
     assert_eq!(u8d::quantise(&u8d::dequantise(&all)), all);
     let mut rng = ChaCha8Rng::seed_from_u64(15);
     let v = random(&mut rng, 1, 10_000, -8.0, 7.9375).data;
-    let worst = u8d::dequantise(&u8d::quantise(&v)).iter().zip(&v).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
-    assert!(worst <= 1.0 / 32.0, "worst rounding {worst}");
+    let worst = compare(&widen(&u8d::dequantise(&u8d::quantise(&v))), &widen(&v), Tol::new(1.0 / 32.0, 0.0));
+    assert!(worst.pass, "worst rounding: {worst}");
 }
 
 /// The difference matrix against the f64 mean absolute difference, within 1e-5·scale +
@@ -614,22 +621,24 @@ fn seqslam_matches_the_plain_implementation() {
         let (mut g_new, mut g_old) = (Grid::even(q.len(), r.len(), 50), Grid::even(q.len(), r.len(), 50));
         let new = seqslam::seqslam(&q, &r, (16, 16), &p, Backend::Cpu, Some(&mut g_new)).unwrap();
         let old = seqslam_plain::seqslam(&q, &r, (16, 16), &p, Some(&mut g_old));
-        let d_min = (new.min_enhanced - old.min_enhanced).abs();
         assert_eq!(new.matches.len(), old.matches.len());
-        let mut d_conf = 0.0f64;
+        let (mut conf_new, mut conf_old) = (Vec::new(), Vec::new());
         for (i, (a, b)) in new.matches.iter().zip(&old.matches).enumerate() {
             match (a, b) {
                 (Some(a), Some(b)) => {
                     assert_eq!(a.candidates, b.candidates, "speed {speed} ds {ds}: query {i}");
-                    d_conf = d_conf.max((a.confidence - b.confidence).abs());
+                    conf_new.push(a.confidence);
+                    conf_old.push(b.confidence);
                 }
                 (None, None) => {}
                 _ => panic!("speed {speed} ds {ds}: query {i} matched in one implementation only"),
             }
         }
         let map = compare(&widen(&g_new.values), &widen(&g_old.values), Tol::new(1e-5, 1e-5));
-        eprintln!("speed {speed} ds {ds}: worst confidence {d_conf:.1e}, minimum {d_min:.1e}, heatmap {map}");
-        assert!(d_conf <= 1e-5 && d_min <= 1e-5, "speed {speed} ds {ds}: confidence {d_conf:e}, minimum {d_min:e}");
+        let d_conf = compare(&conf_new, &conf_old, Tol::new(1e-5, 0.0));
+        let d_min = compare(&[new.min_enhanced], &[old.min_enhanced], Tol::new(1e-5, 0.0));
+        eprintln!("speed {speed} ds {ds}: confidence {d_conf}, minimum {d_min}, heatmap {map}");
+        assert!(d_conf.pass && d_min.pass, "speed {speed} ds {ds}: confidence {d_conf}, minimum {d_min}");
         assert!(map.pass, "speed {speed} ds {ds}: heatmap {map}");
     }
 }

@@ -203,6 +203,7 @@ fn network_gradients_cpu_match_finite_differences() {
         let (loss, grads) = tape_grads(&net, which, Backend::Cpu);
         assert!((loss as f64 - loss_f64(&net, which)).abs() < 1e-5, "net {which}: loss {loss} vs f64");
         let fd = fd_grads(&net, which);
+        assert_eq!((grads.len(), fd.len()), (names(&net).len(), names(&net).len()), "net {which}: gradients");
         for ((name, g), f) in names(&net).iter().zip(&grads).zip(&fd) {
             let c = compare(&widen(g), f, Tol::new(1e-5, 1e-3));
             assert!(c.pass, "net {which} {name}: tape vs finite differences: {c}");
@@ -221,6 +222,7 @@ fn network_gradients_gpu_match_cpu() {
         let (lc, cpu) = tape_grads(&net, which, Backend::Cpu);
         let (lg, gpu) = tape_grads(&net, which, Backend::Gpu);
         assert!((lc - lg).abs() <= 1e-5 + 1e-4 * lc.abs(), "net {which}: loss gpu {lg} vs cpu {lc}");
+        assert_eq!((gpu.len(), cpu.len()), (names(&net).len(), names(&net).len()), "net {which}: gradients");
         for ((name, g), c) in names(&net).iter().zip(&gpu).zip(&cpu) {
             let r = compare(&widen(g), &widen(c), Tol::new(1e-5, 1e-3));
             assert!(r.pass, "net {which} {name}: gpu vs cpu: {r}");
@@ -278,6 +280,7 @@ fn adam_by_hand(backend: Backend) {
         p.borrow_mut().grad = Some(Tensor::new(&[3], g.to_vec(), backend).unwrap());
         opt.step().unwrap();
         let got = p.borrow().value.to_vec().unwrap();
+        assert_eq!(got.len(), want.len());
         for (i, (a, b)) in got.iter().zip(want).enumerate() {
             assert!((a - b).abs() < 2e-6, "{backend} step {} w[{i}] = {a}, by hand {b}", opt.steps);
         }
@@ -285,6 +288,7 @@ fn adam_by_hand(backend: Backend) {
     let d = p.borrow();
     let m = d.state.iter().find(|s| s.0 == "m").unwrap().1.to_vec().unwrap();
     let v = d.state.iter().find(|s| s.0 == "v").unwrap().1.to_vec().unwrap();
+    assert_eq!((m.len(), v.len()), (3, 3));
     for (a, b) in m.iter().zip([0.029f32, 0.002, 0.01]) {
         assert!((a - b).abs() < 1e-7, "{backend} m {a} vs {b}");
     }

@@ -3,7 +3,7 @@
 
 #![allow(dead_code)]
 
-use loopgan::audit::{self, cases::OpCase, Row};
+use loopgan::audit::{self, cases::OpCase, compare::widen, Comparison, Row, Tol};
 use loopgan::Backend;
 
 /// A tiny grey model (1×16×32, base 4, F 8, no place head) for tests that run whole networks.
@@ -53,6 +53,19 @@ pub fn assert_rows(rows: &[Row]) {
         })
         .collect();
     assert!(failed.is_empty(), "{} of {} checks failed:\n{}", failed.len(), rows.len(), failed.join("\n"));
+}
+
+/// `got` against the reference `want` by `audit::compare`'s rule: the bound
+/// `atol + rtol·max |want|` comes from the reference alone, any NaN or ±inf on either side
+/// fails, and so do lengths that differ.
+pub fn close(got: &[f32], want: &[f32], tol: Tol) -> Comparison {
+    audit::compare(&widen(got), &widen(want), tol)
+}
+
+/// Panics, naming `what` and the worst element, unless [`close`] passes.
+pub fn assert_close(what: &str, got: &[f32], want: &[f32], tol: Tol) {
+    let c = close(got, want, tol);
+    assert!(c.pass, "{what}: {c}");
 }
 
 /// Runs `cases` on `backend` against its reference (GPU vs CPU, CPU vs direct f64).
@@ -147,8 +160,7 @@ pub fn central_differences(x: &[f64], h: f64, f: impl Fn(&[f64]) -> f64) -> Vec<
 /// The CPU backend's and the direct loops' grad_x of `case` against central differences
 /// of the direct f64 forward (`Σ y·dy`).
 pub fn check_contrastive_gradients(c: loopgan::audit::cases::ContrastiveCase, h: f64) {
-    use loopgan::audit::compare::widen;
-    use loopgan::audit::{compare, contrastive, eval, Tol};
+    use loopgan::audit::{compare, contrastive, eval};
     let case = OpCase::Contrastive(c.clone());
     let inputs = loopgan::audit::cases::make_inputs(&case, 42).unwrap();
     let (x, dy) = (widen(&inputs.x), widen(&inputs.grad_y));
@@ -157,9 +169,15 @@ pub fn check_contrastive_gradients(c: loopgan::audit::cases::ContrastiveCase, h:
     });
     let cpu = eval::on_backend(&case, &inputs, Backend::Cpu).unwrap();
     let exact = eval::direct(&case, &inputs).unwrap();
-    let c1 = compare(&widen(&cpu[1].1), &fd, Tol::new(1e-5, 1e-4));
+    let grad_x = |outs: &[(&str, Vec<f64>)]| -> Vec<f64> {
+        let found: Vec<&Vec<f64>> = outs.iter().filter(|(n, _)| *n == "grad_x").map(|(_, v)| v).collect();
+        assert_eq!(found.len(), 1, "{}: grad_x given {} times", case.describe(), found.len());
+        found[0].clone()
+    };
+    let cpu: Vec<(&str, Vec<f64>)> = cpu.iter().map(|(n, v)| (*n, widen(v))).collect();
+    let c1 = compare(&grad_x(&cpu), &fd, Tol::new(1e-5, 1e-4));
     assert!(c1.pass, "{}: CPU backend vs finite differences: {c1}", case.describe());
-    let c2 = compare(&exact[1].1, &fd, Tol::new(1e-9, 1e-7));
+    let c2 = compare(&grad_x(&exact), &fd, Tol::new(1e-9, 1e-7));
     assert!(c2.pass, "{}: direct loops vs finite differences: {c2}", case.describe());
     assert!(c2.max_abs_expected > 1e-3, "{}: gradient is trivially small", case.describe());
 }

@@ -45,6 +45,24 @@ impl std::fmt::Display for Comparison {
     }
 }
 
+impl Comparison {
+    /// A comparison that could not be made (a tensor missing on one side, given twice, …):
+    /// it fails, with `reason` saying why and an infinite error; its bound is `tol`'s for
+    /// an empty reference.
+    pub fn refused(reason: String, tol: Tol) -> Comparison {
+        Comparison {
+            max_abs_err: f64::INFINITY,
+            max_abs_expected: 0.0,
+            bound: tol.atol,
+            worst_index: 0,
+            worst_got: f64::NAN,
+            worst_expected: f64::NAN,
+            pass: false,
+            reason: Some(reason),
+        }
+    }
+}
+
 /// Compares `got` with `expected` element by element, as [`compare_tensors`] does for two
 /// flat tensors of their lengths.
 pub fn compare(got: &[f64], expected: &[f64], tol: Tol) -> Comparison {

@@ -72,10 +72,22 @@ fn error_row(
 
 /// Runs one generated case on `backend` against its reference.
 pub fn check_case(name: &str, case: &cases::OpCase, seed: u64, backend: Backend) -> Vec<Row> {
+    check_case_with(name, case, seed, backend, eval::on_backend)
+}
+
+/// [`check_case`] with `tested` run in place of the backend under test (the reference is
+/// run as in [`check_case`]), so a stand-in for a backend can be audited the same way.
+pub fn check_case_with(
+    name: &str,
+    case: &cases::OpCase,
+    seed: u64,
+    backend: Backend,
+    tested: impl Fn(&cases::OpCase, &cases::Inputs, Backend) -> Result<cases::Outputs<f32>>,
+) -> Vec<Row> {
     let reference = if backend == Backend::Gpu { "cpu" } else { "direct-f64" };
     let run = || -> Result<Vec<Row>> {
         let inputs = cases::make_inputs(case, seed)?;
-        let got = eval::on_backend(case, &inputs, backend)?;
+        let got = tested(case, &inputs, backend)?;
         let want: cases::Outputs<f64> = match backend {
             Backend::Gpu => eval::on_backend(case, &inputs, Backend::Cpu)?
                 .into_iter()
@@ -83,28 +95,78 @@ pub fn check_case(name: &str, case: &cases::OpCase, seed: u64, backend: Backend)
                 .collect(),
             Backend::Cpu => eval::direct(case, &inputs)?,
         };
-        Ok(got
-            .iter()
-            .zip(&want)
-            .map(|((tensor, g), (_, w))| {
-                let tol = kernel_tolerance(case, tensor);
-                Row {
-                    case: name.into(),
-                    op: case.op_name(),
-                    shape: case.describe(),
-                    tensor,
-                    backend,
-                    reference,
-                    tol,
-                    // the same rule as for golden cases; both sides come from one case, so
-                    // their shapes agree when their lengths do
-                    cmp: Some(compare::compare_tensors(tensor, &[g.len()], &compare::widen(g), &[w.len()], w, tol)),
-                    error: None,
-                }
-            })
-            .collect())
+        Ok(compare_outputs(name, case, backend, reference, &got, &want))
     };
     run().unwrap_or_else(|e| vec![error_row(name, case.op_name(), case.describe(), backend, reference, e)])
+}
+
+/// One row per tensor of `got` (what `backend` gave) and `want` (what `reference` gave),
+/// paired by name: the reference's tensors in its order, then any `got` has that `want`
+/// lacks. A tensor only one side gives, or one side gives twice, is a failing row naming
+/// it, so no output goes unchecked without a row saying so.
+pub fn compare_outputs(
+    name: &str,
+    case: &cases::OpCase,
+    backend: Backend,
+    reference: &'static str,
+    got: &cases::Outputs<f32>,
+    want: &cases::Outputs<f64>,
+) -> Vec<Row> {
+    let tol = |tensor: &str| kernel_tolerance(case, tensor);
+    let row = |tensor: &'static str, cmp: Comparison| Row {
+        case: name.into(),
+        op: case.op_name(),
+        shape: case.describe(),
+        tensor,
+        backend,
+        reference,
+        tol: tol(tensor),
+        cmp: Some(cmp),
+        error: None,
+    };
+    let got_names: Vec<&'static str> = got.iter().map(|(n, _)| *n).collect();
+    let want_names: Vec<&'static str> = want.iter().map(|(n, _)| *n).collect();
+    let mut rows = Vec::new();
+    for (i, &(tensor, ref w)) in want.iter().enumerate() {
+        if want_names[..i].contains(&tensor) {
+            continue;
+        }
+        let in_want = want_names.iter().filter(|&&n| n == tensor).count();
+        let given: Vec<&Vec<f32>> = got.iter().filter(|(n, _)| *n == tensor).map(|(_, v)| v).collect();
+        let cmp = match (in_want, given.as_slice()) {
+            // the same rule as for golden cases; both sides come from one case, so their
+            // shapes agree when their lengths do
+            (1, [g]) => compare::compare_tensors(tensor, &[g.len()], &compare::widen(g), &[w.len()], w, tol(tensor)),
+            (1, []) => Comparison::refused(
+                format!(
+                    "`{tensor}`: the reference ({reference}) gives it, but the {backend} backend gives no such tensor"
+                ),
+                tol(tensor),
+            ),
+            (1, more) => Comparison::refused(
+                format!(
+                    "`{tensor}`: the {backend} backend gives it {} times; each output must be given once",
+                    more.len()
+                ),
+                tol(tensor),
+            ),
+            (n, _) => Comparison::refused(
+                format!("`{tensor}`: the reference ({reference}) gives it {n} times; each output must be given once"),
+                tol(tensor),
+            ),
+        };
+        rows.push(row(tensor, cmp));
+    }
+    for (i, &tensor) in got_names.iter().enumerate() {
+        if !want_names.contains(&tensor) && !got_names[..i].contains(&tensor) {
+            let why = format!(
+                "`{tensor}`: the {backend} backend gives it, but the reference ({reference}) has no such tensor to \
+                 compare it with"
+            );
+            rows.push(row(tensor, Comparison::refused(why, tol(tensor))));
+        }
+    }
+    rows
 }
 
 /// The kernel table's cases: the model's layers at batch `batch`, then the awkward shapes,
@@ -137,13 +199,10 @@ pub fn check_golden(case: &golden::GoldenCase, backend: Backend) -> Vec<Row> {
                         &compare::widen(want),
                         tol,
                     ),
-                    _ => {
-                        let mut c = compare(&[], &[], tol);
-                        c.pass = false;
-                        c.max_abs_err = f64::INFINITY;
-                        c.reason = Some(format!("`{tensor}` expected, but {} gives no such tensor", case.op.op_name()));
-                        c
-                    }
+                    _ => Comparison::refused(
+                        format!("`{tensor}` expected, but {} gives no such tensor", case.op.op_name()),
+                        tol,
+                    ),
                 };
                 Row {
                     case: case.name.clone(),
