@@ -441,7 +441,7 @@ fn mutated_checkpoints_load_or_fail_cleanly() {
     let base = std::fs::read(&good).unwrap();
     let original = checkpoint::load(&good).unwrap();
     let header_end = 8 + u64::from_le_bytes(base[..8].try_into().unwrap()) as usize;
-    let meta_keys = ["config", "step", "crc32", "domain_a"];
+    let meta_keys = ["config", "step", CHECKSUM_KEYS[0], CHECKSUM_KEYS[1], "domain_a"];
     let path = tmp.path().join("mutated.safetensors");
     let mut f = Findings::default();
     for i in 0..CHECKPOINT_CASES {
@@ -499,7 +499,7 @@ fn mutated_checkpoints_load_or_fail_cleanly() {
         }
         std::fs::write(&path, &b).unwrap();
         f.cases += 1;
-        if what.contains("`crc32` removed") {
+        if what.starts_with("every checksum key") {
             f.check("checksum key removed");
         }
         let Some(r) = f.guard(&name, || checkpoint::load(&path)) else { continue };
@@ -539,14 +539,27 @@ fn mutated_checkpoints_load_or_fail_cleanly() {
     );
 }
 
-/// A metadata key removed from the header (the checksum key half the time), sometimes with
-/// a tensor data byte or a metadata value changed as well; true when `crc32` is gone.
+/// The metadata keys of a checkpoint's checksum (`checkpoint::CHECKSUM_KEY`, over metadata
+/// and tensors) and of earlier versions' (`checkpoint::TENSOR_CHECKSUM_KEY`, over tensors),
+/// spelt out so that the test runs against either version.
+const CHECKSUM_KEYS: [&str; 2] = ["crc32_all", "crc32"];
+
+/// Every checksum key removed from the header (half the time) or another metadata key,
+/// sometimes with a tensor data byte or a metadata value changed as well; true when the file
+/// is left without a checksum.
 fn remove_metadata_key(rng: &mut ChaCha8Rng, b: &[u8], meta_keys: &[&str]) -> (Vec<u8>, String, bool) {
     let (mut h, mut data) = split_st(b);
-    let k = if rng.gen_bool(0.5) { "crc32" } else { *meta_keys.choose(rng).unwrap() };
     let meta = h.get_mut("__metadata__").and_then(|m| m.as_object_mut()).expect("the checkpoint has metadata");
-    meta.remove(k);
-    let mut what = format!("metadata `{k}` removed");
+    let mut what = if rng.gen_bool(0.5) {
+        for k in CHECKSUM_KEYS {
+            meta.remove(k);
+        }
+        format!("every checksum key {CHECKSUM_KEYS:?} removed")
+    } else {
+        let k = *meta_keys.iter().filter(|k| !CHECKSUM_KEYS.contains(k)).collect::<Vec<_>>().choose(rng).unwrap();
+        meta.remove(*k);
+        format!("metadata `{k}` removed")
+    };
     match rng.gen_range(0..3) {
         0 if !data.is_empty() => {
             let at = rng.gen_range(0..data.len());
@@ -554,14 +567,19 @@ fn remove_metadata_key(rng: &mut ChaCha8Rng, b: &[u8], meta_keys: &[&str]) -> (V
             what += &format!(", data byte {at} ^= 0x10");
         }
         1 => {
-            let other =
-                *meta_keys.iter().filter(|x| **x != k && **x != "crc32").collect::<Vec<_>>().choose(rng).unwrap();
+            let other = *meta_keys
+                .iter()
+                .filter(|k| meta.contains_key(**k) && !CHECKSUM_KEYS.contains(k))
+                .collect::<Vec<_>>()
+                .choose(rng)
+                .unwrap();
             meta.insert(other.to_string(), serde_json::json!("1"));
             what += &format!(", metadata `{other}` = \"1\"");
         }
         _ => {}
     }
-    (join_st(&h, &data), what, k == "crc32")
+    let unchecked = CHECKSUM_KEYS.iter().all(|k| !meta.contains_key(*k));
+    (join_st(&h, &data), what, unchecked)
 }
 
 /// Where a loaded checkpoint differs from `original` (tensor names, shapes, value bits,
