@@ -687,14 +687,14 @@ mod tests {
             let mut b = vec![1.0f32; n * c_in * h * w];
             col2im(&g, &col, n, &mut a);
             row2im(&g, &rows, n, &mut b);
-            let (mut worst, mut at) = (0.0f32, 0);
-            for (i, (x, y)) in a.iter().zip(&b).enumerate() {
-                let excess = (x - y).abs() - (1e-6 + 1e-5 * x.abs());
-                if excess > worst {
-                    (worst, at) = (excess, i);
-                }
+            // each element within its bound, asked so that NaN or ±inf on either side fails
+            let bad = a.iter().zip(&b).position(|(x, y)| {
+                let within = x.is_finite() && y.is_finite() && (x - y).abs() <= 1e-6 + 1e-5 * x.abs();
+                !within
+            });
+            if let Some(at) = bad {
+                panic!("{g:?}: element {at}: col2im {} row2im {} (atol 1e-6 + rtol 1e-5)", a[at], b[at]);
             }
-            assert!(worst <= 0.0, "{g:?}: element {at}: col2im {} row2im {} (atol 1e-6 + rtol 1e-5)", a[at], b[at]);
         }
     }
 }

@@ -441,6 +441,7 @@ mod tests {
             let q = values(dim, 3);
             let rows = Descriptors::new(dim, values(dim * 9, 4)).unwrap();
             let b = Bf16Rows::new(&rows);
+            assert_eq!(rows.data.len(), b.bits.len());
             for (&v, &h) in rows.data.iter().zip(&b.bits) {
                 let back = f32::from_bits((h as u32) << 16);
                 assert!((back - v).abs() <= v.abs() * 2f32.powi(-8), "{v} → {back}");
@@ -468,6 +469,8 @@ mod tests {
         let mut col = vec![1.0f32; 40];
         col[20] = 0.0;
         let e = seqslam::enhance_column(&col, ENHANCE_WINDOW);
+        // f32::min skips NaN, so finiteness is asked first
+        assert!(e.iter().all(|v| v.is_finite()), "{e:?}");
         let min = e.iter().fold(f32::INFINITY, |m, &v| m.min(v)) as f64;
         assert!(min >= -enhance_floor() - 1e-6 && min < -enhance_floor() + 1e-3, "{min} vs {}", -enhance_floor());
         let d = [0.5, 0.4, 0.1, 0.2, 0.3, 0.45, 0.35];
