@@ -326,7 +326,7 @@ fn bad_numpy_ground_truth_files_are_refused_naming_the_problem_and_the_fix() {
     let refuse = |gt: &str, want: &[&str]| assert_refused(&f.seqslam("bad", &["--ground-truth", gt]), want);
     refuse(&npy("bool_matrix_transposed.npy"), &["[40, 16]", "16 queries and 40 references", "m.T"]);
     refuse(&npy("pairs.npy"), &["pairs.npy", "first column counts the rows", "CSV"]);
-    refuse(&npy("negative_index.npy"), &["negative_index.npy", "row 3", "reference index -1 is negative"]);
+    refuse(&npy("negative_index.npy"), &["negative_index.npy", "row 3", "reference index -2 is negative", "-1 marks"]);
     // (a pickle names an array's dtype only at its first use, by byte order alone: a first
     // float array reads as indices far out of range, refused where a later one names its kind)
     for file in ["big_endian_items.npy", "float_items.npy"] {
@@ -359,4 +359,116 @@ fn bad_numpy_ground_truth_files_are_refused_naming_the_problem_and_the_fix() {
         "cpu",
     ]);
     assert_refused(&o, &["vpr_bench.npy", "row 2", "query index 2 is out of range"]);
+}
+
+/// A tiny grey PNG at `path` (its folders made), value `v`.
+fn tiny_png(path: &Path, v: u8) {
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    image::GrayImage::from_pixel(4, 2, image::Luma([v])).save(path).unwrap();
+}
+
+/// The ground truth `gt` loads for the folders `query` and `reference` (every frame loaded).
+fn load_gt(gt: loopgan::place::ground_truth::Source, query: &Path, reference: &Path) -> loopgan::Result<GroundTruth> {
+    let names = |d: &Path| loopgan::data::load_folder(d, &Default::default()).unwrap().names;
+    GroundTruth::load(&gt, query, &names(query), reference, &names(reference))
+}
+
+/// The layout of data/ground_truth/make_ground_truth.py with 4×2 frames: query/ holds
+/// frames 5, 7, …, 35, ref/ frames 1..40 (named as the synthetic route names them).
+fn npy_layout(dir: &Path) -> (PathBuf, PathBuf) {
+    let (q, r) = (dir.join("query"), dir.join("ref"));
+    for k in (5..=35).step_by(2) {
+        tiny_png(&q.join(name(k)), k as u8);
+    }
+    for k in 1..=40 {
+        tiny_png(&r.join(name(k)), k as u8);
+    }
+    (q, r)
+}
+
+fn sets(g: &GroundTruth) -> Vec<Vec<usize>> {
+    (0..g.queries()).map(|q| g.references_of(q).to_vec()).collect()
+}
+
+#[test]
+fn frames_in_section_subfolders_are_named_by_their_paths_relative_to_the_folder() {
+    use loopgan::place::ground_truth::Source;
+    let tmp = tempfile::tempdir().unwrap();
+    let (q, r) = (tmp.path().join("query"), tmp.path().join("ref"));
+    for (i, f) in ["s1/q001.png", "s1/q002.png", "s2/q001.png", "s2/q003.png"].iter().enumerate() {
+        tiny_png(&q.join(f), 10 * i as u8);
+    }
+    for k in 0..6 {
+        tiny_png(&r.join(format!("r{k:03}.png")), 40 * k as u8);
+    }
+    let csv = |text: &str| Source::Csv(PathBuf::from(write(&tmp.path().join("gt.csv"), text)));
+    // relative paths, and a file name that only one section holds (q002, q003)
+    let g = load_gt(
+        csv("query,references\ns1/q001.png,r001.png\nq002.png,r002.png,r003.png\ns2/q001.png,\nq003.png,r005.png\n"),
+        &q,
+        &r,
+    )
+    .unwrap();
+    assert_eq!(sets(&g), [vec![1], vec![2, 3], vec![], vec![5]]);
+    // a file name two sections hold is refused, naming both
+    let e = load_gt(csv("q001.png,r001.png\ns2/q001.png,\nq002.png,\nq003.png,\n"), &q, &r).unwrap_err().to_string();
+    for want in ["gt.csv", "line 1", "`q001.png`", "s1/q001.png", "s2/q001.png", "relative"] {
+        assert!(e.contains(want), "lacks {want:?}: {e}");
+    }
+}
+
+#[test]
+fn a_byte_order_mark_is_no_part_of_the_first_name_and_a_misspelt_first_line_is_no_header() {
+    use loopgan::place::ground_truth::Source;
+    let tmp = tempfile::tempdir().unwrap();
+    let (q, r) = npy_layout(tmp.path());
+    let rows: String = (5..=35).step_by(2).map(|k| format!("{},{}\n", name(k), name(k))).collect();
+    let csv = |file: &str, text: &str| Source::Csv(PathBuf::from(write(&tmp.path().join(file), text)));
+    let plain = load_gt(csv("plain.csv", &rows), &q, &r).unwrap();
+    assert_eq!(plain.references_of(0), [4]);
+    // spreadsheet programs start a UTF-8 CSV with a byte-order mark (here before a data line)
+    let bom = load_gt(csv("bom.csv", &format!("\u{feff}{rows}")), &q, &r).unwrap();
+    assert_eq!(bom, plain);
+    // and so do positions files: frame k at (k, 0), correct within radius 0
+    let pos = |file: &str, ks: Vec<usize>| {
+        let t: String = ks.iter().map(|&k| format!("{},{k},0\n", name(k))).collect();
+        PathBuf::from(write(&tmp.path().join(file), &format!("\u{feff}{t}")))
+    };
+    let (pq, pr) = (pos("pos_q.csv", (5..=35).step_by(2).collect()), pos("pos_r.csv", (1..=40).collect()));
+    let by_position = load_gt(Source::Positions { query: pq, reference: pr, radius: 0.0 }, &q, &r).unwrap();
+    assert_eq!(by_position, plain);
+    // a first line naming no frame because its name is misspelt is a row, reported as such
+    let misspelt = rows.replacen(&format!("{},{}", name(5), name(5)), "images-00005.pnx,", 1);
+    let e = load_gt(csv("misspelt.csv", &misspelt), &q, &r).unwrap_err().to_string();
+    for want in ["misspelt.csv", "line 1", "images-00005.pnx", "is no image"] {
+        assert!(e.contains(want), "lacks {want:?}: {e}");
+    }
+    assert!(!e.contains("has no line"), "{e}");
+}
+
+#[test]
+fn numpy_rows_that_share_objects_load_and_minus_one_marks_no_correct_reference() {
+    use loopgan::place::ground_truth::Source;
+    let tmp = tempfile::tempdir().unwrap();
+    let (q, r) = npy_layout(tmp.path());
+    let load = |file: &str| load_gt(Source::Npy(PathBuf::from(npy(file))), &q, &r);
+    let want: Vec<Vec<usize>> = (0..16).map(|i| vec![2 * i + 3, 2 * i + 4, 2 * i + 5]).collect();
+    assert_eq!(sets(&load("vpr_bench_numpy_items.npy").unwrap()), want, "the layout's sets");
+    // queries 4m..4m+3 share one array [4m, 4m + 1] (numpy 2, pickle protocol 4, memoised)
+    let shared: Vec<Vec<usize>> = (0..16).map(|i| vec![4 * (i / 4), 4 * (i / 4) + 1]).collect();
+    assert_eq!(sets(&load("vpr_bench_shared_rows.npy").unwrap()), shared);
+    // -1 (a Python int, a list, an array) marks queries 2, 4 and 6 as having no correct reference
+    let mut none = want.clone();
+    for i in [2, 4, 6] {
+        none[i].clear();
+    }
+    let g = load("vpr_bench_no_match.npy").unwrap();
+    assert_eq!(sets(&g), none);
+    assert_eq!(g.matchable(), 13);
+    // a copy of a row (the same objects) lists its query twice
+    let e = load("vpr_bench_duplicate_row.npy").unwrap_err().to_string();
+    for want in ["vpr_bench_duplicate_row.npy", "row 5", &format!("`{}` is listed twice", name(11)), "row 3"] {
+        assert!(e.contains(want), "lacks {want:?}: {e}");
+    }
+    assert!(!e.contains("Python 3"), "{e}");
 }

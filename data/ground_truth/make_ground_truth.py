@@ -57,8 +57,9 @@ save("bool_matrix_fortran.npy", np.asfortranarray(mask))
 pairs = np.stack([np.arange(len(QUERIES)), [k - 1 for k in QUERIES]], axis=1)
 save("pairs.npy", pairs)
 
+# -1 marks "no correct reference" (VPR-Bench's marker); other negative values are errors
 bad = vpr_bench(False)
-bad[3][1] = [2, -1]
+bad[3][1] = [2, -2]
 save("negative_index.npy", bad)
 
 # item arrays that are not little-endian integers: refused, not misread
@@ -67,3 +68,24 @@ for name, dtype in [("big_endian_items.npy", ">i8"), ("float_items.npy", np.floa
     for i, k in enumerate(QUERIES):
         gt[i][1] = np.array(refs_of(k), dtype=dtype)
     save(name, gt)
+
+# rows sharing one array (the pickle memoises it: the second row refers to the first's
+# object): queries 4m..4m+3 share the array [4m, 4m + 1]
+gt = np.empty([len(QUERIES), 2], dtype=object)
+shared = [np.array([4 * m, 4 * m + 1], dtype=np.int64) for m in range(len(QUERIES) // 4)]
+for i in range(len(QUERIES)):
+    gt[i][0] = np.int64(i)
+    gt[i][1] = shared[i // 4]
+save("vpr_bench_shared_rows.npy", gt)
+
+# row 5 is a copy of row 3 (the same objects, memoised): query 3 listed twice
+gt = vpr_bench(True)
+gt[5] = gt[3]
+save("vpr_bench_duplicate_row.npy", gt)
+
+# queries 2, 4 and 6 have no correct reference, marked -1 as a Python int, a list and an array
+gt = vpr_bench(False)
+gt[2][1] = -1
+gt[4][1] = [-1]
+gt[6][1] = np.array([-1], dtype=np.int64)
+save("vpr_bench_no_match.npy", gt)

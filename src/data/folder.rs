@@ -187,14 +187,68 @@ pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
 /// The image files (PNG/JPEG by extension) of `dir` in natural file-name order. A folder
 /// with no images but subfolders (Nordland's partitioned layout,
 /// `…_images_test/sectionK/N.png`) yields the images of its subfolders, section by section.
+/// An error if there are none; see [`find_images`] for the rules on links and names.
 pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    let files = find_images(dir)?;
+    if files.is_empty() {
+        return Err(Error::File {
+            path: dir.display().to_string(),
+            msg: "no PNG or JPEG images in this folder (or its subfolders)".into(),
+        });
+    }
+    Ok(files)
+}
+
+/// [`list_images`], with no images an empty list rather than an error (a folder still being
+/// written).
+///
+/// Each folder is entered once: a subfolder (a symlink, typically) that resolves to a folder
+/// already entered — `ln -s . self`, or two links to one section — is an **error** naming the
+/// link and where it leads, not skipped: its frames would otherwise be read twice, or the
+/// listing would never end, and a skipped link would silently change which frames a run
+/// reads. A file or subfolder name that is not UTF-8 is an error too (names go into reports
+/// and matches.csv, where two such files could not be told apart).
+pub fn find_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut visited = std::collections::HashMap::new();
+    let mut files = Vec::new();
+    collect_images(dir, true, &mut visited, &mut files)?;
+    Ok(files)
+}
+
+/// Appends the images of `dir` (or of its subfolders, where it holds none) to `out`;
+/// `visited` maps each canonical folder entered to the path it was entered by. Errors reading
+/// a subfolder skip it (`top` = false), as a section with nothing readable adds no frames.
+fn collect_images(
+    dir: &Path,
+    top: bool,
+    visited: &mut std::collections::HashMap<PathBuf, PathBuf>,
+    out: &mut Vec<PathBuf>,
+) -> Result<()> {
     let file_err = |msg: String| Error::File { path: dir.display().to_string(), msg };
-    let rd = std::fs::read_dir(dir).map_err(|e| file_err(format!("cannot read the folder: {e}")))?;
+    let canonical = match std::fs::canonicalize(dir) {
+        Ok(c) => c,
+        Err(_) if !top => return Ok(()),
+        Err(e) => return Err(file_err(format!("cannot read the folder: {e}"))),
+    };
+    if let Some(first) = visited.get(&canonical) {
+        return Err(file_err(format!(
+            "leads to {}, a folder already listed as {}: a symlink loop or a second link to one folder, \
+             whose frames would be read again and again; remove the link, or give the folder it points to",
+            canonical.display(),
+            first.display()
+        )));
+    }
+    visited.insert(canonical, dir.to_path_buf());
+    let rd = match std::fs::read_dir(dir) {
+        Ok(rd) => rd,
+        Err(_) if !top => return Ok(()),
+        Err(e) => return Err(file_err(format!("cannot read the folder: {e}"))),
+    };
     let (mut files, mut dirs) = (Vec::new(), Vec::new());
     for entry in rd {
         let p = entry.map_err(|e| file_err(format!("cannot list the folder: {e}")))?.path();
         if p.is_file() && is_image(&p) {
-            files.push(p);
+            files.push(utf8_named(p)?);
         } else if p.is_dir() {
             dirs.push(p);
         }
@@ -205,22 +259,30 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
             &b.file_name().unwrap_or_default().to_string_lossy(),
         )
     };
-    if files.is_empty() && !dirs.is_empty() {
-        dirs.sort_by(by_name);
-        for d in &dirs {
-            if let Ok(mut v) = list_images(d) {
-                files.append(&mut v);
-            }
-        }
-        if !files.is_empty() {
-            return Ok(files);
-        }
-    }
     if files.is_empty() {
-        return Err(file_err("no PNG or JPEG images in this folder (or its subfolders)".into()));
+        dirs.sort_by(by_name);
+        for d in dirs {
+            collect_images(&utf8_named(d)?, false, visited, out)?;
+        }
+        return Ok(());
     }
     files.sort_by(by_name);
-    Ok(files)
+    out.append(&mut files);
+    Ok(())
+}
+
+/// `p` if its name is UTF-8; else an error naming it (lossily) and asking to rename it.
+fn utf8_named(p: PathBuf) -> Result<PathBuf> {
+    if p.file_name().is_some_and(|n| n.to_str().is_none()) {
+        return Err(Error::File {
+            path: p.display().to_string(),
+            msg: "the name is not valid UTF-8 (shown with � for the bytes that are not); reports and \
+                  matches.csv name frames by their names, where two such names could not be told apart: \
+                  rename it in UTF-8"
+                .into(),
+        });
+    }
+    Ok(p)
 }
 
 /// The indices into `a` and into `b` of the positions both hold (frame-aligned folders
@@ -272,16 +334,22 @@ pub fn probe(dir: &Path, frames: Option<FrameRange>, skip_bad: bool) -> Result<(
 }
 
 /// The image at `path`, by its content (not its extension); an error names the file and
-/// `--skip-bad`.
+/// `--skip-bad`. A JPEG must be whole ([`super::jpeg::check_complete`]): the decoder fills a
+/// truncated one with grey.
 fn open_image(path: &Path) -> Result<image::DynamicImage> {
-    image::ImageReader::open(path)
-        .and_then(|r| r.with_guessed_format())
-        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?
-        .decode()
-        .map_err(|e| Error::File {
-            path: path.display().to_string(),
-            msg: format!("not a readable image ({e}); fix or remove it, or pass --skip-bad to skip such files"),
-        })
+    let unreadable = |why: String| Error::File {
+        path: path.display().to_string(),
+        msg: format!("not a readable image ({why}); fix or remove it, or pass --skip-bad to skip such files"),
+    };
+    let bytes = std::fs::read(path)
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?;
+    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes[..]))
+        .with_guessed_format()
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot open: {e}") })?;
+    if reader.format() == Some(image::ImageFormat::Jpeg) {
+        super::jpeg::check_complete(&bytes).map_err(unreadable)?;
+    }
+    reader.decode().map_err(|e| unreadable(e.to_string()))
 }
 
 /// One image file as [`LoadOptions`] say (`frames` and `skip_bad` unused): (width, height,

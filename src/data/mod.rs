@@ -4,6 +4,7 @@
 pub mod domain;
 pub mod folder;
 pub mod image_io;
+pub mod jpeg;
 pub mod synth;
 pub mod watch;
 

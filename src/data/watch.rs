@@ -2,14 +2,14 @@
 //! writes frames into it, and each poll returns the images that appeared since the last one,
 //! in natural order of their names.
 //!
-//! A file is read only once two polls in a row have seen it at the same size (a JPEG cut off
-//! mid-write still decodes, filled in, so decoding alone cannot tell). One that then does not
+//! A file is read only once two polls in a row have seen it at the same size (a writer may
+//! pause part way through a file). One that then does not
 //! decode is retried until its size has stayed the same for [`SETTLE`], and only then is it an
 //! error (or skipped with `skip_bad`): a slow writer is waited for, a broken file reported.
 //! Frames are matched in the order they arrive; a writer that adds a file with an earlier
 //! name than one already read gets it matched later, out of name order.
 
-use super::folder::{decode, list_images, natural_cmp, Channels, LoadOptions};
+use super::folder::{decode, find_images, natural_cmp, Channels, LoadOptions};
 use super::Domain;
 use crate::error::{Error, Result};
 use std::collections::{HashMap, HashSet};
@@ -61,10 +61,9 @@ impl Watch {
             Ok(_) => {}
         }
         std::fs::read_dir(&self.dir).map_err(|e| err(format!("cannot read the folder: {e}")))?;
-        let mut files: Vec<PathBuf> = match list_images(&self.dir) {
-            Ok(f) => f,
-            Err(_) => return Ok(Vec::new()), // a readable folder with no images yet
-        };
+        // a readable folder with no images yet gives none; a symlink loop or a name that is
+        // not UTF-8 is an error, as when the folder is read whole
+        let mut files: Vec<PathBuf> = find_images(&self.dir)?;
         files.retain(|f| !self.done.contains(f));
         files.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
         let [c, h, w] = self.shape;

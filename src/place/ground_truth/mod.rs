@@ -2,15 +2,17 @@
 //! of different lengths): a CSV of each query's correct references or a numpy file
 //! (`npy.rs`: VPR-Bench's, an index or a boolean matrix) (`--ground-truth`), or
 //! positions of every frame with a radius (`--positions-query`, `--positions-reference`,
-//! `--radius`). Files are named by file name or by 0-based index among the folder's images
-//! (natural order, the whole folder); lines about frames outside `--frames` (or skipped as
-//! unreadable) are ignored.
+//! `--radius`). Files are named by their path relative to the folder (`s1/q001.png` in a
+//! folder of sections), by file name where only one section holds that name, or by 0-based
+//! index among the folder's images (natural order, the whole folder); lines about frames
+//! outside `--frames` (or skipped as unreadable) are ignored.
 //!
 //! **Convention** (VPR-Bench): a query with no correct reference can never be matched: its
 //! accepted match is a false positive, and recall's denominator counts only the queries
 //! that have a correct reference ([`super::metrics::evaluate`]).
 
 mod npy;
+mod pickle;
 
 use crate::data;
 use crate::error::{Error, Result};
@@ -78,31 +80,63 @@ pub struct GroundTruth {
 }
 
 /// A folder's images: names of the whole listing and where each loaded one sits.
+///
+/// A frame is named by its path relative to the folder (`s1/q001.png` in a folder of
+/// sections, as reports name it) or, where no other section holds a file of that name, by
+/// its file name alone (`q001.png`); a file name that several sections hold is refused,
+/// naming two of them.
 struct Folder<'a> {
     dir: &'a Path,
+    /// Relative paths, in listing order.
     listing: Vec<String>,
     by_name: HashMap<String, usize>,
+    /// File name → the listing indices of the frames with that name (several across sections).
+    by_file_name: HashMap<String, Vec<usize>>,
     /// Listing index → loaded index.
     loaded: HashMap<usize, usize>,
 }
 
 impl<'a> Folder<'a> {
     fn new(dir: &'a Path, loaded_names: &[String]) -> Result<Self> {
-        let listing: Vec<String> = data::list_images(dir)?
-            .iter()
-            .map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
-            .collect();
+        let paths = data::list_images(dir)?;
+        // relative to the folder, as the loader names frames
+        let listing: Vec<String> =
+            paths.iter().map(|p| p.strip_prefix(dir).unwrap_or(p).to_string_lossy().into_owned()).collect();
         let by_name: HashMap<String, usize> = listing.iter().enumerate().map(|(i, n)| (n.clone(), i)).collect();
+        let mut by_file_name: HashMap<String, Vec<usize>> = HashMap::new();
+        for (i, p) in paths.iter().enumerate() {
+            let file = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            by_file_name.entry(file).or_default().push(i);
+        }
         let loaded = loaded_names.iter().enumerate().filter_map(|(li, n)| by_name.get(n).map(|&i| (i, li))).collect();
-        Ok(Folder { dir, listing, by_name, loaded })
+        Ok(Folder { dir, listing, by_name, by_file_name, loaded })
     }
 
-    /// Listing index of `tok` (a file name or a 0-based index).
+    /// Whether `tok` names a frame (by relative path or by a file name of one frame).
+    fn names(&self, tok: &str) -> bool {
+        self.by_name.contains_key(tok) || self.by_file_name.get(tok).is_some_and(|v| v.len() == 1)
+    }
+
+    /// Listing index of `tok` (a relative path, a file name or a 0-based index).
     fn resolve(&self, tok: &str, file: &Path, at: &At, role: &str) -> Result<usize> {
         if let Some(&i) = self.by_name.get(tok) {
             return Ok(i);
         }
         let err = |msg: String| Error::File { path: file.display().to_string(), msg: format!("{at}: {msg}") };
+        match self.by_file_name.get(tok).map(Vec::as_slice) {
+            Some(&[i]) => return Ok(i),
+            Some(&[a, b, ..]) => {
+                return Err(err(format!(
+                    "{role} `{tok}` names more than one image of {}: `{}` and `{}`; give the path relative to \
+                     that folder (`{}`)",
+                    self.dir.display(),
+                    self.listing[a],
+                    self.listing[b],
+                    self.listing[a]
+                )))
+            }
+            _ => {}
+        }
         match tok.parse::<usize>() {
             Ok(i) if i < self.listing.len() => Ok(i),
             Ok(i) => Err(err(format!(
@@ -113,7 +147,8 @@ impl<'a> Folder<'a> {
                 self.listing.len()
             ))),
             Err(_) => Err(err(format!(
-                "{role} `{tok}` is no image of {}; give a file name of that folder (e.g. `{}`) or a 0-based index",
+                "{role} `{tok}` is no image of {}; give a file name of that folder (e.g. `{}`, its path \
+                 relative to the folder) or a 0-based index",
                 self.dir.display(),
                 self.listing.first().map(String::as_str).unwrap_or("?")
             ))),
@@ -136,7 +171,9 @@ impl std::fmt::Display for At {
     }
 }
 
-/// The non-empty, non-comment lines of `path` as (1-based line number, trimmed fields).
+/// The non-empty, non-comment lines of `path` as (1-based line number, trimmed fields); a
+/// UTF-8 byte-order mark at the start (as spreadsheet programs write) is not part of the
+/// first field.
 fn csv_lines(path: &Path) -> Result<Vec<(usize, Vec<String>)>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::File {
         path: path.display().to_string(),
@@ -147,6 +184,8 @@ fn csv_lines(path: &Path) -> Result<Vec<(usize, Vec<String>)>> {
         },
     })?;
     Ok(text
+        .strip_prefix('\u{feff}')
+        .unwrap_or(&text)
         .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
@@ -217,18 +256,8 @@ impl GroundTruth {
 
     fn from_csv(path: &Path, q: &Folder, query_names: &[String], r: &Folder) -> Result<Self> {
         let mut lines = csv_lines(path)?;
-        // a header: a first line none of whose fields names a frame (a misspelt first query
-        // still names its references, and is reported as misspelt)
-        if let Some((line, fields)) = lines.first() {
-            let at = At::Line(*line);
-            let names_none = q.resolve(&fields[0], path, &at, "query").is_err()
-                && fields[0].parse::<usize>().is_err()
-                && fields[1..].iter().all(|f| {
-                    f.is_empty() || (r.resolve(f, path, &at, "reference").is_err() && f.parse::<usize>().is_err())
-                });
-            if names_none {
-                lines.remove(0);
-            }
+        if lines.first().is_some_and(|(_, fields)| is_header(fields, q, r)) {
+            lines.remove(0);
         }
         let rows = lines.into_iter().map(|(line, mut fields)| {
             let query = fields.remove(0);
@@ -319,6 +348,16 @@ impl GroundTruth {
     }
 }
 
+/// Whether a CSV's first line `fields` is a header (`query,references`): none of its fields
+/// names a frame, is a number or looks like a file name (holds a `.` or a `/`). A first line
+/// with a misspelt name (`q001.pnx,`) is thus read as a row, and its name reported.
+fn is_header(fields: &[String], q: &Folder, r: &Folder) -> bool {
+    fields.iter().enumerate().all(|(i, f)| {
+        let frame = if i == 0 { q.names(f) } else { r.names(f) };
+        !frame && f.parse::<f64>().is_err() && !f.contains(['.', '/'])
+    })
+}
+
 /// `--radius` must be a finite distance ≥ 0.
 pub fn check_radius(radius: f64) -> Result<()> {
     if !radius.is_finite() || radius < 0.0 {
@@ -343,7 +382,7 @@ fn positions(path: &Path, f: &Folder, names: &[String]) -> Result<Vec<(f64, f64)
             && fields.len() >= 3
             && !numeric(&fields[1])
             && !numeric(&fields[2])
-            && !f.by_name.contains_key(&fields[0])
+            && !f.names(&fields[0])
         {
             continue; // a header
         }

@@ -35,7 +35,7 @@ pub(super) fn rows(path: &Path, queries: usize, references: usize) -> Result<Vec
             format!("not a numpy .npy file ({e}); give a file written by numpy.save, or a CSV `query,references…`"),
         )
     })?;
-    let shape: Vec<usize> = file.shape().iter().map(|&d| d as usize).collect();
+    let shape = file.shape().to_vec();
     let fortran = file.order() == npyz::Order::Fortran;
     let DType::Plain(t) = file.dtype() else {
         return Err(bad(
@@ -49,7 +49,10 @@ pub(super) fn rows(path: &Path, queries: usize, references: usize) -> Result<Vec
             format!("an array of shape {shape:?}; give 2 dimensions: [queries, 2] objects, [queries, K] integers or [queries, references] booleans"),
         ));
     }
-    let (n, k) = (shape[0], shape[1]);
+    let header = file.header().clone();
+    let data: &[u8] = file.into_inner();
+    let (n, k) = sizes(path, &shape, &t, data.len())?;
+    let file = NpyFile::with_header(header, data);
     // element (i, j) of a C- or Fortran-ordered matrix
     let at = |i: usize, j: usize| if fortran { j * n + i } else { i * k + j };
     match t.type_char() {
@@ -97,6 +100,34 @@ pub(super) fn rows(path: &Path, queries: usize, references: usize) -> Result<Vec
     }
 }
 
+/// The header's `[queries, K]` as sizes, checked against the `data_len` bytes that follow
+/// it before anything is allocated: a matrix's bytes must be exactly what its shape and dtype
+/// take (numpy.save writes no more), an object array needs a byte at least per item; a count
+/// that overflows is a file error too.
+fn sizes(path: &Path, shape: &[u64], t: &npyz::TypeStr, data_len: usize) -> Result<(usize, usize)> {
+    let damaged = |need: String| {
+        bad(
+            path,
+            format!(
+                "its header gives shape {shape:?} of {t} items, which needs {need}, but {data_len} bytes follow \
+                 the header; the file is truncated or its header damaged: save the ground truth again with numpy.save"
+            ),
+        )
+    };
+    let (n, k) = match (usize::try_from(shape[0]), usize::try_from(shape[1])) {
+        (Ok(n), Ok(k)) => (n, k),
+        _ => return Err(damaged("more items than memory can address".into())),
+    };
+    let object = t.type_char() == TypeChar::Object;
+    let item = if object { 1 } else { t.num_bytes().unwrap_or(1) };
+    match n.checked_mul(k).and_then(|e| e.checked_mul(item)) {
+        Some(need) if need == data_len || (object && need <= data_len) => Ok((n, k)),
+        Some(need) if object => Err(damaged(format!("{need} bytes at least"))),
+        Some(need) => Err(damaged(format!("{need} bytes"))),
+        None => Err(damaged("more bytes than any file holds".into())),
+    }
+}
+
 fn read_ints(path: &Path, file: NpyFile<&[u8]>) -> Result<Vec<i64>> {
     let err = |e: std::io::Error| bad(path, format!("reading the matrix: {e}"));
     let DType::Plain(t) = file.dtype() else { unreachable!("checked by the caller") };
@@ -128,9 +159,10 @@ fn object_rows(path: &Path, pickle: &[u8], n: usize, k: usize) -> Result<Vec<Row
         ));
     }
     let opts = serde_pickle::DeOptions::new().replace_unresolved_globals().keep_restore_state().decode_strings();
-    let value = serde_pickle::value_from_slice(pickle, opts)
-        .map_err(|e| bad(path, format!("the object array's pickle does not read ({e}); save it with numpy.save")))?;
-    let items = match &value {
+    let unreadable = |e: String| bad(path, format!("the object array's pickle does not read ({e}); save it with numpy.save"));
+    let pickle = super::pickle::with_built_objects(pickle).map_err(unreadable)?;
+    let value = serde_pickle::value_from_slice(&pickle, opts).map_err(|e| unreadable(e.to_string()))?;
+    let items = match state(&value) {
         Value::Tuple(state) if state.len() == 5 => match &state[4] {
             Value::List(items) => items,
             _ => return Err(bad(path, "the object array holds no list of items; save it with numpy.save")),
@@ -159,19 +191,43 @@ fn object_rows(path: &Path, pickle: &[u8], n: usize, k: usize) -> Result<Vec<Row
                 )
             })?;
             let index = |v: i64, role: &str| {
-                usize::try_from(v)
-                    .map_err(|_| bad(path, ctx(&format!("{role} index {v} is negative; give 0-based indices"))))
+                usize::try_from(v).map_err(|_| {
+                    let hint = if role == "reference" { " (-1 marks a query with no correct reference)" } else { "" };
+                    bad(path, ctx(&format!("{role} index {v} is negative; give 0-based indices{hint}")))
+                })
             };
-            Ok((index(q, "query")?, refs.into_iter().map(|r| index(r, "reference")).collect::<Result<_>>()?))
+            // -1 is VPR-Bench's "no correct reference", as negatives pad an integer matrix
+            let refs = refs.into_iter().filter(|&r| r != -1).map(|r| index(r, "reference"));
+            Ok((index(q, "query")?, refs.collect::<Result<_>>()?))
         })
         .collect()
+}
+
+/// A built object's state (`(arguments, state, BUILT)` from [`super::pickle`]); any other
+/// value as it is.
+fn state(v: &Value) -> &Value {
+    match built(v) {
+        Some((_, state)) => state,
+        None => v,
+    }
+}
+
+/// A built object's (constructor arguments, state), as [`super::pickle`] leaves them.
+fn built(v: &Value) -> Option<(&Value, &Value)> {
+    match v {
+        Value::Tuple(xs) => match xs.as_slice() {
+            [args, state, Value::String(m)] if m == super::pickle::BUILT => Some((args, state)),
+            _ => None,
+        },
+        _ => None,
+    }
 }
 
 /// The integers an item holds: a Python int, a list or tuple of them, a numpy integer scalar
 /// (`(dtype, bytes)`) or a 1-D numpy integer array (`(version, shape, dtype, fortran, bytes)`);
 /// numpy's bytes are little-endian integers of the size the byte count gives.
 fn integers(v: &Value) -> Option<Vec<i64>> {
-    match v {
+    match state(v) {
         Value::I64(i) => Some(vec![*i]),
         Value::Int(big) => i64::try_from(big.clone()).ok().map(|i| vec![i]),
         Value::List(xs) | Value::Tuple(xs) if xs.iter().all(|x| matches!(x, Value::I64(_) | Value::Int(_))) => {
@@ -193,25 +249,30 @@ fn integers(v: &Value) -> Option<Vec<i64>> {
     }
 }
 
-/// `b` as `len` integers of the numpy dtype `dtype` (as unpickled: its constructor's
-/// arguments `("i8", …)` or its state `(3, "<", …)`): little-endian or single-byte integers,
-/// signed unless the dtype says `u`; a float, big-endian or other dtype gives `None`. A
-/// pickle spells a dtype out (kind and size) only where the array uses it again; at its first
-/// use only the byte order is left, and the bytes are read as integers: a float there becomes
-/// an index far out of range (refused by the resolver), 0.0 becomes 0.
+/// `b` as `len` integers of the numpy dtype `dtype` (as unpickled and built: its
+/// constructor's arguments `("i8", …)`, which give the kind, and its state `(3, "<", …)`, which
+/// gives the byte order): little-endian or single-byte integers, signed unless the dtype says
+/// `u`; a float, big-endian or other dtype gives `None`. A dtype whose kind is not spelt out
+/// is read as signed integers.
 fn ints(dtype: &Value, b: &[u8], len: usize) -> Option<Vec<i64>> {
-    let strings: Vec<&str> = match dtype {
-        Value::Tuple(xs) | Value::List(xs) => {
-            xs.iter().filter_map(|x| if let Value::String(s) = x { Some(s.as_str()) } else { None }).collect()
+    let strings_of = |v: &'_ Value| -> Vec<String> {
+        match v {
+            Value::Tuple(xs) | Value::List(xs) => {
+                xs.iter().filter_map(|x| if let Value::String(s) = x { Some(s.clone()) } else { None }).collect()
+            }
+            _ => Vec::new(),
         }
-        _ => Vec::new(),
+    };
+    let strings: Vec<String> = match built(dtype) {
+        Some((args, state)) => [strings_of(args), strings_of(state)].concat(),
+        None => strings_of(dtype),
     };
     if strings.iter().any(|s| s.starts_with('>')) {
         return None; // big-endian
     }
     let kind = strings
         .iter()
-        .find_map(|s| s.trim_start_matches(['<', '=', '|']).chars().next().filter(char::is_ascii_alphabetic));
+        .find_map(|s| s.trim_start_matches(['<', '=', '|', '>']).chars().next().filter(char::is_ascii_alphabetic));
     match kind {
         Some('i') | None => le_ints(b, len, true),
         Some('u') => le_ints(b, len, false),
