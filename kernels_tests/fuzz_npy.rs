@@ -3,7 +3,8 @@
 //! dtypes, layout, the header's own length and magic), truncations at every length, and
 //! byte flips in the data. Each mutant must load equal to the original or be refused with
 //! a file error naming it; never a panic. The few mutants that are valid files saying
-//! something else (a boolean matrix read as bytes) are listed with what they say.
+//! something else (a boolean matrix read as bytes, a matrix's layout flipped) must load
+//! what they say, decoded here from their bytes.
 
 use loopgan::data::{load_folder, LoadOptions};
 use loopgan::place::ground_truth::{GroundTruth, Source};
@@ -132,6 +133,29 @@ fn with_header(bytes: &[u8], text: &str) -> Vec<u8> {
     out
 }
 
+/// The sets of the data of a matrix fixture (`[16, 40]` booleans or `[16, 4]` int32 indices
+/// padded with -1) read in C or Fortran order, decoded here from the bytes.
+fn reread(fixture: &str, data: &[u8], fortran: bool) -> Vec<Vec<usize>> {
+    let (values, k): (Vec<i64>, usize) = if fixture.starts_with("bool") {
+        (data.iter().map(|&b| i64::from(b)).collect(), 40)
+    } else {
+        (data.chunks_exact(4).map(|c| i64::from(i32::from_le_bytes(c.try_into().unwrap()))).collect(), 4)
+    };
+    let at = |q: usize, j: usize| values[if fortran { j * 16 + q } else { q * k + j }];
+    (0..16)
+        .map(|q| {
+            let mut s: Vec<usize> = if k == 40 {
+                (0..k).filter(|&j| at(q, j) == 1).collect()
+            } else {
+                (0..k).map(|j| at(q, j)).filter(|&v| v >= 0).map(|v| v as usize).collect()
+            };
+            s.sort_unstable();
+            s.dedup();
+            s
+        })
+        .collect()
+}
+
 /// The header mutations: (name, new header text).
 fn header_mutations(text: &str) -> Vec<(String, String)> {
     let shape_start = text.find("'shape': (").unwrap() + "'shape': ".len();
@@ -160,7 +184,9 @@ fn header_mutations(text: &str) -> Vec<(String, String)> {
     ] {
         out.push((format!("shape {shape}"), format!("{}{shape}{}", &text[..shape_start], &text[shape_end..])));
     }
-    for descr in ["'<i8'", "'|O'", "'<f4'", "'>i4'", "'|b1'", "'<u8'", "'<i2'", "'|u1'", "'|i1'", "'<c16'", "'|V4'", "'zz'"] {
+    for descr in
+        ["'<i8'", "'|O'", "'<f4'", "'>i4'", "'|b1'", "'<u8'", "'<i2'", "'|u1'", "'|i1'", "'<c16'", "'|V4'", "'zz'"]
+    {
         out.push((format!("descr {descr}"), format!("{}{descr}{}", &text[..descr_start], &text[descr_end..])));
     }
     for (from, to) in [("False", "True"), ("True", "False")] {
@@ -187,19 +213,32 @@ fn mutated_numpy_ground_truth_loads_equal_or_is_refused_never_panics() {
         let before = tally.run;
         let (range, text) = header(&bytes);
         // the header rewritten as it is must load equal (the rewriting is sound)
-        tally.case(&layout, tmp.path(), &format!("{fixture} as is"), &original, &with_header(&bytes, &text), Want::Sets(sets(&original)));
+        tally.case(
+            &layout,
+            tmp.path(),
+            &format!("{fixture} as is"),
+            &original,
+            &with_header(&bytes, &text),
+            Want::Sets(sets(&original)),
+        );
         for (what, h) in header_mutations(&text) {
             // a boolean matrix read as bytes is a valid [16, 40] index matrix of 0s and 1s:
             // every query's references are {0, 1} (each row has a false and a true)
+            let matrix = fixture.starts_with("bool") || fixture == "index_matrix.npy";
             let want = if fixture.starts_with("bool") && (what == "descr '|u1'" || what == "descr '|i1'") {
                 Want::Sets(vec![vec![0, 1]; 16])
+            } else if matrix && what.starts_with("fortran_order") {
+                // a matrix's values read in the other order: what that order says
+                Want::Sets(reread(fixture, &bytes[range.end..], what.ends_with("True")))
             } else {
                 Want::SameOrRefused
             };
             tally.case(&layout, tmp.path(), &format!("{fixture} {what}"), &original, &with_header(&bytes, &h), want);
         }
         // the header's length, magic and version damaged
-        for (what, at, value) in [("magic", 1, b'X'), ("version", 6, 9), ("length low", 8, 0xff), ("length high", 9, 0xff)] {
+        for (what, at, value) in
+            [("magic", 1, b'X'), ("version", 6, 9), ("length low", 8, 0xff), ("length high", 9, 0xff)]
+        {
             let mut m = bytes.clone();
             m[at] = value;
             tally.case(&layout, tmp.path(), &format!("{fixture} {what}"), &original, &m, Want::SameOrRefused);
@@ -209,12 +248,26 @@ fn mutated_numpy_ground_truth_loads_equal_or_is_refused_never_panics() {
         cuts.extend((range.end + 1..bytes.len()).step_by(((bytes.len() - range.end) / 40).max(1)));
         cuts.push(bytes.len() - 1);
         for cut in cuts {
-            tally.case(&layout, tmp.path(), &format!("{fixture} cut at {cut}"), &original, &bytes[..cut], Want::SameOrRefused);
+            tally.case(
+                &layout,
+                tmp.path(),
+                &format!("{fixture} cut at {cut}"),
+                &original,
+                &bytes[..cut],
+                Want::SameOrRefused,
+            );
         }
         // bytes after the data: a matrix's size no longer matches; a pickle ends at its STOP
         let mut longer = bytes.clone();
         longer.extend_from_slice(&[0u8; 8]);
-        tally.case(&layout, tmp.path(), &format!("{fixture} 8 bytes appended"), &original, &longer, Want::SameOrRefused);
+        tally.case(
+            &layout,
+            tmp.path(),
+            &format!("{fixture} 8 bytes appended"),
+            &original,
+            &longer,
+            Want::SameOrRefused,
+        );
         // a byte of the data inverted (an index matrix's values would be valid other indices,
         // so it takes its header mutations and cuts alone)
         if fixture != "index_matrix.npy" {
@@ -222,13 +275,29 @@ fn mutated_numpy_ground_truth_loads_equal_or_is_refused_never_panics() {
                 let at = rng.gen_range(range.end..bytes.len());
                 let mut m = bytes.clone();
                 m[at] ^= 0xff;
-                tally.case(&layout, tmp.path(), &format!("{fixture} byte {at} inverted"), &original, &m, Want::SameOrRefused);
+                tally.case(
+                    &layout,
+                    tmp.path(),
+                    &format!("{fixture} byte {at} inverted"),
+                    &original,
+                    &m,
+                    Want::SameOrRefused,
+                );
             }
         }
         per_fixture.push((fixture, tally.run - before));
     }
-    eprintln!("{} cases: {} loaded as they should, {} refused; per fixture {per_fixture:?}", tally.run, tally.same, tally.refused);
-    assert!(tally.failures.is_empty(), "{} of {} cases wrong:\n{}", tally.failures.len(), tally.run, tally.failures.join("\n"));
+    eprintln!(
+        "{} cases: {} loaded as they should, {} refused; per fixture {per_fixture:?}",
+        tally.run, tally.same, tally.refused
+    );
+    assert!(
+        tally.failures.is_empty(),
+        "{} of {} cases wrong:\n{}",
+        tally.failures.len(),
+        tally.run,
+        tally.failures.join("\n")
+    );
     assert!(per_fixture.iter().all(|&(_, n)| n >= 60), "every fixture ran its cases: {per_fixture:?}");
     assert!(tally.refused >= tally.run / 2, "most mutants are refused: {} of {}", tally.refused, tally.run);
 }

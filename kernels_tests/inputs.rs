@@ -122,7 +122,10 @@ fn a_truncated_jpeg_is_an_unreadable_image_skipped_with_skip_bad() {
         let e = err(load_folder(&d, &opts));
         assert_has(&e, &["f2.jpg", "not a readable image", "--skip-bad"]);
         let set = load_folder(&d, &LoadOptions { skip_bad: true, ..opts.clone() }).unwrap();
-        assert_eq!((set.names.clone(), set.skipped.clone()), (vec!["f1.jpg".into(), "f3.jpg".into()], vec!["f2.jpg".into()]));
+        assert_eq!(
+            (set.names.clone(), set.skipped.clone()),
+            (vec!["f1.jpg".into(), "f3.jpg".into()], vec!["f2.jpg".into()])
+        );
         assert_eq!(set.frame(1), full.frame(2), "the whole frames load as before");
         // probing the first frame is decoding it too
         std::fs::write(d.join("f1.jpg"), &whole[..cut]).unwrap();

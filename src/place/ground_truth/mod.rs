@@ -378,12 +378,7 @@ fn positions(path: &Path, f: &Folder, names: &[String]) -> Result<Vec<(f64, f64)
     let mut seen: HashMap<usize, usize> = HashMap::new();
     for (k, (line, fields)) in csv_lines(path)?.into_iter().enumerate() {
         let numeric = |s: &String| s.parse::<f64>().is_ok();
-        if k == 0
-            && fields.len() >= 3
-            && !numeric(&fields[1])
-            && !numeric(&fields[2])
-            && !f.names(&fields[0])
-        {
+        if k == 0 && fields.len() >= 3 && !numeric(&fields[1]) && !numeric(&fields[2]) && !f.names(&fields[0]) {
             continue; // a header
         }
         if fields.len() != 3 {

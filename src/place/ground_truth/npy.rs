@@ -159,7 +159,8 @@ fn object_rows(path: &Path, pickle: &[u8], n: usize, k: usize) -> Result<Vec<Row
         ));
     }
     let opts = serde_pickle::DeOptions::new().replace_unresolved_globals().keep_restore_state().decode_strings();
-    let unreadable = |e: String| bad(path, format!("the object array's pickle does not read ({e}); save it with numpy.save"));
+    let unreadable =
+        |e: String| bad(path, format!("the object array's pickle does not read ({e}); save it with numpy.save"));
     let pickle = super::pickle::with_built_objects(pickle).map_err(unreadable)?;
     let value = serde_pickle::value_from_slice(&pickle, opts).map_err(|e| unreadable(e.to_string()))?;
     let items = match state(&value) {

@@ -32,11 +32,17 @@ struct Slot {
 /// What an opcode does to the stack (as far as the rewrite needs to know).
 enum Effect {
     /// Pops `pop` objects and pushes one.
-    Push { pop: usize },
+    Push {
+        pop: usize,
+    },
     /// Pops `pop` objects, modifying the one below (`APPEND`, `SETITEM`).
-    Modify { pop: usize },
+    Modify {
+        pop: usize,
+    },
     /// Pops back to the last mark, pushing one object if `push`.
-    ToMark { push: bool },
+    ToMark {
+        push: bool,
+    },
     Mark,
     Pop,
     Dup,
