@@ -287,6 +287,23 @@ fn mutated_numpy_ground_truth_loads_equal_or_is_refused_never_panics() {
         }
         per_fixture.push((fixture, tally.run - before));
     }
+    // an object array with no rows given absurd row counts: refused, never read past its items
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/ground_truth/empty_objects.npy");
+    let bytes = std::fs::read(&file).unwrap();
+    let (_, text) = header(&bytes);
+    let none = GroundTruth::from_sets(Vec::new());
+    let before = tally.run;
+    for (what, h) in header_mutations(&text) {
+        tally.case(
+            &layout,
+            tmp.path(),
+            &format!("empty_objects.npy {what}"),
+            &none,
+            &with_header(&bytes, &h),
+            Want::SameOrRefused,
+        );
+    }
+    per_fixture.push(("empty_objects.npy", tally.run - before));
     eprintln!(
         "{} cases: {} loaded as they should, {} refused; per fixture {per_fixture:?}",
         tally.run, tally.same, tally.refused
@@ -298,6 +315,7 @@ fn mutated_numpy_ground_truth_loads_equal_or_is_refused_never_panics() {
         tally.run,
         tally.failures.join("\n")
     );
-    assert!(per_fixture.iter().all(|&(_, n)| n >= 60), "every fixture ran its cases: {per_fixture:?}");
+    assert!(per_fixture.iter().all(|&(_, n)| n >= 25), "every fixture ran its cases: {per_fixture:?}");
+    assert!(tally.run >= 1500, "{} cases run", tally.run);
     assert!(tally.refused >= tally.run / 2, "most mutants are refused: {} of {}", tally.refused, tally.run);
 }

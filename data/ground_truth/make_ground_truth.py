@@ -4,7 +4,10 @@ The test's VPR layout: ref/ holds frames 1..40 of a synthetic route, query/ fram
 5, 7, ..., 35; query i (frame k = 5 + 2i) is correct at frames k-1, k, k+1, which are
 reference indices k-2, k-1, k. Each file encodes those sets the way a published dataset
 does: VPR-Bench's object array (Python ints; numpy ints and arrays; pickle protocol 2 as
-Python 2's numpy wrote it), an index matrix padded with -1, and a boolean matrix.
+Python 2's numpy wrote it; rows sharing one array, as numpy 2 pickles them; -1 for "no
+correct reference"), an index matrix padded with -1, and a boolean matrix. The rest are
+files to refuse (a duplicated row, negative indices, float or big-endian items, an empty
+object array for the fuzz test to give absurd shapes).
 
     python3 -m venv /tmp/np && /tmp/np/bin/pip install numpy
     /tmp/np/bin/python data/ground_truth/make_ground_truth.py
@@ -89,3 +92,7 @@ gt[2][1] = -1
 gt[4][1] = [-1]
 gt[6][1] = np.array([-1], dtype=np.int64)
 save("vpr_bench_no_match.npy", gt)
+
+# an object array with no rows: the fuzz test gives it absurd shapes (a row count whose
+# double wraps to 0 must not meet its empty item list)
+save("empty_objects.npy", np.empty([0, 2], dtype=object))
