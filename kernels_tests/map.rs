@@ -609,7 +609,9 @@ fn following_a_growing_folder_gives_the_rows_of_the_whole_folder_as_they_arrive(
         .unwrap();
     std::thread::sleep(std::time::Duration::from_millis(300));
     std::fs::create_dir_all(&stream).unwrap();
-    let rows_now = || std::fs::read_to_string(&out).map(|t| t.lines().count().saturating_sub(1)).unwrap_or(0);
+    // until the end the rows go to the temp file beside --out, flushed as they come
+    let temp = tmp.path().join(format!(".follow.csv.tmp-{}", child.id()));
+    let rows_now = || std::fs::read_to_string(&temp).map(|t| t.lines().count().saturating_sub(1)).unwrap_or(0);
     let wait_for = |n: usize| {
         let t = std::time::Instant::now();
         while rows_now() < n {

@@ -55,6 +55,13 @@ pub enum Error {
     )]
     FolderInUse { dir: String, pid: Option<u32> },
 
+    /// Another process (this one or another) is writing the output file or folder.
+    #[error(
+        "{path} is being written by another loopgan process ({}); wait for it to finish, or choose another --out",
+        holder(*pid)
+    )]
+    OutputInUse { path: String, pid: Option<u32> },
+
     /// Bad user input that is not about shapes (CLI values, configs).
     #[error("{0}")]
     Invalid(String),

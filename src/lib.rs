@@ -19,6 +19,7 @@ pub mod gpu;
 pub mod infer;
 pub mod nn;
 pub mod ops;
+pub mod output;
 pub mod place;
 pub mod plot;
 pub mod profile;

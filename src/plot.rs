@@ -33,7 +33,7 @@ pub fn render(
         draw(root).map_err(|e| draw_err(path, e))?;
     }
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| draw_err(path, "buffer size"))?;
-    img.save(path).map_err(|e| Error::File { path: path.display().to_string(), msg: format!("writing PNG: {e}") })
+    crate::data::image_io::write_png(path, &image::DynamicImage::from(img))
 }
 
 /// A chart of labelled line series `(label, points)` with a legend in the upper right.

@@ -4,6 +4,7 @@
 use loopgan::data::{domain, Domain, FrameRange};
 use loopgan::nn::model::Gan;
 use loopgan::nn::optim::OptimizerName;
+use loopgan::output::{self, Claim, Output};
 use loopgan::place::{self, baseline, ground_truth, BackendChoice};
 use loopgan::train::augment::Policy;
 use loopgan::train::place::PlaceLoss;
@@ -11,7 +12,7 @@ use loopgan::train::recipe::RecipeName;
 use loopgan::train::session::{Settings, TrainSpec};
 use loopgan::train::{GanLoss, Recon};
 use loopgan::{gpu, Backend};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// `WIDTHxHEIGHT`, e.g. `64x32`.
 pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
@@ -53,27 +54,6 @@ pub fn resolve(choice: BackendChoice) -> anyhow::Result<Backend> {
         );
     }
     Ok(backend)
-}
-
-/// Refuses an `--out` that is one of the command's inputs (`inputs`: flag and path), which
-/// writing it would destroy; compared as canonical paths, before any work.
-pub fn refuse_overwrite(out: &std::path::Path, inputs: &[(&str, &std::path::Path)]) -> anyhow::Result<()> {
-    let canonical = |p: &std::path::Path| {
-        p.canonicalize().ok().or_else(|| {
-            let parent = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
-            Some(parent.canonicalize().ok()?.join(p.file_name()?))
-        })
-    };
-    let Some(o) = canonical(out) else { return Ok(()) };
-    for (flag, input) in inputs {
-        if canonical(input).as_ref() == Some(&o) {
-            anyhow::bail!(
-                "--out {} is also {flag}: writing it would destroy the input; give another --out",
-                out.display()
-            );
-        }
-    }
-    Ok(())
 }
 
 /// ` (N unreadable images skipped)`, or nothing.
@@ -179,6 +159,18 @@ pub struct TruthArgs {
 }
 
 impl TruthArgs {
+    /// The files the flags name, with their flags.
+    pub fn files(&self) -> Vec<(&'static str, &Path)> {
+        [
+            ("--ground-truth", &self.ground_truth),
+            ("--positions-query", &self.positions_query),
+            ("--positions-reference", &self.positions_reference),
+        ]
+        .into_iter()
+        .filter_map(|(flag, p)| p.as_deref().map(|p| (flag, p)))
+        .collect()
+    }
+
     /// The ground truth the flags name (`None`: none given).
     pub fn source(self) -> loopgan::error::Result<Option<ground_truth::Source>> {
         ground_truth_source(self.ground_truth, self.positions_query, self.positions_reference, self.radius)
@@ -232,6 +224,15 @@ fn ground_truth_source(
 }
 
 impl PlaceArgs {
+    /// The report folder checked against the inputs (these and `more`) and held
+    /// (`loopgan::output`), before any work.
+    pub fn claim(&self, more: &[(&str, &Path)]) -> anyhow::Result<Claim> {
+        let mut inputs = vec![("--query", self.query.as_path()), ("--reference", self.reference.as_path())];
+        inputs.extend(self.truth.files());
+        inputs.extend_from_slice(more);
+        Ok(output::claim(&[Output::Folder("--out", &self.out)], &inputs)?)
+    }
+
     /// The run with sequence lengths `seqs`.
     pub fn config(self, seqs: Vec<usize>) -> anyhow::Result<baseline::Config> {
         let PlaceArgs {
@@ -378,6 +379,11 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
+    /// `--init`, the checkpoint a run starts from.
+    pub fn init(&self) -> Option<&Path> {
+        self.init.as_deref()
+    }
+
     /// The training run on folders `a`, `b` into `out`.
     pub fn spec(
         self,

@@ -42,7 +42,7 @@ impl Args {
         print!("{}", report.table());
         if let Some(path) = &self.json {
             let text = serde_json::to_string_pretty(&report.to_json())?;
-            std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+            loopgan::output::write_atomic(path, text.as_bytes())?;
             eprintln!("wrote {}", path.display());
         }
         if !report.pass() {

@@ -73,7 +73,7 @@ impl Args {
         }
         if let Some(path) = &self.json {
             let text = serde_json::to_string_pretty(&report)?;
-            std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+            loopgan::output::write_atomic(path, text.as_bytes())?;
             eprintln!("wrote {}", path.display());
         }
         Ok(())

@@ -20,6 +20,7 @@ pub struct Args {
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
+        let _out = self.place.claim(&[("--checkpoint", self.checkpoint.as_path())])?;
         let cfg = self.place.config(self.seq)?;
         let t = std::time::Instant::now();
         let names: Vec<&str> = match self.methods.as_deref() {

@@ -65,6 +65,9 @@ impl Args {
         let layout = Layout::of_folder(&data, truth.source()?)?;
         let (a, b) = layout.folders();
         let (a, b) = (a.to_path_buf(), b.to_path_buf());
+        let mut inputs = vec![("--data", a.as_path()), ("--data", b.as_path())];
+        inputs.extend(run.init().map(|i| ("--init", i)));
+        let _out = loopgan::output::claim(&[loopgan::output::Output::RunFolder("--out", &out)], &inputs)?;
         let given = [test, train_a, train_b, val];
         let (split, unaligned) = match &layout {
             Layout::Aligned { .. } => (experiment::resolve_split(&a, &b, given)?, None),

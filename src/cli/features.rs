@@ -1,6 +1,6 @@
 //! `loopgan features`: a folder described by a discriminator's fc1 features.
 
-use super::args::{refuse_overwrite, skipped_note, InferArgs};
+use super::args::{skipped_note, InferArgs};
 use loopgan::infer::{self, Direction, FeaturesFile, Side};
 use std::path::PathBuf;
 
@@ -21,7 +21,8 @@ pub struct Args {
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
-        refuse_overwrite(&self.out, &[("--checkpoint", &self.io.checkpoint), ("--input", &self.io.input)])?;
+        let inputs = [("--checkpoint", self.io.checkpoint.as_path()), ("--input", self.io.input.as_path())];
+        let _out = loopgan::output::claim(&[loopgan::output::Output::File("--out", &self.out)], &inputs)?;
         let (mut gan, mut d, names, skipped) = self.io.load()?;
         if let Some(t) = self.translate {
             d.data = infer::translate_all(&mut gan, t, &d)?;

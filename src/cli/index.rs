@@ -1,6 +1,6 @@
 //! `loopgan index`: a reference traverse described once, saved as a map for `loopgan match`.
 
-use super::args::{refuse_overwrite, resolve, skipped_note, FolderArgs};
+use super::args::{resolve, skipped_note, FolderArgs};
 use loopgan::data::domain;
 use loopgan::nn::model::Gan;
 use loopgan::place::map::{self, CheckpointId, Map};
@@ -51,7 +51,8 @@ impl Args {
     pub fn run(self) -> anyhow::Result<()> {
         // an unknown method, or an --out that is an input, is refused before any work
         map::parts_of(&self.method)?;
-        refuse_overwrite(&self.out, &[("--checkpoint", &self.checkpoint), ("--reference", &self.reference)])?;
+        let inputs = [("--checkpoint", self.checkpoint.as_path()), ("--reference", self.reference.as_path())];
+        let _out = loopgan::output::claim(&[loopgan::output::Output::File("--out", &self.out)], &inputs)?;
         let t = std::time::Instant::now();
         let (mut gan, ckpt) = Gan::load(&self.checkpoint, resolve(self.folder.backend)?)?;
         let id = CheckpointId::of_loaded(&ckpt);

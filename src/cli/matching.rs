@@ -1,10 +1,11 @@
 //! `loopgan match`: a stream of query frames matched against a map, one frame at a time.
 
-use super::args::{refuse_overwrite, resolve, skipped_note, FolderArgs};
+use super::args::{resolve, skipped_note, FolderArgs};
 use anyhow::Context;
 use loopgan::bench::{self, machine::Reading};
 use loopgan::data::{domain, watch::Watch, Domain};
 use loopgan::nn::model::Gan;
+use loopgan::output::{self, AtomicFile, Output};
 use loopgan::place::map::{CheckpointId, Describer, Map, QueryStats};
 use loopgan::place::online::{Online, Options};
 use std::io::Write;
@@ -27,7 +28,9 @@ pub struct Args {
     /// The CSV to write, one row per query frame: query (0-based, in stream order), query_name,
     /// reference (0-based row of the map), reference_name, distance (cosine, whole
     /// descriptors), confidence (1 − best / best outside ± --window), frames (in the sequence
-    /// used), and with --threshold closure (true/false).
+    /// used), and with --threshold closure (true/false). Written whole: the rows go to
+    /// `.NAME.tmp-PID` beside it, renamed over it at the end, so a run that fails leaves an
+    /// existing file as it was; Ctrl-C keeps the rows so far, each whole (exit 130).
     #[arg(long)]
     out: PathBuf,
     /// Match sequences of the current and the N − 1 previous frames (1: single frames).
@@ -51,10 +54,12 @@ pub struct Args {
     #[arg(long, default_value_t = 64)]
     rerank: usize,
     /// Keep watching --query for new frames (a camera writing into it), matching each as it
-    /// appears, a row written and flushed at once; ends at Ctrl-C or after --idle seconds.
+    /// appears, a row written and flushed at once into the temp file beside --out (renamed
+    /// into place at the end); ends at Ctrl-C or after --idle seconds.
     #[arg(long)]
     follow: bool,
-    /// With --follow: stop after this many seconds without a new frame.
+    /// With --follow: stop after this many seconds without a new frame (a frame still being
+    /// written counts as arriving).
     #[arg(long, requires = "follow")]
     idle: Option<f64>,
     #[command(flatten)]
@@ -86,10 +91,12 @@ impl Args {
         if let Some(t) = self.threshold.filter(|t| !t.is_finite()) {
             anyhow::bail!("--threshold {t}: give a finite confidence (matches with confidence ≥ it are closures)");
         }
-        refuse_overwrite(
-            &self.out,
-            &[("--map", &self.map), ("--checkpoint", &self.checkpoint), ("--query", &self.query)],
-        )?;
+        let inputs = [
+            ("--map", self.map.as_path()),
+            ("--checkpoint", self.checkpoint.as_path()),
+            ("--query", self.query.as_path()),
+        ];
+        let _out = output::claim(&[Output::File("--out", &self.out)], &inputs)?;
         let m = Map::load(&self.map)?;
         let backend = resolve(self.folder.backend)?;
         let (mut gan, ckpt) = Gan::load(&self.checkpoint, backend)?;
@@ -113,8 +120,17 @@ impl Args {
         if let Some(i) = self.idle.filter(|i| !i.is_finite() || *i <= 0.0) {
             anyhow::bail!("--idle {i}: give a positive number of seconds");
         }
-        let file = std::fs::File::create(&self.out).with_context(|| format!("creating {}", self.out.display()))?;
-        let mut csv = std::io::BufWriter::new(file);
+        let shape = gan.config.image_shape();
+        // read before --out is started: a folder that cannot be read leaves it as it was
+        let queries = match self.follow {
+            true => None,
+            false => Some(domain::load(&self.query, shape, self.folder.frames, self.folder.skip_bad)?),
+        };
+        // Ctrl-C stops between two rows, so every row written is whole
+        static STOP: AtomicBool = AtomicBool::new(false);
+        ctrlc::set_handler(|| STOP.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")?;
+        // the rows go to a temp file beside --out, renamed over it at the end (or at Ctrl-C)
+        let mut csv = AtomicFile::create(&self.out)?;
         let closure = if self.threshold.is_some() { ",closure" } else { "" };
         writeln!(csv, "query,query_name,reference,reference_name,distance,confidence,frames{closure}")?;
         let (mut describe, mut matching) = (Vec::new(), Vec::new());
@@ -122,9 +138,9 @@ impl Args {
         let (start, reading) = (Instant::now(), Reading::now());
         let cpu0 = loopgan::profile::process_cpu_seconds();
         let mut n = 0;
-        let shape = gan.config.image_shape();
+        let temp = csv.temp().to_path_buf();
         // the stream: frame t alone is described, then matched with what came before
-        let mut one = |name: &str, frame: &Domain, csv: &mut std::io::BufWriter<std::fs::File>| -> anyhow::Result<()> {
+        let mut one = |name: &str, frame: &Domain, csv: &mut AtomicFile| -> anyhow::Result<()> {
             let t0 = Instant::now();
             let d = describer.describe(&mut gan, frame)?;
             let t1 = Instant::now();
@@ -148,23 +164,34 @@ impl Args {
                 write!(csv, ",{yes}")?;
             }
             writeln!(csv)?;
+            // a reader tailing the temp file sees each row as it is decided
+            csv.flush().with_context(|| format!("writing {}", temp.display()))?;
             n += 1;
             Ok(())
         };
-        let skipped = if self.follow {
-            static STOP: AtomicBool = AtomicBool::new(false);
-            ctrlc::set_handler(|| STOP.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")?;
+        let (skipped, total) = if let Some((queries, names, skipped)) = queries {
+            for (t, name) in names.iter().enumerate() {
+                if STOP.load(Ordering::SeqCst) {
+                    break;
+                }
+                one(name, &queries.select(&[t]), &mut csv)?;
+            }
+            (skipped, Some(names.len()))
+        } else {
             eprintln!(
-                "watching {} for new frames (Ctrl-C{} to stop)",
+                "watching {} for new frames (Ctrl-C{} to stop); the rows go to {} until the end",
                 self.query.display(),
-                self.idle.map(|i| format!(", or {i} s without a frame,")).unwrap_or_default()
+                self.idle.map(|i| format!(", or {i} s without a frame,")).unwrap_or_default(),
+                csv.temp().display()
             );
             let mut w = Watch::new(&self.query, shape, self.folder.skip_bad);
             let mut last = Instant::now();
             while !STOP.load(Ordering::SeqCst) {
                 let arrived = w.poll()?;
                 if arrived.is_empty() {
-                    if self.idle.is_some_and(|i| last.elapsed().as_secs_f64() >= i) {
+                    if w.waiting() > 0 {
+                        last = Instant::now(); // a frame on its way is not idleness
+                    } else if self.idle.is_some_and(|i| last.elapsed().as_secs_f64() >= i) {
                         break;
                     }
                     std::thread::sleep(std::time::Duration::from_millis(POLL_MS));
@@ -172,26 +199,41 @@ impl Args {
                 }
                 for a in arrived {
                     one(&a.name, &a.frame, &mut csv)?;
-                    // a reader tailing the file sees each row as it is decided
-                    csv.flush().with_context(|| format!("writing {}", self.out.display()))?;
                 }
                 last = Instant::now();
             }
-            w.skipped.len()
-        } else {
-            let (queries, names, skipped) = domain::load(&self.query, shape, self.folder.frames, self.folder.skip_bad)?;
-            for (t, name) in names.iter().enumerate() {
-                one(name, &queries.select(&[t]), &mut csv)?;
-            }
-            skipped
+            (w.skipped.len(), None)
         };
-        csv.flush().with_context(|| format!("writing {}", self.out.display()))?;
+        let stopped = STOP.load(Ordering::SeqCst);
+        if let (true, Some(total)) = (stopped, total) {
+            // without --follow Ctrl-C is an interruption: the whole rows so far, exit 130
+            if n == 0 {
+                drop(csv);
+                eprintln!("Ctrl-C before the first query frame was matched: {} is left as it was", self.out.display());
+            } else {
+                csv.commit()?;
+                eprintln!(
+                    "Ctrl-C: stopped after {n} of {total} query frames; {} holds their rows, each whole \
+                     (run again for all {total})",
+                    self.out.display()
+                );
+            }
+            drop(_out);
+            std::process::exit(130);
+        }
+        csv.commit()?;
         let cpu = loopgan::profile::process_cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
         let wall = start.elapsed().as_secs_f64();
         if n == 0 {
+            let why = match (stopped, self.idle) {
+                (true, _) => "Ctrl-C came before any query frame arrived".to_string(),
+                (false, Some(i)) => format!("no query frame arrived within --idle {i} s"),
+                (false, None) => "no query frame was read".to_string(),
+            };
             println!(
-                "no query frame arrived in {}; {} holds the header only",
+                "{why} in {}{}; {} holds the header only",
                 self.query.display(),
+                skipped_note(skipped),
                 self.out.display()
             );
             return Ok(());

@@ -14,6 +14,7 @@ pub struct Args {
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
+        let _out = self.place.claim(&[])?;
         let cfg = self.place.config(self.seq)?;
         let t = std::time::Instant::now();
         print_outcome(&baseline::run(&cfg)?, t);

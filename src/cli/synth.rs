@@ -24,6 +24,7 @@ impl Args {
     pub fn run(self) -> anyhow::Result<()> {
         let Args { out, frames, size, channels, seed } = self;
         let cfg = SynthConfig { frames, width: size.0, height: size.1, channels, seed };
+        let _out = loopgan::output::claim(&[loopgan::output::Output::Folder("--out", &out)], &[])?;
         let t = std::time::Instant::now();
         synth::write(&cfg, &out)?;
         println!(

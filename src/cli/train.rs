@@ -42,6 +42,9 @@ pub struct Args {
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
         let Args { a, b, out, steps, frames, frames_a, frames_b, val, run } = self;
+        let mut inputs = vec![("--a", a.as_path()), ("--b", b.as_path())];
+        inputs.extend(run.init().map(|i| ("--init", i)));
+        let _out = loopgan::output::claim(&[loopgan::output::Output::RunFolder("--out", &out)], &inputs)?;
         train(run.spec((a, b, out), steps, [frames_a.or(frames), frames_b.or(frames)], val)?).map(|_| ())
     }
 }

@@ -1,6 +1,6 @@
 //! `loopgan translate`: a folder through a checkpoint's generator, one PNG per input.
 
-use super::args::{refuse_overwrite, skipped_note, InferArgs};
+use super::args::{skipped_note, InferArgs};
 use anyhow::Context;
 use loopgan::data::image_io;
 use loopgan::infer::{self, Direction};
@@ -19,7 +19,8 @@ pub struct Args {
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
-        refuse_overwrite(&self.out, &[("--input", &self.io.input), ("--checkpoint", &self.io.checkpoint)])?;
+        let inputs = [("--input", self.io.input.as_path()), ("--checkpoint", self.io.checkpoint.as_path())];
+        let _out = loopgan::output::claim(&[loopgan::output::Output::Folder("--out", &self.out)], &inputs)?;
         let (mut gan, d, names, skipped) = self.io.load()?;
         // refused before any work: two inputs that would write one file
         let paths = image_io::png_paths(&self.out, &names)?;

@@ -18,13 +18,22 @@ pub fn save_png_scaled(path: &Path, chw: &[f32], c: usize, h: usize, w: usize, s
     let res = if c == 1 {
         let img = image::GrayImage::from_raw(w as u32, h as u32, chw[..plane].iter().map(|&v| px(v)).collect())
             .expect("buffer size matches");
-        image::imageops::resize(&img, sw, sh, nearest).save(path)
+        image::DynamicImage::from(image::imageops::resize(&img, sw, sh, nearest))
     } else {
         let data = (0..plane).flat_map(|p| (0..3).map(move |k| px(chw[k * plane + p]))).collect();
         let img = image::RgbImage::from_raw(w as u32, h as u32, data).expect("buffer size matches");
-        image::imageops::resize(&img, sw, sh, nearest).save(path)
+        image::DynamicImage::from(image::imageops::resize(&img, sw, sh, nearest))
     };
-    res.map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot write PNG: {e}") })
+    write_png(path, &res)
+}
+
+/// Writes `img` as PNG to `path` whole: encoded in memory, then put in place through a temp
+/// file beside it (`crate::output::atomic::replace`), so a reader never sees half a frame.
+pub fn write_png(path: &Path, img: &image::DynamicImage) -> Result<()> {
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, image::ImageFormat::Png)
+        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("cannot encode PNG: {e}") })?;
+    crate::output::atomic::replace(path, bytes.get_ref())
 }
 
 /// Maps model outputs in [−1, 1] to 0–255 (`round((y + 1)/2·255)`).

@@ -50,6 +50,12 @@ impl Watch {
         }
     }
 
+    /// How many files the last poll saw but has not read yet (still settling, or not
+    /// decoding yet): frames on their way.
+    pub fn waiting(&self) -> usize {
+        self.pending.len()
+    }
+
     /// The frames that appeared since the last poll and decode, in natural order of their
     /// names. An empty or missing folder gives none (the writer may not have started).
     pub fn poll(&mut self) -> Result<Vec<Arrival>> {
@@ -66,6 +72,9 @@ impl Watch {
             Err(_) => return Ok(Vec::new()), // a readable folder with no images yet
         };
         files.retain(|f| !self.done.contains(f));
+        // a file that went away before it was read is no longer on its way
+        let listed: HashSet<&PathBuf> = files.iter().collect();
+        self.pending.retain(|p, _| listed.contains(p));
         files.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
         let [c, h, w] = self.shape;
         let channels = if c == 1 { Channels::Grey } else { Channels::Rgb };

@@ -170,8 +170,8 @@ pub fn evaluate(e: &Experiment) -> Result<(Outcome, health::Health)> {
     let file =
         |err: std::io::Error, what: &str| Error::File { path: md.display().to_string(), msg: format!("{what}: {err}") };
     let text = std::fs::read_to_string(&md).map_err(|err| file(err, "reading"))?;
-    std::fs::write(&md, text + &format!("{} (`translations.png` shows eight).\n", h.describe()))
-        .map_err(|err| file(err, "writing"))?;
+    let text = text + &format!("{} (`translations.png` shows eight).\n", h.describe());
+    crate::output::write_atomic(&md, text.as_bytes())?;
     Ok((eval, h))
 }
 

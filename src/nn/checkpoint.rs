@@ -7,11 +7,7 @@
 use crate::error::{Error, Result};
 use safetensors::{Dtype, SafeTensors};
 use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
 use std::path::{Path, PathBuf};
-
-/// What [`write_atomic`]'s temp files are named: `.NAME.tmp-PID`, PID the writer's.
-const TEMP_MARK: &str = ".tmp-";
 
 /// A loaded checkpoint.
 #[derive(Clone, Debug)]
@@ -109,47 +105,13 @@ fn serialize(path: &Path, tensors: &[(&str, &[usize], &[u8])], meta: &BTreeMap<S
 
 /// The PID in the name of a temp file of [`write_atomic`] (`.NAME.tmp-PID`), if `file_name` is one.
 pub fn temp_file_pid(file_name: &str) -> Option<u32> {
-    let (stem, pid) = file_name.strip_prefix('.')?.rsplit_once(TEMP_MARK)?;
-    if stem.is_empty() || pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) {
-        return None;
-    }
-    pid.parse().ok()
-}
-
-/// Removes the temp file when dropped, unless it was renamed into place.
-struct TempFile<'a> {
-    path: &'a Path,
-    placed: bool,
-}
-
-impl Drop for TempFile<'_> {
-    fn drop(&mut self) {
-        if !self.placed {
-            let _ = std::fs::remove_file(self.path);
-        }
-    }
+    crate::output::atomic::temp_file_pid(file_name)
 }
 
 /// Writes `data` to a temp file beside `path` (`.NAME.tmp-PID`), syncs it, and renames it over
-/// `path`. A write that fails (a full disk) removes its temp file; one cut short by the process
-/// dying leaves it for [`temp_file_pid`]'s callers to sweep (the run folder, when next opened).
+/// `path` ([`crate::output::write_atomic`], which every command's output files go through).
 pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().ok_or_else(|| ferr(path, "not a file path"))?.to_string_lossy();
-    let tmp = dir.join(format!(".{name}{TEMP_MARK}{}", std::process::id()));
-    let io = |what: &str, e: std::io::Error| ferr(path, format!("{what}: {e}"));
-    let mut temp = TempFile { path: &tmp, placed: false };
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| io("creating a temp file beside it", e))?;
-        f.write_all(data).map_err(|e| io("writing", e))?;
-        f.sync_all().map_err(|e| io("syncing", e))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| io("renaming the temp file into place", e))?;
-    temp.placed = true;
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
+    crate::output::write_atomic(path, data)
 }
 
 /// Reads and verifies a checkpoint.

@@ -59,9 +59,9 @@ pub struct Report {
     pub route: Option<RouteInfo>,
 }
 
+/// Writes a report file whole (a temp file renamed into place).
 fn write(path: &Path, text: &str) -> Result<()> {
-    std::fs::write(path, text)
-        .map_err(|e| Error::File { path: path.display().to_string(), msg: format!("writing: {e}") })
+    crate::output::write_atomic(path, text.as_bytes())
 }
 
 impl Report {

@@ -11,101 +11,20 @@ use super::{csv_log, Losses, LOSS_COLUMNS, OLDER_LOSS_COLUMNS};
 use crate::data::image_io;
 use crate::error::{Error, Result};
 use crate::infer;
-use crate::nn::checkpoint;
 use crate::nn::model::Gan;
+use crate::output::{atomic, lock};
 use crate::tensor::Tensor;
-use std::io::{Read, Seek, Write};
-use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
 /// A run folder on disk, held (locked) for as long as this value lives.
 pub struct RunFolder {
     pub dir: PathBuf,
     /// The open `.lock`, which holds the folder's lock.
-    _lock: std::fs::File,
+    _lock: lock::Lock,
 }
 
 /// The lock file's name in the run folder.
-pub const LOCK_FILE: &str = ".lock";
-
-/// Takes the exclusive lock of `dir` (which exists) without waiting, writing this process's
-/// PID into the lock file; a folder another run holds is [`Error::FolderInUse`].
-fn lock(dir: &Path) -> Result<std::fs::File> {
-    let path = dir.join(LOCK_FILE);
-    let mut f = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-        .map_err(|e| ferr(&path, format!("cannot open the run folder's lock file: {e}")))?;
-    loop {
-        // SAFETY: flock only reads the descriptor, which `f` keeps open
-        if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
-            break;
-        }
-        let e = std::io::Error::last_os_error();
-        match e.raw_os_error() {
-            Some(libc::EINTR) => continue,
-            Some(libc::EWOULDBLOCK) => {
-                return Err(Error::FolderInUse { dir: dir.display().to_string(), pid: holder(&mut f) })
-            }
-            _ => {
-                return Err(ferr(
-                    &path,
-                    format!("cannot lock the run folder ({e}); put --out on a file system that supports file locks"),
-                ))
-            }
-        }
-    }
-    let pid = format!("{}\n", std::process::id());
-    f.set_len(0)
-        .and_then(|_| f.rewind())
-        .and_then(|_| f.write_all(pid.as_bytes()))
-        .map_err(|e| ferr(&path, format!("cannot write the lock file: {e}")))?;
-    Ok(f)
-}
-
-/// The PID the holder of a lock wrote into the lock file `f` (which it writes just after
-/// taking the lock: a few tries while it is still empty).
-fn holder(f: &mut std::fs::File) -> Option<u32> {
-    for _ in 0..20 {
-        let mut text = String::new();
-        if f.rewind().is_ok() && f.read_to_string(&mut text).is_ok() {
-            if let Ok(pid) = text.trim().parse() {
-                return Some(pid);
-            }
-        }
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
-    None
-}
-
-/// Whether process `pid` is gone: only a definite "no such process" says so (a process of
-/// another user, or a zombie, is still there).
-fn process_gone(pid: u32) -> bool {
-    let Ok(pid) = libc::pid_t::try_from(pid) else { return false };
-    if pid <= 0 {
-        return false;
-    }
-    // SAFETY: signal 0 sends nothing; it only asks whether the process exists
-    let r = unsafe { libc::kill(pid, 0) };
-    r != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH)
-}
-
-/// Removes the temp files in `dir` ([`checkpoint::write_atomic`]'s `.NAME.tmp-PID`) whose
-/// process is gone: a write that never finished (killed, or before failed writes cleaned up
-/// after themselves). Best effort: a file that cannot be removed stays.
-fn sweep_temp_files(dir: &Path) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
-    for entry in entries.flatten() {
-        let name = entry.file_name();
-        let Some(pid) = name.to_str().and_then(checkpoint::temp_file_pid) else { continue };
-        if entry.file_type().is_ok_and(|t| t.is_file()) && process_gone(pid) {
-            let _ = std::fs::remove_file(entry.path());
-        }
-    }
-}
+pub const LOCK_FILE: &str = lock::FOLDER_LOCK;
 
 fn losses_header() -> String {
     format!("step,{}", LOSS_COLUMNS.join(","))
@@ -131,7 +50,7 @@ impl RunFolder {
             return Err(missing()); // before creating anything
         }
         std::fs::create_dir_all(dir).map_err(|e| ferr(dir, format!("cannot create: {e}")))?;
-        let run = RunFolder { dir: dir.to_path_buf(), _lock: lock(dir)? };
+        let run = RunFolder { dir: dir.to_path_buf(), _lock: lock::folder(dir)? };
         // again under the lock: a run that held the folder may have changed it
         if resume && !checkpoint.exists() {
             return Err(missing());
@@ -139,7 +58,7 @@ impl RunFolder {
         if !resume && checkpoint.exists() {
             return Err(ferr(dir, "already holds a run; pass --resume to continue it, or choose another --out"));
         }
-        sweep_temp_files(dir);
+        atomic::sweep_temp_files(dir);
         std::fs::create_dir_all(run.samples()).map_err(|e| ferr(&run.samples(), format!("cannot create: {e}")))?;
         Ok(run)
     }
