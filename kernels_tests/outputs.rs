@@ -177,6 +177,38 @@ fn a_match_that_fails_leaves_an_existing_out_untouched() {
     }
 }
 
+/// A spawned `loopgan`, killed if the test ends (or fails) before it does.
+struct Running(Option<std::process::Child>);
+
+impl Running {
+    fn spawn(args: &[&str]) -> Self {
+        let child = Command::new(env!("CARGO_BIN_EXE_loopgan"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        Running(Some(child))
+    }
+
+    fn child(&mut self) -> &mut std::process::Child {
+        self.0.as_mut().unwrap()
+    }
+
+    fn wait(mut self) -> Output {
+        self.0.take().unwrap().wait_with_output().unwrap()
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 /// Sends `signal` to the running `child`.
 fn signal(child: &std::process::Child, signal: libc::c_int) {
     // SAFETY: kill only sends a signal to the process the test started
@@ -190,13 +222,8 @@ fn a_second_writer_of_one_out_is_refused_naming_the_first() {
     let out = tmp.path().join("matches.csv");
     // the first writer watches a folder that stays empty: it holds --out until Ctrl-C
     let stream = tmp.path().join("stream");
-    let mut first = Command::new(env!("CARGO_BIN_EXE_loopgan"))
-        .args(match_args(f, &stream, &out, &["--follow", "--idle", "60"]))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stderr = std::io::BufReader::new(first.stderr.take().unwrap());
+    let mut first = Running::spawn(&match_args(f, &stream, &out, &["--follow", "--idle", "60"]));
+    let mut stderr = std::io::BufReader::new(first.child().stderr.take().unwrap());
     let mut seen = String::new();
     while !seen.contains("watching") {
         let mut line = String::new();
@@ -205,12 +232,10 @@ fn a_second_writer_of_one_out_is_refused_naming_the_first() {
         seen += &line;
     }
     let o = loopgan(&match_args(f, &f.route.join("winter"), &out, &["--frames", "1:5"]));
-    assert_refused(
-        &o,
-        &["is being written by another loopgan process", &format!("PID {}", first.id()), "another --out"],
-    );
-    signal(&first, libc::SIGINT);
-    let o = first.wait_with_output().unwrap();
+    let pid = first.child().id();
+    assert_refused(&o, &["is being written by another loopgan process", &format!("PID {pid}"), "another --out"]);
+    signal(first.child(), libc::SIGINT);
+    let o = first.wait();
     assert!(o.status.success(), "{:?} {}", o.status, text(&o));
     assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 1, "the first writer's header alone");
     // the first writer gone, its output is free again
@@ -230,22 +255,17 @@ fn ctrl_c_during_match_keeps_whole_rows_and_says_so() {
     assert!(o.status.success(), "{}", text(&o));
     let whole = std::fs::read_to_string(&whole).unwrap();
     let out = tmp.path().join("matches.csv");
-    let child = Command::new(env!("CARGO_BIN_EXE_loopgan"))
-        .args(match_args(f, &winter, &out, &[]))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = Running::spawn(&match_args(f, &winter, &out, &[]));
     // interrupted once a few rows are written (into the temp file, or --out itself)
-    let temp = tmp.path().join(format!(".matches.csv.tmp-{}", child.id()));
+    let temp = tmp.path().join(format!(".matches.csv.tmp-{}", child.child().id()));
     let rows = |p: &Path| std::fs::read_to_string(p).map(|t| t.matches('\n').count()).unwrap_or(0);
     let t = std::time::Instant::now();
     while rows(&temp).max(rows(&out)) < 4 {
         assert!(t.elapsed().as_secs() < 60, "no rows after 60 s");
         std::thread::sleep(std::time::Duration::from_millis(1));
     }
-    signal(&child, libc::SIGINT);
-    let o = child.wait_with_output().unwrap();
+    signal(child.child(), libc::SIGINT);
+    let o = child.wait();
     assert_eq!(o.status.code(), Some(130), "{:?}: {}", o.status, text(&o));
     assert!(text(&o).contains("Ctrl-C: stopped after"), "{}", text(&o));
     let got = std::fs::read_to_string(&out).unwrap();

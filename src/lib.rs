@@ -6,7 +6,8 @@
 //! dispatch layer), [`audit`] (kernel verification against the reference and
 //! against golden files from other frameworks), [`data`] (folders of frames) and
 //! [`place`] (distances, sequences, SeqSLAM, metrics, reports); [`mod@bench`] times
-//! the kernels, a training step and inference at the model's shapes.
+//! the kernels, a training step and inference at the model's shapes; [`output`] is how
+//! every command's outputs are checked, held and written.
 
 pub mod audit;
 pub mod backend;

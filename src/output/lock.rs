@@ -2,10 +2,10 @@
 //! the process ends, however it ends (kill -9 included), so no lock outlives its writer. The
 //! holder writes its PID into the file, and a second writer is refused naming it.
 //!
-//! A run folder's lock is its `.lock` (kept); any other output's is `.NAME.lock` beside it,
-//! removed by its holder when done. A lock file can thus be unlinked between another
-//! writer's open and its lock, so a lock counts only once the path still names the locked
-//! file.
+//! A folder's lock is its `.lock` (a run folder keeps it; an output folder's is removed when
+//! done), a file's is `.NAME.lock` beside it, removed by its holder when done. A lock file
+//! can thus be unlinked between another writer's open and its lock, so a lock counts only
+//! once the path still names the locked file.
 
 use crate::error::{Error, Result};
 use std::io::{Read, Seek, Write};
@@ -38,17 +38,26 @@ fn ferr(path: &Path, msg: impl std::fmt::Display) -> Error {
     Error::File { path: path.display().to_string(), msg: msg.to_string() }
 }
 
-/// The lock of run folder `dir` (which exists): `dir/.lock`; a folder another process holds
-/// is [`Error::FolderInUse`].
+/// The lock of run folder `dir` (which exists): `dir/.lock`, kept; a folder another process
+/// holds is [`Error::FolderInUse`].
 pub fn folder(dir: &Path) -> Result<Lock> {
-    take(&dir.join(FOLDER_LOCK), false).map_err(|held| match held {
+    in_folder(dir, false)
+}
+
+/// [`folder`] for an output folder (reports, frames): its `.lock` goes with the lock.
+pub fn output_folder(dir: &Path) -> Result<Lock> {
+    in_folder(dir, true)
+}
+
+fn in_folder(dir: &Path, remove: bool) -> Result<Lock> {
+    take(&dir.join(FOLDER_LOCK), remove).map_err(|held| match held {
         Held::By(pid) => Error::FolderInUse { dir: dir.display().to_string(), pid },
         Held::Failed(e) => e,
     })
 }
 
-/// The lock of output `path` (a file or a folder whose parent exists): `.NAME.lock` beside
-/// it; an output another process writes is [`Error::OutputInUse`].
+/// The lock of output file `path` (whose folder exists): `.NAME.lock` beside it; a file
+/// another process writes is [`Error::OutputInUse`].
 pub fn output(path: &Path) -> Result<Lock> {
     let name = path.file_name().ok_or_else(|| ferr(path, "not a file path; give a file name"))?.to_string_lossy();
     let lock = super::atomic::parent_of(path).join(format!(".{name}.lock"));

@@ -19,7 +19,8 @@ pub use atomic::{write_atomic, AtomicFile};
 pub enum Output<'a> {
     /// A file (a CSV, a map): locked beside it, temp files swept in its folder.
     File(&'a str, &'a Path),
-    /// A folder of files (reports, frames): locked beside it, temp files swept in it.
+    /// A folder of files (reports, frames): created and locked by its `.lock` (removed when
+    /// done), temp files swept in it; a folder the command created and left empty goes.
     Folder(&'a str, &'a Path),
     /// A training run's folder, which locks and sweeps itself when opened
     /// (`train::run::RunFolder`): checked against the inputs only.
@@ -37,7 +38,18 @@ impl<'a> Output<'a> {
 /// A command's outputs, checked and held until dropped.
 #[must_use = "the outputs are held only while the claim lives"]
 pub struct Claim {
-    _locks: Vec<lock::Lock>,
+    locks: Vec<lock::Lock>,
+    /// Output folders this claim created: removed at the end if nothing was written there.
+    created: Vec<PathBuf>,
+}
+
+impl Drop for Claim {
+    fn drop(&mut self) {
+        self.locks.clear();
+        for dir in &self.created {
+            let _ = std::fs::remove_dir(dir); // only when empty
+        }
+    }
 }
 
 /// Checks every output against every input (flag, path) and takes the outputs' locks; see
@@ -47,10 +59,16 @@ pub fn claim(outputs: &[Output], inputs: &[(&str, &Path)]) -> Result<Claim> {
         let (flag, path) = o.parts();
         refuse_inside(flag, path, inputs)?;
     }
-    let mut locks = Vec::new();
+    let mut claim = Claim { locks: Vec::new(), created: Vec::new() };
     for o in outputs {
         match *o {
             Output::File(flag, path) => {
+                if path.is_dir() {
+                    return Err(Error::Invalid(format!(
+                        "{flag} {} is a folder; give the path of a file to write",
+                        path.display()
+                    )));
+                }
                 let dir = atomic::parent_of(path);
                 if !dir.is_dir() {
                     return Err(Error::Invalid(format!(
@@ -59,22 +77,24 @@ pub fn claim(outputs: &[Output], inputs: &[(&str, &Path)]) -> Result<Claim> {
                         dir.display()
                     )));
                 }
-                locks.push(lock::output(path)?);
+                claim.locks.push(lock::output(path)?);
                 atomic::sweep_temp_files(dir);
             }
             Output::Folder(flag, path) => {
-                let parent = atomic::parent_of(path);
-                std::fs::create_dir_all(parent).map_err(|e| Error::File {
-                    path: parent.display().to_string(),
-                    msg: format!("cannot create the folder of {flag}: {e}"),
-                })?;
-                locks.push(lock::output(path)?);
+                if !path.exists() {
+                    std::fs::create_dir_all(path).map_err(|e| Error::File {
+                        path: path.display().to_string(),
+                        msg: format!("cannot create the folder {flag}: {e}; give another {flag}"),
+                    })?;
+                    claim.created.push(path.to_path_buf());
+                }
+                claim.locks.push(lock::output_folder(path)?);
                 atomic::sweep_temp_files(path);
             }
             Output::RunFolder(..) => {}
         }
     }
-    Ok(Claim { _locks: locks })
+    Ok(claim)
 }
 
 /// `path` made absolute with symlinks resolved, also when it (or folders above it) does
@@ -154,5 +174,25 @@ mod tests {
         for p in [d.join("out.csv"), d.join("framesx/x.csv"), d.join("new/x.csv")] {
             assert_eq!(refused(p.clone()), None, "{}", p.display());
         }
+    }
+
+    #[test]
+    fn a_claimed_folder_is_held_and_goes_when_left_empty() {
+        let dir = tempfile::tempdir().unwrap();
+        let (reports, file) = (dir.path().join("reports"), dir.path().join("m.csv"));
+        let outs = [Output::Folder("--out", &reports), Output::File("--map", &file)];
+        let held = claim(&outs, &[]).unwrap();
+        assert!(reports.join(lock::FOLDER_LOCK).exists() && dir.path().join(".m.csv.lock").exists());
+        let pid = Some(std::process::id());
+        match claim(&outs[..1], &[]) {
+            Err(Error::FolderInUse { pid: p, .. }) => assert_eq!(p, pid),
+            other => panic!("expected FolderInUse, got {:?}", other.err()),
+        }
+        match claim(&outs[1..], &[]) {
+            Err(Error::OutputInUse { pid: p, .. }) => assert_eq!(p, pid),
+            other => panic!("expected OutputInUse, got {:?}", other.err()),
+        }
+        drop(held);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the empty folder or a lock file was left");
     }
 }
