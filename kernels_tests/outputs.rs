@@ -270,7 +270,7 @@ fn ctrl_c_during_match_keeps_whole_rows_and_says_so() {
     assert!(text(&o).contains("Ctrl-C: stopped after"), "{}", text(&o));
     let got = std::fs::read_to_string(&out).unwrap();
     let n = got.lines().count() - 1;
-    assert!(n >= 3 && n < FRAMES, "{n} rows: the run was not interrupted mid-way");
+    assert!((3..FRAMES).contains(&n), "{n} rows: the run was not interrupted mid-way");
     assert!(got.ends_with('\n'), "the last row was cut: {:?}", got.lines().last());
     assert!(whole.starts_with(&got), "the rows kept are not the whole run's first {n}");
     assert!(text(&o).contains(&format!("stopped after {n} of {FRAMES} query frames")), "{}", text(&o));
