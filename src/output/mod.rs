@@ -39,7 +39,8 @@ impl<'a> Output<'a> {
 #[must_use = "the outputs are held only while the claim lives"]
 pub struct Claim {
     locks: Vec<lock::Lock>,
-    /// Output folders this claim created: removed at the end if nothing was written there.
+    /// Output folders this claim created, deepest first: removed at the end if nothing was
+    /// written there.
     created: Vec<PathBuf>,
 }
 
@@ -81,13 +82,17 @@ pub fn claim(outputs: &[Output], inputs: &[(&str, &Path)]) -> Result<Claim> {
                 atomic::sweep_temp_files(dir);
             }
             Output::Folder(flag, path) => {
-                if !path.exists() {
-                    std::fs::create_dir_all(path).map_err(|e| Error::File {
-                        path: path.display().to_string(),
-                        msg: format!("cannot create the folder {flag}: {e}; give another {flag}"),
-                    })?;
-                    claim.created.push(path.to_path_buf());
-                }
+                // the folders this makes, deepest first, to remove if they stay empty
+                let made: Vec<PathBuf> = path
+                    .ancestors()
+                    .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
+                    .map(Path::to_path_buf)
+                    .collect();
+                std::fs::create_dir_all(path).map_err(|e| Error::File {
+                    path: path.display().to_string(),
+                    msg: format!("cannot create the folder {flag}: {e}; give another {flag}"),
+                })?;
+                claim.created.extend(made);
                 claim.locks.push(lock::output_folder(path)?);
                 atomic::sweep_temp_files(path);
             }
@@ -179,7 +184,7 @@ mod tests {
     #[test]
     fn a_claimed_folder_is_held_and_goes_when_left_empty() {
         let dir = tempfile::tempdir().unwrap();
-        let (reports, file) = (dir.path().join("reports"), dir.path().join("m.csv"));
+        let (reports, file) = (dir.path().join("new/reports"), dir.path().join("m.csv"));
         let outs = [Output::Folder("--out", &reports), Output::File("--map", &file)];
         let held = claim(&outs, &[]).unwrap();
         assert!(reports.join(lock::FOLDER_LOCK).exists() && dir.path().join(".m.csv.lock").exists());
