@@ -11,6 +11,7 @@ mod experiment;
 mod features;
 mod index;
 mod matching;
+mod seal;
 mod seqslam;
 mod synth;
 mod train;
@@ -58,6 +59,9 @@ enum Cmd {
     Index(index::Args),
     /// Match a stream of query frames against a map, one frame at a time: matches.csv.
     Match(matching::Args),
+    /// Write a model checkpoint without a checksum (another tool's) again with one, after
+    /// checking that it is a whole loopgan model.
+    Seal(seal::Args),
 }
 
 impl Cli {
@@ -77,6 +81,7 @@ impl Cli {
             Cmd::Features(a) => a.run(),
             Cmd::Index(a) => a.run(),
             Cmd::Match(a) => a.run(),
+            Cmd::Seal(a) => a.run(),
         }
     }
 }

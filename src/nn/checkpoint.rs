@@ -34,6 +34,8 @@ pub enum Checksum {
     Full,
     /// [`TENSOR_CHECKSUM_KEY`] alone: the tensors' names and data, not the metadata.
     TensorsOnly,
+    /// No checksum at all: only [`seal`] reads such a file, to write it again with one.
+    Absent,
 }
 
 /// A loaded checkpoint.
@@ -178,6 +180,32 @@ pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
 
 /// Reads and verifies a checkpoint.
 pub fn load(path: &Path) -> Result<Checkpoint> {
+    read(path, false)
+}
+
+/// Writes a checkpoint that has no checksum (one another tool wrote, such as a model stripped
+/// of its optimizer state by a script) again at `out`, with [`CHECKSUM_KEY`] over its metadata
+/// and tensors, so that [`load`] takes it; its tensors, `config`, `step` and other metadata
+/// are kept as they are. A file that has a checksum must pass it, so sealing cannot launder a
+/// corrupted file; `check` sees the file as read and may refuse it before anything is written.
+/// Returns the checkpoint as read back from `out`.
+pub fn seal(input: &Path, out: &Path, check: impl FnOnce(&Checkpoint) -> Result<()>) -> Result<Checkpoint> {
+    let ck = read(input, true)?;
+    check(&ck)?;
+    let tensors: Vec<(String, Vec<usize>, Vec<f32>)> =
+        ck.tensors.iter().map(|(n, (s, v))| (n.clone(), s.clone(), v.clone())).collect();
+    let extra: Vec<(String, String)> = ck
+        .metadata
+        .iter()
+        .filter(|(k, _)| !["config", "step", CHECKSUM_KEY, TENSOR_CHECKSUM_KEY].contains(&k.as_str()))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    save(out, &tensors, &ck.config, ck.step, &extra)?;
+    load(out)
+}
+
+/// [`load`], or with `unsealed` also a file without any checksum ([`Checksum::Absent`]).
+fn read(path: &Path, unsealed: bool) -> Result<Checkpoint> {
     let bytes = std::fs::read(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => ferr(path, "no such checkpoint file"),
         _ => ferr(path, format!("cannot read: {e}")),
@@ -229,15 +257,16 @@ pub fn load(path: &Path) -> Result<Checkpoint> {
             }
             Checksum::TensorsOnly
         }
+        (None, None) if unsealed => Checksum::Absent,
         (None, None) => {
             return Err(ferr(
                 path,
                 format!(
                     "no checksum (metadata `{CHECKSUM_KEY}`, or `{TENSOR_CHECKSUM_KEY}` in files of earlier versions): \
                      it was not written by loopgan or its checksum was removed, so a change to it cannot be \
-                     detected; use the file as loopgan wrote it (restore it, or write it again), or give a file \
-                     of another tool the `{TENSOR_CHECKSUM_KEY}` of its tensors (the CRC-32 of each name then its \
-                     little-endian data, in name order, as data/gan_step/make_gan_step.py writes it)"
+                     detected; use the file as loopgan wrote it (restore it, or write it again), or, for a \
+                     checkpoint of another tool that you trust, write a copy with one: \
+                     `loopgan seal --checkpoint FILE --out SEALED.safetensors`"
                 ),
             ))
         }

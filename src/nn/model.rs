@@ -544,13 +544,27 @@ impl Gan {
     /// Reads the config of a checkpoint and builds the model from it on `backend`.
     pub fn load(path: &Path, backend: Backend) -> Result<(Gan, Checkpoint)> {
         let ckpt = checkpoint::load(path)?;
+        let gan = Gan::from_checkpoint(&ckpt, backend)?;
+        Ok((gan, ckpt))
+    }
+
+    /// The model a loaded checkpoint describes, with its weights and running statistics.
+    pub fn from_checkpoint(ckpt: &Checkpoint, backend: Backend) -> Result<Gan> {
         let config: ModelConfig = serde_json::from_value(ckpt.config.clone()).map_err(|e| Error::File {
-            path: path.display().to_string(),
+            path: ckpt.path.display().to_string(),
             msg: format!("metadata `config` does not describe a loopgan model: {e}"),
         })?;
         let mut gan = Gan::new(config, 0, backend)?;
         gan.restore(&ckpt, None)?;
-        Ok((gan, ckpt))
+        Ok(gan)
+    }
+
+    /// Writes a copy of a model checkpoint that has no checksum (another tool's) with one
+    /// ([`checkpoint::seal`]), after checking on the CPU that it is a whole loopgan model (its
+    /// config, every weight and running statistic at its shape); `loopgan seal`.
+    pub fn seal(input: &Path, out: &Path) -> Result<(Gan, Checkpoint)> {
+        let ckpt = checkpoint::seal(input, out, |ck| Gan::from_checkpoint(ck, Backend::Cpu).map(drop))?;
+        Ok((Gan::from_checkpoint(&ckpt, Backend::Cpu)?, ckpt))
     }
 
     /// Loads weights and running statistics for `--init`: as [`Gan::restore`] without
