@@ -313,3 +313,47 @@ fn checkpoints_of_earlier_versions_still_load_with_their_tensor_checksum() {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/gan_step/init.safetensors");
     assert_eq!(checkpoint::load(&fixture).unwrap().checksum, checkpoint::Checksum::TensorsOnly);
 }
+
+/// `loopgan seal` gives a checkpoint without any checksum (another tool's, as the shared
+/// reference model a script stripped of its Adam state) one: the refusal of the bare file names
+/// the command, the sealed copy loads with every tensor, the config and the step unchanged; a
+/// file whose checksum does not match, or one that is no loopgan model, is refused and nothing
+/// is written.
+#[test]
+fn seal_gives_a_checkpoint_without_a_checksum_one_and_launders_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.safetensors");
+    let mut gan = loopgan::nn::model::Gan::new(common::TINY_GREY, 3, Backend::Cpu).unwrap();
+    gan.save(&path, 7, None, &json!({})).unwrap();
+    let good = checkpoint::load(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let strip = |h: &mut serde_json::Map<String, serde_json::Value>| {
+        h.get_mut("__metadata__").unwrap().as_object_mut().unwrap().remove("crc32_all").unwrap();
+    };
+    let bare = edited(dir.path(), "bare.safetensors", &bytes, strip);
+    let e = file_err(checkpoint::load(&bare));
+    assert!(e.contains("no checksum") && e.contains("loopgan seal"), "{e}");
+    let sealed = dir.path().join("sealed.safetensors");
+    let o = common::loopgan(&["seal", "--checkpoint", bare.to_str().unwrap(), "--out", sealed.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", common::text(&o));
+    let ck = checkpoint::load(&sealed).unwrap();
+    assert_eq!(ck.checksum, checkpoint::Checksum::Full);
+    assert_eq!((&ck.tensors, ck.step, &ck.config), (&good.tensors, 7, &good.config));
+    // a file whose checksum fails, or that is no model, is refused
+    let mut corrupt = bytes.clone();
+    let n = corrupt.len();
+    corrupt[n - 5] ^= 0x40;
+    let corrupt_path = dir.path().join("corrupt.safetensors");
+    std::fs::write(&corrupt_path, &corrupt).unwrap();
+    let not_model = dir.path().join("params.safetensors");
+    let (ps, opt) = trained(Backend::Cpu);
+    let rm = Tensor::from_vec(&[5], vec![0.5; 5]).unwrap();
+    save(&not_model, &ps, Some(&opt), &rm);
+    let not_model_bare = edited(dir.path(), "params_bare.safetensors", &std::fs::read(&not_model).unwrap(), strip);
+    for (input, want) in [(&corrupt_path, "checksum"), (&not_model_bare, "the model expects")] {
+        let out = dir.path().join("refused.safetensors");
+        let o = common::loopgan(&["seal", "--checkpoint", input.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        common::assert_refused(&o, &[want]);
+        assert!(!out.exists(), "{}: an output was written", input.display());
+    }
+}
