@@ -417,3 +417,200 @@ fn experiment_on_a_vpr_dataset_splits_the_queries_and_matches_against_the_whole_
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("no ground_truth_new.npy") && text(&o).contains("--ground-truth"), "{}", text(&o));
 }
+
+/// The tiny model and run of the refusal tests: each refusal comes before the first step.
+const TINY: [&str; 14] = [
+    "--size",
+    "32x16",
+    "--channels",
+    "1",
+    "--base-channels",
+    "4",
+    "--feature-dim",
+    "8",
+    "--batch",
+    "4",
+    "--steps",
+    "2",
+    "--sample-every",
+    "0",
+];
+
+/// `experiment` on `data` into `out` with `extra` (CPU, the tiny model).
+fn experiment(data: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["experiment", "--data", p(data), "--out", p(out), "--backend", "cpu"];
+    args.extend_from_slice(&TINY);
+    args.extend_from_slice(extra);
+    loopgan(&args)
+}
+
+/// Every entry under `dir`, relative to it, sorted (a folder that is not there: none).
+fn tree(dir: &Path) -> Vec<String> {
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.map(|e| e.unwrap()) {
+            out.push(e.path().strip_prefix(root).unwrap().display().to_string());
+            if e.file_type().unwrap().is_dir() {
+                walk(root, &e.path(), out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out);
+    out.sort();
+    out
+}
+
+#[test]
+fn experiment_checks_the_test_and_validation_parts_before_it_trains_and_leaves_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("route");
+    write(&SynthConfig { frames: 160, width: 32, height: 16, channels: 1, seed: 3 }, &data).unwrap();
+    let run = tmp.path().join("new").join("run");
+    // sequence lengths longer than the test part: refused before the first step, the folder never made
+    for (extra, want) in [
+        (
+            &["--test", "1:5", "--seq", "1,10"][..],
+            &["--seq 10 is longer than the route", "5 frame pairs", "--test"][..],
+        ),
+        (&["--test", "1:5", "--seq", "1", "--ds", "5"], &["--ds 5 needs 6 frame pairs", "at most 4", "--test"]),
+        (&["--test", "1:1", "--seq", "1", "--ds", "1"], &["place recognition needs at least 2", "--test"]),
+    ] {
+        let o = experiment(&data, &run, extra);
+        common::assert_refused(&o, want);
+        assert!(!text(&o).contains("trained steps"), "{}", text(&o));
+        assert!(!tmp.path().join("new").exists(), "{extra:?} left {:?}", tree(tmp.path()));
+    }
+    // a validation part too short: the same
+    let o = experiment(&data, &run, &["--val", "41:45", "--seq", "1,5"]);
+    common::assert_refused(&o, &["--val 41:45 keeps 5 frame pairs after the motion filter", "at least 12"]);
+    assert!(!tmp.path().join("new").exists(), "left {:?}", tree(tmp.path()));
+
+    // a folder the user had is kept as it was
+    let mine = tmp.path().join("mine");
+    std::fs::create_dir_all(&mine).unwrap();
+    std::fs::write(mine.join("notes.txt"), "keep").unwrap();
+    let o = experiment(&data, &mine, &["--test", "1:5", "--seq", "1,10"]);
+    common::assert_refused(&o, &["--seq 10"]);
+    assert_eq!(tree(&mine), ["notes.txt"]);
+
+    // a refusal of training itself (an unreadable training frame) removes the folder it created,
+    // lock and all, and never one the user had
+    std::fs::write(data.join("summer").join("images-00100.png"), b"not a png").unwrap();
+    let o = experiment(&data, &run, &["--seq", "1,5"]);
+    common::assert_refused(&o, &["images-00100.png"]);
+    assert!(!tmp.path().join("new").exists(), "left {:?}", tree(tmp.path()));
+    let o = experiment(&data, &mine, &["--seq", "1,5"]);
+    common::assert_refused(&o, &["images-00100.png"]);
+    assert!(tree(&mine).contains(&"notes.txt".to_string()), "{:?}", tree(&mine));
+}
+
+/// A VPR dataset whose ground truth lists no correct reference for the query frames `none`.
+fn vpr_without_matches(dir: &Path, gt: &Path, none: std::ops::RangeInclusive<usize>) {
+    vpr_dataset(dir, 11..=150, gt);
+    let text = std::fs::read_to_string(gt).unwrap();
+    let lines: String = text
+        .lines()
+        .map(|l| {
+            let (q, _) = l.split_once(',').unwrap();
+            let k: usize = q.trim_start_matches("images-").trim_end_matches(".png").parse().unwrap();
+            if none.contains(&k) {
+                format!("{q},\n")
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    std::fs::write(gt, lines).unwrap();
+}
+
+#[test]
+fn experiment_on_a_vpr_dataset_checks_its_test_queries_before_it_trains() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, gt) = (tmp.path().join("vpr"), tmp.path().join("gt.csv"));
+    // test queries 1:35 are query frames 11..45: none of them has a correct reference
+    vpr_without_matches(&data, &gt, 11..=45);
+    let run = tmp.path().join("run");
+    let o = experiment(&data, &run, &["--ground-truth", p(&gt), "--seq", "1,5"]);
+    common::assert_refused(&o, &["no query among the 35 loaded has a correct reference", "gt.csv"]);
+    assert!(!text(&o).contains("trained steps"), "{}", text(&o));
+    assert!(!run.exists(), "left {:?}", tree(&run));
+
+    // lengths longer than the test queries: the message says what is true of this layout
+    vpr_dataset(&data, 11..=150, &gt);
+    let o = experiment(&data, &run, &["--ground-truth", p(&gt), "--test", "1:5", "--seq", "1,10"]);
+    common::assert_refused(&o, &["--seq 10", "5 query and 150 reference frames", "no motion filter", "--test"]);
+    assert!(!text(&o).contains("after the motion filter"), "{}", text(&o));
+    assert!(!run.exists(), "left {:?}", tree(&run));
+    // a validation part whose queries have no correct reference
+    vpr_without_matches(&data, &gt, 46..=61);
+    let o = experiment(&data, &run, &["--ground-truth", p(&gt), "--seq", "1,5"]);
+    common::assert_refused(&o, &["no query of --val 36:51 has a correct reference"]);
+    assert!(!run.exists(), "left {:?}", tree(&run));
+}
+
+#[test]
+fn report_md_defines_recall_as_the_ground_truth_counts_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, gt) = (tmp.path().join("vpr"), tmp.path().join("gt.csv"));
+    vpr_dataset(&data, 11..=45, &gt);
+    // query frames 11..20 have no correct reference: 25 of the 35 queries count for recall
+    let text_gt = std::fs::read_to_string(&gt).unwrap();
+    let lines: String = text_gt
+        .lines()
+        .enumerate()
+        .map(|(i, l)| if i < 10 { format!("{},\n", l.split_once(',').unwrap().0) } else { format!("{l}\n") })
+        .collect();
+    std::fs::write(&gt, lines).unwrap();
+    let out = tmp.path().join("out");
+    let o = loopgan(&[
+        "seqslam",
+        "--query",
+        p(&data.join("query")),
+        "--reference",
+        p(&data.join("ref")),
+        "--ground-truth",
+        p(&gt),
+        "--out",
+        p(&out),
+        "--seq",
+        "1,5",
+        "--ds",
+        "5",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("25 of 35 queries with a correct reference"), "{md}");
+    assert!(md.contains("recall = correct accepted matches / the 25 of 35 queries with a correct reference"), "{md}");
+    assert!(!md.contains("/ all queries"), "recall is not over all queries under a ground truth: {md}");
+    // and the numbers are what it says: recalls are multiples of 1/25
+    for r in report(&out).results {
+        for v in [r.recall_at_1, r.recall_at_5, r.recall_at_10] {
+            assert!((v * 25.0 - (v * 25.0).round()).abs() < 1e-9, "{} seq {}: {v} is not k/25", r.method, r.seq);
+        }
+    }
+    // frame-aligned folders keep their definition: every query counts
+    let route = tmp.path().join("route");
+    write(&SynthConfig { frames: 20, width: 32, height: 16, channels: 1, seed: 3 }, &route).unwrap();
+    let aligned = tmp.path().join("aligned");
+    let o = loopgan(&[
+        "seqslam",
+        "--query",
+        p(&route.join("winter")),
+        "--reference",
+        p(&route.join("summer")),
+        "--out",
+        p(&aligned),
+        "--seq",
+        "1",
+        "--ds",
+        "5",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let md = std::fs::read_to_string(aligned.join("report.md")).unwrap();
+    assert!(md.contains("recall = correct accepted matches / all queries;"), "{md}");
+}

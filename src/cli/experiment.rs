@@ -2,7 +2,7 @@
 
 use super::args::{print_outcome, RunArgs, TruthArgs};
 use loopgan::data::FrameRange;
-use loopgan::experiment::{self, Experiment, Layout, Unaligned};
+use loopgan::experiment::{self, preflight, Experiment, Layout, Unaligned};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -94,9 +94,27 @@ impl Args {
     }
 }
 
-/// Trains, then (unless interrupted) evaluates every method and prints the headline table.
+/// Checks every part the evaluation needs, trains, then (unless interrupted) evaluates every
+/// method and prints the headline table. A run refused before it saved a model leaves no
+/// folder it created behind.
 pub fn run_experiment(e: &Experiment) -> anyhow::Result<()> {
-    let summary = super::train::train(e.train.clone())?;
+    // before anything is created: a refusal here leaves the disk as it was
+    preflight::check(e)?;
+    let created = preflight::Created::before(&e.train.out);
+    let summary = match super::train::train(e.train.clone()) {
+        Ok(summary) => summary,
+        Err(err) => {
+            // a folder another run holds is that run's, even if it appeared after the check above
+            let held =
+                matches!(err.downcast_ref::<loopgan::error::Error>(), Some(loopgan::error::Error::FolderInUse { .. }));
+            if !held {
+                if let Err(cleanup) = created.remove_unsaved(&e.train.out) {
+                    eprintln!("{cleanup}");
+                }
+            }
+            return Err(err);
+        }
+    };
     if summary.interrupted {
         println!("interrupted before the evaluation; continue with the same command and --resume");
         return Ok(());

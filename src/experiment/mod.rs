@@ -9,6 +9,7 @@ pub mod demo;
 pub mod figures;
 pub mod health;
 pub mod layout;
+pub mod preflight;
 pub mod split;
 
 pub use layout::Layout;

@@ -7,7 +7,7 @@
 use super::distance::{self, Grid};
 use super::ground_truth::{self, GroundTruth};
 use super::metrics::{self, Metrics, QueryMatch, Truth};
-use super::report::{Report, ResultRow, RouteInfo};
+use super::report::{Report, ResultRow, RouteInfo, TruthRule};
 use super::{descriptor, plots, seqslam, Descriptors};
 use crate::data::{self, Channels, FrameRange, ImageSet, LoadOptions};
 use crate::error::{Error, Result};
@@ -330,6 +330,12 @@ pub fn quantise_note(cfg: &Config) -> &'static str {
 
 /// Checks the lengths and loads the frame pair of `cfg`.
 pub fn load_checked(cfg: &Config) -> Result<Frames> {
+    load_checked_as(cfg, "--frames")
+}
+
+/// [`load_checked`], its messages naming `part` as the flag that chose the frames (`--frames`;
+/// `loopgan experiment` checks its test part, `--test`, before it trains).
+pub fn load_checked_as(cfg: &Config, part: &str) -> Result<Frames> {
     check_lengths("--seq", &cfg.seqs)?;
     check_lengths("--ds", &cfg.ds)?;
     let f = match &cfg.ground_truth {
@@ -338,7 +344,7 @@ pub fn load_checked(cfg: &Config) -> Result<Frames> {
             load_unaligned(&cfg.query, &cfg.reference, (cfg.frames, cfg.frames_of_references()), cfg.skip_bad, source)?
         }
     };
-    check_route(f.query.len().min(f.reference.len()), f.loaded, &cfg.seqs, &cfg.ds)?;
+    check_route(&f, part, &cfg.seqs, &cfg.ds)?;
     if let (Some(t), Some(source)) = (&f.truth, &cfg.ground_truth) {
         if t.matchable() == 0 {
             return Err(Error::Invalid(format!(
@@ -352,23 +358,44 @@ pub fn load_checked(cfg: &Config) -> Result<Frames> {
     Ok(f)
 }
 
-/// A route of `n` frame pairs (after the motion filter, of `loaded`) must leave every query
-/// length something to match: at least two pairs, sequences no longer than the route, and a
-/// SeqSLAM trajectory of ds + 1 queries that fits in it (else every query would go unmatched
-/// and the report would read as a failure of the method, not of the input).
-fn check_route(n: usize, loaded: usize, seqs: &[usize], ds: &[usize]) -> Result<()> {
-    let kept = format!("{n} frame pairs are left after the motion filter ({loaded} loaded)");
+/// The frames `f` (of `part`, the flag that chose them) must leave every query length
+/// something to match: at least two frames per folder, sequences no longer than either, and a
+/// SeqSLAM trajectory of ds + 1 queries that fits (else every query would go unmatched and the
+/// report would read as a failure of the method, not of the input). Frame-aligned folders count
+/// their pairs after the motion filter; with a ground truth the filter is off and each folder
+/// counts its frames as loaded.
+fn check_route(f: &Frames, part: &str, seqs: &[usize], ds: &[usize]) -> Result<()> {
+    let n = f.query.len().min(f.reference.len());
+    // what is true of the layout: the motion filter runs on frame-aligned pairs only
+    let (kept, unit, route, longer) = match f.truth {
+        None => (
+            format!("{n} frame pairs are left after the motion filter ({} loaded)", f.loaded),
+            "frame pairs",
+            "the route",
+            format!("a longer route (or a wider {part})"),
+        ),
+        Some(_) => (
+            format!(
+                "{} query and {} reference frames are loaded (no motion filter: the folders are not frame-aligned)",
+                f.query.len(),
+                f.reference.len()
+            ),
+            "frames in each folder",
+            "the frames",
+            format!("more query frames (a wider {part}) and references"),
+        ),
+    };
     if n < 2 {
-        return Err(Error::Invalid(format!(
-            "{kept}; place recognition needs at least 2: give a longer route (or a wider --frames)"
-        )));
+        return Err(Error::Invalid(format!("{kept}; place recognition needs at least 2 {unit}: give {longer}")));
     }
     if let Some(&s) = seqs.iter().find(|&&s| s > n) {
-        return Err(Error::Invalid(format!("--seq {s} is longer than the route: {kept}; give a --seq of at most {n}")));
+        return Err(Error::Invalid(format!(
+            "--seq {s} is longer than {route}: {kept}; give a --seq of at most {n}, or {longer}"
+        )));
     }
     if let Some(&d) = ds.iter().find(|&&d| d >= n) {
         return Err(Error::Invalid(format!(
-            "--ds {d} needs {} frame pairs (a trajectory of ds + 1 queries) but {kept}; give a --ds of at most {}",
+            "--ds {d} needs {} {unit} (a trajectory of ds + 1 queries) but {kept}; give a --ds of at most {}, or {longer}",
             d.saturating_add(1),
             n - 1
         )));
@@ -475,8 +502,11 @@ pub fn write_outputs(
         ),
     };
     report.write_json(out)?;
-    let rule = f.truth.as_ref().map(|_| "a match is correct when the ground truth lists it");
-    report.write_markdown_with(out, &setting, &figures, rule)?;
+    let rule = f
+        .truth
+        .as_ref()
+        .map(|g| TruthRule { rule: "a match is correct when the ground truth lists it", matchable: g.matchable() });
+    report.write_markdown_with(out, &setting, &figures, rule.as_ref())?;
     let mut files: Vec<PathBuf> = ["report.json", "report.md"].iter().map(|n| out.join(n)).collect();
     files.extend(figures.iter().map(|n| out.join(n)));
     Ok((report, files))

@@ -42,6 +42,13 @@ pub struct Collapse {
     pub structure: f64,
 }
 
+/// The mean of `values` summed one after another in their order: parallel code collects its
+/// per-item values and averages them here, so the bits do not depend on how rayon split the
+/// work (a parallel sum's order does, and so would `val_spread` in `best.safetensors`).
+pub fn ordered_mean(values: &[f64]) -> f64 {
+    values.iter().fold(0.0, |sum, v| sum + v) / values.len() as f64
+}
+
 impl Collapse {
     /// Of `inputs` and their `translations` (the same shape).
     pub fn measure(inputs: &Domain, translations: &Domain) -> Result<Collapse> {
@@ -62,11 +69,11 @@ impl Collapse {
             let len = d.data.len() / d.n;
             let row = |i: usize| &d.data[i * len..(i + 1) * len];
             let pairs: Vec<(usize, usize)> = (0..d.n).flat_map(|i| (i + 1..d.n).map(move |j| (i, j))).collect();
-            let sum: f64 = pairs
+            let distances: Vec<f64> = pairs
                 .par_iter()
                 .map(|&(i, j)| row(i).iter().zip(row(j)).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt())
-                .sum();
-            sum / pairs.len() as f64
+                .collect();
+            ordered_mean(&distances)
         };
         let (dx, dg) = (mean_distance(&x), mean_distance(&g));
         // identical inputs: nothing to spread, and nothing collapsed

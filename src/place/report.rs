@@ -91,9 +91,16 @@ impl Report {
         self.write_markdown_with(dir, setting, figures, None)
     }
 
-    /// [`Report::write_markdown`]; `rule` (e.g. "a match is correct when the ground truth lists
-    /// it") replaces the sentence on the motion filter and the tolerance.
-    pub fn write_markdown_with(&self, dir: &Path, setting: &str, figures: &[String], rule: Option<&str>) -> Result<()> {
+    /// [`Report::write_markdown`]; `truth`, where a ground truth decided which matches are
+    /// correct, replaces the sentence on the motion filter and the tolerance, and recall's
+    /// definition says what it counts then.
+    pub fn write_markdown_with(
+        &self,
+        dir: &Path,
+        setting: &str,
+        figures: &[String],
+        truth: Option<&TruthRule>,
+    ) -> Result<()> {
         let mut s = String::from("# Place recognition report\n\n");
         if let Some(route) = &self.route {
             s += &format!("Route: **{}**", route.name);
@@ -101,12 +108,12 @@ impl Report {
             s += ".\n\n";
         }
         s += setting;
-        s += &match rule {
+        s += &match truth {
             None => format!(
                 "\n\n{} queries, {} references after the motion filter; a match is correct within ±{} frame(s).\n\n",
                 self.queries, self.references, self.tolerance
             ),
-            Some(rule) => format!("\n\n{} queries, {} references; {rule}.\n\n", self.queries, self.references),
+            Some(t) => format!("\n\n{} queries, {} references; {}.\n\n", self.queries, self.references, t.rule),
         };
         s += "| method | seq | R@1 | R@5 | R@10 | AUC-PR | recall at 100% precision |\n|---|---:|---:|---:|---:|---:|---:|\n";
         for r in &self.results {
@@ -115,13 +122,33 @@ impl Report {
                 r.method, r.seq, r.recall_at_1, r.recall_at_5, r.recall_at_10, r.auc_pr, r.recall_at_100_precision
             );
         }
-        s += "\n`seq` is the sequence length n of concatenated descriptors; for SeqSLAM it is ds.\n\
-              Precision–recall thresholds each query's confidence (higher = more confident: \
-              cosine similarity of the best match, or 1 − best / second-best trajectory cost for SeqSLAM); \
-              recall = correct accepted matches / all queries; AUC-PR is the trapezoid rule over the curve's points.\n\n";
+        let recall = match truth {
+            None => "recall = correct accepted matches / all queries".to_string(),
+            Some(t) => format!(
+                "recall = correct accepted matches / the {} of {} queries with a correct reference in the ground \
+                 truth (an accepted match of any other query is a false positive)",
+                t.matchable, self.queries
+            ),
+        };
+        s += &format!(
+            "\n`seq` is the sequence length n of concatenated descriptors; for SeqSLAM it is ds.\n\
+             Precision–recall thresholds each query's confidence (higher = more confident: \
+             cosine similarity of the best match, or 1 − best / second-best trajectory cost for SeqSLAM); \
+             {recall}; AUC-PR is the trapezoid rule over the curve's points.\n\n"
+        );
         for f in figures {
             s += &format!("![{f}]({f})\n\n");
         }
         write(&dir.join("report.md"), &s)
     }
+}
+
+/// What decided which matches are correct when a ground truth did (not ±tolerance frames), as
+/// `report.md` states it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TruthRule<'a> {
+    /// The rule, e.g. "a match is correct when the ground truth lists it".
+    pub rule: &'a str,
+    /// Queries with at least one correct reference: recall's denominator.
+    pub matchable: usize,
 }

@@ -22,6 +22,7 @@ use crate::data::FrameRange;
 use crate::error::{Error, Result};
 use crate::infer::{self, Direction};
 use crate::nn::model::Gan;
+use crate::place::baseline;
 use crate::place::collapse::Collapse;
 use crate::place::gan;
 use crate::place::ground_truth::{self, GroundTruth};
@@ -115,18 +116,66 @@ impl ValRow {
     }
 }
 
+/// The fewest validation queries: SeqSLAM's ds 10 window needs 11, and one more to score.
+pub const MIN_QUERIES: usize = 12;
+
+/// Refuses frame-aligned validation pairs too few after the motion filter (`kept` of `frames`).
+fn check_pairs(frames: FrameRange, kept: usize) -> Result<()> {
+    if kept < MIN_QUERIES {
+        return Err(Error::Invalid(format!(
+            "--val {frames} keeps {kept} frame pairs after the motion filter; validation needs at least \
+             {MIN_QUERIES} (SeqSLAM's ds 10 window); choose a longer range"
+        )));
+    }
+    Ok(())
+}
+
+/// Refuses validation queries of a VPR dataset (no motion filter) too few, or none of them with a
+/// correct reference in `truth`.
+fn check_queries(frames: FrameRange, queries: usize, truth: &GroundTruth) -> Result<()> {
+    if queries < MIN_QUERIES {
+        return Err(Error::Invalid(format!(
+            "--val {frames} holds {queries} query frames; validation needs at least {MIN_QUERIES} (SeqSLAM's ds \
+             10 window); choose a longer range"
+        )));
+    }
+    if truth.matchable() == 0 {
+        return Err(Error::Invalid(format!(
+            "no query of --val {frames} has a correct reference in the ground truth; validation would score \
+             every checkpoint 0: choose query frames the ground truth matches"
+        )));
+    }
+    Ok(())
+}
+
+/// The checks of [`Validation::load`] (`source`: `None`) or [`Validation::load_unaligned`] on
+/// the frames at the folders' size, without a model: a run checks its validation part with
+/// them before it creates anything (`loopgan experiment`).
+pub fn check_part(
+    query_dir: &Path,
+    reference_dir: &Path,
+    frames: FrameRange,
+    source: Option<&ground_truth::Source>,
+    skip_bad: bool,
+) -> Result<()> {
+    match source {
+        None => check_pairs(frames, baseline::load_pair(query_dir, reference_dir, Some(frames), skip_bad)?.query.len()),
+        Some(source) => {
+            let f = baseline::load_unaligned(query_dir, reference_dir, (Some(frames), None), skip_bad, source)?;
+            match &f.truth {
+                Some(truth) => check_queries(frames, f.query.len(), truth),
+                None => Err(Error::Invalid("validation: the frames were loaded without their ground truth".into())),
+            }
+        }
+    }
+}
+
 impl Validation {
     /// The frame pairs `frames` of `query_dir` (winter) and `reference_dir` (summer).
     pub fn load(gan: &Gan, query_dir: &Path, reference_dir: &Path, frames: FrameRange, skip_bad: bool) -> Result<Self> {
         let (queries, references) =
             gan::load_frame_pair(query_dir, reference_dir, &gan.config, Some(frames), skip_bad)?;
-        if queries.n < 12 {
-            return Err(Error::Invalid(format!(
-                "--val {frames} keeps {} frame pairs after the motion filter; validation needs at least 12 \
-                 (SeqSLAM's ds 10 window); choose a longer range",
-                queries.n
-            )));
-        }
+        check_pairs(frames, queries.n)?;
         Ok(Validation { frames, tolerance: 1, queries, references, truth: None })
     }
 
@@ -142,19 +191,7 @@ impl Validation {
     ) -> Result<Self> {
         let (queries, references, truth) =
             gan::load_unaligned(query_dir, reference_dir, &gan.config, (Some(frames), None), source, skip_bad)?;
-        if queries.n < 12 {
-            return Err(Error::Invalid(format!(
-                "--val {frames} holds {} query frames; validation needs at least 12 (SeqSLAM's ds 10 window); \
-                 choose a longer range",
-                queries.n
-            )));
-        }
-        if truth.matchable() == 0 {
-            return Err(Error::Invalid(format!(
-                "no query of --val {frames} has a correct reference in the ground truth; validation would score \
-                 every checkpoint 0: choose query frames the ground truth matches"
-            )));
-        }
+        check_queries(frames, queries.n, &truth)?;
         Ok(Validation { frames, tolerance: 1, queries, references, truth: Some(truth) })
     }
 
