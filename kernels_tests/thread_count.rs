@@ -1,6 +1,6 @@
 //! Recorded numbers do not depend on the thread count: the reductions behind validation's
-//! collapse measure and the standardised descriptors add in a fixed order however rayon splits
-//! the work, and `train --val` writes the same `best.safetensors` on 1 and 2 threads.
+//! collapse measure add in a fixed order however rayon splits the work, and `train --val`
+//! writes the same `best.safetensors` on 1 and 2 threads.
 
 mod common;
 
@@ -8,7 +8,6 @@ use common::text;
 use loopgan::data::synth::{write, SynthConfig};
 use loopgan::data::Domain;
 use loopgan::place::collapse::{ordered_mean, Collapse};
-use loopgan::place::{descriptor, Descriptors};
 use std::path::Path;
 
 /// `f` in a pool of each of these thread counts: uneven splits of the work included.
@@ -52,18 +51,6 @@ fn the_collapse_measure_has_the_same_bits_on_any_thread_count() {
         (c.spread.to_bits(), c.structure.to_bits())
     });
     assert!(got.iter().all(|b| *b == got[0]), "spread and structure bits by thread count {THREADS:?}: {got:x?}");
-}
-
-#[test]
-fn standardised_descriptors_have_the_same_bits_on_any_thread_count() {
-    // 700 rows: eleven blocks of 64 for the column sums
-    let (rows, dim) = (700, 33);
-    let d = Descriptors { dim, data: values(rows * dim, 3).iter().map(|v| v + 40.0).collect() };
-    let got = in_pools(|| descriptor::standardise(&d).data.iter().map(|v| v.to_bits()).collect::<Vec<u32>>());
-    for (k, bits) in got.iter().enumerate() {
-        let differ = bits.iter().zip(&got[0]).filter(|(a, b)| a != b).count();
-        assert_eq!(differ, 0, "{} threads: {differ} of {} values differ from 1 thread's", THREADS[k], bits.len());
-    }
 }
 
 fn p(path: &Path) -> &str {

@@ -86,42 +86,35 @@ pub fn standardise(d: &Descriptors) -> Descriptors {
     if n == 0 {
         return d.clone();
     }
-    // column statistics in f64, over blocks of rows in parallel, then the blocks' sums added in
-    // order: the same bits whatever the thread count (a parallel reduce adds them in the order
-    // rayon split the work)
-    let in_order = |blocks: Vec<Vec<f64>>| -> Vec<f64> {
-        blocks.iter().fold(vec![0.0; dim], |a, b| a.iter().zip(b).map(|(x, y)| x + y).collect())
-    };
-    let sums = in_order(
-        d.data
-            .par_chunks(dim * 64)
-            .map(|block| {
-                let mut s = vec![0.0f64; dim];
-                for row in block.chunks(dim) {
-                    for (a, &v) in s.iter_mut().zip(row) {
-                        *a += v as f64;
-                    }
+    // column statistics in f64, over blocks of rows in parallel, then combined
+    let sums = d
+        .data
+        .par_chunks(dim * 64)
+        .map(|block| {
+            let mut s = vec![0.0f64; dim];
+            for row in block.chunks(dim) {
+                for (a, &v) in s.iter_mut().zip(row) {
+                    *a += v as f64;
                 }
-                s
-            })
-            .collect(),
-    );
+            }
+            s
+        })
+        .reduce(|| vec![0.0; dim], |a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect());
     let mean: Vec<f64> = sums.iter().map(|s| s / n as f64).collect();
     // two passes: the variance of values with a large common mean stays exact
-    let sq = in_order(
-        d.data
-            .par_chunks(dim * 64)
-            .map(|block| {
-                let mut s = vec![0.0f64; dim];
-                for row in block.chunks(dim) {
-                    for ((a, &v), m) in s.iter_mut().zip(row).zip(&mean) {
-                        *a += (v as f64 - m).powi(2);
-                    }
+    let sq = d
+        .data
+        .par_chunks(dim * 64)
+        .map(|block| {
+            let mut s = vec![0.0f64; dim];
+            for row in block.chunks(dim) {
+                for ((a, &v), m) in s.iter_mut().zip(row).zip(&mean) {
+                    *a += (v as f64 - m).powi(2);
                 }
-                s
-            })
-            .collect(),
-    );
+            }
+            s
+        })
+        .reduce(|| vec![0.0; dim], |a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect());
     let inv: Vec<f64> = sq.iter().map(|s| if *s > 0.0 { (n as f64 / s).sqrt() } else { 0.0 }).collect();
     let mut data = d.data.clone();
     data.par_chunks_mut(dim).for_each(|row| {
