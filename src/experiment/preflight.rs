@@ -35,14 +35,15 @@ const SAVED: [&str; 2] = ["checkpoint.safetensors", "best.safetensors"];
 
 impl Created {
     /// What a run on `out` would create, measured before it starts. Anything already on the
-    /// path, a dangling link included, counts as the user's.
+    /// path, a dangling link included, counts as the user's, and so does a path that cannot be
+    /// looked at: only one that is certainly not there is the run's to make.
     pub fn before(out: &Path) -> Created {
         let mut top = None;
         for dir in out.ancestors().take_while(|d| !d.as_os_str().is_empty()) {
-            if std::fs::symlink_metadata(dir).is_ok() {
-                break;
+            match std::fs::symlink_metadata(dir) {
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => top = Some(dir.to_path_buf()),
+                _ => break,
             }
-            top = Some(dir.to_path_buf());
         }
         Created { top }
     }
