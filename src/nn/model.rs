@@ -555,7 +555,7 @@ impl Gan {
             msg: format!("metadata `config` does not describe a loopgan model: {e}"),
         })?;
         let mut gan = Gan::new(config, 0, backend)?;
-        gan.restore(&ckpt, None)?;
+        gan.restore(ckpt, None)?;
         Ok(gan)
     }
 
