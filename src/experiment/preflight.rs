@@ -49,11 +49,13 @@ impl Created {
     }
 
     /// After a run on `out` failed: removes the folders it created when `out` holds no saved
-    /// model (nothing there could be resumed or evaluated; a new run would start afresh anyway);
-    /// returns whether it removed them. A folder that existed before the run stays.
+    /// model and no step was logged (a refusal before training: nothing there could be resumed,
+    /// evaluated or read; a run that diverged keeps its `losses.csv`); returns whether it removed
+    /// them. A folder that existed before the run stays.
     pub fn remove_unsaved(&self, out: &Path) -> Result<bool> {
         let Some(top) = &self.top else { return Ok(false) };
-        if SAVED.iter().any(|f| out.join(f).exists()) || std::fs::symlink_metadata(top).is_err() {
+        let stepped = std::fs::read_to_string(out.join("losses.csv")).is_ok_and(|s| s.lines().count() > 1);
+        if stepped || SAVED.iter().any(|f| out.join(f).exists()) || std::fs::symlink_metadata(top).is_err() {
             return Ok(false);
         }
         std::fs::remove_dir_all(top).map_err(|e| Error::File {
@@ -77,6 +79,11 @@ mod tests {
         std::fs::write(out.join("losses.csv"), "step\n").unwrap();
         assert!(created.remove_unsaved(&out).unwrap());
         assert!(!tmp.path().join("a").exists() && tmp.path().exists(), "every folder it made, no more");
+        // a run that logged a step (and then diverged, say) keeps its losses
+        std::fs::create_dir_all(&out).unwrap();
+        std::fs::write(out.join("losses.csv"), "step\n1\n").unwrap();
+        assert!(!created.remove_unsaved(&out).unwrap() && out.join("losses.csv").exists());
+        std::fs::remove_dir_all(tmp.path().join("a")).unwrap();
         // a folder the user had stays, whatever it holds
         std::fs::create_dir_all(&out).unwrap();
         assert!(!Created::before(&out).remove_unsaved(&out).unwrap() && out.exists());
