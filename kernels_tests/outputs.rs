@@ -141,6 +141,13 @@ fn an_output_that_is_or_lies_inside_an_input_is_refused_and_the_input_kept() {
     assert_refused(&o, &["--out", "lies inside --input"]);
     let o = loopgan(&[&["experiment", "--data", p(&r), "--out", p(&s), "--steps", "1"][..], &TINY].concat());
     assert_refused(&o, &["--out", "is the folder of --data"]);
+    let golden = tmp.path().join("golden");
+    std::fs::create_dir(&golden).unwrap();
+    let o = loopgan(&["audit", "--backend", "cpu", "--golden", p(&golden), "--json", p(&golden.join("a.json"))]);
+    assert_refused(&o, &["--json", "lies inside --golden"]);
+    assert!(std::fs::read_dir(&golden).unwrap().next().is_none(), "audit wrote into --golden");
+    let o = loopgan(&["seal", "--checkpoint", p(&map), "--out", p(&link)]);
+    assert_refused(&o, &["--out", "is the same file as --checkpoint"]);
     assert!(snapshot(&r) == route_before, "a file of the route was changed, added or removed");
     assert_eq!(std::fs::read(&map).unwrap(), map_before, "the map was changed");
 }

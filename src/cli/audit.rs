@@ -2,6 +2,7 @@
 
 use super::args::Backends;
 use anyhow::Context;
+use loopgan::output::Output;
 use loopgan::{audit, gpu, Backend};
 use std::path::PathBuf;
 
@@ -26,6 +27,9 @@ pub struct Args {
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
+        let inputs: Vec<(&str, &std::path::Path)> = self.golden.iter().map(|g| ("--golden", g.as_path())).collect();
+        let outputs: Vec<Output> = self.json.iter().map(|j| Output::File("--json", j.as_path())).collect();
+        let _out = loopgan::output::claim(&outputs, &inputs)?;
         let backends = self.backend.list([Backend::Gpu, Backend::Cpu]);
         let mut adapter = None;
         if backends.contains(&Backend::Gpu) {
