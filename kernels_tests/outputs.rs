@@ -338,3 +338,21 @@ fn follow_with_a_tiny_idle_on_a_full_folder_matches_its_frames() {
     assert!(!text(&o).contains("no query frame arrived"), "{}", text(&o));
     assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 7);
 }
+
+/// An `--out` that is a device or a pipe is refused: the temp file renamed over it would turn
+/// it into a regular file (as root, `/dev/null`). A FIFO stands in for the device here.
+#[test]
+fn an_output_that_is_not_a_regular_file_is_refused_and_kept() {
+    use std::os::unix::fs::FileTypeExt;
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let fifo = tmp.path().join("pipe.csv");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap();
+    assert!(made.success(), "mkfifo failed");
+    let o = loopgan(&match_args(f, &f.route.join("winter"), &fifo, &[]));
+    assert_refused(&o, &["--out", "is not a regular file", "give the path of a file to write"]);
+    let o = loopgan(&["index", "--checkpoint", p(&f.ck), "--reference", p(&f.route.join("summer")), "--out", p(&fifo)]);
+    assert_refused(&o, &["--out", "is not a regular file"]);
+    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo(), "the pipe was replaced");
+    assert_eq!(leftovers(tmp.path(), &["pipe.csv"]), Vec::<String>::new());
+}

@@ -70,6 +70,15 @@ pub fn claim(outputs: &[Output], inputs: &[(&str, &Path)]) -> Result<Claim> {
                         path.display()
                     )));
                 }
+                // a device or a pipe would be replaced by a regular file when the temp file is
+                // renamed over it (`/dev/null` as root): only regular files are written
+                if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+                    return Err(Error::Invalid(format!(
+                        "{flag} {} is not a regular file (a device, a pipe or a socket), which loopgan \
+                         would replace; give the path of a file to write",
+                        path.display()
+                    )));
+                }
                 let dir = atomic::parent_of(path);
                 if !dir.is_dir() {
                     return Err(Error::Invalid(format!(
