@@ -57,16 +57,7 @@ impl Default for BenchConfig {
     /// The paper's model (3×64×64, base 64, F 512) at batch 16, 5 reps, no growth check.
     fn default() -> Self {
         BenchConfig {
-            model: ModelConfig {
-                image_channels: 3,
-                image_height: 64,
-                image_width: 64,
-                base_channels: 64,
-                feature_dim: 512,
-                place_dim: 0,
-                place_layer: 4,
-                place_pool: false,
-            },
+            model: ModelConfig::without_place_head(3, (64, 64), 64, 512),
             batch: 16,
             reps: 5,
             memory_steps: 0,

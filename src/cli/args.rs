@@ -455,6 +455,8 @@ impl RunArgs {
             place_loss,
             place_translation,
             place_only: place_only.then_some(true),
+            place_layer: place_layer.map(|l| l as usize),
+            place_pool,
         };
         Ok(TrainSpec {
             a,
@@ -464,8 +466,6 @@ impl RunArgs {
             channels,
             base_channels,
             feature_dim,
-            place_layer: place_layer.map(|l| l as usize),
-            place_pool,
             steps,
             settings,
             init,

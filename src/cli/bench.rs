@@ -44,16 +44,7 @@ pub struct Args {
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
         let cfg = bench::BenchConfig {
-            model: ModelConfig {
-                image_channels: self.channels,
-                image_height: self.size.1,
-                image_width: self.size.0,
-                base_channels: self.base_channels,
-                feature_dim: self.feature_dim,
-                place_dim: 0,
-                place_layer: 4,
-                place_pool: false,
-            },
+            model: ModelConfig::without_place_head(self.channels, self.size, self.base_channels, self.feature_dim),
             batch: self.batch,
             reps: self.reps,
             memory_steps: self.memory_steps,

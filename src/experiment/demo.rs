@@ -177,8 +177,6 @@ pub fn prepare_on(route: Route, out: &Path, backend: Backend, minutes: f64) -> R
         channels: Some(ROUTE.channels),
         base_channels: Some(16),
         feature_dim: Some(256),
-        place_layer: None,
-        place_pool: None,
         steps: Some(route.steps(minutes)),
         settings: Settings { batch: Some(route.batch()), ..Settings::default() },
         init: None,

@@ -71,6 +71,27 @@ pub const MAX_BASE_CHANNELS: usize = 512;
 pub const MAX_FEATURE_DIM: usize = 65_536;
 
 impl ModelConfig {
+    /// A model of `channels` C, `(width, height)`, base channels w and descriptor length F
+    /// without a place head (as every checkpoint written before the head existed); a training
+    /// run's settings give it one where its place term needs it.
+    pub const fn without_place_head(
+        channels: usize,
+        (width, height): (usize, usize),
+        base_channels: usize,
+        feature_dim: usize,
+    ) -> ModelConfig {
+        ModelConfig {
+            image_channels: channels,
+            image_height: height,
+            image_width: width,
+            base_channels,
+            feature_dim,
+            place_dim: 0,
+            place_layer: 4,
+            place_pool: false,
+        }
+    }
+
     /// Checks C ∈ {1, 3}, H and W positive multiples of 16, w ≥ 1, F ≥ 1.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Invalid(m));

@@ -31,16 +31,11 @@ pub struct TrainSpec {
     /// None: the checkpoint's, else the recipe's.
     pub base_channels: Option<usize>,
     pub feature_dim: Option<usize>,
-    /// The encoder layer the place head reads (3 or 4; None: 4, or the checkpoint's head's).
-    pub place_layer: Option<usize>,
-    /// Whether the place head reads its layer averaged over space (None: flattened, or the
-    /// checkpoint's head's).
-    pub place_pool: Option<bool>,
     /// Total steps of the run (a resumed run continues up to this count); None: the recipe's
     /// steps, or no step limit when `time_limit` is set.
     pub steps: Option<u64>,
-    /// Training settings; those left None come from the checkpoint when resuming,
-    /// else from the recipe.
+    /// Training and place head settings; those left None come from the checkpoint when
+    /// resuming, else from the recipe; the place head from [`Settings::place_head`].
     pub settings: Settings,
     pub init: Option<PathBuf>,
     pub resume: bool,
@@ -148,16 +143,12 @@ fn model_config(spec: &TrainSpec, ckpt: Option<&Checkpoint>, recipe: &Recipe) ->
     let Some(ck) = ckpt else {
         let (w, h, grey) = crate::data::probe(&spec.a, spec.frames_a, spec.skip_bad)?;
         let (w, h) = spec.size.unwrap_or(ModelConfig::size_for_frames(w, h));
-        return Ok(ModelConfig {
-            image_channels: spec.channels.unwrap_or(if grey { 1 } else { 3 }),
-            image_height: h,
-            image_width: w,
-            base_channels: spec.base_channels.unwrap_or(recipe.base_channels),
-            feature_dim: spec.feature_dim.unwrap_or(recipe.feature_dim),
-            place_dim: 0,
-            place_layer: 4,
-            place_pool: false,
-        });
+        return Ok(ModelConfig::without_place_head(
+            spec.channels.unwrap_or(if grey { 1 } else { 3 }),
+            (w, h),
+            spec.base_channels.unwrap_or(recipe.base_channels),
+            spec.feature_dim.unwrap_or(recipe.feature_dim),
+        ));
     };
     let cfg: ModelConfig = serde_json::from_value(ck.config.clone()).map_err(|e| Error::File {
         path: ck.path.display().to_string(),
@@ -223,54 +214,9 @@ pub fn run(spec: &TrainSpec, stop: &AtomicBool, mut on_step: impl FnMut(&StepRep
     }
     let recipe = spec.settings.recipe(saved_settings)?;
     let options = spec.settings.resolve(saved_settings)?;
-    let mut config = model_config(spec, ckpt.as_ref(), &recipe)?;
-    if options.place.on() && config.place_dim == 0 {
-        if spec.resume {
-            return Err(Error::Invalid(format!(
-                "the resumed run in {} was trained without a place head, which --place-weight needs; \
-                 resume it without the place flags, or start a new run in another --out with --init {}",
-                spec.out.display(),
-                folder.checkpoint().display()
-            )));
-        }
-        config.place_dim = crate::train::place::PLACE_DIM;
-        config.place_layer = spec.place_layer.unwrap_or(4);
-        config.place_pool = spec.place_pool.unwrap_or(false);
-    }
-    match spec.place_pool {
-        Some(_) if !options.place.on() => {
-            return Err(Error::Invalid(
-                "--place-pool says how the place head reads its layer; it needs the place term (--place-weight > 0)"
-                    .into(),
-            ))
-        }
-        Some(p) if p != config.place_pool => {
-            return Err(Error::Invalid(format!(
-                "--place-pool {} differs from the checkpoint's place head, which reads its layer {}; drop the \
-                 flag, or start a new run without --init / --resume",
-                if p { "on" } else { "off" },
-                if config.place_pool { "averaged over space" } else { "flattened" }
-            )))
-        }
-        _ => {}
-    }
-    match spec.place_layer {
-        Some(_) if !options.place.on() => {
-            return Err(Error::Invalid(
-                "--place-layer says which encoder layer the place head reads; it needs the place term \
-                 (--place-weight > 0)"
-                    .into(),
-            ))
-        }
-        Some(l) if l != config.place_layer => {
-            return Err(Error::Invalid(format!(
-                "--place-layer {l} differs from the checkpoint's place head, which reads enc{}; drop the flag, \
-                 or start a new run without --init / --resume",
-                config.place_layer
-            )))
-        }
-        _ => {}
-    }
+    let checkpoint = folder.checkpoint();
+    let resumed = spec.resume.then_some((spec.out.as_path(), checkpoint.as_path()));
+    let config = spec.settings.place_head(&options.place, model_config(spec, ckpt.as_ref(), &recipe)?, resumed)?;
     config.validate()?;
     let (a, skipped_a) = load_domain(&spec.a, &config, frames_a, spec.skip_bad)?;
     let (b, skipped_b) = load_domain(&spec.b, &config, frames_b, spec.skip_bad)?;

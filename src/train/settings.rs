@@ -1,15 +1,18 @@
 //! A run's training settings as one typed record: what the flags give (None: not given),
-//! what a checkpoint's config records of its run (the same keys, read back by serde), and
-//! how the two and the recipe resolve into the options the run trains with.
+//! what a checkpoint's config records of its run (the same keys, read back by serde), how
+//! the two and the recipe resolve into the options the run trains with, and the one rule
+//! that gives the model its place head ([`Settings::place_head`]).
 
 use super::augment::Policy;
-use super::place::{PlaceLoss, PlaceOptions};
+use super::place::{PlaceLoss, PlaceOptions, PLACE_DIM};
 use super::recipe::{Recipe, RecipeName};
 use super::{GanLoss, Recon, TrainOptions};
 use crate::data::FrameRange;
 use crate::error::{Error, Result};
+use crate::nn::model::ModelConfig;
 use crate::nn::optim::{OptimizerKind, OptimizerName};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// Training settings; None: from the resumed run's checkpoint, else from the recipe. In a
 /// checkpoint's config every one is given (the run's resolved settings).
@@ -69,6 +72,14 @@ pub struct Settings {
     /// The place term alone, the generators frozen.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub place_only: Option<bool>,
+    /// The encoder layer a new place head reads (3 or 4; None: 4). A checkpoint records it as
+    /// its model's (`ModelConfig::place_layer`), not here: a model that has a head keeps it.
+    #[serde(skip)]
+    pub place_layer: Option<usize>,
+    /// Whether a new place head reads its layer averaged over space (None: flattened). As
+    /// `place_layer`, recorded as the model's (`ModelConfig::place_pool`).
+    #[serde(skip)]
+    pub place_pool: Option<bool>,
 }
 
 /// What a checkpoint's config records of its run, beside the model's own keys: the resolved
@@ -214,7 +225,74 @@ impl Settings {
             place_loss: Some(o.place.loss),
             place_translation: Some(o.place.translation),
             place_only: Some(o.place.only),
+            // the model's config records the head
+            place_layer: None,
+            place_pool: None,
         }
+    }
+
+    /// The model's place head (`place_dim`, `place_layer` and `place_pool` of `config`, the
+    /// model the run starts from) by one rule:
+    /// - where the place term is on (`place`) and the model has no head (a fresh model, or an
+    ///   `--init` checkpoint without one), a new head of [`PLACE_DIM`] values reading
+    ///   `place_layer` (None: enc4), flattened or (`place_pool`) averaged over space;
+    /// - a model that has a head (`--init`, `--resume`) keeps it, and a `--place-layer` or
+    ///   `--place-pool` that contradicts it is refused;
+    /// - a resumed run (`resumed`: its run folder and checkpoint) without a head is refused
+    ///   the place term, which would need a new head mid-run;
+    /// - `--place-layer` and `--place-pool` without the place term are refused.
+    pub fn place_head(
+        &self,
+        place: &PlaceOptions,
+        mut config: ModelConfig,
+        resumed: Option<(&Path, &Path)>,
+    ) -> Result<ModelConfig> {
+        if place.on() && config.place_dim == 0 {
+            if let Some((out, checkpoint)) = resumed {
+                return Err(Error::Invalid(format!(
+                    "the resumed run in {} was trained without a place head, which --place-weight needs; \
+                     resume it without the place flags, or start a new run in another --out with --init {}",
+                    out.display(),
+                    checkpoint.display()
+                )));
+            }
+            config.place_dim = PLACE_DIM;
+            config.place_layer = self.place_layer.unwrap_or(4);
+            config.place_pool = self.place_pool.unwrap_or(false);
+        }
+        match self.place_pool {
+            Some(_) if !place.on() => return Err(Error::Invalid(
+                "--place-pool says how the place head reads its layer; it needs the place term (--place-weight > 0)"
+                    .into(),
+            )),
+            Some(p) if p != config.place_pool => {
+                return Err(Error::Invalid(format!(
+                    "--place-pool {} differs from the checkpoint's place head, which reads its layer {}; drop the \
+                     flag, or start a new run without --init / --resume",
+                    if p { "on" } else { "off" },
+                    if config.place_pool { "averaged over space" } else { "flattened" }
+                )))
+            }
+            _ => {}
+        }
+        match self.place_layer {
+            Some(_) if !place.on() => {
+                return Err(Error::Invalid(
+                    "--place-layer says which encoder layer the place head reads; it needs the place term \
+                     (--place-weight > 0)"
+                        .into(),
+                ))
+            }
+            Some(l) if l != config.place_layer => {
+                return Err(Error::Invalid(format!(
+                    "--place-layer {l} differs from the checkpoint's place head, which reads enc{}; drop the flag, \
+                     or start a new run without --init / --resume",
+                    config.place_layer
+                )))
+            }
+            _ => {}
+        }
+        Ok(config)
     }
 }
 
@@ -273,5 +351,38 @@ mod tests {
         assert!(e.contains("--place-temperature 0.2") && e.contains("--place-loss supcon"), "{e}");
         let supcon = Settings { place_loss: Some(PlaceLoss::Supcon), ..tau };
         assert_eq!(supcon.resolve(None).unwrap().place.temperature, 0.2);
+    }
+
+    /// The place head's one rule: a new head where the place term is on and the model has none
+    /// (the flags' layer and pooling), a model's own head kept, a flag that contradicts it, a
+    /// head flag without the place term and a resumed run without a head refused.
+    #[test]
+    fn the_place_head_is_new_kept_or_refused() {
+        let body = ModelConfig::without_place_head(1, (32, 32), 4, 16);
+        let on = PlaceOptions { weight: 1.0, only: false, ..Recipe::loopgan().options.place };
+        let off = PlaceOptions { weight: 0.0, ..on };
+        let none = Settings::default();
+        let flags = Settings { place_layer: Some(3), place_pool: Some(true), ..none };
+        let new = flags.place_head(&on, body, None).unwrap();
+        assert_eq!((new.place_dim, new.place_layer, new.place_pool), (PLACE_DIM, 3, true));
+        let plain = none.place_head(&on, body, None).unwrap();
+        assert_eq!((plain.place_dim, plain.place_layer, plain.place_pool), (PLACE_DIM, 4, false));
+        assert_eq!(none.place_head(&off, body, None).unwrap(), body, "no place term, no head");
+        let run = (Path::new("run"), Path::new("run/checkpoint.safetensors"));
+        assert_eq!(none.place_head(&on, new, Some(run)).unwrap(), new, "a resumed head is kept");
+        assert_eq!(flags.place_head(&on, new, None).unwrap(), new, "flags that agree with it are taken");
+        let refused = |s: Settings, place: &PlaceOptions, model: ModelConfig, resumed| {
+            s.place_head(place, model, resumed).unwrap_err().to_string()
+        };
+        let e = refused(Settings { place_layer: Some(4), ..none }, &on, new, None);
+        assert!(e.contains("--place-layer 4 differs") && e.contains("reads enc3"), "{e}");
+        let e = refused(Settings { place_pool: Some(false), ..none }, &on, new, None);
+        assert!(e.contains("--place-pool off differs") && e.contains("averaged over space"), "{e}");
+        let e = refused(Settings { place_layer: Some(3), ..none }, &off, body, None);
+        assert!(e.contains("--place-layer says") && e.contains("--place-weight > 0"), "{e}");
+        let e = refused(flags, &off, body, None);
+        assert!(e.contains("--place-pool says"), "{e}");
+        let e = refused(none, &on, body, Some(run));
+        assert!(e.contains("resumed run in run") && e.contains("--init run/checkpoint.safetensors"), "{e}");
     }
 }
