@@ -14,8 +14,10 @@ use crate::nn::optim::{OptimizerKind, OptimizerName};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Training settings; None: from the resumed run's checkpoint, else from the recipe. In a
-/// checkpoint's config every one is given (the run's resolved settings).
+/// Training and place head settings, the flags' record from `loopgan train` to the
+/// checkpoint; None: from the resumed run's checkpoint, else from the recipe. In a
+/// checkpoint's config every one is given (the run's resolved settings) but the head's layer
+/// and pooling, which the model's own keys record ([`Settings::place_head`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct Settings {
