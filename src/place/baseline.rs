@@ -6,6 +6,7 @@
 
 use super::distance::{self, Grid};
 use super::ground_truth::{self, GroundTruth};
+use super::method::{self, Matcher, Recipe, Source};
 use super::metrics::{self, Metrics, QueryMatch, Truth};
 use super::report::{Report, ResultRow, RouteInfo, TruthRule};
 use super::{descriptor, plots, seqslam, Descriptors};
@@ -14,14 +15,7 @@ use crate::error::{Error, Result};
 use crate::Backend;
 use std::path::{Path, PathBuf};
 
-/// Raw grey pixels, cosine.
-pub const PIXEL: &str = "pixel";
-/// Patch-normalised grey pixels, cosine.
-pub const PATCHNORM: &str = "patchnorm";
-/// Patch-normalised grey pixels, standardised per dimension over each set, cosine.
-pub const PATCHNORM_STD: &str = "patchnorm-std";
-/// SeqSLAM on the raw queries.
-pub const SEQSLAM_RAW: &str = "seqslam-raw";
+pub use super::method::{PATCHNORM, PATCHNORM_STD, PIXEL, SEQSLAM_RAW};
 
 /// The motion filter's threshold (mean absolute grey difference, 0–255 scale).
 pub const MOTION_THRESHOLD: f64 = 2.0;
@@ -403,30 +397,40 @@ fn check_route(f: &Frames, part: &str, seqs: &[usize], ds: &[usize]) -> Result<(
     Ok(())
 }
 
-/// `pixel`, `patchnorm` and `patchnorm-std` at each sequence length and `seqslam-raw` at each ds.
+/// The baselines ([`method::BASELINES`]: `pixel`, `patchnorm` and `patchnorm-std` at each
+/// sequence length and `seqslam-raw` at each ds).
 pub fn methods(f: &Frames, cfg: &Config) -> Result<Vec<MethodResult>> {
-    methods_named(f, cfg, &[PIXEL, PATCHNORM, PATCHNORM_STD, SEQSLAM_RAW])
+    methods_named(f, cfg, &method::BASELINES)
 }
 
-/// Those of `pixel`, `patchnorm`, `patchnorm-std` and `seqslam-raw` named in `names`, in that order.
+/// Those of the baselines named in `names`, in report order; other names are passed over.
 pub fn methods_named(f: &Frames, cfg: &Config, names: &[&str]) -> Result<Vec<MethodResult>> {
     let hw = (f.reference.height, f.reference.width);
     let (q, r) = (pixels(&f.query), pixels(&f.reference));
-    let pn = |d: &Descriptors| Descriptors { dim: d.dim, data: seqslam::patch_normalise(&d.data, hw.0, hw.1, 8) };
+    let describe = |d: &Descriptors, part: &Recipe| -> Result<Descriptors> {
+        let d = match part.source {
+            Source::Pixels => d.clone(),
+            Source::Patchnorm => Descriptors { dim: d.dim, data: seqslam::patch_normalise(&d.data, hw.0, hw.1, 8) },
+            s => return Err(Error::Invalid(format!("a baseline's descriptor is of pixels, not of {s:?}"))),
+        };
+        Ok(if part.standardise { descriptor::standardise(&d) } else { d })
+    };
     let mut results = Vec::new();
     let truth = f.truth(cfg.tolerance);
-    if names.contains(&PIXEL) {
-        results.extend(cosine_method(PIXEL, &q, &r, &cfg.seqs, truth, cfg.backend)?);
-    }
-    if names.contains(&PATCHNORM) {
-        results.extend(cosine_method(PATCHNORM, &pn(&q), &pn(&r), &cfg.seqs, truth, cfg.backend)?);
-    }
-    if names.contains(&PATCHNORM_STD) {
-        let (sq, sr) = (descriptor::standardise(&pn(&q)), descriptor::standardise(&pn(&r)));
-        results.extend(cosine_method(PATCHNORM_STD, &sq, &sr, &cfg.seqs, truth, cfg.backend)?);
-    }
-    if names.contains(&SEQSLAM_RAW) {
-        results.extend(seqslam_method(SEQSLAM_RAW, &q, &r, hw, &cfg.ds, truth, cfg.quantise, cfg.backend)?);
+    for m in method::REGISTRY.iter().filter(|m| m.is_baseline() && names.contains(&m.name)) {
+        let (dq, dr) = match m.parts {
+            [one] => (describe(&q, one)?, describe(&r, one)?),
+            parts => {
+                let qs: Vec<Descriptors> = parts.iter().map(|p| describe(&q, p)).collect::<Result<_>>()?;
+                let rs: Vec<Descriptors> = parts.iter().map(|p| describe(&r, p)).collect::<Result<_>>()?;
+                (descriptor::fuse(&qs.iter().collect::<Vec<_>>())?, descriptor::fuse(&rs.iter().collect::<Vec<_>>())?)
+            }
+        };
+        results.extend(match m.matcher {
+            Matcher::Cosine => cosine_method(m.name, &dq, &dr, &cfg.seqs, truth, cfg.backend)?,
+            Matcher::Sequence { enhance } => sequence_method(m.name, &dq, &dr, &cfg.ds, enhance, truth, cfg.backend)?,
+            Matcher::SeqSlam => seqslam_method(m.name, &dq, &dr, hw, &cfg.ds, truth, cfg.quantise, cfg.backend)?,
+        });
     }
     Ok(results)
 }

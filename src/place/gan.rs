@@ -8,8 +8,9 @@
 //! `loopgan eval`: load the frames, evaluate, write the report and the figures.
 
 use super::baseline::{self, Config, MethodResult, Outcome};
-use super::descriptor::{self, Pool};
+use super::descriptor;
 use super::ground_truth::{self, GroundTruth};
+use super::method::{self, Method};
 use super::metrics::Truth;
 use super::report::RouteInfo;
 use super::{seqslam, Descriptors};
@@ -19,173 +20,18 @@ use crate::infer::{self, Direction};
 use crate::nn::model::{Gan, ModelConfig};
 use std::path::Path;
 
-/// The paper's: cosine of the translated queries' grey pixels against the references'.
-pub const PIXEL_GENERATED: &str = "pixel-generated";
-/// The paper's: cosine of `d_a.fc1` descriptors (before the activation).
-pub const GAN_FEATURES: &str = "gan-features";
-/// The paper's: SeqSLAM on the translated queries.
-pub const SEQSLAM_GENERATED: &str = "seqslam-generated";
-/// SeqSLAM's patch normalisation of the translated queries and of the references, cosine.
-pub const PATCHNORM_GENERATED: &str = "patchnorm-generated";
-/// [`PATCHNORM_GENERATED`], standardised per dimension over each set.
-pub const PATCHNORM_GENERATED_STD: &str = "patchnorm-generated-std";
-/// `d_a.fc1` descriptors, standardised per dimension over each set.
-pub const GAN_FEATURES_STD: &str = "gan-features-std";
-/// A descriptor from `d_a`'s convolutional layers ([`CONV_LAYER`], [`CONV_POOL`]), as it is.
-pub const GAN_CONV: &str = "gan-conv";
-/// [`GAN_CONV`], standardised per dimension over each set.
-pub const GAN_CONV_STD: &str = "gan-conv-std";
-/// SeqSLAM's trajectory search (with its contrast enhancement) over the single-frame cosine
-/// distances of [`GAN_CONV_STD`], the best GAN descriptor on validation frames.
-pub const SEQSLAM_GAN_CONV_STD: &str = "seqslam-gan-conv-std";
-/// [`GAN_CONV_STD`] of the translated queries fused with `patchnorm-std` of the raw queries:
-/// the mean of the two cosines (each part's rows to unit length, concatenated).
-pub const FUSED_STD: &str = "fused-std";
-/// SeqSLAM's trajectory search (with its contrast enhancement) over [`FUSED_STD`]'s distances.
-pub const SEQSLAM_FUSED_STD: &str = "seqslam-fused-std";
-/// `d_a`'s place head (trained for place, `--place-weight`) on the translated queries, cosine.
-pub const GAN_PLACE: &str = "gan-place";
-/// [`GAN_PLACE`], standardised per dimension over each set (better on validation frames).
-pub const GAN_PLACE_STD: &str = "gan-place-std";
-/// The place head on the raw winter queries (no translation), standardised: what the head
-/// knows without the GAN's translation.
-pub const PLACE_RAW_STD: &str = "place-raw-std";
-/// SeqSLAM's trajectory search (with its contrast enhancement) over [`GAN_PLACE_STD`]'s distances.
-pub const SEQSLAM_GAN_PLACE_STD: &str = "seqslam-gan-place-std";
-/// The methods that need a place head; a checkpoint without one gets every other method.
-pub const PLACE_METHODS: [&str; 4] = [GAN_PLACE, GAN_PLACE_STD, PLACE_RAW_STD, SEQSLAM_GAN_PLACE_STD];
+pub use super::method::{
+    Matcher, Recipe, Source, BASELINES, CONV_LAYER, CONV_POOL, DEFAULT_METHODS, FUSED_STD, GAN_CONV, GAN_CONV_STD,
+    GAN_FEATURES, GAN_FEATURES_STD, GAN_PLACE, GAN_PLACE_STD, METHODS, PAPER, PATCHNORM_GENERATED,
+    PATCHNORM_GENERATED_STD, PIXEL_GENERATED, PLACE_METHODS, PLACE_RAW_STD, SEQSLAM_FUSED_STD, SEQSLAM_GAN_CONV_STD,
+    SEQSLAM_GAN_PLACE_STD, SEQSLAM_GENERATED,
+};
 
-/// The encoder layer of `d_a` that [`GAN_CONV`] reads (1..=4): enc4, chosen on validation
-/// frames (Nordland 601:900) among enc1..enc4 flattened and pooled (README).
-pub const CONV_LAYER: usize = 4;
-/// How [`GAN_CONV`] pools that layer: flattened, chosen with [`CONV_LAYER`].
-pub const CONV_POOL: Pool = Pool::Flatten;
-
-/// The baselines (no checkpoint needed), in report order.
-pub const BASELINES: [&str; 4] = [baseline::PIXEL, baseline::PATCHNORM, baseline::PATCHNORM_STD, baseline::SEQSLAM_RAW];
-/// The paper's three GAN methods.
-pub const PAPER: [&str; 3] = [PIXEL_GENERATED, GAN_FEATURES, SEQSLAM_GENERATED];
-
-/// Every method [`evaluate`] knows, in report order: the baselines first, as `loopgan seqslam`
-/// reports them, then the GAN methods (`loopgan eval --methods all`).
-pub const METHODS: [&str; 19] = [
-    baseline::PIXEL,
-    baseline::PATCHNORM,
-    baseline::PATCHNORM_STD,
-    baseline::SEQSLAM_RAW,
-    PIXEL_GENERATED,
-    PATCHNORM_GENERATED,
-    PATCHNORM_GENERATED_STD,
-    GAN_FEATURES,
-    GAN_FEATURES_STD,
-    GAN_CONV,
-    GAN_CONV_STD,
-    FUSED_STD,
-    PLACE_RAW_STD,
-    GAN_PLACE,
-    GAN_PLACE_STD,
-    SEQSLAM_GENERATED,
-    SEQSLAM_GAN_CONV_STD,
-    SEQSLAM_FUSED_STD,
-    SEQSLAM_GAN_PLACE_STD,
-];
-
-/// The methods `loopgan eval`, `experiment` and `demo` report by default: the paper's six and
-/// the new ones that measured better than their variants on validation frames (README);
-/// [`GAN_CONV`], [`PATCHNORM_GENERATED_STD`] and [`GAN_PLACE`] lost to theirs and are left out.
-/// The place methods run where the checkpoint has a place head.
-pub const DEFAULT_METHODS: [&str; 16] = [
-    baseline::PIXEL,
-    baseline::PATCHNORM,
-    baseline::PATCHNORM_STD,
-    baseline::SEQSLAM_RAW,
-    PIXEL_GENERATED,
-    PATCHNORM_GENERATED,
-    GAN_FEATURES,
-    GAN_FEATURES_STD,
-    GAN_CONV_STD,
-    FUSED_STD,
-    PLACE_RAW_STD,
-    GAN_PLACE_STD,
-    SEQSLAM_GENERATED,
-    SEQSLAM_GAN_CONV_STD,
-    SEQSLAM_FUSED_STD,
-    SEQSLAM_GAN_PLACE_STD,
-];
-
-/// Where a descriptor comes from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Source {
-    /// Grey pixels, 0–255.
-    Pixels,
-    /// Grey pixels after SeqSLAM's patch normalisation (8×8).
-    Patchnorm,
-    /// `d_a.fc1` before its activation.
-    Fc1,
-    /// `d_a`'s encoder layer `layer` (1..=4), pooled.
-    Conv { layer: usize, pool: Pool },
-    /// `d_a`'s place head.
-    Place,
-}
-
-/// A descriptor: its source, on translated or raw queries (references are always real),
-/// optionally standardised per dimension over each set.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Recipe {
-    pub source: Source,
-    /// Queries translated into summer by `g_ba` (else the raw winter frames).
-    pub translated: bool,
-    pub standardise: bool,
-}
-
-/// How a method matches its descriptors.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Matcher {
-    /// Nearest neighbour by cosine distance of sequences of n concatenated descriptors.
-    Cosine,
-    /// SeqSLAM's trajectory search over the single-frame cosine distance matrix, with or
-    /// without its contrast enhancement, at each ds.
-    Sequence { enhance: bool },
-    /// SeqSLAM proper (mean absolute differences of patch-normalised grey frames) at each ds.
-    SeqSlam,
-}
-
-/// What a method name stands for: the parts of its descriptor and its matcher. A descriptor
-/// of one part is that part as it is; of several, each part's rows scaled to unit length and
-/// concatenated, so the cosine is the mean of the parts' cosines (equal weights).
+/// What a method name stands for: the parts of its descriptor and its matcher (its
+/// [`super::method::Method`] entry), or an error listing every method.
 pub fn method(name: &str) -> Result<(Vec<Recipe>, Matcher)> {
-    let raw = |source, standardise| Recipe { source, translated: false, standardise };
-    let gen = |source, standardise| Recipe { source, translated: true, standardise };
-    let conv = Source::Conv { layer: CONV_LAYER, pool: CONV_POOL };
-    let fused = vec![raw(Source::Patchnorm, true), gen(conv, true)];
-    let (parts, matcher) = match name {
-        baseline::PIXEL => (vec![raw(Source::Pixels, false)], Matcher::Cosine),
-        baseline::PATCHNORM => (vec![raw(Source::Patchnorm, false)], Matcher::Cosine),
-        baseline::PATCHNORM_STD => (vec![raw(Source::Patchnorm, true)], Matcher::Cosine),
-        baseline::SEQSLAM_RAW => (vec![raw(Source::Pixels, false)], Matcher::SeqSlam),
-        PIXEL_GENERATED => (vec![gen(Source::Pixels, false)], Matcher::Cosine),
-        PATCHNORM_GENERATED => (vec![gen(Source::Patchnorm, false)], Matcher::Cosine),
-        PATCHNORM_GENERATED_STD => (vec![gen(Source::Patchnorm, true)], Matcher::Cosine),
-        GAN_FEATURES => (vec![gen(Source::Fc1, false)], Matcher::Cosine),
-        GAN_FEATURES_STD => (vec![gen(Source::Fc1, true)], Matcher::Cosine),
-        GAN_CONV => (vec![gen(conv, false)], Matcher::Cosine),
-        GAN_CONV_STD => (vec![gen(conv, true)], Matcher::Cosine),
-        FUSED_STD => (fused, Matcher::Cosine),
-        SEQSLAM_GENERATED => (vec![gen(Source::Pixels, false)], Matcher::SeqSlam),
-        SEQSLAM_GAN_CONV_STD => (vec![gen(conv, true)], Matcher::Sequence { enhance: true }),
-        SEQSLAM_FUSED_STD => (fused, Matcher::Sequence { enhance: true }),
-        GAN_PLACE => (vec![gen(Source::Place, false)], Matcher::Cosine),
-        GAN_PLACE_STD => (vec![gen(Source::Place, true)], Matcher::Cosine),
-        PLACE_RAW_STD => (vec![raw(Source::Place, true)], Matcher::Cosine),
-        SEQSLAM_GAN_PLACE_STD => (vec![gen(Source::Place, true)], Matcher::Sequence { enhance: true }),
-        _ => {
-            return Err(Error::Invalid(format!(
-                "unknown method {name:?}; the methods are {} (or `all`)",
-                METHODS.join(", ")
-            )))
-        }
-    };
-    Ok((parts, matcher))
+    let m = method::lookup(name)?;
+    Ok((m.parts.to_vec(), m.matcher))
 }
 
 /// The sequence lengths and trajectory lengths to evaluate at, and the tolerance.
@@ -288,9 +134,8 @@ pub fn evaluate_translated(
             gan.config.image_shape()
         )));
     }
-    let parsed: Vec<(&str, (Vec<Recipe>, Matcher))> =
-        methods.iter().map(|&m| method(m).map(|p| (m, p))).collect::<Result<_>>()?;
-    let needed = parsed.iter().any(|(_, (parts, _))| parts.iter().any(|p| p.translated));
+    let parsed: Vec<&Method> = methods.iter().map(|&m| method::lookup(m)).collect::<Result<_>>()?;
+    let needed = parsed.iter().any(|m| m.parts.iter().any(|p| p.translated));
     let owned;
     let translated = match translated {
         Some(t) if t.shape == queries.shape && t.n == queries.n => Some(t),
@@ -312,10 +157,11 @@ pub fn evaluate_translated(
     // descriptors shared by several methods are computed once
     let mut cache: Vec<(Recipe, (Descriptors, Descriptors))> = Vec::new();
     let mut results = Vec::new();
-    for name in METHODS {
-        let Some((_, (parts, matcher))) = parsed.iter().find(|(m, _)| *m == name) else {
+    for m in method::REGISTRY {
+        if !parsed.iter().any(|p| p.name == m.name) {
             continue;
-        };
+        }
+        let (name, parts) = (m.name, m.parts);
         for &part in parts {
             if !cache.iter().any(|(k, _)| *k == part) {
                 let q = if part.translated { translated.expect("translated above") } else { queries };
@@ -325,7 +171,7 @@ pub fn evaluate_translated(
         }
         let get = |part: &Recipe| &cache.iter().find(|(k, _)| k == part).expect("cached above").1;
         let fused;
-        let (q, r) = if let [one] = parts.as_slice() {
+        let (q, r) = if let [one] = parts {
             let (q, r) = get(one);
             (q, r)
         } else {
@@ -334,7 +180,7 @@ pub fn evaluate_translated(
             fused = (descriptor::fuse(&qs)?, descriptor::fuse(&rs)?);
             (&fused.0, &fused.1)
         };
-        results.extend(match *matcher {
+        results.extend(match m.matcher {
             Matcher::Cosine => baseline::cosine_method(name, q, r, &lengths.seqs, tol, backend)?,
             Matcher::Sequence { enhance } => baseline::sequence_method(name, q, r, &lengths.ds, enhance, tol, backend)?,
             Matcher::SeqSlam => {
@@ -416,11 +262,9 @@ pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<
 /// [`run_methods`], the report naming the route the frames come from (`route`: its name and
 /// source, as `loopgan experiment` and `loopgan demo` give it).
 pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Option<RouteInfo>) -> Result<Outcome> {
-    for m in methods {
-        method(m)?;
-    }
+    let parsed: Vec<&Method> = methods.iter().map(|&m| method::lookup(m)).collect::<Result<_>>()?;
     let f = baseline::load_checked(cfg)?;
-    let base: Vec<&str> = methods.iter().copied().filter(|m| BASELINES.contains(m)).collect();
+    let base: Vec<&str> = parsed.iter().filter(|m| m.is_baseline()).map(|m| m.name).collect();
     let mut results = baseline::methods_named(&f, cfg, &base)?;
     let (mut gan, ckpt) = Gan::load(checkpoint, cfg.backend)?;
     let (queries, refs) = model_frames(
@@ -432,13 +276,14 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
         cfg.skip_bad,
     )?;
     let has_head = gan.d_a.has_place_head();
-    let skipped: Vec<&str> = methods.iter().copied().filter(|m| !has_head && PLACE_METHODS.contains(m)).collect();
-    let rest: Vec<&str> = methods.iter().copied().filter(|m| !BASELINES.contains(m) && !skipped.contains(m)).collect();
+    let skipped: Vec<&str> = parsed.iter().filter(|m| !has_head && m.needs_place_head()).map(|m| m.name).collect();
+    let rest: Vec<&str> =
+        parsed.iter().filter(|m| !m.is_baseline() && !skipped.contains(&m.name)).map(|m| m.name).collect();
     let lengths =
         Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance, quantise: cfg.quantise };
     results.extend(evaluate_with(&mut gan, &queries, &refs, &rest, &lengths, f.truth(cfg.tolerance))?);
-    // report order: the order of METHODS
-    results.sort_by_key(|m| METHODS.iter().position(|&n| n == m.method).unwrap_or(usize::MAX));
+    // report order: the registry's
+    results.sort_by_key(|m| method::position(&m.method));
 
     let [_, h, w] = gan.config.image_shape();
     let setting = format!(

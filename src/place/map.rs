@@ -59,7 +59,7 @@ mod checks;
 pub use checks::{MIN_REFERENCES, ORTHONORMAL_TOLERANCE, PROJECTED_TOLERANCE, UNIT_TOLERANCE};
 
 use super::descriptor::Pool;
-use super::gan::{self, Matcher, Recipe, Source};
+use super::method::{self, Matcher, Recipe, Source};
 use super::{descriptor, pca, Descriptors};
 use crate::data::Domain;
 use crate::error::{Error, Result};
@@ -78,30 +78,30 @@ pub const VERSION: &str = "1";
 /// validation frames by the README's criterion (§ Descriptors: mean R@1 over n = 1, 5, 10, 20
 /// of 0.830 against 0.699 for `gan-conv-std`, the best GAN-only one), and the best at n = 1 on
 /// the dev test (§ Results: 0.630 against 0.557).
-pub const DEFAULT_METHOD: &str = gan::FUSED_STD;
+pub const DEFAULT_METHOD: &str = method::FUSED_STD;
 
-/// The methods a map can hold: those of [`gan::METHODS`] whose matcher is the cosine of
+/// The methods a map can hold: those of [`method::REGISTRY`] whose matcher is the cosine of
 /// single-frame descriptors (sequences come from `loopgan match --seq`). SeqSLAM proper and
 /// the `seqslam-*-std` methods are left out: the latter's descriptors are `gan-conv-std`'s and
 /// `fused-std`'s, and `match --seq` is their trajectory search.
 pub fn methods() -> Vec<&'static str> {
-    gan::METHODS.iter().copied().filter(|m| matches!(gan::method(m), Ok((_, Matcher::Cosine)))).collect()
+    method::REGISTRY.iter().filter(|m| m.matcher == Matcher::Cosine).map(|m| m.name).collect()
 }
 
 /// The parts of method `name`'s descriptor, or an error naming the methods a map can hold.
 pub fn parts_of(name: &str) -> Result<Vec<Recipe>> {
     let bad = |why: String| Error::Invalid(format!("{why}; a map holds one of {}", methods().join(", ")));
-    match gan::method(name) {
-        Ok((parts, Matcher::Cosine)) => Ok(parts),
-        Ok((_, Matcher::Sequence { .. })) => Err(bad(format!(
+    match method::find(name).map(|m| (m.parts, m.matcher)) {
+        Some((parts, Matcher::Cosine)) => Ok(parts.to_vec()),
+        Some((_, Matcher::Sequence { .. })) => Err(bad(format!(
             "method {name:?} is a trajectory search over single-frame distances: index its descriptor (`{}`) and \
              match with `loopgan match --seq N`",
             name.trim_start_matches("seqslam-")
         ))),
-        Ok((_, Matcher::SeqSlam)) => {
+        Some((_, Matcher::SeqSlam)) => {
             Err(bad(format!("method {name:?} is SeqSLAM on whole frames, not a descriptor to index")))
         }
-        Err(_) => Err(bad(format!("unknown method {name:?}"))),
+        None => Err(bad(format!("unknown method {name:?}"))),
     }
 }
 
@@ -250,7 +250,7 @@ pub struct Map {
     pub projection: Option<Projection>,
 }
 
-/// The descriptors of `source` for `frames`, as [`gan::describe_pair`] makes them before
+/// The descriptors of `source` for `frames`, as [`super::gan::describe_pair`] makes them before
 /// standardisation.
 pub use super::gan::describe_source;
 

@@ -14,6 +14,7 @@ pub mod gan;
 pub mod ground_truth;
 pub mod kernels;
 pub mod map;
+pub mod method;
 pub mod metrics;
 pub mod online;
 pub mod pca;

@@ -26,26 +26,17 @@ use crate::place::baseline;
 use crate::place::collapse::Collapse;
 use crate::place::gan;
 use crate::place::ground_truth::{self, GroundTruth};
+use crate::place::method;
 use crate::place::metrics::Truth;
 use std::path::{Path, PathBuf};
 
-/// The validated (method, sequence length) pairs, in `val.csv` column order.
-pub const COLUMNS: [(&str, usize); 7] = [
-    (gan::PIXEL_GENERATED, 1),
-    (gan::PIXEL_GENERATED, 10),
-    (gan::GAN_FEATURES, 1),
-    (gan::GAN_FEATURES, 10),
-    (gan::GAN_CONV_STD, 1),
-    (gan::GAN_CONV_STD, 10),
-    (gan::SEQSLAM_GENERATED, 10),
-];
+/// The validated (method, sequence length) pairs, in `val.csv` column order: the registry's
+/// [`method::Method::validated`] lengths of the methods that need no place head, in report order.
+pub const COLUMNS: [(&str, usize); method::validated_count(false)] = method::validated_columns(false);
 
 /// The columns of a model with a place head, after [`COLUMNS`]: the head on translated
 /// queries, standardised. They count in its score; a model without a head leaves their cells empty.
-pub const PLACE_COLUMNS: [(&str, usize); 2] = [(gan::GAN_PLACE_STD, 1), (gan::GAN_PLACE_STD, 10)];
-
-/// The methods [`COLUMNS`] names, once each.
-const METHODS: [&str; 4] = [gan::PIXEL_GENERATED, gan::GAN_FEATURES, gan::GAN_CONV_STD, gan::SEQSLAM_GENERATED];
+pub const PLACE_COLUMNS: [(&str, usize); method::validated_count(true)] = method::validated_columns(true);
 
 /// Validation frames, loaded once at the model's size (after the motion filter).
 pub struct Validation {
@@ -216,7 +207,11 @@ impl Validation {
         let translated =
             Domain { data: infer::translate_all(gan, Direction::BToA, &self.queries)?, ..self.queries.clone() };
         let head = gan.d_a.has_place_head();
-        let methods: Vec<&str> = METHODS.iter().copied().chain(head.then_some(gan::GAN_PLACE_STD)).collect();
+        let methods: Vec<&str> = method::REGISTRY
+            .iter()
+            .filter(|m| !m.validated.is_empty() && (head || !m.needs_place_head()))
+            .map(|m| m.name)
+            .collect();
         let results = gan::evaluate_translated(
             gan,
             &self.queries,
