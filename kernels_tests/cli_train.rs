@@ -200,8 +200,9 @@ fn a_run_writes_its_folder_and_resumes() {
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    // every method, the place methods too (the recipe's model has a head)
-    assert_eq!(v["results"].as_array().unwrap().len(), loopgan::place::gan::METHODS.len());
+    // every method, the place methods too (the recipe's model has a head), in registry order
+    let names: Vec<&str> = v["results"].as_array().unwrap().iter().map(|r| r["method"].as_str().unwrap()).collect();
+    assert_eq!(names, loopgan::place::gan::METHODS);
     let (o, _) = eval("gan-features,gan-vibes", "bad");
     assert!(!o.status.success() && text(&o).contains("gan-vibes") && text(&o).contains("fused-std"), "{}", text(&o));
 }

@@ -698,3 +698,74 @@ fn contrast_enhancement_is_scale_invariant_past_f32s_variance_range() {
         }
     }
 }
+
+/// The method registry: one entry per name, in report order (the baselines first, as
+/// `loopgan seqslam` reports them), the lists the crate reads derived from it, `val.csv`'s
+/// columns as they have always been, and an unknown name refused with every name listed.
+#[test]
+fn the_method_registry_is_the_one_list() {
+    use loopgan::place::method::{self, Matcher, REGISTRY};
+    use loopgan::place::{gan, map};
+    use loopgan::train::validate::{COLUMNS, PLACE_COLUMNS};
+    let names: Vec<&str> = REGISTRY.iter().map(|m| m.name).collect();
+    assert_eq!(
+        names,
+        [
+            "pixel",
+            "patchnorm",
+            "patchnorm-std",
+            "seqslam-raw",
+            "pixel-generated",
+            "patchnorm-generated",
+            "patchnorm-generated-std",
+            "gan-features",
+            "gan-features-std",
+            "gan-conv",
+            "gan-conv-std",
+            "fused-std",
+            "place-raw-std",
+            "gan-place",
+            "gan-place-std",
+            "seqslam-generated",
+            "seqslam-gan-conv-std",
+            "seqslam-fused-std",
+            "seqslam-gan-place-std",
+        ]
+    );
+    assert_eq!(gan::METHODS.as_slice(), names.as_slice());
+    let pick =
+        |f: fn(&method::Method) -> bool| -> Vec<&str> { REGISTRY.iter().filter(|m| f(m)).map(|m| m.name).collect() };
+    let left_out = ["patchnorm-generated-std", "gan-conv", "gan-place"];
+    assert_eq!(gan::DEFAULT_METHODS.as_slice(), pick(|m| m.default).as_slice());
+    let defaults: Vec<&str> = names.iter().copied().filter(|n| !left_out.contains(n)).collect();
+    assert_eq!(gan::DEFAULT_METHODS.as_slice(), defaults.as_slice());
+    assert_eq!(gan::BASELINES, ["pixel", "patchnorm", "patchnorm-std", "seqslam-raw"]);
+    assert_eq!(gan::BASELINES.as_slice(), &names[..4], "the baselines come first");
+    assert_eq!(gan::BASELINES.as_slice(), pick(|m| m.is_baseline()).as_slice());
+    assert_eq!(gan::PAPER, ["pixel-generated", "gan-features", "seqslam-generated"]);
+    assert_eq!(gan::PLACE_METHODS, ["place-raw-std", "gan-place", "gan-place-std", "seqslam-gan-place-std"]);
+    for m in REGISTRY {
+        assert_eq!(m.needs_place_head(), gan::PLACE_METHODS.contains(&m.name), "{}", m.name);
+        assert!(!m.parts.is_empty() && (m.is_baseline() || m.needs_checkpoint()), "{}", m.name);
+        assert_eq!(method::find(m.name), Some(m));
+        assert_eq!(gan::method(m.name).unwrap(), (m.parts.to_vec(), m.matcher));
+    }
+    // a map holds the cosine methods; validation's columns, as val.csv has always had them
+    assert_eq!(map::methods(), pick(|m| m.matcher == Matcher::Cosine));
+    assert_eq!(
+        COLUMNS,
+        [
+            ("pixel-generated", 1),
+            ("pixel-generated", 10),
+            ("gan-features", 1),
+            ("gan-features", 10),
+            ("gan-conv-std", 1),
+            ("gan-conv-std", 10),
+            ("seqslam-generated", 10),
+        ]
+    );
+    assert_eq!(PLACE_COLUMNS, [("gan-place-std", 1), ("gan-place-std", 10)]);
+    let e = method::lookup("gan-vibes").unwrap_err().to_string();
+    assert_eq!(e, format!("unknown method \"gan-vibes\"; the methods are {} (or `all`)", names.join(", ")));
+    assert_eq!(method::position("gan-vibes"), usize::MAX);
+}
