@@ -19,6 +19,7 @@ use crate::data::{list_images, FrameRange};
 use crate::error::{Error, Result};
 use crate::place::baseline::{self, Outcome};
 use crate::place::ground_truth;
+use crate::place::method;
 use crate::place::report::{Report, RouteInfo};
 use crate::train::session::TrainSpec;
 use std::path::{Path, PathBuf};
@@ -162,7 +163,7 @@ impl Experiment {
 /// run folder; also measures whether `g_ba` still translates the test queries
 /// ([`health::Health`], the report's last line).
 pub fn evaluate(e: &Experiment) -> Result<(Outcome, health::Health)> {
-    let methods = crate::place::gan::DEFAULT_METHODS;
+    let methods = method::DEFAULT_METHODS;
     let mut eval = crate::place::gan::run_on_route(&e.checkpoint(), &e.eval_config(), &methods, Some(e.route()))?;
     eval.files.push(figures::translation_grid(e)?);
     let h = health::Health::of(e)?;
@@ -180,13 +181,13 @@ fn r1(report: &Report, method: &str, seq: usize) -> Option<f64> {
     report.results.iter().find(|r| r.method == method && r.seq == seq).map(|r| r.recall_at_1)
 }
 
-/// The GAN method (`gan`) or baseline ([`crate::place::gan::BASELINES`], the methods that
+/// The GAN method (`gan`) or baseline ([`method::Method::is_baseline`], the methods that
 /// need no checkpoint) with the highest R@1 at `seq` (the first on ties).
 fn best_of(report: &Report, seq: usize, gan: bool) -> Option<(&str, f64)> {
     report
         .results
         .iter()
-        .filter(|r| r.seq == seq && crate::place::gan::BASELINES.contains(&r.method.as_str()) != gan)
+        .filter(|r| r.seq == seq && method::find(&r.method).is_some_and(|m| m.is_baseline()) != gan)
         .fold(None, |best: Option<(&str, f64)>, r| match best {
             Some((_, v)) if v >= r.recall_at_1 => best,
             _ => Some((r.method.as_str(), r.recall_at_1)),
@@ -224,7 +225,7 @@ pub fn headline(report: &Report) -> String {
     let mut standing: Vec<(&str, Vec<usize>)> = Vec::new();
     for &n in &seqs {
         let (b, g) = (best_of(report, n, false), best_of(report, n, true));
-        let pn = r1(report, "patchnorm", n);
+        let pn = r1(report, method::PATCHNORM, n);
         s += &format!(
             "{n:>4} {:>24} {:>6} {:>10} {:>7} {:>20} {:>6} {:>7}\n",
             g.map_or("—", |x| x.0),
@@ -254,8 +255,8 @@ pub fn headline(report: &Report) -> String {
         "n", "pixel", "gan-features", "", "seqslam-raw", "seqslam-generated", ""
     );
     for n in seqs {
-        let (p, g) = (r1(report, "pixel", n), r1(report, "gan-features", n));
-        let (sr, sg) = (r1(report, "seqslam-raw", n), r1(report, "seqslam-generated", n));
+        let (p, g) = (r1(report, method::PIXEL, n), r1(report, method::GAN_FEATURES, n));
+        let (sr, sg) = (r1(report, method::SEQSLAM_RAW, n), r1(report, method::SEQSLAM_GENERATED, n));
         s += &format!(
             "{n:>4} {:>8} {:>13} {:>7} {:>12} {:>18} {:>7}\n",
             cell(p),
