@@ -15,6 +15,7 @@ use crate::error::{Error, Result};
 use crate::Backend;
 use std::path::{Path, PathBuf};
 
+// the registry's names, lists and types (place/method.rs), where callers have always found them
 pub use super::method::{PATCHNORM, PATCHNORM_STD, PIXEL, SEQSLAM_RAW};
 
 /// The motion filter's threshold (mean absolute grey difference, 0–255 scale).

@@ -20,6 +20,7 @@ use crate::infer::{self, Direction};
 use crate::nn::model::{Gan, ModelConfig};
 use std::path::Path;
 
+// the registry's names, lists and types (place/method.rs), where callers have always found them
 pub use super::method::{
     Matcher, Recipe, Source, BASELINES, CONV_LAYER, CONV_POOL, DEFAULT_METHODS, FUSED_STD, GAN_CONV, GAN_CONV_STD,
     GAN_FEATURES, GAN_FEATURES_STD, GAN_PLACE, GAN_PLACE_STD, METHODS, PAPER, PATCHNORM_GENERATED,
