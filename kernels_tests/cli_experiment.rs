@@ -614,3 +614,34 @@ fn report_md_defines_recall_as_the_ground_truth_counts_it() {
     let md = std::fs::read_to_string(aligned.join("report.md")).unwrap();
     assert!(md.contains("recall = correct accepted matches / all queries;"), "{md}");
 }
+
+/// The protocol is one library call, `experiment::run`: the demo's experiment on the Nordland
+/// sample for 2 steps trains, evaluates every default method on the test part and writes the
+/// report it returns; a `stop` raised before the first step skips the evaluation.
+#[test]
+fn the_protocol_runs_from_the_library() {
+    use loopgan::experiment::demo::Route;
+    use std::sync::atomic::AtomicBool;
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let e = demo::prepare_on(Route::Nordland, &out, loopgan::Backend::Cpu, 2.0 / 125.0).unwrap();
+    let mut steps = Vec::new();
+    let run = loopgan::experiment::run(&e, &AtomicBool::new(false), |r| steps.push(r.step)).unwrap();
+    assert_eq!(steps, [1, 2]);
+    assert_eq!((run.summary.last_step, run.summary.interrupted), (2, false));
+    let ev = run.evaluation.expect("an uninterrupted run is evaluated");
+    let on_disk: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let names: Vec<&str> =
+        on_disk["results"].as_array().unwrap().iter().map(|r| r["method"].as_str().unwrap()).collect();
+    assert_eq!(names.len(), ev.outcome.results.len());
+    for (n, r) in names.iter().zip(&ev.outcome.results) {
+        assert_eq!(*n, r.method, "report.json and the returned outcome disagree");
+    }
+    assert!(names.contains(&"gan-conv-std") && names.contains(&"seqslam-raw"), "{names:?}");
+    // interrupted before the first step: a checkpoint, no evaluation
+    let out2 = tmp.path().join("stopped");
+    let e2 = demo::prepare_on(Route::Nordland, &out2, loopgan::Backend::Cpu, 2.0 / 125.0).unwrap();
+    let run2 = loopgan::experiment::run(&e2, &AtomicBool::new(true), |_| {}).unwrap();
+    assert!(run2.summary.interrupted && run2.evaluation.is_none());
+    assert!(!out2.join("report.json").exists());
+}

@@ -1,6 +1,8 @@
 //! What several commands share: the place-recognition inputs, the training settings,
 //! the inference inputs, the backend choice and the printing of a report's outcome.
 
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
 use loopgan::data::{domain, Domain, FrameRange};
 use loopgan::nn::model::Gan;
 use loopgan::nn::optim::OptimizerName;
@@ -9,10 +11,11 @@ use loopgan::place::{self, baseline, ground_truth, BackendChoice};
 use loopgan::train::augment::Policy;
 use loopgan::train::place::PlaceLoss;
 use loopgan::train::recipe::RecipeName;
-use loopgan::train::session::{Settings, TrainSpec};
+use loopgan::train::session::{Settings, StepReport, Summary, TrainSpec};
 use loopgan::train::{GanLoss, Recon};
 use loopgan::{gpu, Backend};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// `WIDTHxHEIGHT`, e.g. `64x32`.
 pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
@@ -513,4 +516,75 @@ fn on_off(s: &str) -> Result<bool, String> {
         "off" => Ok(false),
         _ => Err(format!("{s:?} is neither `on` nor `off`")),
     }
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Runs a training run (`body`, given the Ctrl-C flag and the per-step callback) under a
+/// progress bar, Ctrl-C ending it after the current step with a checkpoint (a second Ctrl-C
+/// quits at once).
+pub fn with_progress<T>(
+    spec: &TrainSpec,
+    body: impl FnOnce(&AtomicBool, &mut dyn FnMut(&StepReport)) -> loopgan::error::Result<T>,
+) -> anyhow::Result<T> {
+    ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::SeqCst) {
+            std::process::exit(130); // a second Ctrl-C: leave now
+        }
+        eprintln!("\nCtrl-C: finishing this step and writing the checkpoint (again to quit at once)");
+    })
+    .context("installing the Ctrl-C handler")?;
+    // a time-limited run shows time, not steps: its step count is not known ahead
+    let bar = match spec.time_limit {
+        Some(limit) => ProgressBar::new(limit.as_secs().max(1)).with_style(
+            ProgressStyle::with_template("{bar:30} {msg}  [{elapsed_precise} of {len} s]").expect("valid template"),
+        ),
+        None => ProgressBar::new(spec.steps.unwrap_or(0)).with_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
+                .expect("valid template"),
+        ),
+    };
+    let started = std::time::Instant::now();
+    let mut on_step = |r: &StepReport| {
+        if spec.time_limit.is_none() {
+            bar.set_length(r.total);
+        }
+        bar.set_position(if spec.time_limit.is_some() { started.elapsed().as_secs() } else { r.step });
+        let l = &r.losses;
+        bar.set_message(format!(
+            "step {}  G {:.3} (adv {:.3}+{:.3}, cycle {:.4}+{:.4})  D {:.3}  {:.1} img/s",
+            r.step, l.g_total, l.g_adv_ab, l.g_adv_ba, l.cycle_a, l.cycle_b, l.d_total, r.images_per_s
+        ));
+    };
+    let out = body(&STOP, &mut on_step);
+    bar.finish_and_clear();
+    Ok(out?)
+}
+
+/// Prints how a training run went: its steps, model, time, last losses and run folder.
+pub fn print_training(spec: &TrainSpec, summary: &Summary) {
+    let c = summary.config;
+    println!(
+        "{} steps {}..{} of a {}x{}x{} model (base {}, features {}, batch {}, {} lr {}) in {:.1} s{}",
+        if summary.interrupted { "interrupted after" } else { "trained" },
+        summary.first_step,
+        summary.last_step,
+        c.image_channels,
+        c.image_height,
+        c.image_width,
+        c.base_channels,
+        c.feature_dim,
+        summary.options.batch,
+        summary.options.optimizer.name(),
+        summary.options.optimizer.lr(),
+        summary.seconds,
+        skipped_note(summary.skipped)
+    );
+    if let Some(l) = summary.last_losses {
+        println!(
+            "last losses: G {:.4} (adv {:.4} + {:.4}, cycle {:.4} + {:.4}), D {:.4} (d_a {:.4}, d_b {:.4})",
+            l.g_total, l.g_adv_ab, l.g_adv_ba, l.cycle_a, l.cycle_b, l.d_total, l.d_a, l.d_b
+        );
+    }
+    println!("run folder: {} (checkpoint.safetensors, losses.csv, losses.png, samples/)", spec.out.display());
 }

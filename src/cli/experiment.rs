@@ -1,8 +1,8 @@
 //! `loopgan experiment`: the paper's protocol on a frame-aligned route or a VPR dataset.
 
-use super::args::{print_outcome, RunArgs, TruthArgs};
+use super::args::{print_outcome, print_training, with_progress, RunArgs, TruthArgs};
 use loopgan::data::FrameRange;
-use loopgan::experiment::{self, preflight, Experiment, Layout, Unaligned};
+use loopgan::experiment::{self, Experiment, Layout, Unaligned};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -101,28 +101,13 @@ impl Args {
 /// method and prints the headline table. A run refused before it saved a model leaves no
 /// folder it created behind.
 pub fn run_experiment(e: &Experiment) -> anyhow::Result<()> {
-    // before anything is created: a refusal here leaves the disk as it was
-    preflight::check(e)?;
-    let created = preflight::Created::before(&e.train.out);
-    let summary = match super::train::train(e.train.clone()) {
-        Ok(summary) => summary,
-        Err(err) => {
-            // a folder another run holds is that run's, even if it appeared after the check above
-            let held =
-                matches!(err.downcast_ref::<loopgan::error::Error>(), Some(loopgan::error::Error::FolderInUse { .. }));
-            if !held {
-                if let Err(cleanup) = created.remove_unsaved(&e.train.out) {
-                    eprintln!("{cleanup}");
-                }
-            }
-            return Err(err);
-        }
-    };
-    if summary.interrupted {
+    let run = with_progress(&e.train, |stop, on_step| experiment::run(e, stop, on_step))?;
+    print_training(&e.train, &run.summary);
+    let Some(experiment::Evaluation { outcome: o, health, started }) = run.evaluation else {
         println!("interrupted before the evaluation; continue with the same command and --resume");
         return Ok(());
-    }
-    let t = std::time::Instant::now();
+    };
+    let summary = run.summary;
     if let Some(last) = summary.validations.last() {
         print_collapse(&summary.validations, last);
     }
@@ -136,10 +121,7 @@ pub fn run_experiment(e: &Experiment) -> anyhow::Result<()> {
             b.step
         );
     }
-    let what = if e.unaligned.is_some() { "query frames" } else { "frames" };
-    eprintln!("evaluating every method on the test {what} {} with {}", e.split.test, e.checkpoint().display());
-    let (o, health) = experiment::evaluate(e)?;
-    print_outcome(&o, t);
+    print_outcome(&o, started);
     println!("\n{}", health.describe());
     println!("\n{}", experiment::headline(&o.report));
     println!("report: {}", e.train.out.join("report.md").display());

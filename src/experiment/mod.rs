@@ -10,7 +10,10 @@ pub mod figures;
 pub mod health;
 pub mod layout;
 pub mod preflight;
+pub mod run;
 pub mod split;
+
+pub use run::{run, Evaluation, Run};
 
 pub use layout::Layout;
 pub use split::Split;
