@@ -5,8 +5,9 @@
 
 use super::Experiment;
 use crate::data::image_io;
+use crate::data::Domain;
 use crate::error::Result;
-use crate::infer::{self, Direction};
+use crate::place::gan::Loaded;
 use std::path::PathBuf;
 
 /// Rows in the grid, spread evenly over the test frames.
@@ -14,47 +15,31 @@ const ROWS: usize = 8;
 /// Frames are drawn at least this wide (nearest-neighbour upscaling by a whole factor).
 const MIN_WIDTH: usize = 256;
 
-/// Writes `translations.png` into the run folder and returns its path.
-pub fn translation_grid(e: &Experiment) -> Result<PathBuf> {
-    let mut gan = crate::nn::model::Gan::load(&e.checkpoint(), e.train.backend)?.0;
-    let frames = Some(e.split.test);
-    let (q, r) = match &e.unaligned {
-        None => {
-            let pair = crate::place::baseline::load_pair(&e.train.b, &e.train.a, frames, e.train.skip_bad)?;
-            let pick = spread(&pair.kept);
-            let load = |dir: &std::path::Path| {
-                crate::data::domain::load_at(dir, gan.config.image_shape(), frames, e.train.skip_bad, &pick)
-            };
-            (load(&e.train.b)?, load(&e.train.a)?)
-        }
-        Some(u) => {
-            let all = Some(crate::data::FrameRange { first: 1, last: u.references });
-            let (q, r, truth) = crate::place::gan::load_unaligned(
-                &e.train.b,
-                &e.train.a,
-                &gan.config,
-                (frames, all),
-                &u.truth,
-                e.train.skip_bad,
-            )?;
-            let pick = spread(&(0..q.n).collect::<Vec<_>>());
+/// Writes `translations.png` into the run folder from what the evaluation loaded and
+/// translated (`loaded`: the test queries, the references and the queries' translations at the
+/// model's size) and returns its path.
+pub fn translation_grid(e: &Experiment, loaded: &Loaded) -> Result<PathBuf> {
+    let (queries, translated, references) = (&loaded.queries, &loaded.translated, &loaded.references);
+    let pick = spread(&(0..queries.n).collect::<Vec<_>>());
+    let r = match &loaded.truth {
+        // frame-aligned: query i's place is reference i
+        None => references.select(&pick),
+        Some(truth) => {
             // each query's first correct reference, mid-grey where it has none
-            let size = q.data.len() / q.n.max(1);
+            let size = queries.data.len() / queries.n.max(1);
             let rd: Vec<f32> = pick
                 .iter()
                 .flat_map(|&i| match truth.references_of(i).first() {
-                    Some(&j) => r.select(&[j]).data,
+                    Some(&j) => references.select(&[j]).data,
                     None => vec![0.0; size],
                 })
                 .collect();
-            let picked = q.select(&pick);
-            let references = crate::data::Domain { data: rd, ..picked.clone() };
-            (picked, references)
+            Domain { data: rd, ..queries.select(&pick) }
         }
     };
-    let t = infer::translate_all(&mut gan, Direction::BToA, &q)?;
-    let [c, h, w] = gan.config.image_shape();
-    let cols = [image_io::from_unit(&q.data), image_io::from_unit(&t), image_io::from_unit(&r.data)];
+    let (q, t) = (queries.select(&pick), translated.select(&pick));
+    let [c, h, w] = loaded.gan.config.image_shape();
+    let cols = [image_io::from_unit(&q.data), image_io::from_unit(&t.data), image_io::from_unit(&r.data)];
     let refs: Vec<&[f32]> = cols.iter().map(Vec::as_slice).collect();
     let grid = image_io::grid(&refs, q.n, c, h, w);
     let path = e.train.out.join("translations.png");

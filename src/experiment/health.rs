@@ -4,13 +4,9 @@
 //! were painted over with a scene rather than kept flat — a template is what a generator
 //! falls back on where it cannot translate.
 
-use super::Experiment;
-use crate::data::{domain, Domain};
+use crate::data::Domain;
 use crate::error::Result;
-use crate::infer::{self, Direction};
-use crate::nn::model::Gan;
 use crate::place::collapse::{Collapse, COLLAPSED_SPREAD, FLAT_CONTRAST};
-use crate::place::gan;
 
 /// A query's translation keeps little of its structure below this correlation.
 pub const LOW_STRUCTURE: f64 = 0.2;
@@ -30,19 +26,6 @@ pub struct Health {
 }
 
 impl Health {
-    /// Of the experiment's chosen checkpoint on its test queries.
-    pub fn of(e: &Experiment) -> Result<Health> {
-        let mut g = Gan::load(&e.checkpoint(), e.train.backend)?.0;
-        let test = Some(e.split.test);
-        let queries = match &e.unaligned {
-            None => gan::load_frame_pair(&e.train.b, &e.train.a, &g.config, test, e.train.skip_bad)?.0,
-            // the queries alone: no motion filter, and the map is not needed
-            Some(_) => domain::load(&e.train.b, g.config.image_shape(), test, e.train.skip_bad)?.0,
-        };
-        let translated = Domain { data: infer::translate_all(&mut g, Direction::BToA, &queries)?, ..queries.clone() };
-        Health::measure(&queries, &translated)
-    }
-
     /// Of `queries` and their `translated` frames (the same shape).
     pub fn measure(queries: &Domain, translated: &Domain) -> Result<Health> {
         let (collapse, structures) = Collapse::measure_each(queries, translated)?;

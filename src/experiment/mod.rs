@@ -167,9 +167,12 @@ impl Experiment {
 /// ([`health::Health`], the report's last line).
 pub fn evaluate(e: &Experiment) -> Result<(Outcome, health::Health)> {
     let methods = method::DEFAULT_METHODS;
-    let mut eval = crate::place::gan::run_on_route(&e.checkpoint(), &e.eval_config(), &methods, Some(e.route()))?;
-    eval.files.push(figures::translation_grid(e)?);
-    let h = health::Health::of(e)?;
+    // one pass: the checkpoint, the test frames and their translations, shared by the methods,
+    // translations.png and the health line
+    let (mut eval, loaded) =
+        crate::place::gan::run_on_route_keeping(&e.checkpoint(), &e.eval_config(), &methods, Some(e.route()))?;
+    eval.files.push(figures::translation_grid(e, &loaded)?);
+    let h = health::Health::measure(&loaded.queries, &loaded.translated)?;
     // report.md says it under the table, beside translations.png
     let md = e.train.out.join("report.md");
     let file =

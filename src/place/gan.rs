@@ -263,6 +263,46 @@ pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<
 /// [`run_methods`], the report naming the route the frames come from (`route`: its name and
 /// source, as `loopgan experiment` and `loopgan demo` give it).
 pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Option<RouteInfo>) -> Result<Outcome> {
+    evaluate_route(checkpoint, cfg, methods, route, false).map(|(o, _)| o)
+}
+
+/// What [`run_on_route_keeping`] loaded and computed beside the report, for the figures and
+/// measures that follow it (`loopgan experiment`'s translations.png and health line), so the
+/// checkpoint, the frames and the translations are read and computed once.
+pub struct Loaded {
+    /// The model, as the checkpoint gave it.
+    pub gan: Gan,
+    /// The queries and references at the model's size, as the methods saw them (the motion
+    /// filter's frames, or the ground truth's).
+    pub queries: Domain,
+    pub references: Domain,
+    /// The queries translated by `g_ba`, as the GAN methods matched them.
+    pub translated: Domain,
+    /// The ground truth; `None` for frame-aligned folders (correct within the tolerance).
+    pub truth: Option<GroundTruth>,
+}
+
+/// [`run_on_route`], also returning what it loaded and the queries' translations ([`Loaded`]).
+pub fn run_on_route_keeping(
+    checkpoint: &Path,
+    cfg: &Config,
+    methods: &[&str],
+    route: Option<RouteInfo>,
+) -> Result<(Outcome, Loaded)> {
+    let (o, loaded) = evaluate_route(checkpoint, cfg, methods, route, true)?;
+    Ok((o, loaded.expect("kept when asked")))
+}
+
+/// The one pass of [`run_on_route`]: frames loaded once at the comparison size and once at the
+/// model's, the checkpoint once, the translations once (up front when `keep`, else only where a
+/// method needs them).
+fn evaluate_route(
+    checkpoint: &Path,
+    cfg: &Config,
+    methods: &[&str],
+    route: Option<RouteInfo>,
+    keep: bool,
+) -> Result<(Outcome, Option<Loaded>)> {
     let parsed: Vec<&Method> = methods.iter().map(|&m| method::lookup(m)).collect::<Result<_>>()?;
     let f = baseline::load_checked(cfg)?;
     let base: Vec<&str> = parsed.iter().filter(|m| m.is_baseline()).map(|m| m.name).collect();
@@ -282,7 +322,13 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
         parsed.iter().filter(|m| !m.is_baseline() && !skipped.contains(&m.name)).map(|m| m.name).collect();
     let lengths =
         Lengths { seqs: cfg.seqs.clone(), ds: cfg.ds.clone(), tolerance: cfg.tolerance, quantise: cfg.quantise };
-    results.extend(evaluate_with(&mut gan, &queries, &refs, &rest, &lengths, f.truth(cfg.tolerance))?);
+    let translated = if keep {
+        Some(Domain { data: infer::translate_all(&mut gan, Direction::BToA, &queries)?, ..queries.clone() })
+    } else {
+        None
+    };
+    let truth = f.truth(cfg.tolerance);
+    results.extend(evaluate_translated(&mut gan, &queries, translated.as_ref(), &refs, &rest, &lengths, truth)?);
     // report order: the registry's
     results.sort_by_key(|m| method::position(&m.method));
 
@@ -314,7 +360,9 @@ pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Op
     let setting = setting + &not_run.as_ref().map(|n| format!("; {n}")).unwrap_or_default();
     let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg, &results, &setting, route)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
-    Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none(), not_run })
+    let outcome = Outcome { report, results, files, skipped, aligned: f.truth.is_none(), not_run };
+    let loaded = translated.map(|translated| Loaded { gan, queries, references: refs, translated, truth: f.truth });
+    Ok((outcome, loaded))
 }
 
 /// The note on methods left out because the checkpoint has no place head (None: none were).
