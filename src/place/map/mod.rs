@@ -55,18 +55,25 @@
 //! 0.968 at `--seq 10`.
 
 mod checks;
+mod describer;
+mod dims;
+mod stats;
 
 pub use checks::{MIN_REFERENCES, ORTHONORMAL_TOLERANCE, PROJECTED_TOLERANCE, UNIT_TOLERANCE};
+pub use describer::Describer;
+pub use dims::{
+    auto_dims, descriptor_width, source_width, AUTO_DIMS, AUTO_DIMS_BYTES, AUTO_DIMS_LARGE, LARGE_SCAN_BYTES,
+};
+pub use stats::{QueryStats, Stats, RUNNING_PRIOR};
 
-use super::descriptor::Pool;
 use super::method::{self, Matcher, Recipe, Source};
-use super::{descriptor, pca, Descriptors};
+use super::{pca, Descriptors};
 use crate::data::Domain;
 use crate::error::{Error, Result};
-use crate::infer::{self, Direction};
 use crate::nn::checkpoint;
 use crate::nn::model::{Gan, ModelConfig};
-use rayon::prelude::*;
+use describer::{combine, describe_parts};
+use dims::refuse_dims;
 use std::path::Path;
 
 /// The metadata `format` of a map file.
@@ -113,67 +120,6 @@ fn source_name(s: Source) -> String {
         Source::Fc1 => "d_a.fc1".into(),
         Source::Conv { layer, pool } => format!("d_a.enc{layer} ({pool})"),
         Source::Place => "d_a.place".into(),
-    }
-}
-
-/// Per-dimension standardisation statistics of a set of descriptors, as f32: `mean` and
-/// `scale` = 1/σ (the 1/N variance; 0 where σ = 0, so such a dimension becomes 0).
-#[derive(Clone, Debug, PartialEq)]
-pub struct Stats {
-    pub mean: Vec<f32>,
-    pub scale: Vec<f32>,
-}
-
-impl Stats {
-    /// The statistics of `d: [N, D]` over its N rows, in f64 as
-    /// [`descriptor::standardise`] takes them (two passes), rounded to f32; deterministic.
-    pub fn of(d: &Descriptors) -> Result<Stats> {
-        let (n, dim) = (d.len(), d.dim);
-        if n == 0 {
-            return Err(Error::Invalid("standardisation statistics of no descriptors".into()));
-        }
-        // blocks of rows summed in parallel, then the blocks' sums added in order: the same
-        // bits whatever the thread count
-        let sum = |f: &(dyn Fn(usize, f32) -> f64 + Sync)| -> Vec<f64> {
-            let blocks: Vec<Vec<f64>> = d
-                .data
-                .par_chunks(dim * 64)
-                .map(|block| {
-                    let mut s = vec![0.0f64; dim];
-                    for row in block.chunks(dim) {
-                        for (j, (a, &v)) in s.iter_mut().zip(row).enumerate() {
-                            *a += f(j, v);
-                        }
-                    }
-                    s
-                })
-                .collect();
-            blocks.iter().fold(vec![0.0; dim], |a, b| a.iter().zip(b).map(|(x, y)| x + y).collect())
-        };
-        let mean: Vec<f64> = sum(&|_, v| v as f64).iter().map(|s| s / n as f64).collect();
-        let sq = sum(&|j, v| (v as f64 - mean[j]).powi(2));
-        Ok(Stats {
-            mean: mean.iter().map(|&m| m as f32).collect(),
-            scale: sq.iter().map(|&s| if s > 0.0 { (n as f64 / s).sqrt() as f32 } else { 0.0 }).collect(),
-        })
-    }
-
-    /// `d` standardised with these statistics: `(v − mean)·scale` in f64, rounded to f32.
-    pub fn apply(&self, d: &Descriptors) -> Result<Descriptors> {
-        if d.dim != self.mean.len() {
-            return Err(Error::Invalid(format!(
-                "standardising descriptors of {} values with statistics of {}",
-                d.dim,
-                self.mean.len()
-            )));
-        }
-        let mut data = d.data.clone();
-        data.par_chunks_mut(d.dim).for_each(|row| {
-            for ((v, &m), &k) in row.iter_mut().zip(&self.mean).zip(&self.scale) {
-                *v = ((*v as f64 - m as f64) * k as f64) as f32;
-            }
-        });
-        Descriptors::new(d.dim, data)
     }
 }
 
@@ -254,198 +200,6 @@ pub struct Map {
 /// standardisation.
 pub use super::gan::describe_source;
 
-/// The width of `source`'s descriptors for a model of `config` (enc_l of a base-w model on
-/// H×W frames is `[w·2^(l−1), H/2^l, W/2^l]`).
-pub fn source_width(source: Source, config: &ModelConfig) -> usize {
-    let [_, h, w] = config.image_shape();
-    match source {
-        Source::Pixels | Source::Patchnorm => h * w,
-        Source::Fc1 => config.feature_dim,
-        Source::Conv { layer, pool } => {
-            let c = config.base_channels << (layer - 1);
-            match pool {
-                Pool::Flatten => c * (h >> layer) * (w >> layer),
-                Pool::Avg { rows, cols } | Pool::Max { rows, cols } => c * rows * cols,
-            }
-        }
-        Source::Place => config.place_dim,
-    }
-}
-
-/// The width of the matched descriptor of `parts` for a model of `config`.
-pub fn descriptor_width(parts: &[Recipe], config: &ModelConfig) -> usize {
-    parts.iter().map(|p| source_width(p.source, config)).sum()
-}
-
-/// Each part's raw descriptors of `frames` (`[N, C, H, W]` in [−1, 1] at the model's
-/// shape). Queries (`queries`) are translated by `g_ba` first for the parts that say so (once
-/// for all of them); references are always described as they are, as `loopgan eval` does.
-fn describe_parts(gan: &mut Gan, recipes: &[Recipe], frames: &Domain, queries: bool) -> Result<Vec<Descriptors>> {
-    if frames.shape != gan.config.image_shape() {
-        return Err(Error::Invalid(format!(
-            "frames of {:?}, the model takes {:?}",
-            frames.shape,
-            gan.config.image_shape()
-        )));
-    }
-    let translate = |r: &Recipe| queries && r.translated;
-    let translated = if recipes.iter().any(translate) {
-        Some(Domain { data: infer::translate_all(gan, Direction::BToA, frames)?, ..frames.clone() })
-    } else {
-        None
-    };
-    recipes
-        .iter()
-        .map(|r| {
-            describe_source(
-                gan,
-                if translate(r) { translated.as_ref().expect("translated above") } else { frames },
-                r.source,
-            )
-        })
-        .collect()
-}
-
-/// The matched descriptor from each part's raw descriptors: standardised with the part's
-/// statistics, then (several parts) each part's rows to unit length, concatenated; then every
-/// row to unit length.
-fn combine(parts: &[Part], raw: Vec<Descriptors>) -> Result<Descriptors> {
-    let standardised: Vec<Descriptors> = parts
-        .iter()
-        .zip(raw)
-        .map(|(p, d)| match &p.stats {
-            Some(s) => s.apply(&d),
-            None => Ok(d),
-        })
-        .collect::<Result<_>>()?;
-    join(standardised)
-}
-
-/// Standardised parts as one matched descriptor: (several parts) each part's rows to unit
-/// length, concatenated; then every row to unit length.
-fn join(parts: Vec<Descriptors>) -> Result<Descriptors> {
-    let joined = match parts.as_slice() {
-        [one] => one.clone(),
-        many => descriptor::fuse(&many.iter().collect::<Vec<_>>())?,
-    };
-    Ok(descriptor::unit_rows(&joined))
-}
-
-/// Which statistics standardise a stream's frames (`loopgan match --query-stats`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum QueryStats {
-    /// The references' (the map's): each frame's descriptor depends on that frame alone.
-    Map,
-    /// The stream's so far, causally: frame t with the mean and variance of frames 1..=t, the
-    /// map's counting as 10 more frames (RUNNING_PRIOR); the closest a stream gets to `loopgan
-    /// eval`'s standardisation of the queries over all the queries.
-    Running,
-}
-
-/// How many frames the map's statistics count as at the start of a stream standardised with
-/// [`QueryStats::Running`]: chosen on the validation frames of the module docs' measurement
-/// (single-frame R@1 0.887 for 10, 0.845 for 50, 0.835 for 200).
-pub const RUNNING_PRIOR: f64 = 10.0;
-
-/// One part's running statistics (Welford's, in f64).
-#[derive(Clone, Debug)]
-struct Running {
-    mean: Vec<f64>,
-    m2: Vec<f64>,
-    count: f64,
-}
-
-/// Describes a stream's frames, in order, for one map ([`QueryStats`]).
-pub struct Describer<'m> {
-    map: &'m Map,
-    running: Option<Vec<Option<Running>>>,
-}
-
-impl<'m> Describer<'m> {
-    /// A describer of frames for `map`, standardised by `stats`.
-    pub fn new(map: &'m Map, stats: QueryStats) -> Self {
-        let running = (stats == QueryStats::Running).then(|| {
-            map.parts
-                .iter()
-                .map(|p| {
-                    p.stats.as_ref().map(|s| Running {
-                        mean: s.mean.iter().map(|&m| m as f64).collect(),
-                        m2: s
-                            .scale
-                            .iter()
-                            .map(|&k| if k > 0.0 { RUNNING_PRIOR / (k as f64 * k as f64) } else { 0.0 })
-                            .collect(),
-                        count: RUNNING_PRIOR,
-                    })
-                })
-                .collect()
-        });
-        Describer { map, running }
-    }
-
-    /// The matched descriptors of the stream's next `frames` (in order), `[n, D]`, unit rows:
-    /// as [`Map::describe`], the standardised parts by the chosen statistics; with
-    /// [`QueryStats::Running`], frame t's from the frames up to t alone.
-    pub fn describe(&mut self, gan: &mut Gan, frames: &Domain) -> Result<Descriptors> {
-        let Some(running) = self.running.as_mut() else {
-            return self.map.describe(gan, frames);
-        };
-        let raw = self.map.describe_raw(gan, frames)?;
-        let mut parts = Vec::with_capacity(raw.len());
-        for ((part, mut d), run) in self.map.parts.iter().zip(raw).zip(running.iter_mut()) {
-            if let Some(r) = run {
-                if d.dim != part.dim {
-                    return Err(Error::Invalid(format!("a part of {} values, the map's has {}", d.dim, part.dim)));
-                }
-                for row in d.data.chunks_mut(part.dim) {
-                    r.count += 1.0;
-                    for ((v, m), m2) in row.iter_mut().zip(r.mean.iter_mut()).zip(r.m2.iter_mut()) {
-                        let x = *v as f64;
-                        let delta = x - *m;
-                        *m += delta / r.count;
-                        *m2 += delta * (x - *m);
-                        let var = *m2 / r.count;
-                        *v = if var > 0.0 { ((x - *m) / var.sqrt()) as f32 } else { 0.0 };
-                    }
-                }
-            }
-            parts.push(d);
-        }
-        join(parts)
-    }
-}
-
-/// `--dims auto`: the principal directions a map of `n` references of `dim` values is
-/// scanned in — 256 when its rows would take more than [`AUTO_DIMS_BYTES`] (a pass over
-/// them then costs more than the few ms a frame has), 128 when even 256 in bfloat16 would
-/// take more than [`LARGE_SCAN_BYTES`] (above 524 288 references), else none (the whole rows).
-pub fn auto_dims(n: usize, dim: usize) -> Option<usize> {
-    if n.saturating_mul(dim).saturating_mul(4) <= AUTO_DIMS_BYTES || dim <= AUTO_DIMS {
-        return None;
-    }
-    let large = n.saturating_mul(AUTO_DIMS * 2) > LARGE_SCAN_BYTES && dim > AUTO_DIMS_LARGE;
-    let k = if large { AUTO_DIMS_LARGE } else { AUTO_DIMS };
-    // as many directions as references would scan no fewer values than the rows
-    (k <= checks::most_dims(n, dim)).then_some(k)
-}
-
-/// The bfloat16 scan above which `--dims auto` keeps [`AUTO_DIMS_LARGE`] directions: 256 MiB,
-/// about 10 ms of memory traffic a frame on two cores (benches/README.md: 1 000 000 × 256 in 21 ms).
-pub const LARGE_SCAN_BYTES: usize = 256 << 20;
-/// The directions of a map past [`LARGE_SCAN_BYTES`]: on the demo's checkpoint, a map of summer
-/// frames 1201–2400 of the trimmed Nordland route and their winter frames as the stream, 128
-/// directions give the same R@1 single (re-ranked: 0.462) as 256 and 0.918 against 0.923 with
-/// `--seq 10` (none: 0.927; 64: 0.906); measured on a map far smaller than those it applies to,
-/// as no real map of that size exists here.
-pub const AUTO_DIMS_LARGE: usize = 128;
-
-/// The size of a map's rows above which `--dims auto` projects them: 64 MiB.
-pub const AUTO_DIMS_BYTES: usize = 64 << 20;
-/// The principal directions `--dims auto` keeps (module docs: as good as the whole
-/// descriptors on Nordland with re-ranking; `benches/match.rs`: 28 000 references × 256 in
-/// bfloat16 are scanned in 0.45–0.6 ms on two cores of an AMD EPYC).
-pub const AUTO_DIMS: usize = 256;
-
 impl Map {
     /// Describes `references` (`[N, C, H, W]` in [−1, 1] at the model's shape; file `names`)
     /// by `method` with `gan`: the raw parts, the references' statistics of the standardised
@@ -474,17 +228,7 @@ impl Map {
         }
         // before any describing: the descriptor's width comes from the model's sizes
         if let Some(k) = dims {
-            let width = descriptor_width(&recipes, &gan.config);
-            let most = checks::most_dims(references.n, width);
-            if k == 0 || k > most {
-                let give =
-                    if most == 0 { "--dims none".to_string() } else { format!("--dims {most} at most (or none)") };
-                return Err(Error::Invalid(format!(
-                    "--dims {k}: {} references of the {method} descriptor ({width} values) can be scanned in fewer \
-                     principal directions than there are references and values, 1 to {most}; give {give}",
-                    references.n,
-                )));
-            }
+            refuse_dims(k, references.n, descriptor_width(&recipes, &gan.config), method)?;
         }
         let per = references.data.len() / references.n;
         let first = &references.data[..per];
