@@ -168,18 +168,18 @@ impl Experiment {
 pub fn evaluate(e: &Experiment) -> Result<(Outcome, health::Health)> {
     let methods = method::DEFAULT_METHODS;
     // one pass: the checkpoint, the test frames and their translations, shared by the methods,
-    // translations.png and the health line
+    // translations.png and the health line, which ends report.md (under the table, beside
+    // translations.png)
+    let mut health = None;
     let (mut eval, loaded) =
-        crate::place::gan::run_on_route_keeping(&e.checkpoint(), &e.eval_config(), &methods, Some(e.route()))?;
+        crate::place::gan::run_on_route_keeping(&e.checkpoint(), &e.eval_config(), &methods, Some(e.route()), |l| {
+            let h = health::Health::measure(&l.queries, &l.translated)?;
+            let line = format!("{} (`translations.png` shows eight).\n", h.describe());
+            health = Some(h);
+            Ok(line)
+        })?;
     eval.files.push(figures::translation_grid(e, &loaded)?);
-    let h = health::Health::measure(&loaded.queries, &loaded.translated)?;
-    // report.md says it under the table, beside translations.png
-    let md = e.train.out.join("report.md");
-    let file =
-        |err: std::io::Error, what: &str| Error::File { path: md.display().to_string(), msg: format!("{what}: {err}") };
-    let text = std::fs::read_to_string(&md).map_err(|err| file(err, "reading"))?;
-    let text = text + &format!("{} (`translations.png` shows eight).\n", h.describe());
-    crate::output::write_atomic(&md, text.as_bytes())?;
+    let h = health.expect("measured for the report");
     Ok((eval, h))
 }
 

@@ -309,7 +309,7 @@ pub fn run(cfg: &Config) -> Result<Outcome> {
         cfg.frames.map(|r| format!(", frames {r}")).unwrap_or_default(),
         cfg.backend,
     ) + quantise_note(cfg);
-    let (report, files) = write_outputs(&cfg.out, &f, cfg, &results, &setting, None)?;
+    let (report, files) = write_outputs(&cfg.out, &f, cfg, &results, &setting, None, None)?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     Ok(Outcome { report, results, files, skipped, aligned: f.truth.is_none(), not_run: None })
 }
@@ -446,6 +446,7 @@ pub fn write_outputs(
     results: &[MethodResult],
     setting: &str,
     route: Option<RouteInfo>,
+    footer: Option<&str>,
 ) -> Result<(Report, Vec<PathBuf>)> {
     let report = Report {
         queries: f.query.len(),
@@ -511,7 +512,7 @@ pub fn write_outputs(
         .truth
         .as_ref()
         .map(|g| TruthRule { rule: "a match is correct when the ground truth lists it", matchable: g.matchable() });
-    report.write_markdown_with(out, &setting, &figures, rule.as_ref())?;
+    report.write_markdown_with(out, &setting, &figures, rule.as_ref(), footer)?;
     let mut files: Vec<PathBuf> = ["report.json", "report.md"].iter().map(|n| out.join(n)).collect();
     files.extend(figures.iter().map(|n| out.join(n)));
     Ok((report, files))

@@ -263,7 +263,7 @@ pub fn run_methods(checkpoint: &Path, cfg: &Config, methods: &[&str]) -> Result<
 /// [`run_methods`], the report naming the route the frames come from (`route`: its name and
 /// source, as `loopgan experiment` and `loopgan demo` give it).
 pub fn run_on_route(checkpoint: &Path, cfg: &Config, methods: &[&str], route: Option<RouteInfo>) -> Result<Outcome> {
-    evaluate_route(checkpoint, cfg, methods, route, false).map(|(o, _)| o)
+    evaluate_route(checkpoint, cfg, methods, route, None::<fn(&Loaded) -> Result<String>>).map(|(o, _)| o)
 }
 
 /// What [`run_on_route_keeping`] loaded and computed beside the report, for the figures and
@@ -282,27 +282,30 @@ pub struct Loaded {
     pub truth: Option<GroundTruth>,
 }
 
-/// [`run_on_route`], also returning what it loaded and the queries' translations ([`Loaded`]).
+/// [`run_on_route`], also returning what it loaded and the queries' translations ([`Loaded`]);
+/// `footer` makes, from them, the text that ends report.md (written once, whole).
 pub fn run_on_route_keeping(
     checkpoint: &Path,
     cfg: &Config,
     methods: &[&str],
     route: Option<RouteInfo>,
+    footer: impl FnOnce(&Loaded) -> Result<String>,
 ) -> Result<(Outcome, Loaded)> {
-    let (o, loaded) = evaluate_route(checkpoint, cfg, methods, route, true)?;
+    let (o, loaded) = evaluate_route(checkpoint, cfg, methods, route, Some(footer))?;
     Ok((o, loaded.expect("kept when asked")))
 }
 
 /// The one pass of [`run_on_route`]: frames loaded once at the comparison size and once at the
-/// model's, the checkpoint once, the translations once (up front when `keep`, else only where a
-/// method needs them).
+/// model's, the checkpoint once, the translations once (up front when what was loaded is kept
+/// for a `footer`, else only where a method needs them).
 fn evaluate_route(
     checkpoint: &Path,
     cfg: &Config,
     methods: &[&str],
     route: Option<RouteInfo>,
-    keep: bool,
+    footer: Option<impl FnOnce(&Loaded) -> Result<String>>,
 ) -> Result<(Outcome, Option<Loaded>)> {
+    let keep = footer.is_some();
     let parsed: Vec<&Method> = methods.iter().map(|&m| method::lookup(m)).collect::<Result<_>>()?;
     let f = baseline::load_checked(cfg)?;
     let base: Vec<&str> = parsed.iter().filter(|m| m.is_baseline()).map(|m| m.name).collect();
@@ -358,10 +361,17 @@ fn evaluate_route(
     ) + baseline::quantise_note(cfg);
     let not_run = no_head_note(&skipped);
     let setting = setting + &not_run.as_ref().map(|n| format!("; {n}")).unwrap_or_default();
-    let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg, &results, &setting, route)?;
+    let mut loaded = translated.map(|translated| Loaded { gan, queries, references: refs, translated, truth: None });
+    if let Some(l) = loaded.as_mut() {
+        l.truth = f.truth.clone();
+    }
+    let footer = match (footer, &loaded) {
+        (Some(make), Some(l)) => Some(make(l)?),
+        _ => None,
+    };
+    let (report, files) = baseline::write_outputs(&cfg.out, &f, cfg, &results, &setting, route, footer.as_deref())?;
     let skipped = f.query.skipped.len() + f.reference.skipped.len();
     let outcome = Outcome { report, results, files, skipped, aligned: f.truth.is_none(), not_run };
-    let loaded = translated.map(|translated| Loaded { gan, queries, references: refs, translated, truth: f.truth });
     Ok((outcome, loaded))
 }
 

@@ -88,7 +88,7 @@ impl Report {
 
     /// Writes `report.md` into `dir`: the table, the setting and the figures (`figures`: file names).
     pub fn write_markdown(&self, dir: &Path, setting: &str, figures: &[String]) -> Result<()> {
-        self.write_markdown_with(dir, setting, figures, None)
+        self.write_markdown_with(dir, setting, figures, None, None)
     }
 
     /// [`Report::write_markdown`]; `truth`, where a ground truth decided which matches are
@@ -100,6 +100,7 @@ impl Report {
         setting: &str,
         figures: &[String],
         truth: Option<&TruthRule>,
+        footer: Option<&str>,
     ) -> Result<()> {
         let mut s = String::from("# Place recognition report\n\n");
         if let Some(route) = &self.route {
@@ -139,6 +140,7 @@ impl Report {
         for f in figures {
             s += &format!("![{f}]({f})\n\n");
         }
+        s += footer.unwrap_or_default();
         write(&dir.join("report.md"), &s)
     }
 }
