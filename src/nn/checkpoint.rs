@@ -133,7 +133,7 @@ pub fn save(
     let crc = crc_of(&meta, &tensors);
     meta.insert(CHECKSUM_KEY.into(), format!("{crc:08x}"));
     let data = serialize(path, &tensors, &meta)?;
-    write_atomic(path, &data)
+    crate::output::write_atomic(path, &data)
 }
 
 /// The safetensors file of F32 `tensors` (sorted by name) with metadata `meta`, in the layout
@@ -165,17 +165,6 @@ fn serialize(path: &Path, tensors: &[(&str, &[usize], &[u8])], meta: &BTreeMap<S
     }
     SafeTensors::deserialize(&out).map_err(|e| ferr(path, format!("serialising: {e}")))?;
     Ok(out)
-}
-
-/// The PID in the name of a temp file of [`write_atomic`] (`.NAME.tmp-PID`), if `file_name` is one.
-pub fn temp_file_pid(file_name: &str) -> Option<u32> {
-    crate::output::atomic::temp_file_pid(file_name)
-}
-
-/// Writes `data` to a temp file beside `path` (`.NAME.tmp-PID`), syncs it, and renames it over
-/// `path` ([`crate::output::write_atomic`], which every command's output files go through).
-pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
-    crate::output::write_atomic(path, data)
 }
 
 /// Reads and verifies a checkpoint.

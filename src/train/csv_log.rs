@@ -38,5 +38,5 @@ pub fn rewrite(path: &Path, header: &str, lines: impl IntoIterator<Item = String
         text += &l;
         text.push('\n');
     }
-    crate::nn::checkpoint::write_atomic(path, text.as_bytes())
+    crate::output::write_atomic(path, text.as_bytes())
 }
