@@ -190,22 +190,6 @@ fn a_checkpoint_is_the_same_bytes_every_time() {
     assert!(checkpoint::load(&dir.path().join("0.safetensors")).is_ok());
 }
 
-/// The safetensors header of `bytes` (as JSON) and its data.
-fn split_header(bytes: &[u8]) -> (serde_json::Map<String, serde_json::Value>, Vec<u8>) {
-    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    (serde_json::from_slice(&bytes[8..8 + n]).unwrap(), bytes[8 + n..].to_vec())
-}
-
-/// A safetensors file of `header` and `data` (the header padded to 8 bytes).
-fn join_header(header: &serde_json::Map<String, serde_json::Value>, data: &[u8]) -> Vec<u8> {
-    let mut h = serde_json::to_vec(header).unwrap();
-    h.resize(h.len().next_multiple_of(8), b' ');
-    let mut out = (h.len() as u64).to_le_bytes().to_vec();
-    out.extend(h);
-    out.extend(data);
-    out
-}
-
 /// `bytes` with its header edited by `edit`, written to `dir/name`.
 fn edited(
     dir: &Path,
@@ -213,10 +197,10 @@ fn edited(
     bytes: &[u8],
     edit: impl FnOnce(&mut serde_json::Map<String, serde_json::Value>),
 ) -> std::path::PathBuf {
-    let (mut h, data) = split_header(bytes);
+    let (mut h, data) = common::split_safetensors(bytes);
     edit(&mut h);
     let path = dir.join(name);
-    std::fs::write(&path, join_header(&h, &data)).unwrap();
+    std::fs::write(&path, common::join_safetensors(&h, &data)).unwrap();
     path
 }
 

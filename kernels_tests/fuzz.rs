@@ -12,6 +12,8 @@
 //! failure can be replayed: `LOOPGAN_FUZZ_CASE=<name prefix>` runs only the cases whose
 //! name starts with it.
 
+mod common;
+
 use loopgan::audit::compare::widen;
 use loopgan::audit::{check_golden, compare, golden, Tol};
 use loopgan::data::{load_folder, probe, Channels, FrameRange, LoadOptions};
@@ -327,29 +329,11 @@ fn mutated_images_load_or_fail_cleanly() {
 // ---------------------------------------------------------------------------------------
 // checkpoints
 
-/// The parts of a safetensors file: header JSON and the data after it.
-fn split_st(b: &[u8]) -> (serde_json::Map<String, serde_json::Value>, Vec<u8>) {
-    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
-    let header = serde_json::from_slice(&b[8..8 + n]).unwrap();
-    (header, b[8 + n..].to_vec())
-}
-
-fn join_st(header: &serde_json::Map<String, serde_json::Value>, data: &[u8]) -> Vec<u8> {
-    let mut h = serde_json::to_vec(header).unwrap();
-    while !h.len().is_multiple_of(8) {
-        h.push(b' ');
-    }
-    let mut out = (h.len() as u64).to_le_bytes().to_vec();
-    out.extend(h);
-    out.extend(data);
-    out
-}
-
 /// A structural mutation of a safetensors header: a tensor's dtype, shape or offsets, a
 /// tensor removed or aliased, metadata values changed or made non-strings.
 fn mutate_header(rng: &mut ChaCha8Rng, b: &[u8], meta_keys: &[&str]) -> (Vec<u8>, String) {
     use serde_json::{json, Value};
-    let (mut h, data) = split_st(b);
+    let (mut h, data) = common::split_safetensors(b);
     let names: Vec<String> = h.keys().filter(|k| *k != "__metadata__").cloned().collect();
     let t = names.choose(rng).unwrap().clone();
     let what = match rng.gen_range(0..7) {
@@ -422,7 +406,7 @@ fn mutate_header(rng: &mut ChaCha8Rng, b: &[u8], meta_keys: &[&str]) -> (Vec<u8>
             w
         }
     };
-    (join_st(&h, &data), what)
+    (common::join_safetensors(&h, &data), what)
 }
 
 #[test]
@@ -548,7 +532,7 @@ const CHECKSUM_KEYS: [&str; 2] = ["crc32_all", "crc32"];
 /// sometimes with a tensor data byte or a metadata value changed as well; true when the file
 /// is left without a checksum.
 fn remove_metadata_key(rng: &mut ChaCha8Rng, b: &[u8], meta_keys: &[&str]) -> (Vec<u8>, String, bool) {
-    let (mut h, mut data) = split_st(b);
+    let (mut h, mut data) = common::split_safetensors(b);
     let meta = h.get_mut("__metadata__").and_then(|m| m.as_object_mut()).expect("the checkpoint has metadata");
     let mut what = if rng.gen_bool(0.5) {
         for k in CHECKSUM_KEYS {
@@ -579,7 +563,7 @@ fn remove_metadata_key(rng: &mut ChaCha8Rng, b: &[u8], meta_keys: &[&str]) -> (V
         _ => {}
     }
     let unchecked = CHECKSUM_KEYS.iter().all(|k| !meta.contains_key(*k));
-    (join_st(&h, &data), what, unchecked)
+    (common::join_safetensors(&h, &data), what, unchecked)
 }
 
 /// Where a loaded checkpoint differs from `original` (tensor names, shapes, value bits,

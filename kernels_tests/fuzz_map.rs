@@ -9,6 +9,8 @@
 //! Each case has its own seed, printed with any finding; `LOOPGAN_FUZZ_CASE=<name prefix>`
 //! runs only the cases whose name starts with it.
 
+mod common;
+
 use loopgan::data::{domain, synth};
 use loopgan::nn::checkpoint;
 use loopgan::nn::model::{Gan, ModelConfig};
@@ -31,22 +33,6 @@ const CASES: u64 = 400;
 
 fn selected(case: &str) -> bool {
     std::env::var("LOOPGAN_FUZZ_CASE").map_or(true, |p| case.starts_with(&p))
-}
-
-/// The header of a safetensors file as JSON, and its data.
-fn split(b: &[u8]) -> (JsonMap<String, Value>, Vec<u8>) {
-    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
-    (serde_json::from_slice(&b[8..8 + n]).unwrap(), b[8 + n..].to_vec())
-}
-
-/// A safetensors file of `header` and `data`.
-fn join(header: &JsonMap<String, Value>, data: &[u8]) -> Vec<u8> {
-    let mut h = serde_json::to_vec(header).unwrap();
-    h.resize(h.len().next_multiple_of(8), b' ');
-    let mut out = (h.len() as u64).to_le_bytes().to_vec();
-    out.extend(h);
-    out.extend(data);
-    out
 }
 
 fn metadata(h: &mut JsonMap<String, Value>) -> &mut JsonMap<String, Value> {
@@ -91,7 +77,7 @@ fn resaved(from: &Path, edit: impl FnOnce(&mut checkpoint::Checkpoint)) -> Vec<u
 /// One mutation of the map file `base` (at `good`): the bytes, what was done, and whether the
 /// mutation certainly changes what the map says (then a load is a finding, equal or not).
 fn mutate(rng: &mut ChaCha8Rng, base: &[u8], good: &Path, m: &Map) -> (Vec<u8>, String, bool) {
-    let (h, data) = split(base);
+    let (h, data) = common::split_safetensors(base);
     let header_end = base.len() - data.len();
     let tensors: Vec<String> = h.keys().filter(|k| *k != "__metadata__").cloned().collect();
     let meta_keys: Vec<String> = h["__metadata__"].as_object().unwrap().keys().cloned().collect();
@@ -154,7 +140,7 @@ fn mutate(rng: &mut ChaCha8Rng, base: &[u8], good: &Path, m: &Map) -> (Vec<u8>, 
             };
             let mut h = h.clone();
             metadata(&mut h).insert("names".into(), json!(serde_json::to_string(&names).unwrap()));
-            (join(&h, &data), what, true)
+            (common::join_safetensors(&h, &data), what, true)
         }
         3 => {
             // a metadata entry removed (the checksum among them), or every checksum
@@ -168,7 +154,7 @@ fn mutate(rng: &mut ChaCha8Rng, base: &[u8], good: &Path, m: &Map) -> (Vec<u8>, 
                 metadata(&mut h).remove(k);
                 format!("metadata `{k}` removed")
             };
-            (join(&h, &data), what, true)
+            (common::join_safetensors(&h, &data), what, true)
         }
         4 => {
             // a tensor removed from the header (its data left), or from the file
@@ -176,7 +162,7 @@ fn mutate(rng: &mut ChaCha8Rng, base: &[u8], good: &Path, m: &Map) -> (Vec<u8>, 
             if rng.gen_bool(0.5) {
                 let mut h = h.clone();
                 h.remove(&t);
-                (join(&h, &data), format!("tensor `{t}` removed from the header"), true)
+                (common::join_safetensors(&h, &data), format!("tensor `{t}` removed from the header"), true)
             } else {
                 let b = resaved(good, |ck| {
                     ck.tensors.remove(&t);
@@ -203,7 +189,7 @@ fn mutate(rng: &mut ChaCha8Rng, base: &[u8], good: &Path, m: &Map) -> (Vec<u8>, 
                 other => vec![other.iter().product::<u64>(), 1],
             };
             h.get_mut(&t).unwrap()["shape"] = json!(new);
-            (join(&h, &data), format!("tensor `{t}` shape {shape:?} -> {new:?}"), true)
+            (common::join_safetensors(&h, &data), format!("tensor `{t}` shape {shape:?} -> {new:?}"), true)
         }
         7 => {
             // two reference rows swapped, with the checksum kept or removed
@@ -214,9 +200,9 @@ fn mutate(rng: &mut ChaCha8Rng, base: &[u8], good: &Path, m: &Map) -> (Vec<u8>, 
             b[row(i)..row(i) + dim * 4].copy_from_slice(&rj);
             b[row(j)..row(j) + dim * 4].copy_from_slice(&ri);
             if rng.gen_bool(0.5) {
-                let (mut h, d) = split(&b);
+                let (mut h, d) = common::split_safetensors(&b);
                 metadata(&mut h).remove(CHECKSUM);
-                (join(&h, &d), format!("rows {i} and {j} swapped, the checksum removed"), true)
+                (common::join_safetensors(&h, &d), format!("rows {i} and {j} swapped, the checksum removed"), true)
             } else {
                 (b, format!("rows {i} and {j} swapped"), true)
             }
@@ -262,7 +248,7 @@ fn mutate(rng: &mut ChaCha8Rng, base: &[u8], good: &Path, m: &Map) -> (Vec<u8>, 
         }
         _ => {
             // the same content in another header layout (keys reordered, other padding): loads equal
-            let (h, data) = split(base);
+            let (h, data) = common::split_safetensors(base);
             let mut entries: Vec<(String, Value)> = h.into_iter().collect();
             entries.shuffle(rng);
             let mut text = String::from("{");

@@ -181,3 +181,19 @@ pub fn check_contrastive_gradients(c: loopgan::audit::cases::ContrastiveCase, h:
     assert!(c2.pass, "{}: direct loops vs finite differences: {c2}", case.describe());
     assert!(c2.max_abs_expected > 1e-3, "{}: gradient is trivially small", case.describe());
 }
+
+/// The header of a safetensors file as JSON, and the data after it (for tests that edit files).
+pub fn split_safetensors(b: &[u8]) -> (serde_json::Map<String, serde_json::Value>, Vec<u8>) {
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    (serde_json::from_slice(&b[8..8 + n]).unwrap(), b[8 + n..].to_vec())
+}
+
+/// A safetensors file of `header` and `data`, the header padded with spaces to 8 bytes.
+pub fn join_safetensors(header: &serde_json::Map<String, serde_json::Value>, data: &[u8]) -> Vec<u8> {
+    let mut h = serde_json::to_vec(header).unwrap();
+    h.resize(h.len().next_multiple_of(8), b' ');
+    let mut out = (h.len() as u64).to_le_bytes().to_vec();
+    out.extend(h);
+    out.extend(data);
+    out
+}
